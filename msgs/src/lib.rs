@@ -1,0 +1,188 @@
+//! The messages that cross the wire between the APPJ nodes, and the Zenoh key expressions they
+//! travel on.
+//!
+//! Measurements, setpoints and references are binary: one schema-version byte, one kind byte,
+//! then the postcard encoding of the message with fixed-width little-endian integers (the exact
+//! layouts are in `msgs/README.md`, for clients in other languages). The controller's statistics
+//! are JSON so that any tool can read them. There is exactly one [`encode`] and one [`decode`];
+//! no call site names the codec.
+
+mod keys;
+mod stats;
+
+pub use keys::{alive_key, topic_key, JetId, JetIdError, Topic, DEFAULT_JET};
+pub use stats::{ControllerStats, STATS_SCHEMA_VERSION};
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+/// Version of the binary layouts; bumped on any change of a layout.
+pub const SCHEMA_VERSION: u8 = 1;
+
+/// A binary wire message: its kind byte and a check of what the layout alone cannot express.
+pub trait Message: Serialize + DeserializeOwned {
+    /// The kind byte that follows the version byte.
+    const KIND: u8;
+    /// The message's name in errors.
+    const NAME: &'static str;
+    /// Checks what postcard cannot, such as the form of a jet id.
+    fn check(&self) -> Result<(), String> {
+        Ok(())
+    }
+}
+
+/// A measurement of the jet, published by the plant node (or a hardware bridge) every period.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Measurement {
+    /// The jet this measurement is of (also in the key expression).
+    pub jet: String,
+    /// Sequence number, +1 per sample from the publisher's start.
+    #[serde(with = "postcard::fixint::le")]
+    pub seq: u64,
+    /// Time of validity: when the outputs were sampled, ns since the Unix epoch.
+    #[serde(with = "postcard::fixint::le")]
+    pub t_valid_ns: u64,
+    /// Surface temperature Ts, °C.
+    pub ts_c: f64,
+    /// Gas temperature Tg, °C.
+    pub tg_c: f64,
+    /// Tip-to-surface distance d, mm.
+    pub distance_mm: f64,
+}
+
+impl Message for Measurement {
+    const KIND: u8 = 1;
+    const NAME: &'static str = "measurement";
+    fn check(&self) -> Result<(), String> {
+        JetId::new(&self.jet).map(|_| ()).map_err(|e| e.to_string())
+    }
+}
+
+/// Inputs for the jet, published by the controller in answer to a measurement.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Setpoint {
+    /// Sequence number of this setpoint, +1 per setpoint from the publisher's start.
+    #[serde(with = "postcard::fixint::le")]
+    pub seq: u64,
+    /// Sequence number of the measurement this setpoint answers.
+    #[serde(with = "postcard::fixint::le")]
+    pub answers_seq: u64,
+    /// Power P, W.
+    pub power_w: f64,
+    /// Helium flow q, slm.
+    pub flow_slm: f64,
+}
+
+impl Message for Setpoint {
+    const KIND: u8 = 2;
+    const NAME: &'static str = "setpoint";
+}
+
+/// Why bytes could not be decoded as a message.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DecodeError {
+    /// Fewer bytes than the two-byte header.
+    #[error("{name}: payload of {len} bytes is shorter than the 2-byte header")]
+    TooShort {
+        /// The expected message.
+        name: &'static str,
+        /// Bytes received.
+        len: usize,
+    },
+    /// A schema version this build does not speak.
+    #[error("{name}: schema version {found}, this build speaks version {expected}")]
+    WrongVersion {
+        /// The expected message.
+        name: &'static str,
+        /// The version byte received.
+        found: u8,
+        /// [`SCHEMA_VERSION`].
+        expected: u8,
+    },
+    /// Another kind of message (published on the wrong key, say).
+    #[error("{name}: kind byte {found}, expected {expected}")]
+    WrongKind {
+        /// The expected message.
+        name: &'static str,
+        /// The kind byte received.
+        found: u8,
+        /// The kind byte of the expected message.
+        expected: u8,
+    },
+    /// The body does not follow the layout (truncated, bad string, …).
+    #[error("{name}: malformed body: {reason}")]
+    Malformed {
+        /// The expected message.
+        name: &'static str,
+        /// What postcard reported.
+        reason: String,
+    },
+    /// Bytes left over after a complete message.
+    #[error("{name}: {extra} trailing bytes after the message")]
+    TrailingBytes {
+        /// The expected message.
+        name: &'static str,
+        /// How many bytes were left.
+        extra: usize,
+    },
+    /// A well-formed message with a field that breaks the rules (a bad jet id, say).
+    #[error("{name}: invalid field: {reason}")]
+    Invalid {
+        /// The expected message.
+        name: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+/// Encodes a message: version byte, kind byte, postcard body.
+pub fn encode<M: Message>(message: &M) -> Vec<u8> {
+    let mut bytes = vec![SCHEMA_VERSION, M::KIND];
+    // Serialising these plain structs into a Vec cannot fail.
+    let body = postcard::to_stdvec(message).expect("postcard serialises plain structs");
+    bytes.extend_from_slice(&body);
+    bytes
+}
+
+/// Decodes a message, refusing another version or kind, a malformed body and trailing bytes.
+pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
+    let name = M::NAME;
+    let [version, kind, body @ ..] = bytes else {
+        return Err(DecodeError::TooShort {
+            name,
+            len: bytes.len(),
+        });
+    };
+    if *version != SCHEMA_VERSION {
+        return Err(DecodeError::WrongVersion {
+            name,
+            found: *version,
+            expected: SCHEMA_VERSION,
+        });
+    }
+    if *kind != M::KIND {
+        return Err(DecodeError::WrongKind {
+            name,
+            found: *kind,
+            expected: M::KIND,
+        });
+    }
+    let (message, rest): (M, &[u8]) =
+        postcard::take_from_bytes(body).map_err(|e| DecodeError::Malformed {
+            name,
+            reason: e.to_string(),
+        })?;
+    if !rest.is_empty() {
+        return Err(DecodeError::TrailingBytes {
+            name,
+            extra: rest.len(),
+        });
+    }
+    message
+        .check()
+        .map_err(|reason| DecodeError::Invalid { name, reason })?;
+    Ok(message)
+}
+
+#[cfg(test)]
+mod tests;

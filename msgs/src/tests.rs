@@ -1,0 +1,175 @@
+use super::*;
+use proptest::prelude::*;
+
+fn measurement() -> Measurement {
+    Measurement {
+        jet: "jet0".into(),
+        seq: 1,
+        t_valid_ns: 2,
+        ts_c: 1.0,
+        tg_c: -2.0,
+        distance_mm: 4.0,
+    }
+}
+
+/// Golden bytes, written out by hand from the layout in msgs/README.md. A failing test here
+/// means a protocol migration (bump SCHEMA_VERSION and the README), not a vector to update.
+#[test]
+fn measurement_golden_bytes() {
+    let golden: Vec<u8> = [
+        &[1u8, 1][..],
+        &[4, b'j', b'e', b't', b'0'],
+        &[1, 0, 0, 0, 0, 0, 0, 0],
+        &[2, 0, 0, 0, 0, 0, 0, 0],
+        &[0, 0, 0, 0, 0, 0, 0xF0, 0x3F],
+        &[0, 0, 0, 0, 0, 0, 0, 0xC0],
+        &[0, 0, 0, 0, 0, 0, 0x10, 0x40],
+    ]
+    .concat();
+    assert_eq!(encode(&measurement()), golden);
+    assert_eq!(decode::<Measurement>(&golden).unwrap(), measurement());
+}
+
+#[test]
+fn setpoint_golden_bytes() {
+    let sp = Setpoint {
+        seq: 7,
+        answers_seq: 6,
+        power_w: 3.5,
+        flow_slm: 2.0,
+    };
+    let golden: Vec<u8> = [
+        &[1u8, 2][..],
+        &[7, 0, 0, 0, 0, 0, 0, 0],
+        &[6, 0, 0, 0, 0, 0, 0, 0],
+        &[0, 0, 0, 0, 0, 0, 0x0C, 0x40],
+        &[0, 0, 0, 0, 0, 0, 0, 0x40],
+    ]
+    .concat();
+    assert_eq!(encode(&sp), golden);
+    assert_eq!(decode::<Setpoint>(&golden).unwrap(), sp);
+}
+
+#[test]
+fn wrong_version_kind_truncation_and_trailing_bytes_are_errors() {
+    let good = encode(&measurement());
+    let mut v2 = good.clone();
+    v2[0] = 2;
+    assert!(matches!(
+        decode::<Measurement>(&v2),
+        Err(DecodeError::WrongVersion { found: 2, .. })
+    ));
+    assert!(matches!(
+        decode::<Setpoint>(&good),
+        Err(DecodeError::WrongKind { found: 1, .. })
+    ));
+    assert!(matches!(
+        decode::<Measurement>(&good[..1]),
+        Err(DecodeError::TooShort { .. })
+    ));
+    for cut in 2..good.len() {
+        assert!(
+            matches!(
+                decode::<Measurement>(&good[..cut]),
+                Err(DecodeError::Malformed { .. })
+            ),
+            "truncated to {cut} bytes was accepted"
+        );
+    }
+    let mut long = good.clone();
+    long.push(0);
+    assert!(matches!(
+        decode::<Measurement>(&long),
+        Err(DecodeError::TrailingBytes { extra: 1, .. })
+    ));
+    let bad_jet = encode(&Measurement {
+        jet: "a/b".into(),
+        ..measurement()
+    });
+    assert!(matches!(
+        decode::<Measurement>(&bad_jet),
+        Err(DecodeError::Invalid { .. })
+    ));
+    // The error says what went wrong in words.
+    let text = decode::<Measurement>(&v2).unwrap_err().to_string();
+    assert!(text.contains("schema version 2"), "{text}");
+}
+
+#[test]
+fn keys_come_from_one_place() {
+    let jet = JetId::new("lab-3").unwrap();
+    assert_eq!(
+        topic_key(&jet, Topic::Measurement),
+        "appj/lab-3/measurement"
+    );
+    assert_eq!(topic_key(&jet, Topic::Setpoint), "appj/lab-3/setpoint");
+    assert_eq!(topic_key(&jet, Topic::Stats), "appj/lab-3/stats");
+    assert_eq!(alive_key(&jet, "plant"), "appj/lab-3/alive/plant");
+    assert_eq!(JetId::default().as_str(), "jet0");
+    for bad in ["", "a/b", "a*", "x y", &"j".repeat(65)] {
+        assert!(JetId::new(bad).is_err(), "{bad:?} accepted");
+    }
+}
+
+#[test]
+fn stats_round_trip_as_json_and_refuse_other_versions() {
+    let stats = ControllerStats {
+        version: STATS_SCHEMA_VERSION,
+        jet: "jet0".into(),
+        seq: 12,
+        latency_us: 800,
+        solve_us: 600,
+        iterations: 3,
+        status: "converged".into(),
+        fallbacks: 0,
+        deadline_misses: 0,
+        step_p50_us: 700,
+        step_p99_us: 900,
+        step_max_us: 950,
+    };
+    let json = stats.to_json();
+    assert!(json.contains("\"latency_us\":800"), "{json}");
+    assert_eq!(ControllerStats::from_json(json.as_bytes()).unwrap(), stats);
+    let other = json.replace("\"version\":1", "\"version\":9");
+    assert!(ControllerStats::from_json(other.as_bytes()).is_err());
+    assert!(ControllerStats::from_json(b"{not json").is_err());
+}
+
+proptest! {
+    #[test]
+    fn measurements_round_trip(
+        jet in "[A-Za-z0-9_-]{1,64}",
+        seq: u64, t: u64, ts: f64, tg: f64, d: f64,
+    ) {
+        let m = Measurement { jet, seq, t_valid_ns: t, ts_c: ts, tg_c: tg, distance_mm: d };
+        let back: Measurement = decode(&encode(&m)).unwrap();
+        // Compare bit patterns so that NaN payloads round-trip too.
+        prop_assert_eq!(back.jet, m.jet);
+        prop_assert_eq!((back.seq, back.t_valid_ns), (m.seq, m.t_valid_ns));
+        prop_assert_eq!(back.ts_c.to_bits(), m.ts_c.to_bits());
+        prop_assert_eq!(back.tg_c.to_bits(), m.tg_c.to_bits());
+        prop_assert_eq!(back.distance_mm.to_bits(), m.distance_mm.to_bits());
+    }
+
+    #[test]
+    fn setpoints_round_trip(seq: u64, answers: u64, p in -1e6f64..1e6, q in -1e6f64..1e6) {
+        let sp = Setpoint { seq, answers_seq: answers, power_w: p, flow_slm: q };
+        prop_assert_eq!(decode::<Setpoint>(&encode(&sp)).unwrap(), sp);
+    }
+
+    #[test]
+    fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..80)) {
+        let _ = decode::<Measurement>(&bytes);
+        let _ = decode::<Setpoint>(&bytes);
+        let _ = ControllerStats::from_json(&bytes);
+    }
+
+    #[test]
+    fn random_bodies_behind_a_valid_header_never_panic(
+        body in proptest::collection::vec(any::<u8>(), 0..80),
+    ) {
+        let mut bytes = vec![SCHEMA_VERSION, Measurement::KIND];
+        bytes.extend(body);
+        let _ = decode::<Measurement>(&bytes);
+    }
+}

@@ -1,0 +1,155 @@
+//! `plant-node`: the simulated plasma jet on Zenoh, and the plant model's command-line tools.
+
+mod simulate;
+
+use anyhow::Context;
+use appj::node::net::{NetArgs, Role};
+use appj::node::plant::{run_plant, PlantSettings};
+use appj::plant::{steady_state, DistanceProfile, Inputs, MeasurementNoise};
+use appj_msgs::JetId;
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+use std::time::Duration;
+
+/// The APPJ plant simulator node.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run the plant daemon: publish measurements every period and apply setpoints.
+    Run(RunArgs),
+    /// Print the steady state for constant inputs as one JSON object.
+    SteadyState {
+        /// Power, W.
+        #[arg(long)]
+        power: f64,
+        /// Helium flow, slm.
+        #[arg(long)]
+        flow: f64,
+        /// Tip-to-surface distance, mm.
+        #[arg(long)]
+        distance: f64,
+    },
+    /// Simulate CSV rows `power_w,flow_slm,distance_mm` (one per 0.5 s sample) from stdin and
+    /// write `ts_c,tg_c` rows to stdout.
+    Simulate {
+        /// Standard deviation of Gaussian measurement noise, °C (none by default).
+        #[arg(long, default_value_t = 0.0)]
+        noise_std: f64,
+        /// Seed of the noise.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+}
+
+#[derive(Debug, clap::Args)]
+struct RunArgs {
+    /// Jet id: the topics are appj/{jet}/….
+    #[arg(long, default_value = appj_msgs::DEFAULT_JET)]
+    jet: JetId,
+    /// Wall-clock seconds between measurements (the model always advances 0.5 s per sample, so
+    /// a shorter period plays the experiment faster).
+    #[arg(long, default_value_t = 0.5)]
+    period: f64,
+    /// Distance profile: a constant in mm (`4`), steps `start_s:d_mm,…` (`0:4,15:2.5`), or a
+    /// scenario name (`tracking`, `dose`).
+    #[arg(long, default_value = "4")]
+    distance: DistanceProfile,
+    /// Standard deviation of the measurement noise on Ts and Tg, °C.
+    #[arg(long, default_value_t = 0.0)]
+    noise_std: f64,
+    /// Seed of the measurement noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Seconds without a valid setpoint after which the plant applies minimum power.
+    #[arg(long, default_value_t = 2.0)]
+    watchdog: f64,
+    /// Initial power, W (the plant starts at the steady state of the initial input).
+    #[arg(long, default_value_t = appj::scenario::INITIAL_INPUT.power_w)]
+    initial_power: f64,
+    /// Initial flow, slm.
+    #[arg(long, default_value_t = appj::scenario::INITIAL_INPUT.flow_slm)]
+    initial_flow: f64,
+    /// Stop after this many measurements (run until Ctrl-C otherwise).
+    #[arg(long)]
+    samples: Option<u64>,
+    #[command(flatten)]
+    net: NetArgs,
+}
+
+fn seconds(s: f64, what: &str) -> anyhow::Result<Duration> {
+    Duration::try_from_secs_f64(s)
+        .with_context(|| format!("--{what} must be a positive number of seconds, got {s}"))
+}
+
+async fn run(args: RunArgs) -> anyhow::Result<()> {
+    let period = seconds(args.period, "period")?;
+    anyhow::ensure!(!period.is_zero(), "--period must be > 0");
+    let settings = PlantSettings {
+        jet: args.jet,
+        period,
+        distance: args.distance,
+        noise_std_c: args.noise_std,
+        noise_seed: args.seed,
+        initial_input: Inputs {
+            power_w: args.initial_power,
+            flow_slm: args.initial_flow,
+        },
+        watchdog: seconds(args.watchdog, "watchdog")?,
+        max_samples: args.samples,
+        ..PlantSettings::default()
+    };
+    let session = args.net.open(Role::Listener).await?;
+    let result = run_plant(&session, settings, appj::node::shutdown_signal()).await;
+    session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    result.map(|_| ())
+}
+
+fn main() -> ExitCode {
+    appj::node::init_logging();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Run(args) => tokio::runtime::Builder::new_multi_thread()
+            .enable_all()
+            .build()
+            .context("starting the async runtime")
+            .and_then(|rt| rt.block_on(run(args))),
+        Command::SteadyState {
+            power,
+            flow,
+            distance,
+        } => steady_state(
+            Inputs {
+                power_w: power,
+                flow_slm: flow,
+            },
+            distance,
+        )
+        .map_err(anyhow::Error::from)
+        .map(|y| {
+            let json = serde_json::json!({
+                "power_w": power, "flow_slm": flow, "distance_mm": distance,
+                "ts_c": y.ts_c, "tg_c": y.tg_c,
+            });
+            println!("{json}");
+        }),
+        Command::Simulate { noise_std, seed } => (|| {
+            let noise = MeasurementNoise::new(noise_std, seed)
+                .with_context(|| format!("--noise-std must be finite and >= 0, got {noise_std}"))?;
+            let rows = simulate::read_rows(std::io::stdin().lock())?;
+            simulate::simulate(&rows, noise, std::io::stdout().lock())
+        })(),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("plant-node: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,157 @@
+//! Tip-to-surface distance profiles d(t), in mm over time in s from the start of control.
+
+use serde::{Deserialize, Serialize};
+use std::str::FromStr;
+
+/// A distance schedule: constant, or piecewise constant with steps at given times.
+///
+/// Before the first step time (including negative times, when the plant settles before control
+/// starts) the profile holds its first value.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DistanceProfile {
+    /// The same distance at all times, mm.
+    Constant(f64),
+    /// `(start_s, d_mm)` pairs in increasing start time; each value holds until the next start.
+    Piecewise(Vec<(f64, f64)>),
+}
+
+/// Why a distance profile was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ProfileError {
+    /// A distance that is not a finite positive number of millimetres.
+    #[error("distance {0} mm is not a finite value > 0")]
+    BadDistance(f64),
+    /// Step times that are not finite and strictly increasing.
+    #[error("step times must be finite and strictly increasing (got {0:?})")]
+    BadTimes(Vec<f64>),
+    /// A piecewise profile with no steps.
+    #[error("a piecewise profile needs at least one step")]
+    Empty,
+    /// Text that is neither a number, a scenario name nor `t:d,t:d,…`.
+    #[error("cannot read distance profile {text:?}: {reason}")]
+    Syntax {
+        /// The text given.
+        text: String,
+        /// What was wrong with it.
+        reason: String,
+    },
+}
+
+impl DistanceProfile {
+    /// A piecewise profile from `(start_s, d_mm)` steps, validated.
+    pub fn piecewise(steps: Vec<(f64, f64)>) -> Result<Self, ProfileError> {
+        let profile = Self::Piecewise(steps);
+        profile.validate()?;
+        Ok(profile)
+    }
+
+    /// Checks every distance is finite and positive and step times increase.
+    pub fn validate(&self) -> Result<(), ProfileError> {
+        let check = |d: f64| {
+            if d.is_finite() && d > 0.0 {
+                Ok(())
+            } else {
+                Err(ProfileError::BadDistance(d))
+            }
+        };
+        match self {
+            Self::Constant(d) => check(*d),
+            Self::Piecewise(steps) => {
+                if steps.is_empty() {
+                    return Err(ProfileError::Empty);
+                }
+                steps.iter().try_for_each(|&(_, d)| check(d))?;
+                let times: Vec<f64> = steps.iter().map(|s| s.0).collect();
+                let increasing = times.windows(2).all(|w| w[0] < w[1]);
+                if !increasing || times.iter().any(|t| !t.is_finite()) {
+                    return Err(ProfileError::BadTimes(times));
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// The distance at time `t_s`, mm.
+    pub fn at(&self, t_s: f64) -> f64 {
+        match self {
+            Self::Constant(d) => *d,
+            Self::Piecewise(steps) => {
+                steps
+                    .iter()
+                    .take_while(|(start, _)| *start <= t_s)
+                    .last()
+                    .unwrap_or(&steps[0])
+                    .1
+            }
+        }
+    }
+}
+
+impl FromStr for DistanceProfile {
+    type Err = ProfileError;
+
+    /// Reads `4.5` (constant), `0:4,15:2.5,30:5` (steps as `start_s:d_mm`), or the name of a
+    /// scenario whose profile to use (`tracking`, `dose`).
+    fn from_str(text: &str) -> Result<Self, Self::Err> {
+        let syntax = |reason: String| ProfileError::Syntax {
+            text: text.to_owned(),
+            reason,
+        };
+        let trimmed = text.trim();
+        if let Some(profile) = crate::scenario::named_distance_profile(trimmed) {
+            return Ok(profile);
+        }
+        if !trimmed.contains(':') {
+            let d: f64 = trimmed
+                .parse()
+                .map_err(|_| syntax("expected a number, `t:d,…` or a scenario name".into()))?;
+            let profile = Self::Constant(d);
+            profile.validate()?;
+            return Ok(profile);
+        }
+        let steps = trimmed
+            .split(',')
+            .map(|step| {
+                let (t, d) = step
+                    .split_once(':')
+                    .ok_or_else(|| syntax(format!("step {step:?} is not `start_s:d_mm`")))?;
+                let number = |s: &str| {
+                    s.trim()
+                        .parse::<f64>()
+                        .map_err(|_| syntax(format!("{s:?} is not a number")))
+                };
+                Ok((number(t)?, number(d)?))
+            })
+            .collect::<Result<Vec<_>, ProfileError>>()?;
+        Self::piecewise(steps)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn piecewise_holds_each_value_until_the_next_step() {
+        let p: DistanceProfile = "0:4, 15:2.5, 30:5".parse().unwrap();
+        assert_eq!(p.at(-3.0), 4.0);
+        assert_eq!(p.at(0.0), 4.0);
+        assert_eq!(p.at(14.99), 4.0);
+        assert_eq!(p.at(15.0), 2.5);
+        assert_eq!(p.at(100.0), 5.0);
+        assert_eq!("6".parse::<DistanceProfile>().unwrap().at(3.0), 6.0);
+    }
+
+    #[test]
+    fn bad_profiles_are_refused() {
+        for text in [
+            "", "abc", "0:4,0:5", "0:4,3:-1", "0:4,x:1", "-2", "nan", "0:4;5:2",
+        ] {
+            assert!(
+                text.parse::<DistanceProfile>().is_err(),
+                "{text:?} accepted"
+            );
+        }
+    }
+}

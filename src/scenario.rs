@@ -1,0 +1,124 @@
+//! The experiments of `shared/docs/scenarios.md`, made exact: durations, distance profiles,
+//! references and the initial input. Times are s from the start of control.
+
+use crate::plant::{DistanceProfile, Inputs};
+
+/// The input every experiment starts from: the plant rests at its steady state and it is applied
+/// for T_ini samples so that every controller starts with a full past window.
+pub const INITIAL_INPUT: Inputs = Inputs {
+    power_w: 3.0,
+    flow_slm: 3.0,
+};
+
+/// Duration of the `tracking` and `distance-sweep` experiments, s.
+pub const TRACKING_DURATION_S: f64 = 120.0;
+
+/// Duration of the `dose` experiment, s.
+pub const DOSE_DURATION_S: f64 = 60.0;
+
+/// The dose target CEM_T of the `dose` experiment, equivalent minutes at 43 °C.
+pub const DOSE_TARGET_CEM_MIN: f64 = 0.25;
+
+/// The fixed distances of the `distance-sweep` experiment, mm.
+pub const SWEEP_DISTANCES_MM: [f64; 6] = [2.0, 3.0, 4.0, 5.0, 6.0, 7.0];
+
+/// The measurement noise of the noisy variants, °C (σ on Ts and Tg).
+pub const NOISE_STD_C: f64 = 0.2;
+
+/// Corner points `(t_s, Ts °C)` of the `tracking` reference: holds joined by 0.5 °C/s ramps.
+const TRACKING_REFERENCE: [(f64, f64); 8] = [
+    (0.0, 38.0),
+    (25.0, 38.0),
+    (31.0, 41.0),
+    (55.0, 41.0),
+    (65.0, 36.0),
+    (85.0, 36.0),
+    (93.0, 40.0),
+    (120.0, 40.0),
+];
+
+/// The `tracking` reference for Ts at time `t_s`, °C: piecewise linear through the corner points,
+/// held constant outside them (the controller's preview may look past the end).
+pub fn tracking_reference_c(t_s: f64) -> f64 {
+    let pts = &TRACKING_REFERENCE;
+    if t_s <= pts[0].0 {
+        return pts[0].1;
+    }
+    for w in pts.windows(2) {
+        let ((t0, r0), (t1, r1)) = (w[0], w[1]);
+        if t_s <= t1 {
+            return r0 + (r1 - r0) * (t_s - t0) / (t1 - t0);
+        }
+    }
+    pts[pts.len() - 1].1
+}
+
+/// The distance profile of the `tracking` experiment.
+pub fn tracking_distance() -> DistanceProfile {
+    DistanceProfile::Piecewise(vec![
+        (0.0, 4.0),
+        (15.0, 2.5),
+        (30.0, 5.0),
+        (40.0, 6.5),
+        (55.0, 3.0),
+        (75.0, 5.5),
+        (95.0, 4.0),
+    ])
+}
+
+/// The distance profile of the `dose` experiment.
+pub fn dose_distance() -> DistanceProfile {
+    DistanceProfile::Piecewise(vec![(0.0, 4.0), (4.0, 6.0), (10.0, 3.0), (16.0, 4.0)])
+}
+
+/// The distance profile of a scenario by name (`tracking`, `dose`), for command lines.
+pub fn named_distance_profile(name: &str) -> Option<DistanceProfile> {
+    match name {
+        "tracking" => Some(tracking_distance()),
+        "dose" => Some(dose_distance()),
+        _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reference_has_holds_and_half_degree_per_second_ramps() {
+        assert_eq!(tracking_reference_c(-1.0), 38.0);
+        assert_eq!(tracking_reference_c(25.0), 38.0);
+        assert!((tracking_reference_c(28.0) - 39.5).abs() < 1e-12);
+        assert_eq!(tracking_reference_c(40.0), 41.0);
+        assert!((tracking_reference_c(60.0) - 38.5).abs() < 1e-12);
+        assert!((tracking_reference_c(89.0) - 38.0).abs() < 1e-12);
+        assert_eq!(tracking_reference_c(200.0), 40.0);
+        for w in TRACKING_REFERENCE.windows(2) {
+            let slope = (w[1].1 - w[0].1) / (w[1].0 - w[0].0);
+            assert!(slope == 0.0 || (slope.abs() - 0.5).abs() < 1e-12, "{w:?}");
+        }
+    }
+
+    #[test]
+    fn scenario_distances_follow_scenarios_md() {
+        let d = tracking_distance();
+        d.validate().unwrap();
+        let expect = [
+            (0.0, 4.0),
+            (20.0, 2.5),
+            (35.0, 5.0),
+            (45.0, 6.5),
+            (60.0, 3.0),
+        ];
+        for (t, want) in expect {
+            assert_eq!(d.at(t), want, "t = {t}");
+        }
+        assert_eq!(d.at(80.0), 5.5);
+        assert_eq!(d.at(119.5), 4.0);
+        let dose = dose_distance();
+        assert_eq!(
+            (dose.at(3.5), dose.at(4.0), dose.at(12.0), dose.at(30.0)),
+            (4.0, 6.0, 3.0, 4.0)
+        );
+    }
+}
