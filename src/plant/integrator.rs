@@ -149,14 +149,6 @@ pub(crate) mod tests {
                     reference[i]
                 );
             }
-            eprintln!(
-                "STATS {stats:?} err {:?}",
-                [x[0] - reference[0], x[1] - reference[1]]
-            );
-            eprintln!(
-                "STATS {stats:?} err {:?}",
-                [x[0] - reference[0], x[1] - reference[1]]
-            );
             assert!(stats.accepted < 2000, "too many steps: {stats:?}");
         }
     }
