@@ -78,6 +78,10 @@ struct RunArgs {
     /// Stop after this many measurements (run until Ctrl-C otherwise).
     #[arg(long)]
     samples: Option<u64>,
+    /// Before the first measurement, wait up to this many seconds for a subscriber (a
+    /// controller or monitor), so that it sees the run from sequence number 0.
+    #[arg(long, value_name = "SECONDS")]
+    wait_for_subscriber: Option<f64>,
     #[command(flatten)]
     net: NetArgs,
 }
@@ -102,6 +106,10 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
         },
         watchdog: seconds(args.watchdog, "watchdog")?,
         max_samples: args.samples,
+        wait_for_subscriber: args
+            .wait_for_subscriber
+            .map(|s| seconds(s, "wait-for-subscriber"))
+            .transpose()?,
         ..PlantSettings::default()
     };
     let session = args.net.open(Role::Listener).await?;

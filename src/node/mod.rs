@@ -3,6 +3,7 @@
 //! Each node splits into a synchronous core that holds the logic and state (tested without a
 //! network, with injected time) and an async loop that wires the core to Zenoh topics.
 
+pub mod monitor;
 pub mod net;
 pub mod plant;
 
@@ -47,5 +48,6 @@ pub fn init_logging() {
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .try_init();
 }

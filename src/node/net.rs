@@ -51,6 +51,12 @@ impl NetArgs {
                 };
                 set(&mut c, "listen/endpoints", &json_list(listen))?;
                 set(&mut c, "connect/endpoints", &json_list(connect))?;
+                // Reconnect quickly when the plant (or bridge) restarts.
+                set(
+                    &mut c,
+                    "connect/retry",
+                    "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}",
+                )?;
                 c
             }
         };

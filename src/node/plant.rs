@@ -34,6 +34,9 @@ pub struct PlantSettings {
     pub watchdog: Duration,
     /// Stop after publishing this many measurements (run until shut down if `None`).
     pub max_samples: Option<u64>,
+    /// Before the first measurement, wait up to this long for a subscriber to the measurement
+    /// key, so that a recording starts at sequence number 0 (no wait if `None`).
+    pub wait_for_subscriber: Option<Duration>,
 }
 
 impl Default for PlantSettings {
@@ -48,6 +51,7 @@ impl Default for PlantSettings {
             initial_input: crate::scenario::INITIAL_INPUT,
             watchdog: Duration::from_secs(2),
             max_samples: None,
+            wait_for_subscriber: None,
         }
     }
 }
@@ -268,6 +272,9 @@ pub async fn run_plant(
         .declare_token(alive_key(&jet, "plant"))
         .await
         .map_err(zerr)?;
+    if let Some(limit) = settings.wait_for_subscriber {
+        wait_for_subscriber(&publisher, limit).await?;
+    }
     let mut core = PlantCore::new(settings, Instant::now())?;
     tracing::info!(%jet, period_ms = period.as_millis() as u64, "plant node running");
 
@@ -303,6 +310,31 @@ pub async fn run_plant(
     let counters = core.counters();
     tracing::info!(?counters, "plant node stopped");
     Ok(counters)
+}
+
+/// Polls the publisher's matching status until someone subscribes or `limit` passes.
+async fn wait_for_subscriber(
+    publisher: &zenoh::pubsub::Publisher<'_>,
+    limit: Duration,
+) -> anyhow::Result<()> {
+    let deadline = tokio::time::Instant::now() + limit;
+    loop {
+        let status = publisher
+            .matching_status()
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        if status.matching() {
+            return Ok(());
+        }
+        if tokio::time::Instant::now() >= deadline {
+            tracing::warn!(
+                waited_ms = limit.as_millis() as u64,
+                "no subscriber to the measurements yet: starting anyway"
+            );
+            return Ok(());
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
 }
 
 #[cfg(test)]

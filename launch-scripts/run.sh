@@ -1,0 +1,82 @@
+#!/usr/bin/env bash
+# Start the APPJ loop as separate processes on loopback: the plant node, the controller node
+# (once it exists) and a monitor that prints and records what crosses the topics.
+#
+#   launch-scripts/run.sh [--period S] [--duration S] [--distance PROFILE] [--noise STD]
+#                         [--jet ID] [--out DIR]
+#
+# --period    wall-clock seconds per 0.5 s sample (default 0.5; 0.05 plays 10x faster)
+# --duration  model seconds to run (default 120); 0 runs until Ctrl-C
+# --distance  constant mm, steps `t:d,...`, or a scenario name (default: tracking)
+# --noise     measurement noise σ on Ts and Tg in °C (default 0)
+# --jet       jet id (default jet0)
+# --out       directory for logs and the recording (default runs/<timestamp>)
+#
+# Ctrl-C stops every process cleanly; logs stay in the output directory.
+set -euo pipefail
+
+period=0.5
+duration=120
+distance=tracking
+noise=0
+jet=jet0
+out=""
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --period) period="$2"; shift 2 ;;
+    --duration) duration="$2"; shift 2 ;;
+    --distance) distance="$2"; shift 2 ;;
+    --noise) noise="$2"; shift 2 ;;
+    --jet) jet="$2"; shift 2 ;;
+    --out) out="$2"; shift 2 ;;
+    -h|--help) sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    *) echo "run.sh: unknown option $1 (try --help)" >&2; exit 2 ;;
+  esac
+done
+
+root="$(cd "$(dirname "$0")/.." && pwd)"
+cd "$root"
+out="${out:-runs/$(date -u +%Y%m%dT%H%M%SZ)}"
+mkdir -p "$out"
+
+echo "run.sh: building (the first build takes several minutes)..." >&2
+cargo build --workspace --bins --quiet
+target_dir="$(cargo metadata --format-version 1 --no-deps | sed -n 's/.*"target_directory":"\([^"]*\)".*/\1/p')"
+bin="$target_dir/debug"
+
+samples_args=()
+count_args=()
+if [ "$duration" != "0" ]; then
+  samples=$(awk -v d="$duration" 'BEGIN { printf "%d", d / 0.5 + 1 }')
+  samples_args=(--samples "$samples")
+  count_args=(--count "$samples")
+fi
+
+pids=()
+stop() {
+  trap - INT TERM
+  for pid in "${pids[@]}"; do kill -INT "$pid" 2>/dev/null || true; done
+  wait || true
+}
+trap 'stop; exit 130' INT TERM
+
+# The plant listens first and holds its first measurement until someone subscribes, so the
+# monitor's recording starts at sequence number 0.
+"$bin/plant-node" run --jet "$jet" --period "$period" --distance "$distance" \
+  --noise-std "$noise" --wait-for-subscriber 30 "${samples_args[@]}" 2>"$out/plant.log" &
+plant_pid=$!
+pids+=($plant_pid)
+"$bin/appj" monitor --jet "$jet" "${count_args[@]}" 2>"$out/monitor.log" > >(tee "$out/monitor.txt") &
+pids+=($!)
+
+status=0
+wait "$plant_pid" || status=$?
+# Give the monitor a moment to print the last measurement, then stop it.
+sleep 1
+stop
+if [ "$status" -ne 0 ]; then
+  echo "run.sh: plant node failed (exit $status); see $out/plant.log" >&2
+  tail -n 20 "$out/plant.log" >&2
+  exit "$status"
+fi
+echo "run.sh: done; logs and recording in $out" >&2

@@ -1,0 +1,133 @@
+//! The `plant-node` command-line tools, run as a user would.
+
+use std::io::Write;
+use std::process::{Command, Output, Stdio};
+
+fn plant_node(args: &[&str], stdin: &str) -> Output {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_plant-node"))
+        .args(args)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start plant-node");
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(stdin.as_bytes())
+        .unwrap();
+    child.wait_with_output().unwrap()
+}
+
+#[test]
+fn steady_state_prints_json_matching_the_check_points() {
+    let out = plant_node(
+        &[
+            "steady-state",
+            "--power",
+            "4",
+            "--flow",
+            "3",
+            "--distance",
+            "6",
+        ],
+        "",
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(
+        (json["ts_c"].as_f64().unwrap() - 37.40).abs() <= 0.05,
+        "{json}"
+    );
+    assert!(
+        (json["tg_c"].as_f64().unwrap() - 54.88).abs() <= 0.05,
+        "{json}"
+    );
+}
+
+#[test]
+fn steady_state_refuses_a_bad_input_clearly() {
+    let out = plant_node(
+        &[
+            "steady-state",
+            "--power",
+            "4",
+            "--flow",
+            "0",
+            "--distance",
+            "6",
+        ],
+        "",
+    );
+    assert!(!out.status.success());
+    assert!(out.stdout.is_empty());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("flow"), "{err}");
+}
+
+#[test]
+fn simulate_starts_at_steady_state_and_responds_to_inputs() {
+    let mut csv = String::from("power_w,flow_slm,distance_mm\n");
+    for _ in 0..4 {
+        csv.push_str("3,1,4\n");
+    }
+    for _ in 0..20 {
+        csv.push_str("8,1,4\n");
+    }
+    let out = plant_node(&["simulate"], &csv);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("ts_c,tg_c"));
+    let rows: Vec<(f64, f64)> = lines
+        .map(|l| {
+            let (a, b) = l.split_once(',').unwrap();
+            (a.parse().unwrap(), b.parse().unwrap())
+        })
+        .collect();
+    assert_eq!(rows.len(), 24);
+    // The first rows hold the steady state of (3 W, 1 slm, 4 mm): the first check point.
+    for &(ts, tg) in &rows[..4] {
+        assert!(
+            (ts - 41.3).abs() <= 0.05 && (tg - 92.7).abs() <= 0.05,
+            "{ts} {tg}"
+        );
+    }
+    assert!(
+        rows[23].0 > rows[3].0 + 10.0,
+        "Ts must rise at 8 W: {:?}",
+        rows[23]
+    );
+}
+
+#[test]
+fn simulate_with_noise_is_seeded() {
+    let csv = "power_w,flow_slm,distance_mm\n3,3,4\n3,3,4\n3,3,4\n";
+    let a = plant_node(&["simulate", "--noise-std", "0.2", "--seed", "9"], csv);
+    let b = plant_node(&["simulate", "--noise-std", "0.2", "--seed", "9"], csv);
+    let c = plant_node(&["simulate"], csv);
+    assert!(a.status.success());
+    assert_eq!(a.stdout, b.stdout);
+    assert_ne!(a.stdout, c.stdout);
+}
+
+#[test]
+fn simulate_refuses_bad_rows_and_writes_nothing() {
+    let out = plant_node(
+        &["simulate"],
+        "power_w,flow_slm,distance_mm\n3,3,4\n3,abc,4\n",
+    );
+    assert!(!out.status.success());
+    assert!(out.stdout.is_empty(), "partial output on error");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("line 3"), "{err}");
+}

@@ -1,0 +1,60 @@
+//! `appj monitor` prints the loop as it runs.
+
+use crate::support::session;
+use appj::node::monitor::{run_monitor, HEADER};
+use appj::node::plant::{run_plant, PlantSettings};
+use appj_msgs::{encode, topic_key, JetId, Setpoint, Topic};
+use std::time::Duration;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn monitor_prints_a_line_per_measurement_with_the_latest_setpoint() {
+    let s = session(None, None).await;
+    let jet = JetId::new("watched").unwrap();
+    let settings = PlantSettings {
+        jet: jet.clone(),
+        period: Duration::from_millis(30),
+        max_samples: Some(200),
+        ..PlantSettings::default()
+    };
+    let plant = tokio::spawn({
+        let s = s.clone();
+        async move { run_plant(&s, settings, std::future::pending()).await }
+    });
+    let setpoints = s
+        .declare_publisher(topic_key(&jet, Topic::Setpoint))
+        .await
+        .unwrap();
+    let sender = tokio::spawn(async move {
+        for seq in 0..20 {
+            let sp = Setpoint {
+                seq,
+                answers_seq: seq,
+                power_w: 5.25,
+                flow_slm: 2.5,
+            };
+            setpoints.put(encode(&sp)).await.unwrap();
+            tokio::time::sleep(Duration::from_millis(30)).await;
+        }
+    });
+    let mut out = Vec::new();
+    let counts = tokio::time::timeout(
+        Duration::from_secs(10),
+        run_monitor(&s, &jet, Some(8), &mut out, std::future::pending()),
+    )
+    .await
+    .expect("monitor finishes after its count")
+    .unwrap();
+    sender.await.unwrap();
+    plant.abort();
+    let text = String::from_utf8(out).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines[0], HEADER);
+    assert_eq!(lines.len(), 9, "{text}");
+    assert_eq!(counts.measurements, 8);
+    assert!(counts.setpoints > 0);
+    assert!(
+        lines.last().unwrap().contains("5.250"),
+        "latest setpoint missing: {text}"
+    );
+    s.close().await.unwrap();
+}

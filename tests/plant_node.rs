@@ -1,0 +1,140 @@
+//! The plant node's run loop over real Zenoh sessions in this process.
+
+use crate::support::{linked_sessions, next_payload, session};
+use appj::node::plant::{run_plant, PlantSettings};
+use appj_msgs::{alive_key, decode, encode, topic_key, JetId, Measurement, Setpoint, Topic};
+use std::time::Duration;
+
+fn fast_settings(jet: &str) -> PlantSettings {
+    PlantSettings {
+        jet: JetId::new(jet).unwrap(),
+        period: Duration::from_millis(20),
+        watchdog: Duration::from_secs(30),
+        ..PlantSettings::default()
+    }
+}
+
+/// A publisher in the same process sends setpoints over Zenoh and the measurements respond.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn measurements_respond_to_setpoints_over_zenoh() {
+    let s = session(None, None).await;
+    let jet = JetId::new("respond").unwrap();
+    let measurements = s
+        .declare_subscriber(topic_key(&jet, Topic::Measurement))
+        .await
+        .unwrap();
+    let setpoints = s
+        .declare_publisher(topic_key(&jet, Topic::Setpoint))
+        .await
+        .unwrap();
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let node = {
+        let s = s.clone();
+        tokio::spawn(async move {
+            run_plant(&s, fast_settings("respond"), async {
+                let _ = stop_rx.await;
+            })
+            .await
+        })
+    };
+    let first: Measurement =
+        decode(&next_payload(&measurements, Duration::from_secs(5)).await).unwrap();
+    assert_eq!(first.jet, "respond");
+    // Full power: Ts must climb. A malformed payload and a NaN setpoint on the way change nothing.
+    setpoints.put(b"\x01\x02\x03".to_vec()).await.unwrap();
+    let nan = Setpoint {
+        seq: 0,
+        answers_seq: first.seq,
+        power_w: f64::NAN,
+        flow_slm: 3.0,
+    };
+    setpoints.put(encode(&nan)).await.unwrap();
+    let high = Setpoint {
+        seq: 1,
+        answers_seq: first.seq,
+        power_w: 8.0,
+        flow_slm: 3.0,
+    };
+    setpoints.put(encode(&high)).await.unwrap();
+    let mut last = first.clone();
+    for _ in 0..25 {
+        last = decode(&next_payload(&measurements, Duration::from_secs(5)).await).unwrap();
+    }
+    assert!(
+        last.ts_c > first.ts_c + 3.0,
+        "Ts {} → {} after a power step",
+        first.ts_c,
+        last.ts_c
+    );
+    assert!(last.seq > first.seq + 20, "sequence numbers must increase");
+    // Back to low power: Ts falls again.
+    let low = Setpoint {
+        seq: 2,
+        answers_seq: last.seq,
+        power_w: 1.5,
+        flow_slm: 3.0,
+    };
+    setpoints.put(encode(&low)).await.unwrap();
+    let peak = last.ts_c;
+    for _ in 0..25 {
+        last = decode(&next_payload(&measurements, Duration::from_secs(5)).await).unwrap();
+    }
+    assert!(
+        last.ts_c < peak - 3.0,
+        "Ts {peak} → {} after a power drop",
+        last.ts_c
+    );
+    stop_tx.send(()).unwrap();
+    let counters = node.await.unwrap().unwrap();
+    assert_eq!(counters.setpoints_accepted, 2);
+    assert_eq!(counters.setpoints_malformed, 1);
+    assert_eq!(counters.setpoints_non_finite, 1);
+    s.close().await.unwrap();
+}
+
+/// Two sessions over loopback TCP: measurements and the liveliness token cross the link, and the
+/// node stops by itself after its sample limit.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn plant_publishes_across_sessions_and_declares_liveliness() {
+    let (plant_side, client) = linked_sessions().await;
+    let jet = JetId::new("linked").unwrap();
+    let measurements = client
+        .declare_subscriber(topic_key(&jet, Topic::Measurement))
+        .await
+        .unwrap();
+    let settings = PlantSettings {
+        max_samples: Some(40),
+        ..fast_settings("linked")
+    };
+    let node = tokio::spawn({
+        let s = plant_side.clone();
+        async move { run_plant(&s, settings, std::future::pending()).await }
+    });
+    let m: Measurement =
+        decode(&next_payload(&measurements, Duration::from_secs(5)).await).unwrap();
+    assert_eq!(m.distance_mm, 4.0);
+    let alive = client
+        .liveliness()
+        .get(alive_key(&jet, "plant"))
+        .timeout(Duration::from_secs(2))
+        .await
+        .unwrap();
+    let token = tokio::time::timeout(Duration::from_secs(3), alive.recv_async())
+        .await
+        .expect("liveliness reply")
+        .expect("reply channel");
+    assert_eq!(
+        token.result().unwrap().key_expr().as_str(),
+        "appj/linked/alive/plant"
+    );
+    let counters = tokio::time::timeout(Duration::from_secs(10), node)
+        .await
+        .expect("the plant stops after its sample limit")
+        .unwrap()
+        .unwrap();
+    assert_eq!(counters.measurements, 40);
+    // With no controller the watchdog (30 s) never trips in this short run.
+    assert_eq!(counters.watchdog_trips, 0);
+    plant_side.close().await.unwrap();
+    client.close().await.unwrap();
+}

@@ -1,0 +1,51 @@
+//! Helpers shared by the integration tests: free loopback ports and Zenoh sessions.
+
+use appj::node::net::loopback_config;
+use std::time::Duration;
+
+/// A TCP port on 127.0.0.1 that was free a moment ago.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("bind an ephemeral loopback port")
+}
+
+/// `tcp/127.0.0.1:{port}`.
+pub fn endpoint(port: u16) -> String {
+    format!("tcp/127.0.0.1:{port}")
+}
+
+/// A session that listens on `listen` (if any) and connects to `connect` (if any), loopback only.
+pub async fn session(listen: Option<&str>, connect: Option<&str>) -> zenoh::Session {
+    let as_vec = |e: Option<&str>| e.map(|s| vec![s.to_owned()]).unwrap_or_default();
+    let mut config = loopback_config(&as_vec(listen), &as_vec(connect)).unwrap();
+    if listen.is_none() {
+        config.insert_json5("listen/endpoints", "[]").unwrap();
+    }
+    zenoh::open(config)
+        .await
+        .expect("open a loopback Zenoh session")
+}
+
+/// Two sessions linked over loopback TCP on a free port: (listener, connector).
+pub async fn linked_sessions() -> (zenoh::Session, zenoh::Session) {
+    let ep = endpoint(free_port());
+    let a = session(Some(&ep), None).await;
+    let b = session(None, Some(&ep)).await;
+    // Let the link come up before anyone declares.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    (a, b)
+}
+
+/// Waits for the next payload on `sub`, failing the test after `timeout`.
+pub async fn next_payload(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    timeout: Duration,
+) -> Vec<u8> {
+    let sample = tokio::time::timeout(timeout, sub.recv_async())
+        .await
+        .expect("no message within the timeout")
+        .expect("subscriber closed");
+    sample.payload().to_bytes().into_owned()
+}
