@@ -7,6 +7,7 @@
 //! - [`node`]: the Zenoh run loops of the plant node, kept here so tests can run them in one
 //!   process.
 
+pub mod control;
 pub mod limits;
 pub mod node;
 pub mod plant;

@@ -1,0 +1,247 @@
+//! The one configuration shared by every controller, the experiment runner and the daemon:
+//! horizons, weights in physical units, regularisation and solver caps. Read from TOML; every
+//! field has a documented default (`configs/control.toml` spells them out).
+
+use super::ControlError;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Which cost the controllers minimise.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObjectiveKind {
+    /// Surface-temperature tracking.
+    Tracking,
+    /// Terminal thermal-dose error.
+    Dose,
+}
+
+/// Horizons, samples.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Horizons {
+    /// Past horizon T_ini (5 in the paper).
+    pub t_ini: usize,
+    /// Prediction horizon N for tracking (10 in the paper).
+    pub n: usize,
+    /// Prediction horizon N for the dose objective (5 in the paper).
+    pub n_dose: usize,
+}
+
+impl Default for Horizons {
+    fn default() -> Self {
+        Self {
+            t_ini: 5,
+            n: 10,
+            n_dose: 5,
+        }
+    }
+}
+
+/// Cost weights, in physical units.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Weights {
+    /// Ts tracking error weight Q, 1/°C².
+    pub q_ts: f64,
+    /// Terminal Ts weight P on the last predicted output, 1/°C².
+    pub p_ts: f64,
+    /// Input-increment weight R on power, 1/W².
+    pub r_power: f64,
+    /// Input-increment weight R on flow, 1/slm².
+    pub r_flow: f64,
+    /// Terminal dose error weight, 1/min² (CEM43 minutes).
+    pub dose: f64,
+    /// Quadratic penalty on output-bound slacks, 1/°C².
+    pub slack_quadratic: f64,
+    /// Linear (exact) penalty on output-bound slacks, 1/°C.
+    pub slack_linear: f64,
+}
+
+impl Default for Weights {
+    fn default() -> Self {
+        Self {
+            q_ts: 10.0,
+            p_ts: 10.0,
+            r_power: 0.05,
+            r_flow: 0.05,
+            dose: 1.0e4,
+            slack_quadratic: 1.0e4,
+            slack_linear: 1.0e3,
+        }
+    }
+}
+
+/// Regularisation of the neural controllers (NPV-DeePC and Neural DeePC).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NeuralSettings {
+    /// λ_g on ‖g̃‖², the correction of the least-squares prediction, 1/°C².
+    pub lambda_g: f64,
+    /// λ_s on ‖M g̃‖², the slack of the kernel constraint, 1/°C².
+    pub lambda_s: f64,
+}
+
+impl Default for NeuralSettings {
+    fn default() -> Self {
+        Self {
+            lambda_g: 1.0e3,
+            lambda_s: 1.0e3,
+        }
+    }
+}
+
+/// DeePC with projection regularisation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DeepcSettings {
+    /// Samples L of recorded data behind the Hankel matrices (300 in the paper).
+    pub samples: usize,
+    /// λ_g on ‖(I − Π) g‖².
+    pub lambda_g: f64,
+    /// λ_σ on the slack of y_ini, 1/°C².
+    pub lambda_sigma: f64,
+}
+
+impl Default for DeepcSettings {
+    fn default() -> Self {
+        Self {
+            samples: 300,
+            lambda_g: 10.0,
+            lambda_sigma: 1.0e4,
+        }
+    }
+}
+
+/// Caps and tolerances of the sequential quadratic programme.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SqpSettings {
+    /// Iteration cap.
+    pub max_iterations: u32,
+    /// Time cap of one control step, ms.
+    pub max_time_ms: f64,
+    /// Converged when the largest input step is below this, in W or slm.
+    pub tol_step: f64,
+    /// … or when the relative decrease of the cost is below this.
+    pub tol_cost: f64,
+}
+
+impl Default for SqpSettings {
+    fn default() -> Self {
+        Self {
+            max_iterations: 20,
+            max_time_ms: 100.0,
+            tol_step: 1e-4,
+            tol_cost: 1e-7,
+        }
+    }
+}
+
+/// Everything the controllers are configured with.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControlConfig {
+    /// Horizons.
+    pub horizons: Horizons,
+    /// Cost weights.
+    pub weights: Weights,
+    /// Neural controllers.
+    pub neural: NeuralSettings,
+    /// DeePC.
+    pub deepc: DeepcSettings,
+    /// The SQP.
+    pub sqp: SqpSettings,
+}
+
+impl ControlConfig {
+    /// Reads a TOML file; missing fields take their defaults, unknown fields are errors.
+    pub fn load(path: &Path) -> Result<Self, ControlError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ControlError::BadConfig(format!("{}: {e}", path.display())))?;
+        let config: Self = toml::from_str(&text)
+            .map_err(|e| ControlError::BadConfig(format!("{}: {e}", path.display())))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The prediction horizon for an objective.
+    pub fn horizon(&self, kind: ObjectiveKind) -> usize {
+        match kind {
+            ObjectiveKind::Tracking => self.horizons.n,
+            ObjectiveKind::Dose => self.horizons.n_dose,
+        }
+    }
+
+    /// Checks horizons are positive and weights finite and non-negative.
+    pub fn validate(&self) -> Result<(), ControlError> {
+        let h = &self.horizons;
+        if h.t_ini == 0 || h.n == 0 || h.n_dose == 0 {
+            return Err(ControlError::BadConfig("horizons must be >= 1".into()));
+        }
+        let w = &self.weights;
+        let nonneg = [
+            ("weights.q_ts", w.q_ts),
+            ("weights.p_ts", w.p_ts),
+            ("weights.r_power", w.r_power),
+            ("weights.r_flow", w.r_flow),
+            ("weights.dose", w.dose),
+            ("weights.slack_quadratic", w.slack_quadratic),
+            ("weights.slack_linear", w.slack_linear),
+            ("neural.lambda_g", self.neural.lambda_g),
+            ("neural.lambda_s", self.neural.lambda_s),
+            ("deepc.lambda_g", self.deepc.lambda_g),
+            ("deepc.lambda_sigma", self.deepc.lambda_sigma),
+            ("sqp.max_time_ms", self.sqp.max_time_ms),
+            ("sqp.tol_step", self.sqp.tol_step),
+            ("sqp.tol_cost", self.sqp.tol_cost),
+        ];
+        for (name, x) in nonneg {
+            if !(x.is_finite() && x >= 0.0) {
+                return Err(ControlError::BadConfig(format!(
+                    "{name} must be finite and >= 0, got {x}"
+                )));
+            }
+        }
+        if w.r_power <= 0.0 || w.r_flow <= 0.0 {
+            return Err(ControlError::BadConfig(
+                "weights.r_power and weights.r_flow must be > 0 (they keep the QP strictly convex)"
+                    .into(),
+            ));
+        }
+        if self.sqp.max_iterations == 0 {
+            return Err(ControlError::BadConfig("sqp.max_iterations must be >= 1".into()));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_file_equals_the_defaults() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/control.toml");
+        assert_eq!(ControlConfig::load(&path).unwrap(), ControlConfig::default());
+    }
+
+    #[test]
+    fn bad_files_are_refused_with_the_field_named() {
+        let dir = std::env::temp_dir().join(format!("appj-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let cases = [
+            ("[weights]\nq_ts = -1.0\n", "weights.q_ts"),
+            ("[weights]\nbogus = 1.0\n", "bogus"),
+            ("[horizons]\nn = 0\n", "horizons"),
+            ("not toml at all [", "control"),
+        ];
+        for (i, (text, want)) in cases.iter().enumerate() {
+            let path = dir.join(format!("c{i}.toml"));
+            std::fs::write(&path, text).unwrap();
+            let err = ControlConfig::load(&path).unwrap_err().to_string();
+            assert!(err.contains(want), "{text:?}: {err}");
+        }
+        assert!(ControlConfig::load(&dir.join("missing.toml")).is_err());
+    }
+}

@@ -1,0 +1,173 @@
+//! The predictive controllers of the paper behind one interface: NPV-DeePC, Neural DeePC, DeePC
+//! with projection regularisation, and MPC on an identified LTI model.
+//!
+//! # Time convention
+//! A sample pair `(u(j), y(j))` is the input held over interval `j` and the output measured at
+//! the *end* of that interval. At control step `k` the controller knows the pairs up to `k − 1`
+//! (the newest output is the measurement just received) and chooses `u(k)`; it predicts
+//! `y(k) … y(k+N−1)`, i.e. the outputs at the ends of the next `N` intervals.
+//!
+//! All quantities here are physical: W, slm, °C, mm. Stacked vectors interleave the channels:
+//! `u = [P_0, q_0, P_1, q_1, …]`, `y = [Ts_0, Tg_0, Ts_1, Tg_1, …]`.
+
+pub mod config;
+pub mod qp;
+// pub mod sqp;
+
+pub use config::{ControlConfig, ObjectiveKind};
+
+use crate::plant::{Inputs, Outputs};
+use std::time::Duration;
+
+/// Number of inputs (P, q).
+pub const NU: usize = 2;
+/// Number of outputs (Ts, Tg).
+pub const NY: usize = 2;
+
+/// The measured past window: the last `T_ini` sample pairs and distances, oldest first.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PastWindow {
+    /// Inputs held over each past interval.
+    pub u: Vec<Inputs>,
+    /// Outputs at the end of each past interval.
+    pub y: Vec<Outputs>,
+    /// Distance over each past interval, mm.
+    pub d: Vec<f64>,
+}
+
+impl PastWindow {
+    /// Number of pairs in the window.
+    pub fn len(&self) -> usize {
+        self.u.len()
+    }
+
+    /// Whether the window is empty.
+    pub fn is_empty(&self) -> bool {
+        self.u.is_empty()
+    }
+
+    /// Checks the three sequences have `t_ini` finite entries each.
+    pub fn validate(&self, t_ini: usize) -> Result<(), ControlError> {
+        if self.u.len() != t_ini || self.y.len() != t_ini || self.d.len() != t_ini {
+            return Err(ControlError::BadWindow(format!(
+                "need {t_ini} inputs, outputs and distances, got {}, {}, {}",
+                self.u.len(),
+                self.y.len(),
+                self.d.len()
+            )));
+        }
+        let finite = self.u.iter().all(|u| u.power_w.is_finite() && u.flow_slm.is_finite())
+            && self.y.iter().all(|y| y.ts_c.is_finite() && y.tg_c.is_finite())
+            && self.d.iter().all(|d| d.is_finite());
+        if !finite {
+            return Err(ControlError::BadWindow("non-finite value in the past window".into()));
+        }
+        Ok(())
+    }
+}
+
+/// What a control step is asked to achieve.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Objective {
+    /// Track a surface-temperature reference: `ts_ref_c[i]` is the reference for the predicted
+    /// `Ts(k+i)`, for `i = 0 … N−1`, °C.
+    Tracking {
+        /// Reference for each predicted Ts, °C.
+        ts_ref_c: Vec<f64>,
+    },
+    /// Deliver a thermal dose: reach `target_cem_min` at the end of the horizon.
+    Dose {
+        /// Dose delivered so far, including the interval that ends now, CEM43 minutes.
+        delivered_cem_min: f64,
+        /// Target dose CEM_T, CEM43 minutes.
+        target_cem_min: f64,
+    },
+}
+
+/// One control step's question.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepRequest {
+    /// The past window.
+    pub past: PastWindow,
+    /// The objective over the horizon.
+    pub objective: Objective,
+    /// The input applied over the last interval (the Δu penalty is relative to it).
+    pub last_input: Inputs,
+}
+
+/// How a control step ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StepStatus {
+    /// The solver converged.
+    Converged,
+    /// The iteration cap was reached; the best iterate is used.
+    MaxIterations,
+    /// The time cap was reached; the best iterate is used.
+    MaxTime,
+    /// The solve failed; the shifted previous plan (or the safe input) is used.
+    Fallback,
+}
+
+impl StepStatus {
+    /// The status as the word used on the statistics topic.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Converged => "converged",
+            Self::MaxIterations => "max_iterations",
+            Self::MaxTime => "max_time",
+            Self::Fallback => "fallback",
+        }
+    }
+}
+
+/// The answer of one control step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepOutcome {
+    /// The input to apply now; always within the input bounds and finite.
+    pub input: Inputs,
+    /// The planned inputs over the horizon (the first is `input`).
+    pub planned_u: Vec<Inputs>,
+    /// The predicted outputs over the horizon.
+    pub predicted_y: Vec<Outputs>,
+    /// How the step ended.
+    pub status: StepStatus,
+    /// Solver (SQP) iterations.
+    pub iterations: u32,
+    /// Wall time of the step.
+    pub solve_time: Duration,
+    /// Fallbacks so far in this controller's life.
+    pub fallbacks: u64,
+}
+
+/// Errors for bad requests and broken setups; a solver that fails to converge is a
+/// [`StepStatus`], not an error.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ControlError {
+    /// The past window has the wrong length or a non-finite value.
+    #[error("bad past window: {0}")]
+    BadWindow(String),
+    /// The objective does not fit the horizon or has a non-finite value.
+    #[error("bad objective: {0}")]
+    BadObjective(String),
+    /// The configuration is invalid.
+    #[error("bad control configuration: {0}")]
+    BadConfig(String),
+    /// The controller could not be built from its data or model.
+    #[error("cannot build the controller: {0}")]
+    Setup(String),
+}
+
+/// A predictive controller.
+pub trait Controller {
+    /// Short name used in results (`npv`, `neural`, `deepc`, `mpc`).
+    fn name(&self) -> &'static str;
+    /// The past horizon T_ini the controller needs.
+    fn t_ini(&self) -> usize;
+    /// The prediction horizon N.
+    fn horizon(&self) -> usize;
+    /// Computes the input to apply now.
+    fn step(&mut self, request: &StepRequest) -> Result<StepOutcome, ControlError>;
+    /// Forgets everything learnt online (warm starts, state estimates) before a new run.
+    fn reset(&mut self);
+}

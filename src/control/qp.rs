@@ -1,0 +1,427 @@
+//! The quadratic programme every controller solves (once per step for the linear predictors,
+//! once per SQP iteration for the neural ones), on Clarabel.
+//!
+//! Decision variables `x = [u (2N) | y (2N) | w (n_w) | s (2N)]`: future inputs, predicted
+//! outputs, the predictor's extra variables (g̃ for NPV-DeePC, σ and the projected g for DeePC)
+//! and the slacks of the soft output bounds. Keeping `y` as a variable keeps the problem sparse.
+//!
+//! - equality: `y − J u − E w = f − J u⁰` (the prediction, linearised at `u⁰`);
+//! - hard input bounds; soft output bounds `y_min − s ≤ y ≤ y_max + s`, `s ≥ 0`;
+//! - cost: tracking `Σ q_i (Ts_i − r_i)²` (terminal weight on the last), or the linearised
+//!   terminal dose error `W (CEM_T − a − bᵀ Ts)²`; `Σ ΔuᵀRΔu` with `Δu_0 = u_0 − u_last`;
+//!   `wᵀ C w`; `ρ₂‖s‖² + ρ₁ 1ᵀs`; and optional Levenberg–Marquardt damping `μ‖u − u⁰‖²`.
+//!
+//! The matrices are accumulated dense (at most ~100 × 130 here) and gathered into a CSC pattern
+//! fixed at construction, so the solver is built once and later steps only call Clarabel's
+//! `update_*` without allocating.
+
+#![allow(non_snake_case)]
+
+use super::{ControlError, NU, NY};
+use crate::limits::{INPUT_BOUNDS, OUTPUT_BOUNDS};
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus,
+    SupportedConeT,
+};
+use nalgebra::DMatrix;
+
+/// The cost terms of the QP that do not come from the predictor.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CostWeights {
+    /// Weight of each predicted Ts error, 1/°C² (length N; the last is the terminal weight).
+    pub ts: Vec<f64>,
+    /// Input-increment weights (power 1/W², flow 1/slm²).
+    pub r: [f64; NU],
+    /// Terminal dose weight, 1/min² (used by the dose objective only).
+    pub dose: f64,
+    /// Quadratic slack penalty, 1/°C².
+    pub slack_quadratic: f64,
+    /// Linear slack penalty, 1/°C.
+    pub slack_linear: f64,
+}
+
+/// The objective's data for one QP.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum QpObjective<'a> {
+    /// Ts references, °C, one per predicted output.
+    Tracking(&'a [f64]),
+    /// The dose linearised as `CEM(N) ≈ a + bᵀ Ts`: the error `target − a − bᵀ Ts` is penalised.
+    Dose {
+        /// Target dose minus the constant part `a`, min.
+        residual_offset: f64,
+        /// Sensitivity `b` of the final dose to each predicted Ts, min/°C.
+        sensitivity: &'a [f64],
+    },
+}
+
+/// The data of one QP.
+#[derive(Debug, Clone, Copy)]
+pub struct QpData<'a> {
+    /// Predicted outputs at the linearisation point, °C (2N).
+    pub f: &'a [f64],
+    /// Jacobian of the prediction with respect to the inputs, °C/(W|slm) (2N × 2N).
+    pub J: &'a DMatrix<f64>,
+    /// Linearisation point of the inputs (2N).
+    pub u0: &'a [f64],
+    /// The objective.
+    pub objective: QpObjective<'a>,
+    /// The input applied over the last interval, `[P, q]`.
+    pub u_last: [f64; NU],
+    /// Levenberg–Marquardt damping μ on ‖u − u⁰‖².
+    pub damping: f64,
+}
+
+/// The solution of one QP.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QpSolution {
+    /// Inputs (2N).
+    pub u: Vec<f64>,
+    /// Outputs (2N).
+    pub y: Vec<f64>,
+    /// Extra variables (n_w).
+    pub w: Vec<f64>,
+    /// Interior-point iterations.
+    pub iterations: u32,
+}
+
+/// The QP of one horizon and predictor shape, with its Clarabel solver built once.
+pub struct PredictiveQp {
+    n: usize,
+    n_w: usize,
+    weights: CostWeights,
+    /// `wᵀ C w`, the cost of the extra variables.
+    C: DMatrix<f64>,
+    /// `y += E w`.
+    E: DMatrix<f64>,
+    dense_P: DMatrix<f64>,
+    dense_A: DMatrix<f64>,
+    q: Vec<f64>,
+    b: Vec<f64>,
+    P: CscMatrix<f64>,
+    A: CscMatrix<f64>,
+    /// For each stored entry of `P` and `A`, its (row, column) in the dense matrices.
+    P_entries: Vec<(usize, usize)>,
+    A_entries: Vec<(usize, usize)>,
+    cones: Vec<SupportedConeT<f64>>,
+    solver: Option<DefaultSolver<f64>>,
+}
+
+impl std::fmt::Debug for PredictiveQp {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PredictiveQp")
+            .field("n", &self.n)
+            .field("n_w", &self.n_w)
+            .finish_non_exhaustive()
+    }
+}
+
+impl PredictiveQp {
+    /// A QP for horizon `n` with extra variables of cost `C` (n_w × n_w, symmetric PSD) entering
+    /// the prediction through `E` (2N × n_w).
+    pub fn new(
+        n: usize,
+        weights: CostWeights,
+        C: DMatrix<f64>,
+        E: DMatrix<f64>,
+    ) -> Result<Self, ControlError> {
+        let n_w = C.nrows();
+        if weights.ts.len() != n || C.ncols() != n_w || E.nrows() != NY * n || E.ncols() != n_w
+        {
+            return Err(ControlError::Setup(format!(
+                "QP shapes: horizon {n}, {} Ts weights, C {}×{}, E {}×{}",
+                weights.ts.len(),
+                C.nrows(),
+                C.ncols(),
+                E.nrows(),
+                E.ncols()
+            )));
+        }
+        let nx = 6 * n + n_w;
+        let rows = 12 * n;
+        let (iu, iy, iw, is) = (0, 2 * n, 4 * n, 4 * n + n_w);
+        // The pattern of P (upper triangle): Δu couplings, the Ts block (dense: the dose term),
+        // Tg diagonal, the extra block, slack diagonal.
+        let mut P_entries = Vec::new();
+        for j in 0..nx {
+            for i in 0..=j {
+                let keep = if j < iy {
+                    i == j || (j >= NU && i == j - NU)
+                } else if j < iw {
+                    let (yi, yj) = (i.wrapping_sub(iy), j - iy);
+                    i >= iy && (yi == yj || (yi % NY == 0 && yj % NY == 0))
+                } else if j < is {
+                    i >= iw
+                } else {
+                    i == j
+                };
+                if keep {
+                    P_entries.push((i, j));
+                }
+            }
+        }
+        // The pattern of A, column by column.
+        let mut A_entries = Vec::new();
+        let eq = 0;
+        let (ub_u, lb_u, ub_y, lb_y, s_nn) = (2 * n, 4 * n, 6 * n, 8 * n, 10 * n);
+        for c in 0..nx {
+            if c < iy {
+                let k = c - iu;
+                for r in 0..2 * n {
+                    A_entries.push((eq + r, c));
+                }
+                A_entries.push((ub_u + k, c));
+                A_entries.push((lb_u + k, c));
+            } else if c < iw {
+                let k = c - iy;
+                A_entries.push((eq + k, c));
+                A_entries.push((ub_y + k, c));
+                A_entries.push((lb_y + k, c));
+            } else if c < is {
+                for r in 0..2 * n {
+                    A_entries.push((eq + r, c));
+                }
+            } else {
+                let k = c - is;
+                A_entries.push((ub_y + k, c));
+                A_entries.push((lb_y + k, c));
+                A_entries.push((s_nn + k, c));
+            }
+        }
+        let P = csc_from_entries(nx, nx, &P_entries);
+        let A = csc_from_entries(rows, nx, &A_entries);
+        let cones = vec![
+            SupportedConeT::ZeroConeT(2 * n),
+            SupportedConeT::NonnegativeConeT(10 * n),
+        ];
+        let mut qp = Self {
+            n,
+            n_w,
+            weights,
+            C,
+            E,
+            dense_P: DMatrix::zeros(nx, nx),
+            dense_A: DMatrix::zeros(rows, nx),
+            q: vec![0.0; nx],
+            b: vec![0.0; rows],
+            P,
+            A,
+            P_entries,
+            A_entries,
+            cones,
+            solver: None,
+        };
+        qp.fill_constant_parts();
+        Ok(qp)
+    }
+
+    /// The horizon N.
+    pub fn horizon(&self) -> usize {
+        self.n
+    }
+
+    /// The map `E` of the extra variables into the prediction.
+    pub fn extra_map(&self) -> &DMatrix<f64> {
+        &self.E
+    }
+
+    /// The cost matrix `C` of the extra variables.
+    pub fn extra_cost(&self) -> &DMatrix<f64> {
+        &self.C
+    }
+
+    /// The cost weights.
+    pub fn weights(&self) -> &CostWeights {
+        &self.weights
+    }
+
+    /// Entries of A and b that never change: bounds and slack structure.
+    fn fill_constant_parts(&mut self) {
+        let n = self.n;
+        let (iy, iw, is) = (2 * n, 4 * n, 4 * n + self.n_w);
+        let (ub_u, lb_u, ub_y, lb_y, s_nn) = (2 * n, 4 * n, 6 * n, 8 * n, 10 * n);
+        let A = &mut self.dense_A;
+        for k in 0..2 * n {
+            let (umin, umax) = if k % NU == 0 {
+                (INPUT_BOUNDS.power_w.min, INPUT_BOUNDS.power_w.max)
+            } else {
+                (INPUT_BOUNDS.flow_slm.min, INPUT_BOUNDS.flow_slm.max)
+            };
+            let (ymin, ymax) = if k % NY == 0 {
+                (OUTPUT_BOUNDS.ts_c.min, OUTPUT_BOUNDS.ts_c.max)
+            } else {
+                (OUTPUT_BOUNDS.tg_c.min, OUTPUT_BOUNDS.tg_c.max)
+            };
+            A[(k, iy + k)] = 1.0;
+            A[(ub_u + k, k)] = 1.0;
+            self.b[ub_u + k] = umax;
+            A[(lb_u + k, k)] = -1.0;
+            self.b[lb_u + k] = -umin;
+            A[(ub_y + k, iy + k)] = 1.0;
+            A[(ub_y + k, is + k)] = -1.0;
+            self.b[ub_y + k] = ymax;
+            A[(lb_y + k, iy + k)] = -1.0;
+            A[(lb_y + k, is + k)] = -1.0;
+            self.b[lb_y + k] = -ymin;
+            A[(s_nn + k, is + k)] = -1.0;
+        }
+        for r in 0..2 * n {
+            for c in 0..self.n_w {
+                A[(r, iw + c)] = -self.E[(r, c)];
+            }
+        }
+    }
+
+    /// Writes P, q, A, b for `data`.
+    fn assemble(&mut self, data: &QpData<'_>) {
+        let n = self.n;
+        let (iy, iw, is) = (2 * n, 4 * n, 4 * n + self.n_w);
+        let P = &mut self.dense_P;
+        P.fill(0.0);
+        self.q.fill(0.0);
+        let w = &self.weights;
+        // Δu: Σ_i (u_i − u_{i−1})ᵀ R (u_i − u_{i−1}), u_{−1} = u_last.
+        for i in 0..n {
+            for c in 0..NU {
+                let k = NU * i + c;
+                let r = w.r[c];
+                P[(k, k)] += 2.0 * r;
+                if i + 1 < n {
+                    P[(k, k)] += 2.0 * r;
+                    P[(k, k + NU)] -= 2.0 * r;
+                }
+            }
+        }
+        for c in 0..NU {
+            self.q[c] -= 2.0 * w.r[c] * data.u_last[c];
+        }
+        if data.damping > 0.0 {
+            for k in 0..2 * n {
+                P[(k, k)] += 2.0 * data.damping;
+                self.q[k] -= 2.0 * data.damping * data.u0[k];
+            }
+        }
+        match data.objective {
+            QpObjective::Tracking(r) => {
+                for i in 0..n {
+                    let k = iy + NY * i;
+                    P[(k, k)] += 2.0 * w.ts[i];
+                    self.q[k] -= 2.0 * w.ts[i] * r[i];
+                }
+            }
+            QpObjective::Dose {
+                residual_offset,
+                sensitivity,
+            } => {
+                for i in 0..n {
+                    for j in i..n {
+                        P[(iy + NY * i, iy + NY * j)] +=
+                            2.0 * w.dose * sensitivity[i] * sensitivity[j];
+                    }
+                    self.q[iy + NY * i] -= 2.0 * w.dose * residual_offset * sensitivity[i];
+                }
+            }
+        }
+        for j in 0..self.n_w {
+            for i in 0..=j {
+                P[(iw + i, iw + j)] += 2.0 * self.C[(i, j)];
+            }
+        }
+        for k in 0..2 * n {
+            P[(is + k, is + k)] += 2.0 * w.slack_quadratic;
+            self.q[is + k] = w.slack_linear;
+        }
+        // Prediction: y − J u − E w = f − J u⁰.
+        for r in 0..2 * n {
+            let mut rhs = data.f[r];
+            for c in 0..2 * n {
+                let j = data.J[(r, c)];
+                self.dense_A[(r, c)] = -j;
+                rhs -= j * data.u0[c];
+            }
+            self.b[r] = rhs;
+        }
+        for (v, &(i, j)) in self.P.nzval.iter_mut().zip(&self.P_entries) {
+            *v = self.dense_P[(i, j)];
+        }
+        for (v, &(i, j)) in self.A.nzval.iter_mut().zip(&self.A_entries) {
+            *v = self.dense_A[(i, j)];
+        }
+    }
+
+    /// Solves the QP for `data`; the solver's time limit is `time_limit_s`, fixed when the
+    /// solver is first built (Clarabel's settings cannot change without reallocating).
+    pub fn solve(&mut self, data: &QpData<'_>, time_limit_s: f64) -> Result<QpSolution, String> {
+        let n2 = 2 * self.n;
+        if data.f.len() != n2 || data.u0.len() != n2 || data.J.shape() != (n2, n2) {
+            return Err("QP data of the wrong shape".into());
+        }
+        self.assemble(data);
+        let time_limit = time_limit_s.max(1e-4);
+        match &mut self.solver {
+            Some(solver) => {
+                solver
+                    .update_P(&self.P.nzval)
+                    .and_then(|_| solver.update_q(&self.q))
+                    .and_then(|_| solver.update_A(&self.A.nzval))
+                    .and_then(|_| solver.update_b(&self.b))
+                    .map_err(|e| format!("updating the QP: {e}"))?;
+            }
+            None => {
+                let solver = DefaultSolver::new(
+                    &self.P,
+                    &self.q,
+                    &self.A,
+                    &self.b,
+                    &self.cones,
+                    settings(time_limit),
+                )
+                .map_err(|e| format!("building the QP solver: {e}"))?;
+                self.solver = Some(solver);
+            }
+        }
+        let solver = self.solver.as_mut().expect("built above");
+        solver.solve();
+        let sol = &solver.solution;
+        match sol.status {
+            SolverStatus::Solved | SolverStatus::AlmostSolved => {}
+            other => return Err(format!("QP solver status {other:?}")),
+        }
+        if sol.x.iter().any(|v| !v.is_finite()) {
+            return Err("QP solution is not finite".into());
+        }
+        let (iy, iw, is) = (n2, 2 * n2, 2 * n2 + self.n_w);
+        Ok(QpSolution {
+            u: sol.x[..iy].to_vec(),
+            y: sol.x[iy..iw].to_vec(),
+            w: sol.x[iw..is].to_vec(),
+            iterations: sol.iterations,
+        })
+    }
+}
+
+fn settings(time_limit: f64) -> DefaultSettings<f64> {
+    DefaultSettingsBuilder::default()
+        .verbose(false)
+        .presolve_enable(false)
+        .max_iter(200)
+        .time_limit(time_limit)
+        .build()
+        .expect("valid Clarabel settings")
+}
+
+/// A CSC matrix with the given structural entries (sorted by column, then row), values zero.
+fn csc_from_entries(m: usize, n: usize, entries: &[(usize, usize)]) -> CscMatrix<f64> {
+    debug_assert!(entries
+        .windows(2)
+        .all(|w| (w[0].1, w[0].0) < (w[1].1, w[1].0)));
+    let mut colptr = vec![0usize; n + 1];
+    for &(_, c) in entries {
+        colptr[c + 1] += 1;
+    }
+    for c in 0..n {
+        colptr[c + 1] += colptr[c];
+    }
+    let rowval = entries.iter().map(|&(r, _)| r).collect();
+    CscMatrix::new(m, n, colptr, rowval, vec![0.0; entries.len()])
+}
