@@ -11,3 +11,4 @@ pub mod limits;
 pub mod node;
 pub mod plant;
 pub mod scenario;
+pub mod sysid;
