@@ -540,3 +540,71 @@ fn identifies_the_plasma_jet_over_the_whole_input_box() {
     assert!(rho < 1.0);
     assert!(fit.iter().all(|&f| f > 45.0), "BFR {fit:?}");
 }
+
+#[test]
+fn estimated_kalman_gain_predicts_nearly_optimally() {
+    // Innovation-form truth: x⁺ = A x + B Δu + K e, y = C x + D Δu + y₀ + e, e ~ N(0, σ² I), with
+    // a stabilising K taken from a Riccati solution.
+    let truth = true_system(81);
+    let std = 0.05;
+    let k_true = KalmanFilter::steady_state(
+        &truth,
+        &NoiseCovariances {
+            process: 0.01 * DMatrix::identity(4, 4),
+            measurement: std * std * DMatrix::identity(2, 2),
+        },
+    )
+    .unwrap()
+    .gain()
+    .clone();
+    let run = |samples: usize, seed: u64| {
+        let u = random_inputs(&truth, samples, seed);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed + 100);
+        let mut x = DVector::zeros(4);
+        let mut y = DMatrix::zeros(samples, 2);
+        for k in 0..samples {
+            let du = u.row(k).transpose() - truth.u_offset();
+            let e = std * randn(&mut rng, 2, 1).column(0).into_owned();
+            let yk = truth.c() * &x + truth.d() * &du + truth.y_offset() + &e;
+            y.set_row(k, &yk.transpose());
+            x = truth.a() * &x + truth.b() * &du + &k_true * &e;
+        }
+        (u, y)
+    };
+    let (u, y) = run(3000, 82);
+    let id = identify(&u, &y, &SubspaceSettings::default()).unwrap();
+    assert_eq!(id.order, 4, "σ = {:?}", id.singular_values);
+    let k_id = id.kalman_gain.clone().expect("noisy data give a gain");
+    let r = &id.innovation_covariance;
+    assert!(
+        (r - std * std * DMatrix::<f64>::identity(2, 2)).amax() < 0.25 * std * std,
+        "innovation covariance {r}"
+    );
+    let (u_new, y_new) = run(2000, 83);
+    let one_step_rms = |mut kf: KalmanFilter| {
+        let mut sq = 0.0;
+        for k in 0..2000 {
+            kf.update(
+                u_new.row(k).transpose().as_slice(),
+                y_new.row(k).transpose().as_slice(),
+            )
+            .unwrap();
+            if k >= 100 {
+                sq += kf.innovation().norm_squared();
+            }
+        }
+        (sq / (1900.0 * 2.0)).sqrt()
+    };
+    let optimal = one_step_rms(KalmanFilter::with_gain(truth.clone(), k_true).unwrap());
+    let identified = one_step_rms(KalmanFilter::with_gain(id.model.clone(), k_id).unwrap());
+    let open_loop =
+        one_step_rms(KalmanFilter::with_gain(id.model.clone(), DMatrix::zeros(4, 2)).unwrap());
+    eprintln!(
+        "one-step RMS: optimal {optimal:.4}, identified K {identified:.4}, K = 0 {open_loop:.4}"
+    );
+    assert!(
+        identified < 1.1 * optimal,
+        "{identified} vs optimal {optimal}"
+    );
+    assert!(identified < 0.9 * open_loop);
+}
