@@ -3,10 +3,12 @@
 use super::model::{check_finite_matrix, spectral_radius};
 use super::{StateSpace, SysIdError};
 use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
 
 /// How the model order n is chosen from the singular values σ₁ ≥ σ₂ ≥ … of the projected
 /// future outputs (see [`identify`]).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum OrderSelection {
     /// Exactly this order (1 ≤ n ≤ (block rows − 1) · p).
     Fixed(usize),
@@ -25,8 +27,9 @@ pub enum OrderSelection {
     },
 }
 
-/// Settings of [`identify`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Settings of [`identify`]; a missing field in a config file takes its default.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct SubspaceSettings {
     /// Block rows i of the past and of the future Hankel matrices (samples). Default 10.
     /// Must exceed the order (n ≤ (i − 1)·p); larger i reduces noise bias but needs more data
@@ -157,8 +160,10 @@ fn subtract_row(x: &DMatrix<f64>, mean: &DVector<f64>) -> DMatrix<f64> {
 /// 4. With A and C fixed, the output is linear in (x(0), B, D, output bias c); they are found by
 ///    linear least squares on the whole record (D = 0 if not `estimate_d`; c = 0 if not
 ///    `remove_means`). The model's operating point is (ū, ȳ + c).
-/// 5. The Kalman-filter state sequence Γᵢ^† (Π Y_f − Hᵢ U_f) gives residuals whose covariances
-///    yield the innovation gain K and covariance.
+/// 5. The Kalman-filter state sequence Γᵢ^† (Ŷ_f − Hᵢ U_f), with Ŷ_f the projection of Y_f
+///    onto the rows of [U_f; W_p] and Hᵢ the Toeplitz matrix of the estimated Markov parameters,
+///    gives residuals whose covariances yield the innovation gain K = Σ_wv Σ_vv⁻¹ and covariance
+///    Σ_vv (approximate for finite i, since these states come from i-sample filters).
 ///
 /// PO-MOESP rather than N4SID: with past outputs among the instruments it is consistent for
 /// process and measurement noise in open loop, A and C come from one SVD and a shift, and

@@ -608,3 +608,15 @@ fn estimated_kalman_gain_predicts_nearly_optimally() {
     );
     assert!(identified < 0.9 * open_loop);
 }
+
+#[test]
+fn settings_read_from_json_with_defaults() {
+    let s: SubspaceSettings =
+        serde_json::from_str(r#"{"block_rows": 12, "order": {"fixed": 3}}"#).unwrap();
+    assert_eq!(s.block_rows, 12);
+    assert_eq!(s.order, OrderSelection::Fixed(3));
+    assert!(s.estimate_d && s.remove_means);
+    let back: SubspaceSettings = serde_json::from_str(&serde_json::to_string(&s).unwrap()).unwrap();
+    assert_eq!(back, s);
+    assert!(SubspaceSettings::default().validate().is_ok());
+}
