@@ -12,3 +12,4 @@ pub mod limits;
 pub mod node;
 pub mod plant;
 pub mod scenario;
+pub mod sysid;
