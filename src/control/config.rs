@@ -210,7 +210,9 @@ impl ControlConfig {
             ));
         }
         if self.sqp.max_iterations == 0 {
-            return Err(ControlError::BadConfig("sqp.max_iterations must be >= 1".into()));
+            return Err(ControlError::BadConfig(
+                "sqp.max_iterations must be >= 1".into(),
+            ));
         }
         Ok(())
     }
@@ -223,7 +225,10 @@ mod tests {
     #[test]
     fn shipped_file_equals_the_defaults() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/control.toml");
-        assert_eq!(ControlConfig::load(&path).unwrap(), ControlConfig::default());
+        assert_eq!(
+            ControlConfig::load(&path).unwrap(),
+            ControlConfig::default()
+        );
     }
 
     #[test]

@@ -12,7 +12,7 @@
 
 pub mod config;
 pub mod qp;
-// pub mod sqp;
+pub mod sqp;
 
 pub use config::{ControlConfig, ObjectiveKind};
 
@@ -56,11 +56,19 @@ impl PastWindow {
                 self.d.len()
             )));
         }
-        let finite = self.u.iter().all(|u| u.power_w.is_finite() && u.flow_slm.is_finite())
-            && self.y.iter().all(|y| y.ts_c.is_finite() && y.tg_c.is_finite())
+        let finite = self
+            .u
+            .iter()
+            .all(|u| u.power_w.is_finite() && u.flow_slm.is_finite())
+            && self
+                .y
+                .iter()
+                .all(|y| y.ts_c.is_finite() && y.tg_c.is_finite())
             && self.d.iter().all(|d| d.is_finite());
         if !finite {
-            return Err(ControlError::BadWindow("non-finite value in the past window".into()));
+            return Err(ControlError::BadWindow(
+                "non-finite value in the past window".into(),
+            ));
         }
         Ok(())
     }
@@ -171,3 +179,6 @@ pub trait Controller {
     /// Forgets everything learnt online (warm starts, state estimates) before a new run.
     fn reset(&mut self);
 }
+
+#[cfg(test)]
+mod tests;

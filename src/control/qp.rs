@@ -21,8 +21,7 @@ use super::{ControlError, NU, NY};
 use crate::limits::{INPUT_BOUNDS, OUTPUT_BOUNDS};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
-    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus,
-    SupportedConeT,
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
 use nalgebra::DMatrix;
 
@@ -126,8 +125,7 @@ impl PredictiveQp {
         E: DMatrix<f64>,
     ) -> Result<Self, ControlError> {
         let n_w = C.nrows();
-        if weights.ts.len() != n || C.ncols() != n_w || E.nrows() != NY * n || E.ncols() != n_w
-        {
+        if weights.ts.len() != n || C.ncols() != n_w || E.nrows() != NY * n || E.ncols() != n_w {
             return Err(ControlError::Setup(format!(
                 "QP shapes: horizon {n}, {} Ts weights, C {}×{}, E {}×{}",
                 weights.ts.len(),
@@ -406,6 +404,9 @@ fn settings(time_limit: f64) -> DefaultSettings<f64> {
         .presolve_enable(false)
         .max_iter(200)
         .time_limit(time_limit)
+        .tol_gap_abs(1e-10)
+        .tol_gap_rel(1e-10)
+        .tol_feas(1e-10)
         .build()
         .expect("valid Clarabel settings")
 }

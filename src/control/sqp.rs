@@ -1,0 +1,524 @@
+//! The control step shared by every controller: a Gauss–Newton sequential quadratic programme
+//! over a [`Predictor`], with a line search on the true cost, warm start from the shifted
+//! previous plan, iteration and time caps, and the fallback rules.
+//!
+//! For a linear predictor and the tracking cost one QP is the exact solution and the loop stops
+//! after it; the neural predictors and the (nonlinear) dose cost iterate.
+
+use super::config::{ControlConfig, ObjectiveKind};
+use super::qp::{CostWeights, PredictiveQp, QpData, QpObjective};
+use super::{
+    ControlError, Controller, Objective, PastWindow, StepOutcome, StepRequest, StepStatus, NU, NY,
+};
+use crate::limits::{INPUT_BOUNDS, OUTPUT_BOUNDS};
+use crate::plant::{cem_increment_min, Inputs, Outputs, SAMPLE_TIME_S};
+use nalgebra::DMatrix;
+use std::time::{Duration, Instant};
+
+/// A multi-step output predictor: `y = f(u) + E w` over the horizon, in physical units.
+pub trait Predictor {
+    /// The past horizon it needs.
+    fn t_ini(&self) -> usize;
+    /// The prediction horizon N.
+    fn horizon(&self) -> usize;
+    /// Fixes the per-step context (the past window) before [`Predictor::predict`] is called.
+    fn set_context(&mut self, past: &PastWindow) -> Result<(), ControlError>;
+    /// Writes `f(u)` (2N outputs, °C) for future inputs `u` (2N, W and slm) and, if asked,
+    /// the Jacobian `∂f/∂u` (2N × 2N, °C per W or slm).
+    fn predict(&mut self, u: &[f64], y: &mut [f64], jacobian: Option<&mut DMatrix<f64>>);
+    /// Whether `f` is affine in `u` (one QP then solves a tracking step exactly).
+    fn is_linear(&self) -> bool;
+    /// The cost `wᵀ C w` of the extra variables (n_w × n_w).
+    fn extra_cost(&self) -> DMatrix<f64>;
+    /// How the extra variables enter the prediction, `E` (2N × n_w).
+    fn extra_map(&self) -> DMatrix<f64>;
+    /// Forgets online state (a state estimate) before a new run.
+    fn reset(&mut self) {}
+}
+
+/// A [`Controller`] made of a predictor and the SQP.
+pub struct SqpController<P: Predictor> {
+    name: &'static str,
+    predictor: P,
+    config: ControlConfig,
+    kind: ObjectiveKind,
+    qp: PredictiveQp,
+    /// The last plan, for the warm start and the fallback.
+    plan: Option<Vec<f64>>,
+    fallbacks: u64,
+    // Work buffers, allocated once.
+    u: Vec<f64>,
+    w: Vec<f64>,
+    f: Vec<f64>,
+    jac: DMatrix<f64>,
+    y_trial: Vec<f64>,
+    u_trial: Vec<f64>,
+    w_trial: Vec<f64>,
+}
+
+impl<P: Predictor> std::fmt::Debug for SqpController<P> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SqpController")
+            .field("name", &self.name)
+            .field("kind", &self.kind)
+            .field("fallbacks", &self.fallbacks)
+            .finish_non_exhaustive()
+    }
+}
+
+/// How one candidate `(u, w)` scores on the true (nonlinear) cost.
+fn true_cost(
+    weights: &CostWeights,
+    objective: &Objective,
+    u_last: [f64; NU],
+    u: &[f64],
+    y: &[f64],
+    w: &[f64],
+    c: &DMatrix<f64>,
+) -> f64 {
+    let n = weights.ts.len();
+    let mut cost = 0.0;
+    match objective {
+        Objective::Tracking { ts_ref_c } => {
+            for i in 0..n {
+                cost += weights.ts[i] * (y[NY * i] - ts_ref_c[i]).powi(2);
+            }
+        }
+        Objective::Dose {
+            delivered_cem_min,
+            target_cem_min,
+        } => {
+            let final_dose = delivered_cem_min
+                + (0..n)
+                    .map(|i| cem_increment_min(y[NY * i], SAMPLE_TIME_S))
+                    .sum::<f64>();
+            cost += weights.dose * (target_cem_min - final_dose).powi(2);
+        }
+    }
+    for i in 0..n {
+        for ch in 0..NU {
+            let prev = if i == 0 {
+                u_last[ch]
+            } else {
+                u[NU * (i - 1) + ch]
+            };
+            cost += weights.r[ch] * (u[NU * i + ch] - prev).powi(2);
+        }
+    }
+    for i in 0..w.len() {
+        for j in 0..w.len() {
+            cost += w[i] * c[(i, j)] * w[j];
+        }
+    }
+    for i in 0..n {
+        for (k, b) in [
+            (NY * i, OUTPUT_BOUNDS.ts_c),
+            (NY * i + 1, OUTPUT_BOUNDS.tg_c),
+        ] {
+            let s = (y[k] - b.max).max(b.min - y[k]).max(0.0);
+            cost += weights.slack_quadratic * s * s + weights.slack_linear * s;
+        }
+    }
+    cost
+}
+
+impl<P: Predictor> SqpController<P> {
+    /// A controller named `name` on `predictor`, for the objective `kind` of `config`.
+    pub fn new(
+        name: &'static str,
+        predictor: P,
+        config: &ControlConfig,
+        kind: ObjectiveKind,
+    ) -> Result<Self, ControlError> {
+        config.validate()?;
+        let n = config.horizon(kind);
+        if predictor.horizon() != n || predictor.t_ini() != config.horizons.t_ini {
+            return Err(ControlError::Setup(format!(
+                "{name}: predictor horizons (T_ini {}, N {}) differ from the configuration's \
+                 (T_ini {}, N {n})",
+                predictor.t_ini(),
+                predictor.horizon(),
+                config.horizons.t_ini
+            )));
+        }
+        let w = &config.weights;
+        let mut ts = vec![w.q_ts; n];
+        ts[n - 1] = w.p_ts;
+        let weights = CostWeights {
+            ts,
+            r: [w.r_power, w.r_flow],
+            dose: w.dose,
+            slack_quadratic: w.slack_quadratic,
+            slack_linear: w.slack_linear,
+        };
+        let qp = PredictiveQp::new(n, weights, predictor.extra_cost(), predictor.extra_map())?;
+        let n_w = qp.extra_cost().nrows();
+        Ok(Self {
+            name,
+            predictor,
+            config: config.clone(),
+            kind,
+            qp,
+            plan: None,
+            fallbacks: 0,
+            u: vec![0.0; NU * n],
+            w: vec![0.0; n_w],
+            f: vec![0.0; NY * n],
+            jac: DMatrix::zeros(NY * n, NU * n),
+            y_trial: vec![0.0; NY * n],
+            u_trial: vec![0.0; NU * n],
+            w_trial: vec![0.0; n_w],
+        })
+    }
+
+    /// The predictor.
+    pub fn predictor(&self) -> &P {
+        &self.predictor
+    }
+
+    /// The true cost of `(u, w)` for `request`, with the outputs from the predictor (whose
+    /// context must already be set). Public so that tests can check optimality conditions.
+    pub fn cost_of(&mut self, request: &StepRequest, u: &[f64], w: &[f64]) -> f64 {
+        let mut y = vec![0.0; self.f.len()];
+        self.predictor.predict(u, &mut y, None);
+        let e = self.qp.extra_map().clone();
+        for r in 0..y.len() {
+            for c in 0..w.len() {
+                y[r] += e[(r, c)] * w[c];
+            }
+        }
+        let last = [request.last_input.power_w, request.last_input.flow_slm];
+        true_cost(
+            self.qp.weights(),
+            &request.objective,
+            last,
+            u,
+            &y,
+            w,
+            self.qp.extra_cost(),
+        )
+    }
+
+    /// The extra variables of the last solution.
+    pub fn extra(&self) -> &[f64] {
+        &self.w
+    }
+
+    /// The full input plan of the last solution (2N).
+    pub fn plan(&self) -> Option<&[f64]> {
+        self.plan.as_deref()
+    }
+
+    fn check_objective(&self, objective: &Objective) -> Result<(), ControlError> {
+        let n = self.qp.horizon();
+        match (objective, self.kind) {
+            (Objective::Tracking { ts_ref_c }, ObjectiveKind::Tracking) => {
+                if ts_ref_c.len() != n || ts_ref_c.iter().any(|r| !r.is_finite()) {
+                    return Err(ControlError::BadObjective(format!(
+                        "need {n} finite Ts references, got {}",
+                        ts_ref_c.len()
+                    )));
+                }
+            }
+            (
+                Objective::Dose {
+                    delivered_cem_min,
+                    target_cem_min,
+                },
+                ObjectiveKind::Dose,
+            ) => {
+                if !(delivered_cem_min.is_finite() && target_cem_min.is_finite()) {
+                    return Err(ControlError::BadObjective("non-finite dose".into()));
+                }
+            }
+            _ => {
+                return Err(ControlError::BadObjective(format!(
+                    "{} was built for the {:?} objective",
+                    self.name, self.kind
+                )))
+            }
+        }
+        Ok(())
+    }
+
+    /// The fallback input: the shifted previous plan, else minimum power at the last flow.
+    fn fallback(&mut self, request: &StepRequest, started: Instant) -> StepOutcome {
+        self.fallbacks += 1;
+        let n = self.qp.horizon();
+        let planned: Vec<f64> = match self.plan.take() {
+            Some(mut plan) => {
+                plan.rotate_left(NU);
+                let last = plan.len() - NU;
+                plan.copy_within(last - NU..last, last);
+                plan
+            }
+            None => (0..n)
+                .flat_map(|_| [INPUT_BOUNDS.power_w.min, request.last_input.flow_slm])
+                .collect(),
+        };
+        let planned = clamp_plan(&planned);
+        self.plan = Some(planned.clone());
+        let input = INPUT_BOUNDS.clamp(Inputs {
+            power_w: planned[0],
+            flow_slm: planned[1],
+        });
+        StepOutcome {
+            input,
+            planned_u: to_inputs(&planned),
+            predicted_y: Vec::new(),
+            status: StepStatus::Fallback,
+            iterations: 0,
+            solve_time: started.elapsed(),
+            fallbacks: self.fallbacks,
+        }
+    }
+}
+
+fn clamp_plan(u: &[f64]) -> Vec<f64> {
+    u.chunks(NU)
+        .flat_map(|c| {
+            let i = INPUT_BOUNDS.clamp(Inputs {
+                power_w: if c[0].is_finite() {
+                    c[0]
+                } else {
+                    INPUT_BOUNDS.power_w.min
+                },
+                flow_slm: if c[1].is_finite() {
+                    c[1]
+                } else {
+                    INPUT_BOUNDS.flow_slm.min
+                },
+            });
+            [i.power_w, i.flow_slm]
+        })
+        .collect()
+}
+
+fn to_inputs(u: &[f64]) -> Vec<Inputs> {
+    u.chunks(NU)
+        .map(|c| Inputs {
+            power_w: c[0],
+            flow_slm: c[1],
+        })
+        .collect()
+}
+
+fn to_outputs(y: &[f64]) -> Vec<Outputs> {
+    y.chunks(NY)
+        .map(|c| Outputs {
+            ts_c: c[0],
+            tg_c: c[1],
+        })
+        .collect()
+}
+
+impl<P: Predictor> Controller for SqpController<P> {
+    fn name(&self) -> &'static str {
+        self.name
+    }
+
+    fn t_ini(&self) -> usize {
+        self.config.horizons.t_ini
+    }
+
+    fn horizon(&self) -> usize {
+        self.qp.horizon()
+    }
+
+    fn reset(&mut self) {
+        self.plan = None;
+        self.predictor.reset();
+    }
+
+    fn step(&mut self, request: &StepRequest) -> Result<StepOutcome, ControlError> {
+        let started = Instant::now();
+        request.past.validate(self.config.horizons.t_ini)?;
+        self.check_objective(&request.objective)?;
+        let last = request.last_input;
+        if !(last.power_w.is_finite() && last.flow_slm.is_finite()) {
+            return Err(ControlError::BadWindow("last input is not finite".into()));
+        }
+        self.predictor.set_context(&request.past)?;
+        let n = self.qp.horizon();
+        let sqp = self.config.sqp.clone();
+        let budget = Duration::from_secs_f64(sqp.max_time_ms / 1000.0);
+        let u_last = [last.power_w, last.flow_slm];
+
+        // Warm start: the previous plan shifted by one sample, or the last input held.
+        match &self.plan {
+            Some(plan) => {
+                self.u[..NU * (n - 1)].copy_from_slice(&plan[NU..]);
+                let tail = NU * (n - 1);
+                self.u.copy_within(tail - NU..tail, tail);
+            }
+            None => {
+                for i in 0..n {
+                    self.u[NU * i..NU * (i + 1)].copy_from_slice(&u_last);
+                }
+            }
+        }
+        let warm = clamp_plan(&self.u);
+        self.u.copy_from_slice(&warm);
+        self.w.fill(0.0);
+
+        let weights = self.qp.weights().clone();
+        let c = self.qp.extra_cost().clone();
+        let e = self.qp.extra_map().clone();
+        let single_qp = self.predictor.is_linear() && self.kind == ObjectiveKind::Tracking;
+        let mut status = StepStatus::MaxIterations;
+        let mut iterations = 0;
+        let mut sensitivity = vec![0.0; n];
+        let predict_full = |pred: &mut P, u: &[f64], w: &[f64], y: &mut [f64]| {
+            pred.predict(u, y, None);
+            for r in 0..y.len() {
+                for k in 0..w.len() {
+                    y[r] += e[(r, k)] * w[k];
+                }
+            }
+        };
+        predict_full(&mut self.predictor, &self.u, &self.w, &mut self.y_trial);
+        let mut cost = true_cost(
+            &weights,
+            &request.objective,
+            u_last,
+            &self.u,
+            &self.y_trial,
+            &self.w,
+            &c,
+        );
+        while iterations < sqp.max_iterations {
+            iterations += 1;
+            self.predictor
+                .predict(&self.u, &mut self.f, Some(&mut self.jac));
+            // The dose, linearised at the current outputs: CEM(N) ≈ a + bᵀ Ts.
+            let objective = match &request.objective {
+                Objective::Tracking { ts_ref_c } => QpObjective::Tracking(ts_ref_c),
+                Objective::Dose {
+                    delivered_cem_min,
+                    target_cem_min,
+                } => {
+                    let mut a = *delivered_cem_min;
+                    for i in 0..n {
+                        let ts = self.y_trial[NY * i];
+                        let inc = cem_increment_min(ts, SAMPLE_TIME_S);
+                        sensitivity[i] = inc * std::f64::consts::LN_2;
+                        a += inc - sensitivity[i] * ts;
+                    }
+                    QpObjective::Dose {
+                        residual_offset: target_cem_min - a,
+                        sensitivity: &sensitivity,
+                    }
+                }
+            };
+            let data = QpData {
+                f: &self.f,
+                J: &self.jac,
+                u0: &self.u,
+                objective,
+                u_last,
+                damping: if single_qp { 0.0 } else { 1e-3 },
+            };
+            let solution = match self.qp.solve(&data, budget.as_secs_f64()) {
+                Ok(s) => s,
+                Err(reason) if iterations == 1 => {
+                    tracing::warn!(controller = self.name, %reason, "QP failed: fallback");
+                    return Ok(self.fallback(request, started));
+                }
+                Err(reason) => {
+                    tracing::debug!(controller = self.name, %reason, "QP failed: keeping the iterate");
+                    status = StepStatus::MaxIterations;
+                    break;
+                }
+            };
+            if single_qp {
+                self.u.copy_from_slice(&solution.u);
+                self.w.copy_from_slice(&solution.w);
+                status = StepStatus::Converged;
+                break;
+            }
+            // Backtracking line search on the true cost along the QP step.
+            let mut alpha = 1.0;
+            let mut accepted = None;
+            while alpha >= 1.0 / 64.0 {
+                for k in 0..self.u.len() {
+                    self.u_trial[k] = self.u[k] + alpha * (solution.u[k] - self.u[k]);
+                }
+                for k in 0..self.w.len() {
+                    self.w_trial[k] = self.w[k] + alpha * (solution.w[k] - self.w[k]);
+                }
+                predict_full(
+                    &mut self.predictor,
+                    &self.u_trial,
+                    &self.w_trial,
+                    &mut self.y_trial,
+                );
+                let trial = true_cost(
+                    &weights,
+                    &request.objective,
+                    u_last,
+                    &self.u_trial,
+                    &self.y_trial,
+                    &self.w_trial,
+                    &c,
+                );
+                if trial <= cost {
+                    accepted = Some(trial);
+                    break;
+                }
+                alpha *= 0.5;
+            }
+            let Some(new_cost) = accepted else {
+                // No descent along the QP step: the iterate is stationary to the model's
+                // accuracy.
+                predict_full(&mut self.predictor, &self.u, &self.w, &mut self.y_trial);
+                status = StepStatus::Converged;
+                break;
+            };
+            let step = self
+                .u
+                .iter()
+                .zip(&self.u_trial)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            let decrease = (cost - new_cost) / cost.abs().max(1e-12);
+            self.u.copy_from_slice(&self.u_trial);
+            self.w.copy_from_slice(&self.w_trial);
+            cost = new_cost;
+            if step < sqp.tol_step || decrease < sqp.tol_cost {
+                status = StepStatus::Converged;
+                break;
+            }
+            if started.elapsed() >= budget {
+                status = StepStatus::MaxTime;
+                break;
+            }
+        }
+        predict_full(&mut self.predictor, &self.u, &self.w, &mut self.y_trial);
+        let planned = clamp_plan(&self.u);
+        if planned
+            .iter()
+            .zip(&self.u)
+            .any(|(a, b)| (a - b).abs() > 1e-6)
+            || self.y_trial.iter().any(|y| !y.is_finite())
+        {
+            tracing::warn!(
+                controller = self.name,
+                "solution outside bounds or not finite: fallback"
+            );
+            return Ok(self.fallback(request, started));
+        }
+        self.plan = Some(planned.clone());
+        Ok(StepOutcome {
+            input: Inputs {
+                power_w: planned[0],
+                flow_slm: planned[1],
+            },
+            planned_u: to_inputs(&planned),
+            predicted_y: to_outputs(&self.y_trial),
+            status,
+            iterations,
+            solve_time: started.elapsed(),
+            fallbacks: self.fallbacks,
+        })
+    }
+}

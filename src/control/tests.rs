@@ -1,0 +1,357 @@
+//! Tests of the QP and the SQP on a small nonlinear predictor with known derivatives.
+
+use super::config::{ControlConfig, ObjectiveKind};
+use super::sqp::{Predictor, SqpController};
+use super::*;
+use nalgebra::{DMatrix, DVector};
+
+/// `Ts_i = base + Σ_{j≤i} ρ^{i−j} (a tanh(c (P_j − 4)) + b (q_j − 3))`, `Tg_i = base + 10 + (Ts_i − base)/2`
+/// with `base` the mean past Ts: nonlinear in P, causal, with a closed-form Jacobian.
+#[derive(Debug, Clone)]
+struct Toy {
+    n: usize,
+    t_ini: usize,
+    base: f64,
+    linear: bool,
+    lambda: f64,
+    poison: bool,
+}
+
+impl Toy {
+    fn new(n: usize, linear: bool) -> Self {
+        Self {
+            n,
+            t_ini: 5,
+            base: 30.0,
+            linear,
+            lambda: 50.0,
+            poison: false,
+        }
+    }
+
+    fn drive(&self, p: f64, q: f64) -> (f64, f64, f64) {
+        if self.linear {
+            (1.2 * (p - 4.0) + 0.4 * (q - 3.0), 1.2, 0.4)
+        } else {
+            let t = (0.5 * (p - 4.0)).tanh();
+            (3.0 * t - 0.6 * (q - 3.0), 1.5 * (1.0 - t * t), -0.6)
+        }
+    }
+}
+
+impl Predictor for Toy {
+    fn t_ini(&self) -> usize {
+        self.t_ini
+    }
+    fn horizon(&self) -> usize {
+        self.n
+    }
+    fn set_context(&mut self, past: &PastWindow) -> Result<(), ControlError> {
+        self.base = past.y.iter().map(|y| y.ts_c).sum::<f64>() / past.len() as f64;
+        Ok(())
+    }
+    fn predict(&mut self, u: &[f64], y: &mut [f64], jacobian: Option<&mut DMatrix<f64>>) {
+        let rho: f64 = 0.6;
+        let mut jac = jacobian;
+        if let Some(j) = jac.as_deref_mut() {
+            j.fill(0.0);
+        }
+        for i in 0..self.n {
+            let mut ts = self.base;
+            for j in 0..=i {
+                let (g, dp, dq) = self.drive(u[2 * j], u[2 * j + 1]);
+                let w = rho.powi((i - j) as i32);
+                ts += w * g;
+                if let Some(jm) = jac.as_deref_mut() {
+                    jm[(2 * i, 2 * j)] = w * dp;
+                    jm[(2 * i, 2 * j + 1)] = w * dq;
+                    jm[(2 * i + 1, 2 * j)] = 0.5 * w * dp;
+                    jm[(2 * i + 1, 2 * j + 1)] = 0.5 * w * dq;
+                }
+            }
+            y[2 * i] = if self.poison { f64::NAN } else { ts };
+            y[2 * i + 1] = self.base + 10.0 + 0.5 * (ts - self.base);
+        }
+    }
+    fn is_linear(&self) -> bool {
+        self.linear
+    }
+    fn extra_cost(&self) -> DMatrix<f64> {
+        DMatrix::identity(2 * self.n, 2 * self.n) * self.lambda
+    }
+    fn extra_map(&self) -> DMatrix<f64> {
+        DMatrix::identity(2 * self.n, 2 * self.n)
+    }
+}
+
+fn request(n: usize, refs: impl Fn(usize) -> f64) -> StepRequest {
+    StepRequest {
+        past: PastWindow {
+            u: vec![
+                Inputs {
+                    power_w: 4.0,
+                    flow_slm: 3.0
+                };
+                5
+            ],
+            y: vec![
+                Outputs {
+                    ts_c: 33.0,
+                    tg_c: 50.0
+                };
+                5
+            ],
+            d: vec![4.0; 5],
+        },
+        objective: Objective::Tracking {
+            ts_ref_c: (0..n).map(refs).collect(),
+        },
+        last_input: Inputs {
+            power_w: 4.0,
+            flow_slm: 3.0,
+        },
+    }
+}
+
+fn config(n: usize) -> ControlConfig {
+    let mut c = ControlConfig::default();
+    c.horizons.n = n;
+    c.horizons.n_dose = n;
+    c.sqp.tol_step = 1e-9;
+    c.sqp.tol_cost = 1e-13;
+    c.sqp.max_iterations = 100;
+    c.sqp.max_time_ms = 10_000.0;
+    c
+}
+
+#[test]
+fn toy_jacobian_matches_finite_differences() {
+    let mut toy = Toy::new(4, false);
+    let u: Vec<f64> = (0..8).map(|k| 2.0 + 0.37 * k as f64).collect();
+    let mut y = vec![0.0; 8];
+    let mut jac = DMatrix::zeros(8, 8);
+    toy.predict(&u, &mut y, Some(&mut jac));
+    for c in 0..8 {
+        let (mut up, mut um) = (u.clone(), u.clone());
+        up[c] += 1e-6;
+        um[c] -= 1e-6;
+        let (mut yp, mut ym) = (vec![0.0; 8], vec![0.0; 8]);
+        toy.predict(&up, &mut yp, None);
+        toy.predict(&um, &mut ym, None);
+        for r in 0..8 {
+            let fd = (yp[r] - ym[r]) / 2e-6;
+            assert!(
+                (fd - jac[(r, c)]).abs() < 1e-6,
+                "({r},{c}): {fd} vs {}",
+                jac[(r, c)]
+            );
+        }
+    }
+}
+
+/// For a linear predictor with inactive bounds, one QP must equal the closed-form minimiser of
+/// the quadratic cost (normal equations solved by nalgebra).
+#[test]
+fn qp_matches_the_closed_form_least_squares_solution() {
+    let n = 4;
+    let cfg = config(n);
+    let toy = Toy::new(n, true);
+    let mut ctl = SqpController::new("toy", toy.clone(), &cfg, ObjectiveKind::Tracking).unwrap();
+    let req = request(n, |i| 33.0 + 0.5 * i as f64);
+    let out = ctl.step(&req).unwrap();
+    assert_eq!(out.status, StepStatus::Converged);
+    // Closed form: minimise Σ q_i (ts_i − r_i)² + Σ ΔuᵀRΔu + λ‖w‖² with y = f0 + J u + w.
+    let mut t = toy;
+    t.set_context(&req.past).unwrap();
+    let m = 2 * n;
+    let mut jac = DMatrix::zeros(m, m);
+    let mut f0 = vec![0.0; m];
+    t.predict(&vec![0.0; m], &mut f0, Some(&mut jac));
+    let nv = 2 * m; // [u; w]
+    let mut h = DMatrix::zeros(nv, nv);
+    let mut g = DVector::zeros(nv);
+    let w = &cfg.weights;
+    let Objective::Tracking { ts_ref_c } = &req.objective else {
+        unreachable!()
+    };
+    for i in 0..n {
+        let qi = if i == n - 1 { w.p_ts } else { w.q_ts };
+        // ts_i = f0 + J_row u + w_row: gradient rows.
+        let mut a = DVector::zeros(nv);
+        for c in 0..m {
+            a[c] = jac[(2 * i, c)];
+        }
+        a[m + 2 * i] = 1.0;
+        let resid = f0[2 * i] - ts_ref_c[i];
+        h += 2.0 * qi * &a * a.transpose();
+        g += 2.0 * qi * resid * &a;
+    }
+    for i in 0..n {
+        for ch in 0..2 {
+            let r = [w.r_power, w.r_flow][ch];
+            let mut a = DVector::zeros(nv);
+            a[2 * i + ch] = 1.0;
+            let mut off = 0.0;
+            if i > 0 {
+                a[2 * (i - 1) + ch] = -1.0;
+            } else {
+                off = -[4.0, 3.0][ch];
+            }
+            h += 2.0 * r * &a * a.transpose();
+            g += 2.0 * r * off * &a;
+        }
+    }
+    for k in 0..m {
+        h[(m + k, m + k)] += 2.0 * 50.0;
+    }
+    let x = h.lu().solve(&(-g)).unwrap();
+    let plan = ctl.plan().unwrap().to_vec();
+    for k in 0..m {
+        assert!(
+            (plan[k] - x[k]).abs() < 1e-5,
+            "u[{k}]: QP {} closed form {}",
+            plan[k],
+            x[k]
+        );
+        assert!((ctl.extra()[k] - x[m + k]).abs() < 1e-5, "w[{k}]");
+    }
+    // The bounds were indeed inactive, so the comparison is fair.
+    assert!(
+        plan.iter().step_by(2).all(|&p| p > 1.6 && p < 7.9),
+        "{plan:?}"
+    );
+}
+
+/// The converged SQP iterate satisfies the first-order conditions of the nonlinear problem: the
+/// gradient of the true cost (by central differences) vanishes in free directions and points
+/// outwards at active input bounds.
+#[test]
+fn sqp_solution_is_a_kkt_point_of_the_nonlinear_problem() {
+    let n = 5;
+    let toy = Toy::new(n, false);
+    let mut ctl = SqpController::new("toy", toy, &config(n), ObjectiveKind::Tracking).unwrap();
+    // A reference the jet can follow early and cannot later (forces P to its upper bound).
+    let req = request(n, |i| if i < 2 { 34.0 } else { 39.0 });
+    let out = ctl.step(&req).unwrap();
+    assert_eq!(out.status, StepStatus::Converged, "{out:?}");
+    assert!(
+        out.iterations > 1,
+        "a nonlinear problem needs more than one QP"
+    );
+    let u = ctl.plan().unwrap().to_vec();
+    let w = ctl.extra().to_vec();
+    let base = ctl.cost_of(&req, &u, &w);
+    let h = 1e-6;
+    let mut at_bound = 0;
+    for k in 0..u.len() {
+        let (lo, hi) = if k % 2 == 0 { (1.5, 8.0) } else { (1.0, 6.0) };
+        let (mut up, mut um) = (u.clone(), u.clone());
+        up[k] += h;
+        um[k] -= h;
+        let grad = (ctl.cost_of(&req, &up, &w) - ctl.cost_of(&req, &um, &w)) / (2.0 * h);
+        if u[k] >= hi - 1e-4 {
+            at_bound += 1;
+            assert!(grad <= 1e-3, "u[{k}] at upper bound with gradient {grad}");
+        } else if u[k] <= lo + 1e-4 {
+            at_bound += 1;
+            assert!(grad >= -1e-3, "u[{k}] at lower bound with gradient {grad}");
+        } else {
+            assert!(
+                grad.abs() < 1e-3 * base.max(1.0),
+                "∂J/∂u[{k}] = {grad} (J = {base})"
+            );
+        }
+    }
+    assert!(
+        at_bound > 0,
+        "the test should exercise an active bound: {u:?}"
+    );
+    for k in 0..w.len() {
+        let (mut wp, mut wm) = (w.clone(), w.clone());
+        wp[k] += h;
+        wm[k] -= h;
+        let grad = (ctl.cost_of(&req, &u, &wp) - ctl.cost_of(&req, &u, &wm)) / (2.0 * h);
+        assert!(grad.abs() < 1e-3 * base.max(1.0), "∂J/∂w[{k}] = {grad}");
+    }
+}
+
+#[test]
+fn dose_objective_converges_to_the_target() {
+    let n = 5;
+    let toy = Toy::new(n, false);
+    let cfg = config(n);
+    let mut ctl = SqpController::new("toy", toy, &cfg, ObjectiveKind::Dose).unwrap();
+    let mut req = request(n, |_| 0.0);
+    // Past Ts of 40 °C: reachable dose rates are around 0.03 min per sample.
+    req.past.y = vec![
+        Outputs {
+            ts_c: 40.0,
+            tg_c: 60.0
+        };
+        5
+    ];
+    req.objective = Objective::Dose {
+        delivered_cem_min: 0.1,
+        target_cem_min: 0.12,
+    };
+    let out = ctl.step(&req).unwrap();
+    assert_eq!(out.status, StepStatus::Converged, "{out:?}");
+    let dose = 0.1
+        + out
+            .predicted_y
+            .iter()
+            .map(|y| crate::plant::cem_increment_min(y.ts_c, 0.5))
+            .sum::<f64>();
+    assert!((dose - 0.12).abs() < 1e-3, "predicted final dose {dose}");
+}
+
+#[test]
+fn failures_fall_back_within_bounds_and_are_counted() {
+    let n = 4;
+    let mut toy = Toy::new(n, false);
+    let cfg = config(n);
+    let req = request(n, |_| 35.0);
+    let mut ctl = SqpController::new("toy", toy.clone(), &cfg, ObjectiveKind::Tracking).unwrap();
+    let good = ctl.step(&req).unwrap();
+    // A predictor that starts returning NaN: the shifted previous plan is applied.
+    toy.poison = true;
+    let mut poisoned = SqpController::new("toy", toy, &cfg, ObjectiveKind::Tracking).unwrap();
+    let first = poisoned.step(&req).unwrap();
+    assert_eq!(first.status, StepStatus::Fallback);
+    assert_eq!(first.input.power_w, 1.5, "no plan yet: minimum power");
+    assert_eq!(first.fallbacks, 1);
+    let second = poisoned.step(&req).unwrap();
+    assert_eq!(second.fallbacks, 2);
+    for out in [&good, &first, &second] {
+        assert!(crate::limits::INPUT_BOUNDS.contains(out.input), "{out:?}");
+    }
+}
+
+#[test]
+fn bad_requests_are_errors_and_leave_the_plan_alone() {
+    let n = 4;
+    let mut ctl = SqpController::new(
+        "toy",
+        Toy::new(n, false),
+        &config(n),
+        ObjectiveKind::Tracking,
+    )
+    .unwrap();
+    ctl.step(&request(n, |_| 35.0)).unwrap();
+    let plan = ctl.plan().unwrap().to_vec();
+    let mut short = request(n, |_| 35.0);
+    short.past.y.pop();
+    assert!(matches!(ctl.step(&short), Err(ControlError::BadWindow(_))));
+    let mut nan = request(n, |_| 35.0);
+    nan.past.y[2].ts_c = f64::NAN;
+    assert!(matches!(ctl.step(&nan), Err(ControlError::BadWindow(_))));
+    assert!(matches!(
+        ctl.step(&request(n, |i| if i == 1 { f64::NAN } else { 35.0 })),
+        Err(ControlError::BadObjective(_))
+    ));
+    assert!(matches!(
+        ctl.step(&request(n + 1, |_| 35.0)),
+        Err(ControlError::BadObjective(_))
+    ));
+    assert_eq!(ctl.plan().unwrap(), &plan[..]);
+}
