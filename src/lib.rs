@@ -8,6 +8,7 @@
 //!   process.
 
 pub mod control;
+pub mod experiment;
 pub mod limits;
 pub mod node;
 pub mod plant;

@@ -11,6 +11,8 @@
 //! `u = [P_0, q_0, P_1, q_1, …]`, `y = [Ts_0, Tg_0, Ts_1, Tg_1, …]`.
 
 pub mod config;
+pub mod deepc;
+pub mod mpc;
 pub mod qp;
 pub mod sqp;
 

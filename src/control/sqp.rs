@@ -11,7 +11,7 @@ use super::{
     ControlError, Controller, Objective, PastWindow, StepOutcome, StepRequest, StepStatus, NU, NY,
 };
 use crate::limits::{INPUT_BOUNDS, OUTPUT_BOUNDS};
-use crate::plant::{cem_increment_min, Inputs, Outputs, SAMPLE_TIME_S};
+use crate::plant::{Inputs, Outputs, SAMPLE_TIME_S};
 use nalgebra::DMatrix;
 use std::time::{Duration, Instant};
 
@@ -66,7 +66,17 @@ impl<P: Predictor> std::fmt::Debug for SqpController<P> {
     }
 }
 
-/// How one candidate `(u, w)` scores on the true (nonlinear) cost.
+/// The dose increment the controllers plan with, CEM43 min per sample: the plant's
+/// `0.5^(43 − Ts) δt` without the cut to zero below 35 °C. The cut would make the dose's
+/// gradient vanish whenever the predicted Ts is below 35 °C (the dose experiment starts at about
+/// 32 °C), so the controller would never start heating; without it the planned dose is
+/// overestimated by at most 0.5⁸ δt ≈ 3·10⁻⁵ min per sample below 35 °C, which is negligible
+/// against the 0.25 min target.
+pub fn planned_dose_increment_min(ts_c: f64) -> f64 {
+    0.5f64.powf(43.0 - ts_c) * SAMPLE_TIME_S / 60.0
+}
+
+/// How one candidate `(u, w)` scores on the controller's (nonlinear) cost.
 fn true_cost(
     weights: &CostWeights,
     objective: &Objective,
@@ -90,7 +100,7 @@ fn true_cost(
         } => {
             let final_dose = delivered_cem_min
                 + (0..n)
-                    .map(|i| cem_increment_min(y[NY * i], SAMPLE_TIME_S))
+                    .map(|i| planned_dose_increment_min(y[NY * i]))
                     .sum::<f64>();
             cost += weights.dose * (target_cem_min - final_dose).powi(2);
         }
@@ -400,7 +410,7 @@ impl<P: Predictor> Controller for SqpController<P> {
                     let mut a = *delivered_cem_min;
                     for i in 0..n {
                         let ts = self.y_trial[NY * i];
-                        let inc = cem_increment_min(ts, SAMPLE_TIME_S);
+                        let inc = planned_dose_increment_min(ts);
                         sensitivity[i] = inc * std::f64::consts::LN_2;
                         a += inc - sensitivity[i] * ts;
                     }

@@ -1,0 +1,180 @@
+//! DeePC (paper eq. DeePC) with the projection regularisation ‖(I − Π) g‖² (paper eq.
+//! regularization) and a slack σ on y_ini, as a linear [`Predictor`].
+//!
+//! With `Z = [U_p; Y_p; U_f; 1ᵀ]` (the row of ones makes the behaviour affine, so the data need
+//! not be centred on an equilibrium), every `g` solving `Z g = z` is `g = Z^† z + N h` with `N`
+//! an orthonormal basis of the kernel of `Z`, and `‖(I − Π) g‖² = ‖h‖²`. The prediction is then
+//! `y = Y_f Z^† z + v` with `v = Y_f N h`; the smallest `‖h‖²` giving `v` is
+//! `vᵀ (Y_f (I − Π) Y_fᵀ)⁻¹ v`. So the QP needs only `σ` (2 T_ini) and `v` (2 N) instead of the
+//! K ≈ 290 entries of `g`, and the regularisation is exactly the paper's.
+
+use super::sqp::Predictor;
+use super::{ControlError, PastWindow, NU, NY};
+use crate::control::config::DeepcSettings;
+use nalgebra::DMatrix;
+
+/// DeePC's predictor, built from `L` recorded samples.
+#[derive(Debug, Clone)]
+pub struct DeepcPredictor {
+    t_ini: usize,
+    n: usize,
+    /// `Y_f Z^†` split by blocks of `z`.
+    g_up: DMatrix<f64>,
+    g_yp: DMatrix<f64>,
+    g_uf: DMatrix<f64>,
+    g_one: Vec<f64>,
+    /// The part of the prediction fixed by the past window.
+    free: Vec<f64>,
+    cost: DMatrix<f64>,
+    map: DMatrix<f64>,
+}
+
+impl DeepcPredictor {
+    /// Builds the Hankel matrices of depth T_ini + N from the first `settings.samples` pairs of
+    /// `u` (W, slm) and `y` (°C): `y[j]` is the output at the end of the interval over which
+    /// `u[j]` was held.
+    pub fn new(
+        u: &[[f64; NU]],
+        y: &[[f64; NY]],
+        t_ini: usize,
+        n: usize,
+        settings: &DeepcSettings,
+    ) -> Result<Self, ControlError> {
+        let l = settings.samples;
+        if u.len() < l || y.len() < l {
+            return Err(ControlError::Setup(format!(
+                "DeePC needs {l} samples, got {} inputs and {} outputs",
+                u.len(),
+                y.len()
+            )));
+        }
+        let depth = t_ini + n;
+        if l < depth {
+            return Err(ControlError::Setup(format!("{l} samples < T_ini + N = {depth}")));
+        }
+        let k = l - depth + 1;
+        let rows_z = (NU + NY) * t_ini + NU * n + 1;
+        if k < rows_z {
+            return Err(ControlError::Setup(format!(
+                "{l} samples give {k} Hankel columns, fewer than the {rows_z} rows of Z"
+            )));
+        }
+        let mut z = DMatrix::zeros(rows_z, k);
+        let mut y_f = DMatrix::zeros(NY * n, k);
+        for j in 0..k {
+            for i in 0..t_ini {
+                for c in 0..NU {
+                    z[(NU * i + c, j)] = u[j + i][c];
+                }
+                for c in 0..NY {
+                    z[(NU * t_ini + NY * i + c, j)] = y[j + i][c];
+                }
+            }
+            for i in 0..n {
+                for c in 0..NU {
+                    z[((NU + NY) * t_ini + NU * i + c, j)] = u[j + t_ini + i][c];
+                }
+                for c in 0..NY {
+                    y_f[(NY * i + c, j)] = y[j + t_ini + i][c];
+                }
+            }
+            z[(rows_z - 1, j)] = 1.0;
+        }
+        if z.iter().chain(y_f.iter()).any(|v| !v.is_finite()) {
+            return Err(ControlError::Setup("non-finite value in the DeePC data".into()));
+        }
+        let svd = z.clone().svd(true, true);
+        let rank = svd.rank(1e-9 * svd.singular_values.max());
+        if rank < rows_z {
+            return Err(ControlError::Setup(format!(
+                "the inputs are not persistently exciting: rank {rank} < {rows_z} rows of Z"
+            )));
+        }
+        let z_pinv = svd
+            .pseudo_inverse(1e-12)
+            .map_err(|e| ControlError::Setup(e.to_string()))?;
+        let g = &y_f * &z_pinv;
+        let (a, b) = (NU * t_ini, (NU + NY) * t_ini);
+        let projector_complement = DMatrix::identity(k, k) - &z_pinv * &z;
+        let w_inv = &y_f * projector_complement * y_f.transpose();
+        // Y_f (I − Π) Y_fᵀ is positive definite for data of a nonlinear (or noisy) plant; a tiny
+        // ridge keeps the inverse finite for nearly linear data.
+        let ridge = 1e-9 * w_inv.diagonal().max().max(1e-12);
+        let w = (w_inv + DMatrix::identity(NY * n, NY * n) * ridge)
+            .try_inverse()
+            .ok_or_else(|| ControlError::Setup("Y_f (I − Π) Y_fᵀ is singular".into()))?;
+        let n_sigma = NY * t_ini;
+        let n_w = n_sigma + NY * n;
+        let mut cost = DMatrix::zeros(n_w, n_w);
+        for i in 0..n_sigma {
+            cost[(i, i)] = settings.lambda_sigma;
+        }
+        let w_sym = (&w + w.transpose()) * 0.5;
+        cost.view_mut((n_sigma, n_sigma), (NY * n, NY * n))
+            .copy_from(&(w_sym * settings.lambda_g));
+        let g_yp = g.columns(a, b - a).into_owned();
+        let mut map = DMatrix::zeros(NY * n, n_w);
+        map.view_mut((0, 0), (NY * n, n_sigma)).copy_from(&g_yp);
+        map.view_mut((0, n_sigma), (NY * n, NY * n))
+            .fill_with_identity();
+        Ok(Self {
+            t_ini,
+            n,
+            g_up: g.columns(0, a).into_owned(),
+            g_yp,
+            g_uf: g.columns(b, NU * n).into_owned(),
+            g_one: g.column(rows_z - 1).iter().copied().collect(),
+            free: vec![0.0; NY * n],
+            cost,
+            map,
+        })
+    }
+}
+
+impl Predictor for DeepcPredictor {
+    fn t_ini(&self) -> usize {
+        self.t_ini
+    }
+
+    fn horizon(&self) -> usize {
+        self.n
+    }
+
+    fn set_context(&mut self, past: &PastWindow) -> Result<(), ControlError> {
+        past.validate(self.t_ini)?;
+        for r in 0..NY * self.n {
+            let mut acc = self.g_one[r];
+            for (i, (u, y)) in past.u.iter().zip(&past.y).enumerate() {
+                acc += self.g_up[(r, NU * i)] * u.power_w + self.g_up[(r, NU * i + 1)] * u.flow_slm;
+                acc += self.g_yp[(r, NY * i)] * y.ts_c + self.g_yp[(r, NY * i + 1)] * y.tg_c;
+            }
+            self.free[r] = acc;
+        }
+        Ok(())
+    }
+
+    fn predict(&mut self, u: &[f64], y: &mut [f64], jacobian: Option<&mut DMatrix<f64>>) {
+        for r in 0..NY * self.n {
+            let mut acc = self.free[r];
+            for c in 0..NU * self.n {
+                acc += self.g_uf[(r, c)] * u[c];
+            }
+            y[r] = acc;
+        }
+        if let Some(j) = jacobian {
+            j.copy_from(&self.g_uf);
+        }
+    }
+
+    fn is_linear(&self) -> bool {
+        true
+    }
+
+    fn extra_cost(&self) -> DMatrix<f64> {
+        self.cost.clone()
+    }
+
+    fn extra_map(&self) -> DMatrix<f64> {
+        self.map.clone()
+    }
+}

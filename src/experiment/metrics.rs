@@ -1,0 +1,195 @@
+//! The indices of a run: the paper's RMSE, ISE and J_u (eq. index), step times, constraint
+//! violations and, for the dose experiment, the delivered dose.
+
+use super::{RunTrace, ScenarioKind};
+use crate::control::StepStatus;
+use crate::limits::OUTPUT_BOUNDS;
+use crate::scenario::DOSE_TARGET_CEM_MIN;
+use serde::Serialize;
+
+/// One line of `results.json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunMetrics {
+    /// Controller name.
+    pub controller: String,
+    /// Scenario.
+    pub scenario: ScenarioKind,
+    /// Variant label.
+    pub variant: String,
+    /// Whether measurement noise was on.
+    pub noise: bool,
+    /// RMSE of the true Ts against the reference, °C (tracking only; NaN for the dose).
+    pub rmse_c: f64,
+    /// ISE of the true Ts, °C² (sum over samples).
+    pub ise: f64,
+    /// RMSE of the measured Ts, °C.
+    pub rmse_measured_c: f64,
+    /// ISE of the measured Ts, °C².
+    pub ise_measured: f64,
+    /// Control energy Σ‖u‖² (W² + slm²).
+    pub ju: f64,
+    /// Mean time to compute one input, ms.
+    pub step_ms_mean: f64,
+    /// 99th percentile of that time, ms.
+    pub step_ms_p99: f64,
+    /// Largest step time, ms.
+    pub step_ms_max: f64,
+    /// Mean SQP iterations per step.
+    pub iterations_mean: f64,
+    /// Steps that ended at the iteration or time cap.
+    pub capped_steps: usize,
+    /// Highest true Ts, °C.
+    pub ts_max_c: f64,
+    /// Highest true Tg, °C.
+    pub tg_max_c: f64,
+    /// Samples with a true output outside its bounds.
+    pub violations: usize,
+    /// Largest bound violation, °C (0 if none).
+    pub worst_violation_c: f64,
+    /// Fallback inputs used.
+    pub fallbacks: u64,
+    /// Final dose, CEM43 min (dose experiment).
+    pub cem_final: Option<f64>,
+    /// Final dose minus the target, CEM43 min.
+    pub cem_overshoot: Option<f64>,
+    /// Time to reach 95 % of the target, s.
+    pub t95_s: Option<f64>,
+}
+
+/// The `p`-quantile (0–1) of `values` by nearest rank.
+pub fn quantile(values: &[f64], p: f64) -> f64 {
+    if values.is_empty() {
+        return f64::NAN;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let rank = ((p * v.len() as f64).ceil() as usize).clamp(1, v.len());
+    v[rank - 1]
+}
+
+/// Computes the indices of `trace`.
+pub fn metrics(trace: &RunTrace) -> RunMetrics {
+    let rows = &trace.rows;
+    let tracking = trace.spec.scenario != ScenarioKind::Dose;
+    let (mut ise, mut ise_meas, mut ju) = (0.0, 0.0, 0.0);
+    let (mut ts_max, mut tg_max) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
+    let (mut violations, mut worst) = (0, 0.0f64);
+    for r in rows {
+        if tracking {
+            ise += (r.ts_c - r.ts_ref_c).powi(2);
+            ise_meas += (r.ts_meas_c - r.ts_ref_c).powi(2);
+        }
+        ju += r.power_w.powi(2) + r.flow_slm.powi(2);
+        ts_max = ts_max.max(r.ts_c);
+        tg_max = tg_max.max(r.tg_c);
+        let v = [
+            r.ts_c - OUTPUT_BOUNDS.ts_c.max,
+            OUTPUT_BOUNDS.ts_c.min - r.ts_c,
+            r.tg_c - OUTPUT_BOUNDS.tg_c.max,
+            OUTPUT_BOUNDS.tg_c.min - r.tg_c,
+        ]
+        .into_iter()
+        .fold(0.0f64, f64::max);
+        if v > 0.0 {
+            violations += 1;
+            worst = worst.max(v);
+        }
+    }
+    let count = rows.len().max(1) as f64;
+    let times: Vec<f64> = rows.iter().map(|r| r.step_ms).collect();
+    let (cem_final, cem_overshoot, t95_s) = if tracking {
+        (None, None, None)
+    } else {
+        let last = rows.last().map_or(0.0, |r| r.cem_min);
+        let t95 = rows
+            .iter()
+            .find(|r| r.cem_min >= 0.95 * DOSE_TARGET_CEM_MIN)
+            .map(|r| r.t_s);
+        (Some(last), Some(last - DOSE_TARGET_CEM_MIN), t95)
+    };
+    let nan_unless = |x: f64| if tracking { x } else { f64::NAN };
+    RunMetrics {
+        controller: trace.controller.to_owned(),
+        scenario: trace.spec.scenario,
+        variant: trace.spec.variant.clone(),
+        noise: trace.spec.noise_std_c > 0.0,
+        rmse_c: nan_unless((ise / count).sqrt()),
+        ise: nan_unless(ise),
+        rmse_measured_c: nan_unless((ise_meas / count).sqrt()),
+        ise_measured: nan_unless(ise_meas),
+        ju,
+        step_ms_mean: times.iter().sum::<f64>() / count,
+        step_ms_p99: quantile(&times, 0.99),
+        step_ms_max: times.iter().copied().fold(0.0, f64::max),
+        iterations_mean: rows.iter().map(|r| r.iterations as f64).sum::<f64>() / count,
+        capped_steps: rows
+            .iter()
+            .filter(|r| matches!(r.status, StepStatus::MaxIterations | StepStatus::MaxTime))
+            .count(),
+        ts_max_c: ts_max,
+        tg_max_c: tg_max,
+        violations,
+        worst_violation_c: worst,
+        fallbacks: trace.fallbacks,
+        cem_final,
+        cem_overshoot,
+        t95_s,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::experiment::{RunSpec, TraceRow};
+    use crate::plant::DistanceProfile;
+
+    fn row(t: f64, ts: f64, r: f64, p: f64) -> TraceRow {
+        TraceRow {
+            t_s: t,
+            power_w: p,
+            flow_slm: 2.0,
+            distance_mm: 4.0,
+            ts_c: ts,
+            tg_c: 50.0,
+            ts_meas_c: ts + 0.1,
+            tg_meas_c: 50.0,
+            ts_ref_c: r,
+            cem_min: 0.0,
+            step_ms: t,
+            iterations: 1,
+            status: StepStatus::Converged,
+        }
+    }
+
+    #[test]
+    fn indices_follow_the_paper_definitions() {
+        let trace = RunTrace {
+            spec: RunSpec {
+                scenario: ScenarioKind::Tracking,
+                variant: "x".into(),
+                distance: DistanceProfile::Constant(4.0),
+                steps: 4,
+                noise_std_c: 0.0,
+                noise_seed: 0,
+            },
+            controller: "c",
+            rows: vec![
+                row(1.0, 38.0, 38.0, 3.0),
+                row(2.0, 39.0, 38.0, 4.0),
+                row(3.0, 43.5, 41.5, 1.0),
+                row(4.0, 40.0, 40.0, 2.0),
+            ],
+            fallbacks: 0,
+        };
+        let m = metrics(&trace);
+        assert!((m.ise - 5.0).abs() < 1e-12);
+        assert!((m.rmse_c - (5.0f64 / 4.0).sqrt()).abs() < 1e-12);
+        assert!((m.ju - (9.0 + 16.0 + 1.0 + 4.0 + 4.0 * 4.0)).abs() < 1e-12);
+        assert_eq!(m.violations, 1);
+        assert!((m.worst_violation_c - 1.0).abs() < 1e-12);
+        assert_eq!(m.ts_max_c, 43.5);
+        assert_eq!(m.step_ms_max, 4.0);
+        assert_eq!(quantile(&[5.0, 1.0, 3.0, 2.0, 4.0], 0.99), 5.0);
+        assert_eq!(quantile(&[5.0, 1.0, 3.0, 2.0, 4.0], 0.5), 3.0);
+    }
+}
