@@ -1,1 +1,279 @@
-fn main() {}
+//! `appj`: the command-line tools of the project (dataset generation, HyperDNN training,
+//! evaluation, the network study and the inference benchmark). `main` only parses arguments
+//! and calls [`appj::pipeline`].
+
+use anyhow::{Context, Result};
+use appj::data::{GenerateSettings, Horizons, Split};
+use appj::nn::{Model, Preset};
+use appj::pipeline::{self, TrainRequest};
+use appj::train::{EpochReport, TrainSettings};
+use clap::{Args, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+#[derive(Parser)]
+#[command(
+    name = "appj",
+    version,
+    about = "NPV-DeePC for an atmospheric pressure plasma jet"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the open-loop experiment on the simulated jet and write the time series (JSON).
+    GenData(GenDataArgs),
+    /// Train a HyperDNN (or with --no-hyper a plain DNN) and write the model directory.
+    Train(TrainArgs),
+    /// Print the metrics of a model (JSON), on data regenerated from its recorded seed.
+    Evaluate(EvaluateArgs),
+    /// Train C1–C5 with identical settings and print the paper's table (markdown and JSON).
+    Study(StudyArgs),
+    /// Time the predictor's hot path (forward pass and Jacobians) and print a table.
+    BenchNn(BenchArgs),
+}
+
+#[derive(Args)]
+struct DataGenArgs {
+    /// Samples of the open-loop experiment when data are generated.
+    #[arg(long, default_value_t = GenerateSettings::default().samples)]
+    samples: usize,
+    /// Seed of the open-loop experiment when data are generated.
+    #[arg(long, default_value_t = GenerateSettings::default().seed)]
+    data_seed: u64,
+}
+
+impl DataGenArgs {
+    fn settings(&self) -> GenerateSettings {
+        GenerateSettings {
+            samples: self.samples,
+            seed: self.data_seed,
+            ..GenerateSettings::default()
+        }
+    }
+}
+
+#[derive(Args)]
+struct GenDataArgs {
+    /// Output file (JSON time series).
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    gen: DataGenArgs,
+}
+
+#[derive(Args)]
+struct TrainingArgs {
+    /// Maximum number of epochs.
+    #[arg(long, default_value_t = TrainSettings::default().epochs)]
+    epochs: usize,
+    /// Seed of initialisation and shuffling.
+    #[arg(long, default_value_t = TrainSettings::default().seed)]
+    seed: u64,
+    /// Weight of the condition-number penalty.
+    #[arg(long, default_value_t = TrainSettings::default().lambda_kappa)]
+    lambda_kappa: f64,
+    /// Initial learning rate of Adam.
+    #[arg(long, default_value_t = TrainSettings::default().learning_rate)]
+    lr: f64,
+    /// Mini-batch size.
+    #[arg(long, default_value_t = TrainSettings::default().batch_size)]
+    batch_size: usize,
+    /// Early-stopping patience, epochs.
+    #[arg(long, default_value_t = TrainSettings::default().patience)]
+    patience: usize,
+    /// Epochs without improvement before the learning rate is halved.
+    #[arg(long, default_value_t = TrainSettings::default().lr_patience)]
+    lr_patience: usize,
+}
+
+impl TrainingArgs {
+    fn settings(&self) -> TrainSettings {
+        TrainSettings {
+            epochs: self.epochs,
+            seed: self.seed,
+            lambda_kappa: self.lambda_kappa,
+            learning_rate: self.lr,
+            batch_size: self.batch_size,
+            patience: self.patience,
+            lr_patience: self.lr_patience,
+            ..TrainSettings::default()
+        }
+    }
+}
+
+#[derive(Args)]
+struct TrainArgs {
+    /// Network configuration (scenarios.md, network-study).
+    #[arg(long, value_enum, default_value = "c3")]
+    config: Preset,
+    /// Drop the hypernetwork: the plain DNN of the Neural DeePC baseline.
+    #[arg(long)]
+    no_hyper: bool,
+    /// Time series to train on (JSON); generated with the default seed if absent.
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Output model directory.
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    gen: DataGenArgs,
+    #[command(flatten)]
+    training: TrainingArgs,
+}
+
+#[derive(Args)]
+struct EvaluateArgs {
+    /// Model directory.
+    #[arg(long)]
+    model: PathBuf,
+    /// Time series to evaluate on instead of regenerating the recorded one.
+    #[arg(long)]
+    data: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct StudyArgs {
+    /// Time series to train on (JSON); generated with the default seed if absent.
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Also write the study as JSON to this file.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    #[command(flatten)]
+    gen: DataGenArgs,
+    #[command(flatten)]
+    training: TrainingArgs,
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    /// Model directory.
+    #[arg(long, default_value = "models/npv-c3")]
+    model: PathBuf,
+    /// Timed repetitions per call.
+    #[arg(long, default_value_t = 20_000)]
+    reps: usize,
+}
+
+fn stop_flag() -> Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    ctrlc::set_handler(move || {
+        eprintln!("\ninterrupted: finishing with the best weights so far");
+        s.store(true, Ordering::Relaxed);
+    })
+    .context("installing the Ctrl-C handler")?;
+    Ok(stop)
+}
+
+fn progress(epochs: usize, prefix: &str) -> ProgressBar {
+    let pb = ProgressBar::new(epochs as u64);
+    pb.set_style(
+        ProgressStyle::with_template("{prefix} [{elapsed_precise}] {bar:30} {pos}/{len} {msg}")
+            .expect("valid template"),
+    );
+    pb.set_prefix(prefix.to_string());
+    pb
+}
+
+fn report(pb: &ProgressBar, r: &EpochReport) {
+    pb.set_position(r.epoch as u64);
+    pb.set_message(format!(
+        "train {:.3e} val {:.3e} (mse {:.3e}, κ {:.2}) lr {:.1e} best {}",
+        r.train_loss, r.val_loss, r.val_mse, r.val_kappa, r.lr, r.best_epoch
+    ));
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::GenData(a) => {
+            let ts = appj::data::generate(&a.gen.settings())?;
+            ts.save(&a.out)?;
+            eprintln!("wrote {} samples to {}", ts.len(), a.out.display());
+        }
+        Command::Train(a) => {
+            let ts = pipeline::load_or_generate(a.data.as_deref(), &a.gen.settings())?;
+            let req = TrainRequest {
+                arch: a.config.architecture(Horizons::default(), !a.no_hyper),
+                settings: a.training.settings(),
+                split: Split::default(),
+            };
+            let stop = stop_flag()?;
+            let pb = progress(req.settings.epochs, a.config.name());
+            let (model, summary) =
+                pipeline::train_model(&ts, &req, &stop, &mut |r| report(&pb, r))?;
+            pb.finish();
+            model.save(&a.out)?;
+            eprintln!("saved {}", a.out.display());
+            println!("{}", serde_json::to_string_pretty(&summary)?);
+        }
+        Command::Evaluate(a) => {
+            let m = pipeline::evaluate_model(&a.model, a.data.as_deref())?;
+            println!("{}", serde_json::to_string_pretty(&m)?);
+        }
+        Command::Study(a) => {
+            let ts = pipeline::load_or_generate(a.data.as_deref(), &a.gen.settings())?;
+            let settings = a.training.settings();
+            let stop = stop_flag()?;
+            let mut bar: Option<(Preset, ProgressBar)> = None;
+            let rows = pipeline::study(
+                &ts,
+                Horizons::default(),
+                &settings,
+                Split::default(),
+                &stop,
+                &mut |p, r| {
+                    if bar.as_ref().is_none_or(|(q, _)| *q != p) {
+                        if let Some((_, b)) = bar.take() {
+                            b.finish();
+                        }
+                        bar = Some((p, progress(settings.epochs, p.name())));
+                    }
+                    if let Some((_, b)) = &bar {
+                        report(b, r);
+                    }
+                },
+            )?;
+            if let Some((_, b)) = bar {
+                b.finish();
+            }
+            println!("{}", pipeline::study_markdown(&rows));
+            let json = serde_json::to_string_pretty(&rows)?;
+            println!("{json}");
+            if let Some(p) = a.json {
+                std::fs::write(&p, json).with_context(|| format!("writing {}", p.display()))?;
+            }
+        }
+        Command::BenchNn(a) => {
+            let model = Model::load(&a.model)?;
+            let t = pipeline::bench_predictor(&model, a.reps);
+            println!("| call | mean µs | min µs |\n|---|---|---|");
+            for (name, x) in [
+                ("set_context (hypernetwork)", t.set_context),
+                ("evaluate (forward)", t.forward),
+                ("evaluate_with_jacobian(Future)", t.forward_jacobian_future),
+                ("evaluate_with_jacobian(Full)", t.forward_jacobian_full),
+            ] {
+                println!("| {name} | {:.2} | {:.2} |", x.mean_us, x.min_us);
+            }
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,162 @@
+//! The open-loop experiment of the paper (Section IV.A) on the simulated jet: one producer of a
+//! [`TimeSeries`].
+//!
+//! Each input is drawn uniformly in its bounds and held for a uniformly random number of samples
+//! in `input_hold` (independently for P and q), so the data hold both fast changes (one-sample
+//! holds, shorter than the ≈1 s time constant of Ts) and settled responses (holds up to several
+//! time constants). The distance is piecewise constant with levels uniform in
+//! [`DISTANCE_RANGE_MM`] and hold lengths uniform in `distance_hold`. Noise-free. Seeded with
+//! ChaCha8, which gives the same stream on every platform.
+
+use super::{TimeSeries, TimeSeriesMeta};
+use crate::limits::{DISTANCE_RANGE_MM, INPUT_BOUNDS};
+use crate::plant::{Inputs, Plant, PlantError, SAMPLE_TIME_S};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+/// Settings of the open-loop experiment; the defaults are the project's training data.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GenerateSettings {
+    /// Number of samples (paper: 25 000).
+    pub samples: usize,
+    /// Seed of the ChaCha8 generator.
+    pub seed: u64,
+    /// Inclusive range of input hold lengths, samples (default 1–20, i.e. 0.5–10 s).
+    pub input_hold: (usize, usize),
+    /// Inclusive range of distance hold lengths, samples (default 10–100, i.e. 5–50 s).
+    pub distance_hold: (usize, usize),
+}
+
+impl Default for GenerateSettings {
+    fn default() -> Self {
+        Self {
+            samples: 25_000,
+            seed: 42,
+            input_hold: (1, 20),
+            distance_hold: (10, 100),
+        }
+    }
+}
+
+/// A piecewise-constant random signal: a uniform level held for a uniform number of samples.
+struct HeldUniform {
+    lo: f64,
+    hi: f64,
+    hold: (usize, usize),
+    left: usize,
+    value: f64,
+}
+
+impl HeldUniform {
+    fn new(lo: f64, hi: f64, hold: (usize, usize)) -> Self {
+        Self {
+            lo,
+            hi,
+            hold,
+            left: 0,
+            value: lo,
+        }
+    }
+
+    fn next(&mut self, rng: &mut ChaCha8Rng) -> f64 {
+        if self.left == 0 {
+            self.value = rng.random_range(self.lo..=self.hi);
+            self.left = rng.random_range(self.hold.0..=self.hold.1);
+        }
+        self.left -= 1;
+        self.value
+    }
+}
+
+/// Runs the open-loop experiment. The plant starts at the steady state of the first sample's
+/// inputs and distance; `y(k)` is the output at the end of interval `k` (see [`TimeSeries`]).
+pub fn generate(settings: &GenerateSettings) -> Result<TimeSeries, PlantError> {
+    let hold_ok = |(a, b): (usize, usize)| a >= 1 && b >= a;
+    assert!(
+        hold_ok(settings.input_hold) && hold_ok(settings.distance_hold),
+        "hold ranges must satisfy 1 <= min <= max"
+    );
+    let mut rng = ChaCha8Rng::seed_from_u64(settings.seed);
+    let b = INPUT_BOUNDS;
+    let mut power = HeldUniform::new(b.power_w.min, b.power_w.max, settings.input_hold);
+    let mut flow = HeldUniform::new(b.flow_slm.min, b.flow_slm.max, settings.input_hold);
+    let mut dist = HeldUniform::new(
+        DISTANCE_RANGE_MM.min,
+        DISTANCE_RANGE_MM.max,
+        settings.distance_hold,
+    );
+    let n = settings.samples;
+    let (mut u, mut y, mut d) = (
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+    );
+    let mut plant: Option<Plant> = None;
+    for _ in 0..n {
+        let ui = Inputs {
+            power_w: power.next(&mut rng),
+            flow_slm: flow.next(&mut rng),
+        };
+        let di = dist.next(&mut rng);
+        let p = match plant.as_mut() {
+            Some(p) => p,
+            None => plant.insert(Plant::at_steady_state(ui, di)?),
+        };
+        let yi = p.advance(ui, di, SAMPLE_TIME_S)?;
+        u.push([ui.power_w, ui.flow_slm]);
+        y.push([yi.ts_c, yi.tg_c]);
+        d.push(di);
+    }
+    Ok(TimeSeries {
+        meta: TimeSeriesMeta {
+            sample_time_s: SAMPLE_TIME_S,
+            source: "simulation (appj::plant open-loop experiment, noise-free)".into(),
+            generator: serde_json::json!({
+                "kind": "appj gen-data",
+                "settings": settings,
+                "input_distribution": "uniform in INPUT_BOUNDS (P 1.5-8 W, q 1-6 slm), P and q held independently",
+                "distance_distribution": "uniform in DISTANCE_RANGE_MM (2-7 mm), piecewise constant",
+                "hold_distribution": "uniform integer in the inclusive hold ranges, samples",
+                "rng": "rand_chacha::ChaCha8Rng::seed_from_u64(seed), draws in order P, q, d per sample",
+            }),
+        },
+        u,
+        y,
+        d,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn seeded_generation_is_reproducible_and_in_bounds() {
+        let s = GenerateSettings {
+            samples: 300,
+            seed: 7,
+            ..Default::default()
+        };
+        let a = generate(&s).unwrap();
+        let b = generate(&s).unwrap();
+        assert_eq!(a, b);
+        let c = generate(&GenerateSettings {
+            seed: 8,
+            ..s.clone()
+        })
+        .unwrap();
+        assert_ne!(a.u, c.u);
+        a.validate().unwrap();
+        assert!(a
+            .u
+            .iter()
+            .all(|u| INPUT_BOUNDS.power_w.contains(u[0]) && INPUT_BOUNDS.flow_slm.contains(u[1])));
+        assert!(a.d.iter().all(|&d| DISTANCE_RANGE_MM.contains(d)));
+        // Distance is piecewise constant with holds of at least 10 samples.
+        let changes = a.d.windows(2).filter(|w| w[0] != w[1]).count();
+        assert!((1..=300 / 10).contains(&changes));
+        // Outputs respond: the surface temperature is not constant.
+        assert!(a.y.iter().any(|y| (y[0] - a.y[0][0]).abs() > 0.5));
+    }
+}

@@ -1,0 +1,164 @@
+//! Hankel columns of the paper (Section III.C): for every window position `k` of a (scaled)
+//! time series,
+//! - `u_NN = col(u_ini, y_ini, u_f)` with `u_ini = col(u(k−T_ini), …, u(k−1))`,
+//!   `y_ini = col(y(k−T_ini), …, y(k−1))`, `u_f = col(u(k), …, u(k+N−1))`; each sample stacks
+//!   `[P, q]` or `[Ts, Tg]`, so `u_NN` has `(2+2)·T_ini + 2·N` rows;
+//! - `p = col(d(k−T_ini), …, d(k−1))` (`T_ini` rows), the hypernetwork's context;
+//! - `Y_f = col(y(k), …, y(k+N−1))` (`2·N` rows), the targets.
+//!
+//! Columns are samples (`K = L − T_ini − N + 1` of them), as in the paper.
+
+use super::{TimeSeries, TimeSeriesError};
+use nalgebra::DMatrix;
+use serde::{Deserialize, Serialize};
+
+/// Number of inputs (P, q).
+pub const N_U: usize = 2;
+/// Number of outputs (Ts, Tg).
+pub const N_Y: usize = 2;
+
+/// Past window and prediction horizon, in samples.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Horizons {
+    /// Past window length T_ini (paper: 5).
+    pub t_ini: usize,
+    /// Prediction horizon N (paper: 10).
+    pub n: usize,
+}
+
+impl Default for Horizons {
+    /// The paper's `T_ini = 5`, `N = 10`.
+    fn default() -> Self {
+        Self { t_ini: 5, n: 10 }
+    }
+}
+
+impl Horizons {
+    /// Rows of `u_NN`: `(n_u + n_y)·T_ini + n_u·N`.
+    pub fn input_dim(&self) -> usize {
+        (N_U + N_Y) * self.t_ini + N_U * self.n
+    }
+    /// Rows of `p`: `T_ini` (one distance per past sample).
+    pub fn context_dim(&self) -> usize {
+        self.t_ini
+    }
+    /// Rows of `Y_f`: `n_y·N`.
+    pub fn output_dim(&self) -> usize {
+        N_Y * self.n
+    }
+    /// Row of `u_NN` where the future inputs `u_f` start: `(n_u + n_y)·T_ini`.
+    pub fn future_offset(&self) -> usize {
+        (N_U + N_Y) * self.t_ini
+    }
+}
+
+/// The Hankel matrices of one part of a dataset, in scaled units, one column per window.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HankelData {
+    /// `col(U_p, Y_p, U_f)`: `input_dim × K`.
+    pub u_nn: DMatrix<f64>,
+    /// `P = H_Tini(d)`: `context_dim × K`.
+    pub p: DMatrix<f64>,
+    /// `Y_f`: `output_dim × K`.
+    pub y_f: DMatrix<f64>,
+}
+
+impl HankelData {
+    /// Builds all windows of `ts` (already scaled); fails if the series is shorter than one
+    /// window.
+    pub fn build(ts: &TimeSeries, h: Horizons) -> Result<Self, TimeSeriesError> {
+        let l = ts.len();
+        if l < h.t_ini + h.n {
+            return Err(TimeSeriesError::Invalid(format!(
+                "{l} samples are fewer than one window of T_ini + N = {}",
+                h.t_ini + h.n
+            )));
+        }
+        let k_cols = l - h.t_ini - h.n + 1;
+        let mut u_nn = DMatrix::zeros(h.input_dim(), k_cols);
+        let mut p = DMatrix::zeros(h.context_dim(), k_cols);
+        let mut y_f = DMatrix::zeros(h.output_dim(), k_cols);
+        for j in 0..k_cols {
+            let k = j + h.t_ini;
+            let mut col = u_nn.column_mut(j);
+            for i in 0..h.t_ini {
+                let s = k - h.t_ini + i;
+                col[N_U * i] = ts.u[s][0];
+                col[N_U * i + 1] = ts.u[s][1];
+                col[N_U * h.t_ini + N_Y * i] = ts.y[s][0];
+                col[N_U * h.t_ini + N_Y * i + 1] = ts.y[s][1];
+                p[(i, j)] = ts.d[s];
+            }
+            let off = h.future_offset();
+            for i in 0..h.n {
+                col[off + N_U * i] = ts.u[k + i][0];
+                col[off + N_U * i + 1] = ts.u[k + i][1];
+                y_f[(N_Y * i, j)] = ts.y[k + i][0];
+                y_f[(N_Y * i + 1, j)] = ts.y[k + i][1];
+            }
+        }
+        Ok(Self { u_nn, p, y_f })
+    }
+
+    /// Number of columns K.
+    pub fn len(&self) -> usize {
+        self.u_nn.ncols()
+    }
+
+    /// Whether there are no columns.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The first `k` columns (for quick tests and studies).
+    pub fn truncated(&self, k: usize) -> Self {
+        let k = k.min(self.len());
+        Self {
+            u_nn: self.u_nn.columns(0, k).into_owned(),
+            p: self.p.columns(0, k).into_owned(),
+            y_f: self.y_f.columns(0, k).into_owned(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::TimeSeriesMeta;
+
+    #[test]
+    fn columns_hold_the_right_samples() {
+        // Encode the sample index in every signal so each entry names its source.
+        let n = 30;
+        let ts = TimeSeries {
+            meta: TimeSeriesMeta {
+                sample_time_s: 0.5,
+                source: "test".into(),
+                generator: serde_json::Value::Null,
+            },
+            u: (0..n).map(|k| [k as f64, 100.0 + k as f64]).collect(),
+            y: (0..n)
+                .map(|k| [200.0 + k as f64, 300.0 + k as f64])
+                .collect(),
+            d: (0..n).map(|k| 400.0 + k as f64).collect(),
+        };
+        let h = Horizons::default();
+        let hd = HankelData::build(&ts, h).unwrap();
+        assert_eq!(hd.len(), n - 5 - 10 + 1);
+        assert_eq!(hd.u_nn.nrows(), 40);
+        let j = 3; // k = 8
+        let c = hd.u_nn.column(j);
+        assert_eq!(c[0], 3.0); // P(k-5)
+        assert_eq!(c[1], 103.0); // q(k-5)
+        assert_eq!(c[9], 107.0); // q(k-1)
+        assert_eq!(c[10], 203.0); // Ts(k-5)
+        assert_eq!(c[19], 307.0); // Tg(k-1)
+        assert_eq!(c[20], 8.0); // P(k)
+        assert_eq!(c[39], 117.0); // q(k+9)
+        assert_eq!(hd.p[(0, j)], 403.0);
+        assert_eq!(hd.p[(4, j)], 407.0);
+        assert_eq!(hd.y_f[(0, j)], 208.0); // Ts(k)
+        assert_eq!(hd.y_f[(19, j)], 317.0); // Tg(k+9)
+        assert!(HankelData::build(&ts.slice(0, 14), h).is_err());
+    }
+}

@@ -1,0 +1,479 @@
+//! Allocation-free inference in nalgebra (f64): the neural features `φ_HL`, the prediction
+//! `ŷ = θ [φ; 1]` and their Jacobians with respect to the inputs, for the controller's SQP.
+//!
+//! Everything here works in **scaled units** (min-max to `[−3, 3]`, see
+//! [`crate::data::Scalers`]): `u_NN`, `p`, `φ`, `ŷ` and the Jacobians `∂φ/∂u`, `∂ŷ/∂u` (scaled
+//! output per scaled input). [`Predictor::output_jacobian_physical_into`] converts `∂ŷ/∂u` to
+//! physical units (°C per W or per slm, and °C per °C for the `y_ini` columns).
+//!
+//! All memory is allocated in [`Predictor::new`]; [`Predictor::set_context`],
+//! [`Predictor::evaluate`] and [`Predictor::evaluate_with_jacobian`] write into that workspace.
+
+use super::{Architecture, Weights};
+use crate::data::{HankelData, Scalers};
+use nalgebra::{DMatrix, DMatrixView, DMatrixViewMut, DVector, DVectorView};
+
+/// Which columns of `u_NN` the Jacobians are taken with respect to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JacobianWrt {
+    /// The future inputs `u_f` only: `n_u N` columns (rows `future_offset..` of `u_NN`).
+    Future,
+    /// The whole `u_NN`: `(n_u + n_y) T_ini + n_u N` columns.
+    Full,
+}
+
+/// A HyperDNN (or plain DNN) with an output matrix `θ` and its workspace.
+#[derive(Debug, Clone)]
+pub struct Predictor {
+    arch: Architecture,
+    weights: Weights,
+    /// `θ = [W b]`, `n_y N × (n_l + 1)`.
+    theta: DMatrix<f64>,
+    scalers: Scalers,
+    // workspace
+    hyper_z: Vec<DVector<f64>>,
+    hyper_out: DVector<f64>,
+    w_gen: DMatrix<f64>,
+    b_gen: DVector<f64>,
+    z: Vec<DVector<f64>>,
+    y_hat: DVector<f64>,
+    jac: Vec<DMatrix<f64>>,
+    dy: DMatrix<f64>,
+    jac_cols: usize,
+    context_set: bool,
+}
+
+/// `out = tanh(W x + b)` without allocating.
+fn tanh_layer(out: &mut DVector<f64>, w: &DMatrix<f64>, b: &DVector<f64>, x: DVectorView<f64>) {
+    out.copy_from(b);
+    out.gemv(1.0, w, &x, 1.0);
+    out.apply(|v| *v = v.tanh());
+}
+
+/// `out = a b`, column by column with `gemv`: nalgebra's `gemm` hands large products to
+/// `matrixmultiply`, which allocates packing buffers; this does not allocate.
+fn mat_mul_into(out: &mut DMatrixViewMut<f64>, a: DMatrixView<f64>, b: DMatrixView<f64>) {
+    for j in 0..b.ncols() {
+        out.column_mut(j).gemv(1.0, &a, &b.column(j), 0.0);
+    }
+}
+
+impl Predictor {
+    /// A predictor for `weights` of `arch` with output matrix `theta` (`θ_o^LS` for the
+    /// controller, or [`Weights::trained_theta`] to reproduce the training-time network).
+    ///
+    /// Panics if the shapes do not match the architecture (a loaded [`super::Model`] has been
+    /// validated already).
+    pub fn new(
+        arch: &Architecture,
+        weights: Weights,
+        theta: DMatrix<f64>,
+        scalers: Scalers,
+    ) -> Self {
+        let h = arch.horizons;
+        assert_eq!(theta.shape(), (h.output_dim(), arch.n_l() + 1), "θ shape");
+        let hyper_z = arch
+            .hyper_hidden
+            .iter()
+            .flatten()
+            .map(|&n| DVector::zeros(n))
+            .collect();
+        let z: Vec<_> = arch
+            .main_hidden
+            .iter()
+            .map(|&n| DVector::zeros(n))
+            .collect();
+        let jac = arch
+            .main_hidden
+            .iter()
+            .map(|&n| DMatrix::zeros(n, h.input_dim()))
+            .collect();
+        Self {
+            hyper_out: DVector::zeros(arch.hyper_output_dim()),
+            w_gen: DMatrix::zeros(arch.n_l(), arch.generated_input()),
+            b_gen: DVector::zeros(arch.n_l()),
+            hyper_z,
+            z,
+            y_hat: DVector::zeros(h.output_dim()),
+            dy: DMatrix::zeros(h.output_dim(), h.input_dim()),
+            jac,
+            jac_cols: 0,
+            context_set: !arch.has_hyper(),
+            arch: arch.clone(),
+            weights,
+            theta,
+            scalers,
+        }
+    }
+
+    /// The architecture.
+    pub fn architecture(&self) -> &Architecture {
+        &self.arch
+    }
+
+    /// The scalers the network was trained with.
+    pub fn scalers(&self) -> &Scalers {
+        &self.scalers
+    }
+
+    /// The output matrix `θ`, `n_y N × (n_l + 1)`.
+    pub fn theta(&self) -> &DMatrix<f64> {
+        &self.theta
+    }
+
+    /// Evaluates the hypernetwork once for the context `p` (scaled past distances,
+    /// `T_ini` values, oldest first) and fixes the generated layer `W_l(p), b_l(p)`. A no-op for
+    /// a plain DNN. Call it once per control step, before [`Self::evaluate`].
+    pub fn set_context(&mut self, p: &[f64]) {
+        assert_eq!(p.len(), self.arch.horizons.context_dim(), "context length");
+        let Some(n_hidden) = self.arch.hyper_hidden.as_ref().map(Vec::len) else {
+            return;
+        };
+        for j in 0..n_hidden {
+            let (done, rest) = self.hyper_z.split_at_mut(j);
+            let layer = &self.weights.hyper[j];
+            match done.last() {
+                None => tanh_layer(&mut rest[0], &layer.w, &layer.b, DVectorView::from(p)),
+                Some(prev) => tanh_layer(&mut rest[0], &layer.w, &layer.b, prev.as_view()),
+            }
+        }
+        let out_layer = &self.weights.hyper[n_hidden];
+        self.hyper_out.copy_from(&out_layer.b);
+        match self.hyper_z.last() {
+            Some(last) => self.hyper_out.gemv(1.0, &out_layer.w, last, 1.0),
+            None => self
+                .hyper_out
+                .gemv(1.0, &out_layer.w, &DVectorView::from(p), 1.0),
+        }
+        let (n_l, gi) = self.w_gen.shape();
+        for r in 0..n_l {
+            for c in 0..gi {
+                self.w_gen[(r, c)] = self.hyper_out[r * gi + c];
+            }
+            self.b_gen[r] = self.hyper_out[n_l * gi + r];
+        }
+        self.context_set = true;
+    }
+
+    /// Scales the physical past distances `d_mm` (mm, oldest first) into `buf` and calls
+    /// [`Self::set_context`]. `buf` must have `T_ini` entries; it is overwritten.
+    pub fn set_context_physical(&mut self, d_mm: &[f64], buf: &mut [f64]) {
+        buf.copy_from_slice(d_mm);
+        self.scalers.scale_distances_in_place(buf);
+        self.set_context(buf);
+    }
+
+    fn forward(&mut self, u_nn: &[f64]) {
+        assert!(
+            self.context_set,
+            "set_context must be called before evaluate"
+        );
+        assert_eq!(u_nn.len(), self.arch.horizons.input_dim(), "u_NN length");
+        let n_hidden = self.arch.main_hidden.len();
+        for i in 0..n_hidden {
+            let (done, rest) = self.z.split_at_mut(i);
+            let x = match done.last() {
+                None => DVectorView::from(u_nn),
+                Some(prev) => prev.as_view(),
+            };
+            if i < self.arch.n_fixed() {
+                let l = &self.weights.fixed[i];
+                tanh_layer(&mut rest[0], &l.w, &l.b, x);
+            } else {
+                tanh_layer(&mut rest[0], &self.w_gen, &self.b_gen, x);
+            }
+        }
+        let n_l = self.arch.n_l();
+        self.y_hat.copy_from(&self.theta.column(n_l));
+        self.y_hat
+            .gemv(1.0, &self.theta.columns(0, n_l), &self.z[n_hidden - 1], 1.0);
+    }
+
+    /// Computes `φ_HL(u_NN, p)` and `ŷ = θ [φ; 1]` for one column `u_NN` (scaled), with the
+    /// context of the last [`Self::set_context`]. Read them with [`Self::phi`] and
+    /// [`Self::y_hat`].
+    pub fn evaluate(&mut self, u_nn: &[f64]) {
+        self.forward(u_nn);
+    }
+
+    /// Like [`Self::evaluate`], and also the Jacobians `∂φ/∂u` ([`Self::phi_jacobian`]) and
+    /// `∂ŷ/∂u` ([`Self::output_jacobian`]) with respect to the columns chosen by `wrt`, by the
+    /// chain rule `J_i = diag(1 − z_i²) W_i J_{i−1}`.
+    pub fn evaluate_with_jacobian(&mut self, u_nn: &[f64], wrt: JacobianWrt) {
+        self.forward(u_nn);
+        let h = self.arch.horizons;
+        let (c0, nc) = match wrt {
+            JacobianWrt::Future => (h.future_offset(), h.input_dim() - h.future_offset()),
+            JacobianWrt::Full => (0, h.input_dim()),
+        };
+        self.jac_cols = nc;
+        let n_hidden = self.arch.main_hidden.len();
+        for i in 0..n_hidden {
+            let w = if i < self.arch.n_fixed() {
+                &self.weights.fixed[i].w
+            } else {
+                &self.w_gen
+            };
+            let (done, rest) = self.jac.split_at_mut(i);
+            let mut ji = rest[0].columns_mut(0, nc);
+            match done.last() {
+                None => ji.copy_from(&w.columns(c0, nc)),
+                Some(prev) => mat_mul_into(&mut ji, w.as_view(), prev.columns(0, nc)),
+            }
+            for (r, zr) in self.z[i].iter().enumerate() {
+                let s = 1.0 - zr * zr;
+                ji.row_mut(r).scale_mut(s);
+            }
+        }
+        let n_l = self.arch.n_l();
+        mat_mul_into(
+            &mut self.dy.columns_mut(0, nc),
+            self.theta.columns(0, n_l),
+            self.jac[n_hidden - 1].columns(0, nc),
+        );
+    }
+
+    /// The neural features `φ_HL` of the last evaluation, `n_l`.
+    pub fn phi(&self) -> &DVector<f64> {
+        &self.z[self.z.len() - 1]
+    }
+
+    /// The prediction `ŷ` of the last evaluation, scaled, `n_y N` stacked `[Ts, Tg, …]`.
+    pub fn y_hat(&self) -> &DVector<f64> {
+        &self.y_hat
+    }
+
+    /// `∂φ/∂u` of the last [`Self::evaluate_with_jacobian`], `n_l × columns` (scaled units).
+    pub fn phi_jacobian(&self) -> nalgebra::DMatrixView<'_, f64> {
+        self.jac[self.jac.len() - 1].columns(0, self.jac_cols)
+    }
+
+    /// `∂ŷ/∂u` of the last [`Self::evaluate_with_jacobian`], `n_y N × columns` (scaled per
+    /// scaled).
+    pub fn output_jacobian(&self) -> nalgebra::DMatrixView<'_, f64> {
+        self.dy.columns(0, self.jac_cols)
+    }
+
+    /// The prediction of the last evaluation in °C, stacked `[Ts, Tg, …]`, into `out`
+    /// (`n_y N` entries).
+    pub fn y_hat_physical_into(&self, out: &mut [f64]) {
+        out.copy_from_slice(self.y_hat.as_slice());
+        self.scalers.unscale_outputs_in_place(out);
+    }
+
+    /// `∂ŷ/∂u` of the last [`Self::evaluate_with_jacobian`] in physical units, into `out`
+    /// (`n_y N × columns`): °C per W and per slm for input columns, °C per °C for `y_ini`
+    /// columns. Entry `(r, c)` is `∂ŷ_r/∂u_c · g_u(c) / g_y(r)` with `g` the scaler gains.
+    pub fn output_jacobian_physical_into(&self, out: &mut DMatrix<f64>) {
+        let h = self.arch.horizons;
+        let nc = self.jac_cols;
+        assert_eq!(out.shape(), (h.output_dim(), nc), "physical Jacobian shape");
+        let c0 = h.input_dim() - nc;
+        let ys = self.scalers.outputs();
+        let us = self.scalers.inputs();
+        let in_gain = |j: usize| {
+            let past_u = 2 * h.t_ini;
+            let past_y = 4 * h.t_ini;
+            if j < past_u || j >= past_y {
+                us[j % 2].gain()
+            } else {
+                ys[j % 2].gain()
+            }
+        };
+        for c in 0..nc {
+            let gu = in_gain(c0 + c);
+            for r in 0..h.output_dim() {
+                out[(r, c)] = self.dy[(r, c)] * gu / ys[r % 2].gain();
+            }
+        }
+    }
+
+    /// Evaluates every column of a Hankel set (each with its own context), returning
+    /// `(Φ_HL: n_l × K, Φ_NN: n_y N × K)` in scaled units. Allocates the two results (offline
+    /// use).
+    pub fn predict_batch(&mut self, data: &HankelData) -> (DMatrix<f64>, DMatrix<f64>) {
+        let k = data.len();
+        let mut phi = DMatrix::zeros(self.arch.n_l(), k);
+        let mut y = DMatrix::zeros(self.arch.horizons.output_dim(), k);
+        for j in 0..k {
+            self.set_context(data.p.column(j).as_slice());
+            self.evaluate(data.u_nn.column(j).as_slice());
+            phi.column_mut(j).copy_from(self.phi());
+            y.column_mut(j).copy_from(&self.y_hat);
+        }
+        (phi, y)
+    }
+
+    /// `∂ŷ/∂u` (scaled, w.r.t. the columns chosen by `wrt`) for every column of a Hankel set.
+    /// Allocates one matrix per column (offline use).
+    pub fn output_jacobian_batch(
+        &mut self,
+        data: &HankelData,
+        wrt: JacobianWrt,
+    ) -> Vec<DMatrix<f64>> {
+        (0..data.len())
+            .map(|j| {
+                self.set_context(data.p.column(j).as_slice());
+                self.evaluate_with_jacobian(data.u_nn.column(j).as_slice(), wrt);
+                self.output_jacobian().into_owned()
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::{Horizons, SignalScaler};
+    use crate::nn::Preset;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    pub(crate) fn scalers() -> Scalers {
+        let s = |min, max| SignalScaler { min, max };
+        Scalers {
+            power_w: s(1.5, 8.0),
+            flow_slm: s(1.0, 6.0),
+            ts_c: s(25.0, 60.0),
+            tg_c: s(30.0, 200.0),
+            d_mm: s(2.0, 7.0),
+        }
+    }
+
+    fn random_predictor(arch: &Architecture, seed: u64) -> Predictor {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut w = Weights::init(arch, &mut rng);
+        // Make the hypernetwork's effect large so its errors would show.
+        if let Some(out) = w.hyper.last_mut() {
+            out.w *= 10.0;
+        }
+        let theta = DMatrix::from_fn(arch.horizons.output_dim(), arch.n_l() + 1, |_, _| {
+            rng.random_range(-1.0..1.0)
+        });
+        Predictor::new(arch, w, theta, scalers())
+    }
+
+    fn random_column(h: Horizons, rng: &mut ChaCha8Rng) -> (Vec<f64>, Vec<f64>) {
+        let x = (0..h.input_dim())
+            .map(|_| rng.random_range(-3.0..3.0))
+            .collect();
+        let p = (0..h.context_dim())
+            .map(|_| rng.random_range(-3.0..3.0))
+            .collect();
+        (x, p)
+    }
+
+    #[test]
+    fn jacobians_match_central_finite_differences() {
+        let h = Horizons::default();
+        let archs = [
+            Preset::C1.architecture(h, true),
+            Preset::C3.architecture(h, true),
+            Preset::C4.architecture(h, true),
+            Preset::C3.architecture(h, false),
+        ];
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for arch in &archs {
+            let mut pred = random_predictor(arch, 5);
+            let (x, p) = random_column(h, &mut rng);
+            pred.set_context(&p);
+            for wrt in [JacobianWrt::Future, JacobianWrt::Full] {
+                pred.evaluate_with_jacobian(&x, wrt);
+                let jphi = pred.phi_jacobian().into_owned();
+                let jy = pred.output_jacobian().into_owned();
+                let c0 = h.input_dim() - jy.ncols();
+                let eps = 1e-6;
+                let mut err: f64 = 0.0;
+                for c in 0..jy.ncols() {
+                    let mut xp = x.clone();
+                    xp[c0 + c] += eps;
+                    pred.evaluate(&xp);
+                    let (fp, yp) = (pred.phi().clone(), pred.y_hat().clone());
+                    xp[c0 + c] -= 2.0 * eps;
+                    pred.evaluate(&xp);
+                    let dphi = (fp - pred.phi()) / (2.0 * eps);
+                    let dy = (yp - pred.y_hat()) / (2.0 * eps);
+                    err = err.max((dphi - jphi.column(c)).abs().max());
+                    err = err.max((dy - jy.column(c)).abs().max());
+                }
+                assert!(
+                    err < 1e-6,
+                    "{:?} {wrt:?}: max error {err}",
+                    arch.main_hidden
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn physical_jacobian_matches_finite_differences_in_physical_units() {
+        let h = Horizons::default();
+        let arch = Preset::C3.architecture(h, true);
+        let mut pred = random_predictor(&arch, 6);
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let (x, p) = random_column(h, &mut rng);
+        let s = scalers();
+        pred.set_context(&p);
+        pred.evaluate_with_jacobian(&x, JacobianWrt::Full);
+        let mut jp = DMatrix::zeros(h.output_dim(), h.input_dim());
+        pred.output_jacobian_physical_into(&mut jp);
+        // Physical column: u_ini (W, slm), y_ini (°C), u_f (W, slm).
+        let scaler_of = |j: usize| {
+            if (2 * h.t_ini..4 * h.t_ini).contains(&j) {
+                s.outputs()[j % 2]
+            } else {
+                s.inputs()[j % 2]
+            }
+        };
+        let phys: Vec<f64> = x
+            .iter()
+            .enumerate()
+            .map(|(j, &v)| scaler_of(j).unscale(v))
+            .collect();
+        let eval_phys = |pred: &mut Predictor, xp: &[f64]| {
+            let sc: Vec<f64> = xp
+                .iter()
+                .enumerate()
+                .map(|(j, &v)| scaler_of(j).scale(v))
+                .collect();
+            pred.evaluate(&sc);
+            let mut out = vec![0.0; h.output_dim()];
+            pred.y_hat_physical_into(&mut out);
+            out
+        };
+        for c in [0, 3, 12, 25, 39] {
+            let eps = 1e-5;
+            let mut xp = phys.clone();
+            xp[c] += eps;
+            let a = eval_phys(&mut pred, &xp);
+            xp[c] -= 2.0 * eps;
+            let b = eval_phys(&mut pred, &xp);
+            for r in 0..h.output_dim() {
+                let fd = (a[r] - b[r]) / (2.0 * eps);
+                assert!(
+                    (fd - jp[(r, c)]).abs() < 1e-5 * (1.0 + fd.abs()),
+                    "({r},{c}) {fd} vs {}",
+                    jp[(r, c)]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn context_changes_the_prediction_only_with_a_hypernetwork() {
+        let h = Horizons::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        let (x, p) = random_column(h, &mut rng);
+        let p2: Vec<f64> = p.iter().map(|v| -v).collect();
+        for (hyper, should_differ) in [(true, true), (false, false)] {
+            let mut pred = random_predictor(&Preset::C3.architecture(h, hyper), 7);
+            pred.set_context(&p);
+            pred.evaluate(&x);
+            let a = pred.y_hat().clone();
+            pred.set_context(&p2);
+            pred.evaluate(&x);
+            let differ = (a - pred.y_hat()).abs().max() > 1e-9;
+            assert_eq!(differ, should_differ);
+        }
+    }
+}

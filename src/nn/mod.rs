@@ -1,0 +1,21 @@
+//! The HyperDNN (paper, Section III.B) and the plain DNN of the Neural DeePC baseline:
+//! architecture, weights, the model directory, least-squares refinement and allocation-free
+//! inference with Jacobians for the controller.
+//!
+//! The controller's entry point: [`Model::load`] then [`Model::predictor`]; per control step
+//! [`Predictor::set_context`] once, then [`Predictor::evaluate_with_jacobian`] per SQP iterate.
+//! `θ_o^LS` and `M` are [`Model::theta_ls`] and [`Model::m`].
+
+mod arch;
+mod file;
+mod infer;
+pub mod lifted;
+mod weights;
+
+pub use arch::{Architecture, Preset};
+pub use file::{
+    matrix_to_rows, DataProvenance, Model, ModelError, ModelMeta, FORMAT_VERSION, META_FILE,
+    WEIGHTS_FILE,
+};
+pub use infer::{JacobianWrt, Predictor};
+pub use weights::{Dense, Weights};

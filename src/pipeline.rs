@@ -1,0 +1,290 @@
+//! The workflows behind the `appj` subcommands `gen-data`, `train`, `evaluate`, `study` and
+//! `bench-nn`, as library functions so that they can be tested and reused; the binary only
+//! parses arguments, shows progress and prints.
+
+use crate::data::{
+    generate, Dataset, GenerateSettings, Horizons, Split, TimeSeries, TimeSeriesError,
+};
+use crate::nn::{Architecture, DataProvenance, JacobianWrt, Model, ModelError, Preset};
+use crate::plant::PlantError;
+use crate::train::{self, EpochReport, Metrics, StopReason, TrainError, TrainSettings};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+/// Why a workflow failed.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    /// Reading, writing or preparing the time series failed.
+    #[error(transparent)]
+    Data(#[from] TimeSeriesError),
+    /// The simulation failed while generating data.
+    #[error("data generation: {0}")]
+    Plant(#[from] PlantError),
+    /// Training failed.
+    #[error(transparent)]
+    Train(#[from] TrainError),
+    /// Reading or writing a model failed.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// The model's data cannot be regenerated (not simulated, or settings missing).
+    #[error("cannot regenerate the model's data: {0}")]
+    Provenance(String),
+}
+
+/// Loads `path` if given, otherwise runs the open-loop experiment with `gen`.
+pub fn load_or_generate(
+    path: Option<&Path>,
+    gen: &GenerateSettings,
+) -> Result<TimeSeries, PipelineError> {
+    match path {
+        Some(p) => Ok(TimeSeries::load(p)?),
+        None => Ok(generate(gen)?),
+    }
+}
+
+/// Everything `appj train` needs.
+#[derive(Debug, Clone)]
+pub struct TrainRequest {
+    /// Architecture to train.
+    pub arch: Architecture,
+    /// Training settings.
+    pub settings: TrainSettings,
+    /// Chronological split.
+    pub split: Split,
+}
+
+/// What `appj train` reports.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainSummary {
+    /// Metrics of the saved model.
+    pub metrics: Metrics,
+    /// Best epoch.
+    pub best_epoch: usize,
+    /// Epochs run.
+    pub epochs_run: usize,
+    /// Why training stopped.
+    pub stop: StopReason,
+    /// Wall time of the training loop, s.
+    pub train_time_s: f64,
+    /// Wall time of the least-squares refinement and metrics, s.
+    pub finish_time_s: f64,
+}
+
+/// Trains `req` on the time series `ts` and returns the model (not yet saved) and a summary.
+pub fn train_model(
+    ts: &TimeSeries,
+    req: &TrainRequest,
+    stop: &AtomicBool,
+    on_epoch: &mut dyn FnMut(&EpochReport),
+) -> Result<(Model, TrainSummary), PipelineError> {
+    let data = Dataset::from_timeseries(ts, req.arch.horizons, req.split)?;
+    let outcome = train::train(&req.arch, &data, &req.settings, stop, on_epoch)?;
+    let t0 = Instant::now();
+    let training = serde_json::json!({
+        "settings": req.settings,
+        "optimizer": "Adam (candle-nn AdamW with weight_decay 0), f32 on CPU",
+        "loss": "mean over batch and outputs of (Y_f - Phi_NN)^2 + lambda_kappa * kappa(col(Phi_HL, 1^T)) on the batch",
+        "best_epoch": outcome.best_epoch,
+        "epochs_run": outcome.history.len(),
+        "stop": outcome.stop,
+        "train_time_s": outcome.wall_time_s,
+        "history": outcome.history,
+    });
+    let provenance = DataProvenance {
+        timeseries: ts.meta.clone(),
+        samples: ts.len(),
+        split: req.split,
+    };
+    let (model, metrics) = train::finish(&req.arch, &data, outcome.weights, provenance, training)?;
+    let summary = TrainSummary {
+        metrics,
+        best_epoch: outcome.best_epoch,
+        epochs_run: outcome.history.len(),
+        stop: outcome.stop,
+        train_time_s: outcome.wall_time_s,
+        finish_time_s: t0.elapsed().as_secs_f64(),
+    };
+    Ok((model, summary))
+}
+
+/// The generator settings recorded in a model's provenance, if its data were simulated.
+pub fn recorded_generator(model: &Model) -> Result<GenerateSettings, PipelineError> {
+    let g = &model.meta.data.timeseries.generator;
+    serde_json::from_value(g["settings"].clone()).map_err(|e| {
+        PipelineError::Provenance(format!(
+            "no generator settings in model.json ({e}); pass --data"
+        ))
+    })
+}
+
+/// `appj evaluate`: the metrics of the model in `dir`, on the data in `data` or, if `None`, on
+/// data regenerated from the seed recorded in `model.json`.
+pub fn evaluate_model(dir: &Path, data: Option<&Path>) -> Result<Metrics, PipelineError> {
+    let model = Model::load(dir)?;
+    let ts = match data {
+        Some(p) => TimeSeries::load(p)?,
+        None => generate(&recorded_generator(&model)?)?,
+    };
+    let dataset =
+        Dataset::from_timeseries(&ts, model.meta.architecture.horizons, model.meta.data.split)?;
+    Ok(train::evaluate(&model, &dataset))
+}
+
+/// Timing of one predictor call, µs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Timing {
+    /// Mean, µs.
+    pub mean_us: f64,
+    /// Minimum, µs.
+    pub min_us: f64,
+}
+
+/// Timings of the hot-path calls of a [`crate::nn::Predictor`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PredictorTimings {
+    /// `set_context` (the hypernetwork), once per control step.
+    pub set_context: Timing,
+    /// `evaluate`: forward pass for one column.
+    pub forward: Timing,
+    /// `evaluate_with_jacobian(Future)`: forward + Jacobians w.r.t. the future inputs.
+    pub forward_jacobian_future: Timing,
+    /// `evaluate_with_jacobian(Full)`: forward + Jacobians w.r.t. the whole `u_NN`.
+    pub forward_jacobian_full: Timing,
+}
+
+fn time_it(reps: usize, mut f: impl FnMut(usize)) -> Timing {
+    for i in 0..reps / 10 + 1 {
+        f(i); // warm-up
+    }
+    let mut min = f64::INFINITY;
+    let mut total = 0.0;
+    for i in 0..reps {
+        let t = Instant::now();
+        f(i);
+        let dt = t.elapsed().as_secs_f64() * 1e6;
+        min = min.min(dt);
+        total += dt;
+    }
+    Timing {
+        mean_us: total / reps as f64,
+        min_us: min,
+    }
+}
+
+/// Times the predictor of `model` on `reps` pseudo-random columns (deterministic).
+pub fn bench_predictor(model: &Model, reps: usize) -> PredictorTimings {
+    let mut pred = model.predictor();
+    let h = model.meta.architecture.horizons;
+    let cols: Vec<(Vec<f64>, Vec<f64>)> = (0..64)
+        .map(|j| {
+            let x = (0..h.input_dim())
+                .map(|i| ((i * 7 + j * 13) % 61) as f64 / 10.0 - 3.0)
+                .collect();
+            let p = (0..h.context_dim())
+                .map(|i| ((i * 3 + j * 5) % 7) as f64 - 3.0)
+                .collect();
+            (x, p)
+        })
+        .collect();
+    pred.set_context(&cols[0].1);
+    let set_context = time_it(reps, |i| pred.set_context(&cols[i % 64].1));
+    let forward = time_it(reps, |i| pred.evaluate(&cols[i % 64].0));
+    let forward_jacobian_future = time_it(reps, |i| {
+        pred.evaluate_with_jacobian(&cols[i % 64].0, JacobianWrt::Future)
+    });
+    let forward_jacobian_full = time_it(reps, |i| {
+        pred.evaluate_with_jacobian(&cols[i % 64].0, JacobianWrt::Full)
+    });
+    PredictorTimings {
+        set_context,
+        forward,
+        forward_jacobian_future,
+        forward_jacobian_full,
+    }
+}
+
+/// One row of the network study.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct StudyRow {
+    /// Configuration name.
+    pub config: String,
+    /// Main hidden layers.
+    pub main_hidden: Vec<usize>,
+    /// Hypernetwork hidden layers.
+    pub hyper_hidden: Vec<usize>,
+    /// Metrics on the test split.
+    pub metrics: Metrics,
+    /// Mean time of one forward pass (`set_context` + `evaluate`), µs.
+    pub forward_us: f64,
+    /// Mean time of forward + Jacobian w.r.t. the future inputs, µs.
+    pub forward_jacobian_us: f64,
+    /// Training wall time, s.
+    pub train_time_s: f64,
+    /// Epochs run.
+    pub epochs_run: usize,
+}
+
+/// `appj study`: trains C1–C5 with identical settings on `ts`.
+pub fn study(
+    ts: &TimeSeries,
+    horizons: Horizons,
+    settings: &TrainSettings,
+    split: Split,
+    stop: &AtomicBool,
+    on_epoch: &mut dyn FnMut(Preset, &EpochReport),
+) -> Result<Vec<StudyRow>, PipelineError> {
+    let mut rows = Vec::new();
+    for preset in Preset::ALL {
+        let req = TrainRequest {
+            arch: preset.architecture(horizons, true),
+            settings: settings.clone(),
+            split,
+        };
+        let (model, summary) = train_model(ts, &req, stop, &mut |r| on_epoch(preset, r))?;
+        let t = bench_predictor(&model, 2000);
+        rows.push(StudyRow {
+            config: preset.name().to_uppercase(),
+            main_hidden: req.arch.main_hidden.clone(),
+            hyper_hidden: req.arch.hyper_hidden.clone().unwrap_or_default(),
+            metrics: summary.metrics,
+            forward_us: t.set_context.mean_us + t.forward.mean_us,
+            forward_jacobian_us: t.forward_jacobian_future.mean_us,
+            train_time_s: summary.train_time_s,
+            epochs_run: summary.epochs_run,
+        });
+    }
+    Ok(rows)
+}
+
+/// The study as a markdown table in the layout of the paper's Table "Performance results".
+pub fn study_markdown(rows: &[StudyRow]) -> String {
+    let mut s = String::from("| | ");
+    s += &rows
+        .iter()
+        .map(|r| r.config.as_str())
+        .collect::<Vec<_>>()
+        .join(" | ");
+    s += " |\n|---|";
+    s += &"---|".repeat(rows.len());
+    s += "\n";
+    let mut line = |name: &str, f: &dyn Fn(&StudyRow) -> String| {
+        s += &format!("| {name} | ");
+        s += &rows.iter().map(f).collect::<Vec<_>>().join(" | ");
+        s += " |\n";
+    };
+    line("main network", &|r| format!("{:?}", r.main_hidden));
+    line("hypernetwork", &|r| format!("{:?}", r.hyper_hidden));
+    line("MSE (°C²)", &|r| format!("{:.3}", r.metrics.test_mse));
+    line("BFR (%)", &|r| format!("{:.2}", r.metrics.test_bfr_percent));
+    line("κ", &|r| format!("{:.2}", r.metrics.kappa));
+    line("ς_min (/√K)", &|r| format!("{:.3}", r.metrics.sigma_min));
+    line("forward pass (µs)", &|r| format!("{:.1}", r.forward_us));
+    line("forward + Jacobian (µs)", &|r| {
+        format!("{:.1}", r.forward_jacobian_us)
+    });
+    line("training (s)", &|r| format!("{:.0}", r.train_time_s));
+    line("epochs", &|r| r.epochs_run.to_string());
+    s
+}
