@@ -184,11 +184,16 @@ fn progress(epochs: usize, prefix: &str) -> ProgressBar {
 }
 
 fn report(pb: &ProgressBar, r: &EpochReport) {
-    pb.set_position(r.epoch as u64);
-    pb.set_message(format!(
+    let msg = format!(
         "train {:.3e} val {:.3e} (mse {:.3e}, κ {:.2}) lr {:.1e} best {}",
         r.train_loss, r.val_loss, r.val_mse, r.val_kappa, r.lr, r.best_epoch
-    ));
+    );
+    if pb.is_hidden() && r.epoch % 10 == 0 {
+        // No terminal (e.g. a log file): a plain line every 10 epochs instead of the bar.
+        eprintln!("epoch {} [{:.0} s] {msg}", r.epoch, r.elapsed_s);
+    }
+    pb.set_position(r.epoch as u64);
+    pb.set_message(msg);
 }
 
 fn run(cli: Cli) -> Result<()> {

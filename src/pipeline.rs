@@ -288,3 +288,45 @@ pub fn study_markdown(rows: &[StudyRow]) -> String {
     line("epochs", &|r| r.epochs_run.to_string());
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn evaluate_regenerates_the_recorded_data_and_reproduces_the_stored_metrics() {
+        let gen = GenerateSettings {
+            samples: 700,
+            seed: 5,
+            ..GenerateSettings::default()
+        };
+        let ts = load_or_generate(None, &gen).unwrap();
+        let req = TrainRequest {
+            arch: Preset::C1.architecture(Horizons::default(), true),
+            settings: TrainSettings {
+                epochs: 2,
+                batch_size: 32,
+                ..TrainSettings::default()
+            },
+            split: Split::default(),
+        };
+        let stop = AtomicBool::new(false);
+        let (model, summary) = train_model(&ts, &req, &stop, &mut |_| {}).unwrap();
+        assert_eq!(summary.epochs_run, 2);
+        let dir = std::env::temp_dir().join(format!("appj-pipeline-{}", std::process::id()));
+        model.save(&dir).unwrap();
+        assert_eq!(
+            recorded_generator(&Model::load(&dir).unwrap()).unwrap(),
+            gen
+        );
+        let fresh = evaluate_model(&dir, None).unwrap();
+        let stored: Metrics = serde_json::from_value(model.meta.metrics.clone()).unwrap();
+        // Same data, same network (weights stored as f32, trained in f32): same metrics.
+        assert!((fresh.test_mse - stored.test_mse).abs() < 1e-9 * (1.0 + stored.test_mse));
+        assert!((fresh.kappa - stored.kappa).abs() < 1e-9 * stored.kappa);
+        assert_eq!(fresh.train_columns, stored.train_columns);
+        let t = bench_predictor(&model, 10);
+        assert!(t.forward.mean_us > 0.0 && t.forward_jacobian_full.mean_us > 0.0);
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+}

@@ -135,6 +135,27 @@ impl Scalers {
         }
     }
 
+    /// Builds the scaled network input `u_NN = col(u_ini, y_ini, u_f)` into `out` from physical
+    /// values: `u_ini` `[P W, q slm, …]` (T_ini samples), `y_ini` `[Ts °C, Tg °C, …]` (T_ini
+    /// samples), `u_f` `[P W, q slm, …]` (N samples). Does not allocate.
+    ///
+    /// Panics if `out.len() != u_ini.len() + y_ini.len() + u_f.len()`.
+    pub fn scale_u_nn_into(&self, u_ini: &[f64], y_ini: &[f64], u_f: &[f64], out: &mut [f64]) {
+        assert_eq!(
+            out.len(),
+            u_ini.len() + y_ini.len() + u_f.len(),
+            "u_NN length"
+        );
+        let (a, rest) = out.split_at_mut(u_ini.len());
+        let (b, c) = rest.split_at_mut(y_ini.len());
+        a.copy_from_slice(u_ini);
+        b.copy_from_slice(y_ini);
+        c.copy_from_slice(u_f);
+        self.scale_inputs_in_place(a);
+        self.scale_outputs_in_place(b);
+        self.scale_inputs_in_place(c);
+    }
+
     /// Scales distances (mm) in place.
     pub fn scale_distances_in_place(&self, d: &mut [f64]) {
         for x in d {
@@ -154,6 +175,21 @@ mod tests {
         assert_eq!(s.scale(7.0), 3.0);
         assert!((s.unscale(s.scale(4.3)) - 4.3).abs() < 1e-12);
         assert!((s.gain() - 6.0 / 5.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn u_nn_is_stacked_and_scaled_per_signal() {
+        let sc = |min, max| SignalScaler { min, max };
+        let s = Scalers {
+            power_w: sc(0.0, 6.0),
+            flow_slm: sc(0.0, 3.0),
+            ts_c: sc(20.0, 26.0),
+            tg_c: sc(0.0, 60.0),
+            d_mm: sc(2.0, 7.0),
+        };
+        let mut out = [0.0; 6];
+        s.scale_u_nn_into(&[3.0, 1.5], &[23.0, 60.0], &[6.0, 0.0], &mut out);
+        assert_eq!(out, [0.0, 0.0, 0.0, 3.0, 3.0, -3.0]);
     }
 
     #[test]

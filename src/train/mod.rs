@@ -52,7 +52,8 @@ pub struct TrainSettings {
     pub epochs: usize,
     /// Mini-batch size (columns).
     pub batch_size: usize,
-    /// Initial Adam learning rate (paper: 1e-4).
+    /// Initial Adam learning rate. The paper uses 1e-4; the default here is 1e-3 with batches
+    /// of 256, so that training converges in minutes on two CPU cores (see `docs/training.md`).
     pub learning_rate: f64,
     /// Weight λ_κ of the condition-number penalty.
     pub lambda_kappa: f64,
@@ -75,9 +76,9 @@ pub struct TrainSettings {
 impl Default for TrainSettings {
     fn default() -> Self {
         Self {
-            epochs: 300,
-            batch_size: 64,
-            learning_rate: 1e-4,
+            epochs: 500,
+            batch_size: 256,
+            learning_rate: 1e-3,
             lambda_kappa: 1e-3,
             clip_norm: 1.0,
             min_delta: 1e-6,
