@@ -50,7 +50,9 @@ impl DeepcPredictor {
         }
         let depth = t_ini + n;
         if l < depth {
-            return Err(ControlError::Setup(format!("{l} samples < T_ini + N = {depth}")));
+            return Err(ControlError::Setup(format!(
+                "{l} samples < T_ini + N = {depth}"
+            )));
         }
         let k = l - depth + 1;
         let rows_z = (NU + NY) * t_ini + NU * n + 1;
@@ -81,7 +83,9 @@ impl DeepcPredictor {
             z[(rows_z - 1, j)] = 1.0;
         }
         if z.iter().chain(y_f.iter()).any(|v| !v.is_finite()) {
-            return Err(ControlError::Setup("non-finite value in the DeePC data".into()));
+            return Err(ControlError::Setup(
+                "non-finite value in the DeePC data".into(),
+            ));
         }
         let svd = z.clone().svd(true, true);
         let rank = svd.rank(1e-9 * svd.singular_values.max());

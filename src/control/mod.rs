@@ -13,6 +13,7 @@
 pub mod config;
 pub mod deepc;
 pub mod mpc;
+pub mod neural;
 pub mod qp;
 pub mod sqp;
 

@@ -81,7 +81,11 @@ impl Predictor for MpcPredictor {
         let filter = self
             .filter
             .get_or_insert_with(|| self.filter_template.clone());
-        let pairs = if fresh { 0..past.len() } else { past.len() - 1..past.len() };
+        let pairs = if fresh {
+            0..past.len()
+        } else {
+            past.len() - 1..past.len()
+        };
         for i in pairs {
             let (u, y) = (past.u[i], past.y[i]);
             filter

@@ -3,6 +3,7 @@
 
 pub mod metrics;
 pub mod report;
+pub mod suite;
 
 use crate::control::{Controller, Objective, PastWindow, StepRequest, StepStatus};
 use crate::plant::{
@@ -74,7 +75,10 @@ impl RunSpec {
                         steps_of(scenario::TRACKING_DURATION_S),
                     )
                 } else {
-                    (scenario::dose_distance(), steps_of(scenario::DOSE_DURATION_S))
+                    (
+                        scenario::dose_distance(),
+                        steps_of(scenario::DOSE_DURATION_S),
+                    )
                 };
                 variants("noise-free")
                     .into_iter()
@@ -181,8 +185,8 @@ pub fn run_closed_loop(
     let u0 = scenario::INITIAL_INPUT;
     let d0 = spec.distance.at(0.0);
     let mut plant = Plant::at_steady_state(u0, d0)?;
-    let mut noise =
-        MeasurementNoise::new(spec.noise_std_c, spec.noise_seed).ok_or(RunError::Noise(spec.noise_std_c))?;
+    let mut noise = MeasurementNoise::new(spec.noise_std_c, spec.noise_seed)
+        .ok_or(RunError::Noise(spec.noise_std_c))?;
     let mut window = PastWindow {
         u: Vec::with_capacity(t_ini),
         y: Vec::with_capacity(t_ini),

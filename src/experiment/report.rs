@@ -44,7 +44,12 @@ fn scenario_name(t: &RunTrace) -> String {
 }
 
 fn trace_name(t: &RunTrace) -> String {
-    format!("{}-{}-{}.csv", scenario_name(t), t.spec.variant, t.controller)
+    format!(
+        "{}-{}-{}.csv",
+        scenario_name(t),
+        t.spec.variant,
+        t.controller
+    )
 }
 
 fn write_trace(path: &Path, t: &RunTrace) -> anyhow::Result<()> {
@@ -87,9 +92,7 @@ pub fn markdown_table(metrics: &[RunMetrics]) -> String {
             .ok()
             .and_then(|v| v.as_str().map(str::to_owned))
             .unwrap_or_default();
-        let cem = m
-            .cem_final
-            .map_or("–".to_owned(), |c| format!("{c:.4}"));
+        let cem = m.cem_final.map_or("–".to_owned(), |c| format!("{c:.4}"));
         let rmse = if m.rmse_c.is_nan() {
             "–".to_owned()
         } else if m.noise {
@@ -126,7 +129,11 @@ const COLOURS: [RGBColor; 4] = [
     RGBColor(148, 103, 189),
 ];
 
-type Panel<'a> = (&'a str, fn(&super::TraceRow) -> f64, Option<fn(&super::TraceRow) -> f64>);
+type Panel<'a> = (
+    &'a str,
+    fn(&super::TraceRow) -> f64,
+    Option<fn(&super::TraceRow) -> f64>,
+);
 
 fn plot(path: &Path, title: &str, traces: &[&RunTrace]) -> Result<(), Box<dyn std::error::Error>> {
     let dose = traces.first().is_some_and(|t| t.spec.is_dose());
@@ -157,7 +164,10 @@ fn plot(path: &Path, title: &str, traces: &[&RunTrace]) -> Result<(), Box<dyn st
         let mut hi = f64::NEG_INFINITY;
         for t in traces {
             for r in &t.rows {
-                for v in [Some(value(r)), reference.map(|f| f(r))].into_iter().flatten() {
+                for v in [Some(value(r)), reference.map(|f| f(r))]
+                    .into_iter()
+                    .flatten()
+                {
                     if v.is_finite() {
                         lo = lo.min(v);
                         hi = hi.max(v);

@@ -1,0 +1,164 @@
+//! The four controllers of the paper, built the same way for the experiments, the benchmark and
+//! the daemon: NPV-DeePC and Neural DeePC from the shipped models, DeePC from the first L
+//! samples of the training data, MPC from a model identified on the whole training part.
+
+use crate::control::config::{ControlConfig, ObjectiveKind};
+use crate::control::deepc::DeepcPredictor;
+use crate::control::mpc::MpcPredictor;
+use crate::control::neural::NeuralPredictor;
+use crate::control::sqp::SqpController;
+use crate::control::{ControlError, Controller};
+use crate::data::{generate, GenerateSettings, Split, TimeSeries};
+use crate::nn::Model;
+use crate::sysid::SubspaceSettings;
+use std::path::{Path, PathBuf};
+
+/// Which controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum ControllerKind {
+    /// NPV-DeePC on the HyperDNN.
+    Npv,
+    /// Neural DeePC on the plain DNN.
+    Neural,
+    /// DeePC with projection regularisation.
+    Deepc,
+    /// MPC on the identified LTI model.
+    Mpc,
+}
+
+impl ControllerKind {
+    /// All four, in the paper's order.
+    pub const ALL: [ControllerKind; 4] = [Self::Npv, Self::Neural, Self::Deepc, Self::Mpc];
+
+    /// The name used in results and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Npv => "npv",
+            Self::Neural => "neural",
+            Self::Deepc => "deepc",
+            Self::Mpc => "mpc",
+        }
+    }
+
+    /// Parses `npv`, `neural`, `deepc`, `mpc` or `all`.
+    pub fn parse_list(s: &str) -> Result<Vec<Self>, String> {
+        if s == "all" {
+            return Ok(Self::ALL.to_vec());
+        }
+        s.split(',')
+            .map(|name| {
+                Self::ALL
+                    .into_iter()
+                    .find(|k| k.name() == name.trim())
+                    .ok_or_else(|| {
+                        format!("unknown controller {name:?} (npv, neural, deepc, mpc, all)")
+                    })
+            })
+            .collect()
+    }
+}
+
+/// Where the controllers' data and models come from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SuiteSources {
+    /// The HyperDNN model directory.
+    pub npv_model: PathBuf,
+    /// The plain DNN model directory.
+    pub neural_model: PathBuf,
+    /// The open-loop experiment whose training part feeds DeePC and the identification.
+    pub data: GenerateSettings,
+}
+
+impl SuiteSources {
+    /// The shipped models under `root` (the repository) and the default training data.
+    pub fn shipped(root: &Path) -> Self {
+        Self {
+            npv_model: root.join("models/npv-c3"),
+            neural_model: root.join("models/neural-dnn"),
+            data: GenerateSettings::default(),
+        }
+    }
+}
+
+/// The training part (the first 64 %) of the open-loop experiment of `settings`.
+pub fn training_data(settings: &GenerateSettings) -> Result<TimeSeries, ControlError> {
+    let ts = generate(settings).map_err(|e| ControlError::Setup(format!("training data: {e}")))?;
+    let end = (ts.len() as f64 * Split::default().train).round() as usize;
+    Ok(ts.slice(0, end))
+}
+
+/// Builds one controller for an objective.
+pub fn build(
+    kind: ControllerKind,
+    objective: ObjectiveKind,
+    config: &ControlConfig,
+    sources: &SuiteSources,
+    train: &TimeSeries,
+) -> Result<Box<dyn Controller>, ControlError> {
+    let t_ini = config.horizons.t_ini;
+    let n = config.horizon(objective);
+    let load = |dir: &Path| {
+        Model::load(dir).map_err(|e| ControlError::Setup(format!("model {}: {e}", dir.display())))
+    };
+    Ok(match kind {
+        ControllerKind::Npv => {
+            let model = load(&sources.npv_model)?;
+            let p = NeuralPredictor::new(&model, t_ini, n, &config.neural)?;
+            Box::new(SqpController::new(kind.name(), p, config, objective)?)
+        }
+        ControllerKind::Neural => {
+            let model = load(&sources.neural_model)?;
+            let p = NeuralPredictor::new(&model, t_ini, n, &config.neural)?;
+            Box::new(SqpController::new(kind.name(), p, config, objective)?)
+        }
+        ControllerKind::Deepc => {
+            let p = DeepcPredictor::new(&train.u, &train.y, t_ini, n, &config.deepc)?;
+            Box::new(SqpController::new(kind.name(), p, config, objective)?)
+        }
+        ControllerKind::Mpc => {
+            let p = MpcPredictor::new(&train.u, &train.y, t_ini, n, &SubspaceSettings::default())?;
+            tracing::info!(
+                order = p.identified().order,
+                "MPC: identified LTI model (PO-MOESP)"
+            );
+            Box::new(SqpController::new(kind.name(), p, config, objective)?)
+        }
+    })
+}
+
+/// Runs every controller of `kinds` on every run of `scenario` and returns the traces and
+/// their indices, in that order.
+pub fn run_scenario(
+    scenario: super::ScenarioKind,
+    kinds: &[ControllerKind],
+    noisy: bool,
+    config: &ControlConfig,
+    sources: &SuiteSources,
+) -> anyhow::Result<(Vec<super::RunTrace>, Vec<super::metrics::RunMetrics>)> {
+    let objective = if scenario == super::ScenarioKind::Dose {
+        ObjectiveKind::Dose
+    } else {
+        ObjectiveKind::Tracking
+    };
+    let train = training_data(&sources.data)?;
+    let specs = super::RunSpec::for_scenario(scenario, noisy, 7);
+    let mut traces = Vec::new();
+    let mut metrics = Vec::new();
+    for &kind in kinds {
+        let mut controller = build(kind, objective, config, sources, &train)?;
+        for spec in &specs {
+            let trace = super::run_closed_loop(controller.as_mut(), spec)?;
+            let m = super::metrics::metrics(&trace);
+            tracing::info!(
+                controller = kind.name(),
+                variant = %spec.variant,
+                rmse_c = m.rmse_c,
+                step_ms_p99 = m.step_ms_p99,
+                "run finished"
+            );
+            traces.push(trace);
+            metrics.push(m);
+        }
+    }
+    Ok((traces, metrics))
+}
