@@ -531,6 +531,14 @@ mod tests {
         std::fs::write(&wp, b"garbage").unwrap();
         assert!(matches!(Model::load(&dir), Err(ModelError::Corrupt { .. })));
 
+        let mut nan = m.clone();
+        nan.weights.output.w[(0, 0)] = f64::NAN;
+        nan.save(&dir).unwrap();
+        assert!(
+            matches!(Model::load(&dir), Err(ModelError::NonFinite(name)) if name == "output.weight")
+        );
+
+        m.save(&dir).unwrap();
         std::fs::remove_file(&wp).unwrap();
         assert!(matches!(Model::load(&dir), Err(ModelError::Io { .. })));
         std::fs::remove_dir_all(dir).unwrap();

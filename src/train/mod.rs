@@ -76,14 +76,14 @@ pub struct TrainSettings {
 impl Default for TrainSettings {
     fn default() -> Self {
         Self {
-            epochs: 500,
+            epochs: 600,
             batch_size: 256,
             learning_rate: 1e-3,
-            lambda_kappa: 1e-3,
+            lambda_kappa: 5e-4,
             clip_norm: 1.0,
             min_delta: 1e-6,
-            patience: 30,
-            lr_patience: 10,
+            patience: 40,
+            lr_patience: 15,
             lr_factor: 0.5,
             min_lr: 1e-6,
             seed: 1,
