@@ -1,14 +1,17 @@
 #!/usr/bin/env bash
 # Start the APPJ loop as separate processes on loopback: the plant node, the controller node
-# (once it exists) and a monitor that prints and records what crosses the topics.
+# (NPV-DeePC on the shipped HyperDNN by default) and a monitor that prints and records what
+# crosses the topics.
 #
 #   launch-scripts/run.sh [--period S] [--duration S] [--distance PROFILE] [--noise STD]
+#                         [--controller npv|neural|deepc|mpc] [--reference tracking|°C]
 #                         [--jet ID] [--out DIR]
 #
 # --period    wall-clock seconds per 0.5 s sample (default 0.5; 0.05 plays 10x faster)
 # --duration  model seconds to run (default 120); 0 runs until Ctrl-C
 # --distance  constant mm, steps `t:d,...`, or a scenario name (default: tracking)
 # --noise     measurement noise σ on Ts and Tg in °C (default 0)
+# --controller  which controller (default npv); --reference  Ts reference (default tracking)
 # --jet       jet id (default jet0)
 # --out       directory for logs and the recording (default runs/<timestamp>)
 #
@@ -21,6 +24,8 @@ distance=tracking
 noise=0
 jet=jet0
 out=""
+controller=npv
+reference=tracking
 while [ $# -gt 0 ]; do
   case "$1" in
     --period) period="$2"; shift 2 ;;
@@ -28,8 +33,10 @@ while [ $# -gt 0 ]; do
     --distance) distance="$2"; shift 2 ;;
     --noise) noise="$2"; shift 2 ;;
     --jet) jet="$2"; shift 2 ;;
+    --controller) controller="$2"; shift 2 ;;
+    --reference) reference="$2"; shift 2 ;;
     --out) out="$2"; shift 2 ;;
-    -h|--help) sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run.sh: unknown option $1 (try --help)" >&2; exit 2 ;;
   esac
 done
@@ -68,9 +75,18 @@ plant_pid=$!
 pids+=($plant_pid)
 "$bin/appj" monitor --jet "$jet" "${count_args[@]}" 2>"$out/monitor.log" > >(tee "$out/monitor.txt") &
 pids+=($!)
+"$bin/controller-node" run --jet "$jet" --controller "$controller" --reference "$reference" \
+  --period "$period" --config configs/control.toml 2>"$out/controller.log" &
+controller_pid=$!
+pids+=($controller_pid)
 
 status=0
 wait "$plant_pid" || status=$?
+if ! kill -0 "$controller_pid" 2>/dev/null; then
+  echo "run.sh: the controller node exited early; see $out/controller.log" >&2
+  tail -n 20 "$out/controller.log" >&2
+  status=1
+fi
 # Give the monitor a moment to print the last measurement, then stop it.
 sleep 1
 stop

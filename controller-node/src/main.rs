@@ -1,11 +1,117 @@
-//! `controller-node`: the NPV-DeePC controller daemon on Zenoh.
-//!
-//! The controller's run loop is not built yet (it follows the controllers issue); until then this
-//! binary says so and exits with an error rather than pretending to control the jet.
+//! `controller-node`: the predictive controller daemon on Zenoh. `main` parses the command line
+//! and calls [`appj::node::controller::run_controller`].
 
+use anyhow::Context;
+use appj::control::{ControlConfig, ObjectiveKind};
+use appj::experiment::suite::{build, training_data, ControllerKind, SuiteSources};
+use appj::node::controller::{run_controller, ControllerCore, ControllerSettings, Reference};
+use appj::node::net::{NetArgs, Role};
+use appj_msgs::JetId;
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
+
+/// The NPV-DeePC controller node.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run the controller daemon: answer every measurement with a setpoint.
+    Run(RunArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct RunArgs {
+    /// Jet id: the topics are appj/{jet}/….
+    #[arg(long, default_value = appj_msgs::DEFAULT_JET)]
+    jet: JetId,
+    /// `npv` (default), `neural`, `deepc` or `mpc`.
+    #[arg(long, default_value = "npv")]
+    controller: String,
+    /// The HyperDNN model directory (NPV-DeePC).
+    #[arg(long, default_value = "models/npv-c3")]
+    model: PathBuf,
+    /// The plain DNN model directory (Neural DeePC).
+    #[arg(long, default_value = "models/neural-dnn")]
+    dnn_model: PathBuf,
+    /// Controller configuration (TOML); the built-in defaults if absent.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Ts reference: `tracking` (the experiment's schedule) or a constant in °C.
+    #[arg(long, default_value = "tracking")]
+    reference: Reference,
+    /// Period of the measurements, s (a step slower than this is a deadline miss).
+    #[arg(long, default_value_t = 0.5)]
+    period: f64,
+    #[command(flatten)]
+    net: NetArgs,
+}
+
+async fn run(args: RunArgs) -> anyhow::Result<()> {
+    let kind = match ControllerKind::parse_list(&args.controller).map_err(anyhow::Error::msg)?[..] {
+        [k] => k,
+        _ => anyhow::bail!("--controller takes one of npv, neural, deepc, mpc"),
+    };
+    let config = match &args.config {
+        Some(p) => ControlConfig::load(p)?,
+        None => ControlConfig::default(),
+    };
+    let period = Duration::try_from_secs_f64(args.period)
+        .ok()
+        .filter(|p| !p.is_zero())
+        .with_context(|| format!("--period must be > 0 s, got {}", args.period))?;
+    let mut sources = SuiteSources::shipped(std::path::Path::new("."));
+    sources.npv_model = args.model;
+    sources.neural_model = args.dnn_model;
+    // DeePC and MPC are built from the training data, regenerated (deterministically) here.
+    let train = match kind {
+        ControllerKind::Deepc | ControllerKind::Mpc => Some(training_data(&sources.data)?),
+        ControllerKind::Npv | ControllerKind::Neural => None,
+    };
+    let controller = build(
+        kind,
+        ObjectiveKind::Tracking,
+        &config,
+        &sources,
+        train.as_ref(),
+    )?;
+    let settings = ControllerSettings {
+        jet: args.jet,
+        period,
+        max_age: period * 2,
+        reference: args.reference,
+        ..ControllerSettings::default()
+    };
+    let session = args.net.open(Role::Connector).await?;
+    let result = run_controller(
+        &session,
+        ControllerCore::new(settings, controller),
+        appj::node::shutdown_signal(),
+    )
+    .await;
+    session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    result.map(|_| ())
+}
 
 fn main() -> ExitCode {
-    eprintln!("controller-node: the controller daemon is not implemented yet; see the README's status section");
-    ExitCode::from(2)
+    appj::node::init_logging();
+    let Command::Run(args) = Cli::parse().command;
+    let result = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
+        .and_then(|rt| rt.block_on(run(args)));
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("controller-node: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
 }

@@ -87,15 +87,22 @@ impl DeepcPredictor {
                 "non-finite value in the DeePC data".into(),
             ));
         }
-        let svd = z.clone().svd(true, true);
-        let rank = svd.rank(1e-9 * svd.singular_values.max());
-        if rank < rows_z {
+        // The inputs must be persistently exciting: [U_p; U_f; 1ᵀ] of full row rank. Z itself
+        // is rank deficient for exact data of a low-order LTI system (Y_p follows from the
+        // state), which the pseudo-inverse handles.
+        let inputs_rows: Vec<usize> = (0..NU * t_ini).chain((NU + NY) * t_ini..rows_z).collect();
+        let zu = z.select_rows(&inputs_rows);
+        let su = zu.svd(false, false);
+        let rank_u = su.rank(1e-9 * su.singular_values.max());
+        if rank_u < inputs_rows.len() {
             return Err(ControlError::Setup(format!(
-                "the inputs are not persistently exciting: rank {rank} < {rows_z} rows of Z"
+                "the inputs are not persistently exciting: rank {rank_u} < {} input rows",
+                inputs_rows.len()
             )));
         }
+        let svd = z.clone().svd(true, true);
         let z_pinv = svd
-            .pseudo_inverse(1e-12)
+            .pseudo_inverse(1e-9 * z.norm())
             .map_err(|e| ControlError::Setup(e.to_string()))?;
         let g = &y_f * &z_pinv;
         let (a, b) = (NU * t_ini, (NU + NY) * t_ini);
@@ -103,7 +110,8 @@ impl DeepcPredictor {
         let w_inv = &y_f * projector_complement * y_f.transpose();
         // Y_f (I − Π) Y_fᵀ is positive definite for data of a nonlinear (or noisy) plant; a tiny
         // ridge keeps the inverse finite for nearly linear data.
-        let ridge = 1e-9 * w_inv.diagonal().max().max(1e-12);
+        let mean_square = y_f.norm_squared() / (k * NY * n) as f64;
+        let ridge = 1e-6 * mean_square.max(1e-12);
         let w = (w_inv + DMatrix::identity(NY * n, NY * n) * ridge)
             .try_inverse()
             .ok_or_else(|| ControlError::Setup("Y_f (I − Π) Y_fᵀ is singular".into()))?;
@@ -144,7 +152,7 @@ impl Predictor for DeepcPredictor {
         self.n
     }
 
-    fn set_context(&mut self, past: &PastWindow) -> Result<(), ControlError> {
+    fn set_context(&mut self, past: &PastWindow, _distance_mm: f64) -> Result<(), ControlError> {
         past.validate(self.t_ini)?;
         for r in 0..NY * self.n {
             let mut acc = self.g_one[r];

@@ -104,6 +104,8 @@ pub struct StepRequest {
     pub objective: Objective,
     /// The input applied over the last interval (the Δu penalty is relative to it).
     pub last_input: Inputs,
+    /// The distance over the coming interval, mm: the newest measurement carries it.
+    pub distance_mm: f64,
 }
 
 /// How a control step ended.
@@ -185,3 +187,6 @@ pub trait Controller {
 
 #[cfg(test)]
 mod tests;
+
+#[cfg(test)]
+mod predictor_tests;

@@ -75,7 +75,7 @@ impl Predictor for MpcPredictor {
     }
 
     /// Feeds the newest pair to the filter; on the first call of a run, the whole window.
-    fn set_context(&mut self, past: &PastWindow) -> Result<(), ControlError> {
+    fn set_context(&mut self, past: &PastWindow, _distance_mm: f64) -> Result<(), ControlError> {
         past.validate(self.t_ini)?;
         let fresh = self.filter.is_none();
         let filter = self

@@ -27,6 +27,7 @@ pub struct NeuralPredictor {
     hyper: bool,
     u_nn: Vec<f64>,
     p_buf: Vec<f64>,
+    d_buf: Vec<f64>,
     y_model: Vec<f64>,
     jac_model: DMatrix<f64>,
     cost: DMatrix<f64>,
@@ -67,6 +68,7 @@ impl NeuralPredictor {
             n_model: h.n,
             u_nn: vec![0.0; h.input_dim()],
             p_buf: vec![0.0; h.context_dim()],
+            d_buf: vec![0.0; h.context_dim()],
             y_model: vec![0.0; out],
             jac_model: DMatrix::zeros(out, NU * h.n),
             cost,
@@ -90,7 +92,9 @@ impl Predictor for NeuralPredictor {
         self.n
     }
 
-    fn set_context(&mut self, past: &PastWindow) -> Result<(), ControlError> {
+    /// The hypernetwork's context is the last T_ini distances ending with the one over the
+    /// coming interval (see `crate::data::hankel`).
+    fn set_context(&mut self, past: &PastWindow, distance_mm: f64) -> Result<(), ControlError> {
         past.validate(self.t_ini)?;
         let s = self.net.scalers();
         let (us, ys) = (s.inputs(), s.outputs());
@@ -102,7 +106,10 @@ impl Predictor for NeuralPredictor {
             self.u_nn[o + 1] = ys[1].scale(y.tg_c);
         }
         if self.hyper {
-            self.net.set_context_physical(&past.d, &mut self.p_buf);
+            let t = self.t_ini;
+            self.d_buf[..t - 1].copy_from_slice(&past.d[1..]);
+            self.d_buf[t - 1] = distance_mm;
+            self.net.set_context_physical(&self.d_buf, &mut self.p_buf);
         }
         Ok(())
     }

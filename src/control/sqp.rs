@@ -21,8 +21,9 @@ pub trait Predictor {
     fn t_ini(&self) -> usize;
     /// The prediction horizon N.
     fn horizon(&self) -> usize;
-    /// Fixes the per-step context (the past window) before [`Predictor::predict`] is called.
-    fn set_context(&mut self, past: &PastWindow) -> Result<(), ControlError>;
+    /// Fixes the per-step context (the past window and the distance over the coming interval,
+    /// mm) before [`Predictor::predict`] is called.
+    fn set_context(&mut self, past: &PastWindow, distance_mm: f64) -> Result<(), ControlError>;
     /// Writes `f(u)` (2N outputs, °C) for future inputs `u` (2N, W and slm) and, if asked,
     /// the Jacobian `∂f/∂u` (2N × 2N, °C per W or slm).
     fn predict(&mut self, u: &[f64], y: &mut [f64], jacobian: Option<&mut DMatrix<f64>>);
@@ -348,7 +349,11 @@ impl<P: Predictor> Controller for SqpController<P> {
         if !(last.power_w.is_finite() && last.flow_slm.is_finite()) {
             return Err(ControlError::BadWindow("last input is not finite".into()));
         }
-        self.predictor.set_context(&request.past)?;
+        if !request.distance_mm.is_finite() {
+            return Err(ControlError::BadWindow("distance is not finite".into()));
+        }
+        self.predictor
+            .set_context(&request.past, request.distance_mm)?;
         let n = self.qp.horizon();
         let sqp = self.config.sqp.clone();
         let budget = Duration::from_secs_f64(sqp.max_time_ms / 1000.0);

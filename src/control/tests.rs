@@ -46,7 +46,7 @@ impl Predictor for Toy {
     fn horizon(&self) -> usize {
         self.n
     }
-    fn set_context(&mut self, past: &PastWindow) -> Result<(), ControlError> {
+    fn set_context(&mut self, past: &PastWindow, _distance_mm: f64) -> Result<(), ControlError> {
         self.base = past.y.iter().map(|y| y.ts_c).sum::<f64>() / past.len() as f64;
         Ok(())
     }
@@ -110,6 +110,7 @@ fn request(n: usize, refs: impl Fn(usize) -> f64) -> StepRequest {
             power_w: 4.0,
             flow_slm: 3.0,
         },
+        distance_mm: 4.0,
     }
 }
 
@@ -162,7 +163,7 @@ fn qp_matches_the_closed_form_least_squares_solution() {
     assert_eq!(out.status, StepStatus::Converged);
     // Closed form: minimise Σ q_i (ts_i − r_i)² + Σ ΔuᵀRΔu + λ‖w‖² with y = f0 + J u + w.
     let mut t = toy;
-    t.set_context(&req.past).unwrap();
+    t.set_context(&req.past, 4.0).unwrap();
     let m = 2 * n;
     let mut jac = DMatrix::zeros(m, m);
     let mut f0 = vec![0.0; m];

@@ -3,7 +3,10 @@
 //! - `u_NN = col(u_ini, y_ini, u_f)` with `u_ini = col(u(k−T_ini), …, u(k−1))`,
 //!   `y_ini = col(y(k−T_ini), …, y(k−1))`, `u_f = col(u(k), …, u(k+N−1))`; each sample stacks
 //!   `[P, q]` or `[Ts, Tg]`, so `u_NN` has `(2+2)·T_ini + 2·N` rows;
-//! - `p = col(d(k−T_ini), …, d(k−1))` (`T_ini` rows), the hypernetwork's context;
+//! - `p = col(d(k−T_ini+1), …, d(k))` (`T_ini` rows), the hypernetwork's context. The paper
+//!   uses `d(k−T_ini) … d(k−1)`; we shift it by one sample to include `d(k)`, the distance over
+//!   the first predicted interval, which the measurement at time `k` carries: without it every
+//!   distance step is seen by the network only one sample late (see `docs/training.md`);
 //! - `Y_f = col(y(k), …, y(k+N−1))` (`2·N` rows), the targets.
 //!
 //! Columns are samples (`K = L − T_ini − N + 1` of them), as in the paper.
@@ -87,7 +90,10 @@ impl HankelData {
                 col[N_U * i + 1] = ts.u[s][1];
                 col[N_U * h.t_ini + N_Y * i] = ts.y[s][0];
                 col[N_U * h.t_ini + N_Y * i + 1] = ts.y[s][1];
-                p[(i, j)] = ts.d[s];
+                // The context ends with d(k), the distance over the first predicted interval:
+                // it is measured at time k (the measurement carries it), so the hypernetwork
+                // can adapt the prediction to a distance change at once.
+                p[(i, j)] = ts.d[s + 1];
             }
             let off = h.future_offset();
             for i in 0..h.n {

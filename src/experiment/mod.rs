@@ -230,15 +230,16 @@ pub fn run_closed_loop(
                     .collect(),
             }
         };
+        let d = spec.distance.at(t);
         let request = StepRequest {
             past: window.clone(),
             objective,
             last_input: last,
+            distance_mm: d,
         };
         let outcome = controller.step(&request)?;
         debug_assert!(crate::limits::INPUT_BOUNDS.contains(outcome.input));
         fallbacks = outcome.fallbacks;
-        let d = spec.distance.at(t);
         let y_true = plant.advance(outcome.input, d, SAMPLE_TIME_S)?;
         let y_meas = noise.measure(y_true);
         ts_true_now = y_true.ts_c;

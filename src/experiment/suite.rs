@@ -87,14 +87,18 @@ pub fn training_data(settings: &GenerateSettings) -> Result<TimeSeries, ControlE
     Ok(ts.slice(0, end))
 }
 
-/// Builds one controller for an objective.
+/// Builds one controller for an objective. DeePC and MPC need the training data (`train`); the
+/// neural controllers need only their models.
 pub fn build(
     kind: ControllerKind,
     objective: ObjectiveKind,
     config: &ControlConfig,
     sources: &SuiteSources,
-    train: &TimeSeries,
+    train: Option<&TimeSeries>,
 ) -> Result<Box<dyn Controller>, ControlError> {
+    let data = || {
+        train.ok_or_else(|| ControlError::Setup(format!("{} needs the training data", kind.name())))
+    };
     let t_ini = config.horizons.t_ini;
     let n = config.horizon(objective);
     let load = |dir: &Path| {
@@ -112,10 +116,12 @@ pub fn build(
             Box::new(SqpController::new(kind.name(), p, config, objective)?)
         }
         ControllerKind::Deepc => {
+            let train = data()?;
             let p = DeepcPredictor::new(&train.u, &train.y, t_ini, n, &config.deepc)?;
             Box::new(SqpController::new(kind.name(), p, config, objective)?)
         }
         ControllerKind::Mpc => {
+            let train = data()?;
             let p = MpcPredictor::new(&train.u, &train.y, t_ini, n, &SubspaceSettings::default())?;
             tracing::info!(
                 order = p.identified().order,
@@ -145,7 +151,7 @@ pub fn run_scenario(
     let mut traces = Vec::new();
     let mut metrics = Vec::new();
     for &kind in kinds {
-        let mut controller = build(kind, objective, config, sources, &train)?;
+        let mut controller = build(kind, objective, config, sources, Some(&train))?;
         for spec in &specs {
             let trace = super::run_closed_loop(controller.as_mut(), spec)?;
             let m = super::metrics::metrics(&trace);

@@ -3,6 +3,7 @@
 //! Each node splits into a synchronous core that holds the logic and state (tested without a
 //! network, with injected time) and an async loop that wires the core to Zenoh topics.
 
+pub mod controller;
 pub mod monitor;
 pub mod net;
 pub mod plant;
@@ -51,3 +52,6 @@ pub fn init_logging() {
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .try_init();
 }
+
+#[cfg(test)]
+mod controller_tests;

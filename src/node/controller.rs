@@ -1,0 +1,378 @@
+//! The controller node: receives measurements, keeps the past window, runs a predictive
+//! controller and publishes a setpoint answering each measurement, with one statistics record
+//! per step on the timing topic.
+//!
+//! The window is only ever fed valid, consecutive samples: a gap in the sequence, a stale
+//! measurement or a NaN / implausible value resets it (and is counted); duplicates and
+//! out-of-order samples are dropped. While the window fills (T_ini samples after a start or a
+//! reset) the node holds its last input, so that every pair in the window has a known input.
+
+use crate::control::{Controller, Objective, PastWindow, StepRequest, StepStatus};
+use crate::limits::INPUT_BOUNDS;
+use crate::plant::{Inputs, Outputs, SAMPLE_TIME_S};
+use crate::scenario;
+use appj_msgs::{
+    alive_key, decode, encode, topic_key, ControllerStats, JetId, Measurement, Setpoint, Topic,
+    STATS_SCHEMA_VERSION,
+};
+use hdrhistogram::Histogram;
+use std::collections::VecDeque;
+use std::future::Future;
+use std::time::{Duration, Instant};
+
+/// What the controller is asked to follow.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Reference {
+    /// A constant Ts reference, °C.
+    Constant(f64),
+    /// The `tracking` experiment's reference, from the first valid measurement on.
+    Tracking,
+}
+
+impl std::str::FromStr for Reference {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s == "tracking" {
+            return Ok(Self::Tracking);
+        }
+        s.parse::<f64>()
+            .ok()
+            .filter(|r| r.is_finite())
+            .map(Self::Constant)
+            .ok_or_else(|| format!("reference {s:?} is neither `tracking` nor a number in °C"))
+    }
+}
+
+/// Settings of the controller node.
+#[derive(Debug, Clone)]
+pub struct ControllerSettings {
+    /// The jet.
+    pub jet: JetId,
+    /// The period of the measurements: a step that does not publish within it is a deadline
+    /// miss.
+    pub period: Duration,
+    /// A measurement older than this when it arrives is stale.
+    pub max_age: Duration,
+    /// The Ts reference.
+    pub reference: Reference,
+    /// The input held while the window fills.
+    pub hold_input: Inputs,
+}
+
+impl Default for ControllerSettings {
+    fn default() -> Self {
+        Self {
+            jet: JetId::default(),
+            period: Duration::from_millis(500),
+            max_age: Duration::from_millis(1000),
+            reference: Reference::Tracking,
+            hold_input: scenario::INITIAL_INPUT,
+        }
+    }
+}
+
+/// What the node counted.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ControllerCounters {
+    /// Measurements that reached the solver's window.
+    pub accepted: u64,
+    /// Window resets (gap, stale or invalid measurement).
+    pub resets: u64,
+    /// Gaps in the sequence numbers.
+    pub gaps: u64,
+    /// Stale measurements.
+    pub stale: u64,
+    /// NaN or implausible measurements.
+    pub invalid: u64,
+    /// Duplicates and out-of-order samples dropped.
+    pub dropped: u64,
+    /// Payloads that did not decode.
+    pub malformed: u64,
+    /// Steps whose solve failed and used the fallback input.
+    pub fallbacks: u64,
+    /// Steps that did not publish within the period.
+    pub deadline_misses: u64,
+}
+
+/// The answer to one measurement.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepReply {
+    /// The setpoint to publish.
+    pub setpoint: Setpoint,
+    /// How the step ended (`waiting` while the window fills).
+    pub status: String,
+    /// Solver iterations.
+    pub iterations: u32,
+    /// Time in the solver.
+    pub solve_time: Duration,
+}
+
+/// Plausible ranges of the measured signals: values outside are sensor faults.
+const TS_PLAUSIBLE_C: (f64, f64) = (-20.0, 200.0);
+const TG_PLAUSIBLE_C: (f64, f64) = (-20.0, 400.0);
+const DISTANCE_PLAUSIBLE_MM: (f64, f64) = (0.1, 50.0);
+
+fn plausible(m: &Measurement) -> bool {
+    let within = |x: f64, (lo, hi): (f64, f64)| x.is_finite() && x >= lo && x <= hi;
+    within(m.ts_c, TS_PLAUSIBLE_C)
+        && within(m.tg_c, TG_PLAUSIBLE_C)
+        && within(m.distance_mm, DISTANCE_PLAUSIBLE_MM)
+}
+
+/// The controller node's logic without the network.
+pub struct ControllerCore {
+    settings: ControllerSettings,
+    controller: Box<dyn Controller>,
+    /// Pairs `(u(j), y(j), d(j))`: input over interval j, output at its end, distance over it.
+    window: VecDeque<(Inputs, Outputs, f64)>,
+    last_seq: Option<u64>,
+    /// The input sent in answer to `last_seq`, and that measurement's distance.
+    last_sent: Option<(Inputs, f64)>,
+    hold: Inputs,
+    start_seq: Option<u64>,
+    next_setpoint_seq: u64,
+    counters: ControllerCounters,
+    histogram: Histogram<u64>,
+}
+
+impl std::fmt::Debug for ControllerCore {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ControllerCore")
+            .field("controller", &self.controller.name())
+            .field("counters", &self.counters)
+            .finish_non_exhaustive()
+    }
+}
+
+impl ControllerCore {
+    /// A core around `controller`.
+    pub fn new(settings: ControllerSettings, controller: Box<dyn Controller>) -> Self {
+        Self {
+            hold: INPUT_BOUNDS.clamp(settings.hold_input),
+            settings,
+            controller,
+            window: VecDeque::new(),
+            last_seq: None,
+            last_sent: None,
+            start_seq: None,
+            next_setpoint_seq: 0,
+            counters: ControllerCounters::default(),
+            histogram: Histogram::new_with_bounds(1, 60_000_000, 3).expect("valid bounds"),
+        }
+    }
+
+    /// The counters so far.
+    pub fn counters(&self) -> ControllerCounters {
+        self.counters
+    }
+
+    fn reset(&mut self) {
+        self.window.clear();
+        self.last_sent = None;
+        self.counters.resets += 1;
+    }
+
+    fn reply(&mut self, answers: u64, input: Inputs, status: &str) -> StepReply {
+        let input = if INPUT_BOUNDS.contains(input) {
+            input
+        } else {
+            INPUT_BOUNDS.clamp(Inputs {
+                power_w: if input.power_w.is_finite() {
+                    input.power_w
+                } else {
+                    INPUT_BOUNDS.power_w.min
+                },
+                flow_slm: if input.flow_slm.is_finite() {
+                    input.flow_slm
+                } else {
+                    self.hold.flow_slm
+                },
+            })
+        };
+        let setpoint = Setpoint {
+            seq: self.next_setpoint_seq,
+            answers_seq: answers,
+            power_w: input.power_w,
+            flow_slm: input.flow_slm,
+        };
+        self.next_setpoint_seq += 1;
+        self.hold = input;
+        StepReply {
+            setpoint,
+            status: status.to_owned(),
+            iterations: 0,
+            solve_time: Duration::ZERO,
+        }
+    }
+
+    /// Handles one measurement payload received at `now_ns` (ns since the Unix epoch, the clock
+    /// of the time of validity); returns the setpoint to publish, or `None` for a payload to
+    /// drop.
+    pub fn on_payload(&mut self, payload: &[u8], now_ns: u64) -> Option<StepReply> {
+        let m = match decode::<Measurement>(payload) {
+            Ok(m) => m,
+            Err(e) => {
+                self.counters.malformed += 1;
+                tracing::warn!(error = %e, "malformed measurement dropped");
+                return None;
+            }
+        };
+        if m.jet != self.settings.jet.as_str() {
+            self.counters.malformed += 1;
+            return None;
+        }
+        if self.last_seq.is_some_and(|last| m.seq <= last) {
+            self.counters.dropped += 1;
+            return None;
+        }
+        let consecutive = self.last_seq.is_some_and(|last| m.seq == last + 1);
+        if self.last_seq.is_some() && !consecutive {
+            self.counters.gaps += 1;
+            self.reset();
+        }
+        self.last_seq = Some(m.seq);
+        if !plausible(&m) {
+            self.counters.invalid += 1;
+            self.reset();
+            return Some(self.reply(m.seq, self.hold, "invalid"));
+        }
+        let age = Duration::from_nanos(now_ns.saturating_sub(m.t_valid_ns));
+        if age > self.settings.max_age {
+            self.counters.stale += 1;
+            self.reset();
+            return Some(self.reply(m.seq, self.hold, "stale"));
+        }
+        self.counters.accepted += 1;
+        let y = Outputs {
+            ts_c: m.ts_c,
+            tg_c: m.tg_c,
+        };
+        if let Some((u, d)) = self.last_sent {
+            self.window.push_back((u, y, d));
+        }
+        let t_ini = self.controller.t_ini();
+        while self.window.len() > t_ini {
+            self.window.pop_front();
+        }
+        let start = *self.start_seq.get_or_insert(m.seq);
+        if self.window.len() < t_ini {
+            let reply = self.reply(m.seq, self.hold, "waiting");
+            self.last_sent = Some((reply_input(&reply), m.distance_mm));
+            return Some(reply);
+        }
+        let past = PastWindow {
+            u: self.window.iter().map(|p| p.0).collect(),
+            y: self.window.iter().map(|p| p.1).collect(),
+            d: self.window.iter().map(|p| p.2).collect(),
+        };
+        let t = (m.seq - start) as f64 * SAMPLE_TIME_S;
+        let n = self.controller.horizon();
+        let ts_ref_c = (1..=n)
+            .map(|i| match self.settings.reference {
+                Reference::Constant(r) => r,
+                Reference::Tracking => scenario::tracking_reference_c(t + i as f64 * SAMPLE_TIME_S),
+            })
+            .collect();
+        let request = StepRequest {
+            past,
+            objective: Objective::Tracking { ts_ref_c },
+            last_input: self.hold,
+            distance_mm: m.distance_mm,
+        };
+        let reply = match self.controller.step(&request) {
+            Ok(out) => {
+                if out.status == StepStatus::Fallback {
+                    self.counters.fallbacks += 1;
+                }
+                let mut r = self.reply(m.seq, out.input, out.status.as_str());
+                r.iterations = out.iterations;
+                r.solve_time = out.solve_time;
+                r
+            }
+            Err(e) => {
+                tracing::warn!(error = %e, "control step refused: holding the input");
+                self.counters.fallbacks += 1;
+                self.reply(m.seq, self.hold, "fallback")
+            }
+        };
+        self.last_sent = Some((reply_input(&reply), m.distance_mm));
+        Some(reply)
+    }
+
+    /// The statistics record of a step that took `latency` from receipt to publication.
+    pub fn record(&mut self, reply: &StepReply, latency: Duration) -> ControllerStats {
+        let us = latency.as_micros() as u64;
+        if latency > self.settings.period {
+            self.counters.deadline_misses += 1;
+        }
+        let _ = self.histogram.record(us.max(1));
+        ControllerStats {
+            version: STATS_SCHEMA_VERSION,
+            jet: self.settings.jet.to_string(),
+            seq: reply.setpoint.answers_seq,
+            latency_us: us,
+            solve_us: reply.solve_time.as_micros() as u64,
+            iterations: reply.iterations,
+            status: reply.status.clone(),
+            fallbacks: self.counters.fallbacks,
+            deadline_misses: self.counters.deadline_misses,
+            step_p50_us: self.histogram.value_at_quantile(0.5),
+            step_p99_us: self.histogram.value_at_quantile(0.99),
+            step_max_us: self.histogram.max(),
+        }
+    }
+}
+
+fn reply_input(r: &StepReply) -> Inputs {
+    Inputs {
+        power_w: r.setpoint.power_w,
+        flow_slm: r.setpoint.flow_slm,
+    }
+}
+
+/// Runs the controller node on `session` until `shutdown` completes; returns its counters.
+pub async fn run_controller(
+    session: &zenoh::Session,
+    mut core: ControllerCore,
+    shutdown: impl Future<Output = ()>,
+) -> anyhow::Result<ControllerCounters> {
+    let jet = core.settings.jet.clone();
+    let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
+    let measurements = session
+        .declare_subscriber(topic_key(&jet, Topic::Measurement))
+        .await
+        .map_err(zerr)?;
+    let setpoints = session
+        .declare_publisher(topic_key(&jet, Topic::Setpoint))
+        .await
+        .map_err(zerr)?;
+    let stats = session
+        .declare_publisher(topic_key(&jet, Topic::Stats))
+        .await
+        .map_err(zerr)?;
+    let token = session
+        .liveliness()
+        .declare_token(alive_key(&jet, "controller"))
+        .await
+        .map_err(zerr)?;
+    tracing::info!(%jet, controller = core.controller.name(), "controller node running");
+    tokio::pin!(shutdown);
+    loop {
+        tokio::select! {
+            _ = &mut shutdown => break,
+            sample = measurements.recv_async() => {
+                let Ok(sample) = sample else { break };
+                let received = Instant::now();
+                let payload = sample.payload().to_bytes();
+                let Some(reply) = core.on_payload(&payload, super::unix_now_ns()) else { continue };
+                setpoints.put(encode(&reply.setpoint)).await.map_err(zerr)?;
+                let record = core.record(&reply, received.elapsed());
+                stats.put(record.to_json()).await.map_err(zerr)?;
+            }
+        }
+    }
+    token.undeclare().await.map_err(zerr)?;
+    let counters = core.counters();
+    tracing::info!(?counters, "controller node stopped");
+    Ok(counters)
+}

@@ -1,0 +1,175 @@
+//! The controller node's window logic, with a stub controller that records what it was fed.
+
+use super::controller::*;
+use crate::control::{ControlError, Controller, StepOutcome, StepRequest, StepStatus};
+use crate::plant::Inputs;
+use appj_msgs::{decode, encode, Measurement, Setpoint};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+/// Answers 5 W / 2 slm and records every past window it is given.
+struct Recorder(Arc<Mutex<Vec<StepRequest>>>);
+
+impl Controller for Recorder {
+    fn name(&self) -> &'static str {
+        "recorder"
+    }
+    fn t_ini(&self) -> usize {
+        3
+    }
+    fn horizon(&self) -> usize {
+        4
+    }
+    fn step(&mut self, request: &StepRequest) -> Result<StepOutcome, ControlError> {
+        self.0.lock().unwrap().push(request.clone());
+        Ok(StepOutcome {
+            input: Inputs {
+                power_w: 5.0,
+                flow_slm: 2.0,
+            },
+            planned_u: vec![],
+            predicted_y: vec![],
+            status: StepStatus::Converged,
+            iterations: 2,
+            solve_time: Duration::from_micros(10),
+            fallbacks: 0,
+        })
+    }
+    fn reset(&mut self) {}
+}
+
+const NOW: u64 = 1_000_000_000_000;
+
+fn m(seq: u64, ts: f64) -> Vec<u8> {
+    encode(&Measurement {
+        jet: "jet0".into(),
+        seq,
+        t_valid_ns: NOW,
+        ts_c: ts,
+        tg_c: 50.0,
+        distance_mm: 4.0,
+    })
+}
+
+fn core() -> (ControllerCore, Arc<Mutex<Vec<StepRequest>>>) {
+    let log = Arc::new(Mutex::new(Vec::new()));
+    let settings = ControllerSettings {
+        reference: Reference::Constant(38.0),
+        ..ControllerSettings::default()
+    };
+    (
+        ControllerCore::new(settings, Box::new(Recorder(log.clone()))),
+        log,
+    )
+}
+
+#[test]
+fn waits_for_t_ini_pairs_then_solves_with_the_sent_inputs() {
+    let (mut c, log) = core();
+    let mut statuses = vec![];
+    for seq in 0..6 {
+        let r = c.on_payload(&m(seq, 30.0 + seq as f64), NOW).unwrap();
+        assert_eq!(r.setpoint.answers_seq, seq);
+        statuses.push(r.status.clone());
+    }
+    // Pairs need the input sent for the previous measurement: solving starts at the 4th.
+    assert_eq!(
+        statuses,
+        [
+            "waiting",
+            "waiting",
+            "waiting",
+            "converged",
+            "converged",
+            "converged"
+        ]
+    );
+    let log = log.lock().unwrap();
+    let first = &log[0];
+    assert_eq!(
+        first.past.u,
+        vec![
+            Inputs {
+                power_w: 3.0,
+                flow_slm: 3.0
+            };
+            3
+        ]
+    );
+    assert_eq!(
+        first.past.y.iter().map(|y| y.ts_c).collect::<Vec<_>>(),
+        [31.0, 32.0, 33.0]
+    );
+    // After the first solve the window carries the controller's own inputs.
+    assert_eq!(log[2].past.u.last().unwrap().power_w, 5.0);
+    assert_eq!(
+        log[2].objective,
+        crate::control::Objective::Tracking {
+            ts_ref_c: vec![38.0; 4]
+        }
+    );
+}
+
+#[test]
+fn faults_reset_the_window_and_never_reach_the_solver() {
+    let (mut c, log) = core();
+    for seq in 0..5 {
+        c.on_payload(&m(seq, 35.0), NOW);
+    }
+    let solved = log.lock().unwrap().len();
+    // NaN: held input, not solved, window reset.
+    let r = c.on_payload(&m(5, f64::NAN), NOW).unwrap();
+    assert_eq!(r.status, "invalid");
+    // Implausible value.
+    assert_eq!(c.on_payload(&m(6, 1e6), NOW).unwrap().status, "invalid");
+    // Duplicate and out-of-order: dropped without a reply.
+    assert!(c.on_payload(&m(6, 35.0), NOW).is_none());
+    assert!(c.on_payload(&m(2, 35.0), NOW).is_none());
+    // A gap, then a stale sample.
+    assert_eq!(c.on_payload(&m(9, 35.0), NOW).unwrap().status, "waiting");
+    assert_eq!(
+        c.on_payload(&m(10, 35.0), NOW + 5_000_000_000)
+            .unwrap()
+            .status,
+        "stale"
+    );
+    // Garbage.
+    assert!(c.on_payload(b"\x01\x01\xff", NOW).is_none());
+    assert_eq!(
+        log.lock().unwrap().len(),
+        solved,
+        "a faulty sample reached the solver"
+    );
+    let n = c.counters();
+    assert_eq!(
+        (n.invalid, n.dropped, n.gaps, n.stale, n.malformed),
+        (2, 2, 1, 1, 1)
+    );
+    // The loop resumes after T_ini good samples.
+    let statuses: Vec<String> = (11..16)
+        .map(|s| c.on_payload(&m(s, 35.0), NOW).unwrap().status)
+        .collect();
+    assert_eq!(
+        statuses,
+        ["waiting", "waiting", "waiting", "converged", "converged"]
+    );
+    for s in log.lock().unwrap().iter() {
+        assert!(s.past.y.iter().all(|y| y.ts_c == 35.0));
+    }
+}
+
+#[test]
+fn setpoints_stay_in_bounds_and_stats_count_deadline_misses() {
+    let (mut c, _) = core();
+    let r = c.on_payload(&m(0, 35.0), NOW).unwrap();
+    let sp: Setpoint = decode(&encode(&r.setpoint)).unwrap();
+    assert!(crate::limits::INPUT_BOUNDS.contains(Inputs {
+        power_w: sp.power_w,
+        flow_slm: sp.flow_slm
+    }));
+    let s = c.record(&r, Duration::from_millis(2));
+    assert_eq!((s.deadline_misses, s.latency_us), (0, 2000));
+    let s = c.record(&r, Duration::from_millis(700));
+    assert_eq!(s.deadline_misses, 1);
+    assert!(s.step_max_us >= 699_000 && s.step_p50_us >= 1900, "{s:?}");
+}
