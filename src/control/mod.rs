@@ -172,7 +172,7 @@ pub enum ControlError {
 }
 
 /// A predictive controller.
-pub trait Controller {
+pub trait Controller: Send {
     /// Short name used in results (`npv`, `neural`, `deepc`, `mpc`).
     fn name(&self) -> &'static str;
     /// The past horizon T_ini the controller needs.

@@ -16,7 +16,7 @@ use nalgebra::DMatrix;
 use std::time::{Duration, Instant};
 
 /// A multi-step output predictor: `y = f(u) + E w` over the horizon, in physical units.
-pub trait Predictor {
+pub trait Predictor: Send {
     /// The past horizon it needs.
     fn t_ini(&self) -> usize;
     /// The prediction horizon N.

@@ -1,0 +1,115 @@
+//! Both nodes in one process over Zenoh: NPV-DeePC on the shipped HyperDNN closes the loop
+//! around the simulated jet.
+
+use crate::support::linked_sessions;
+use appj::control::{ControlConfig, ObjectiveKind};
+use appj::experiment::suite::{build, ControllerKind, SuiteSources};
+use appj::limits::INPUT_BOUNDS;
+use appj::node::controller::{run_controller, ControllerCore, ControllerSettings, Reference};
+use appj::node::plant::{run_plant, PlantSettings};
+use appj::plant::Inputs;
+use appj_msgs::{decode, topic_key, ControllerStats, JetId, Measurement, Setpoint, Topic};
+use std::time::Duration;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn npv_deepc_tracks_a_reference_change_between_two_sessions() {
+    let (plant_side, controller_side) = linked_sessions().await;
+    let jet = JetId::new("loop").unwrap();
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let controller = build(
+        ControllerKind::Npv,
+        ObjectiveKind::Tracking,
+        &ControlConfig::default(),
+        &SuiteSources::shipped(root),
+        None,
+    )
+    .unwrap();
+    let period = Duration::from_millis(60);
+    let settings = ControllerSettings {
+        jet: jet.clone(),
+        period,
+        max_age: Duration::from_secs(1),
+        reference: Reference::Constant(39.0),
+        ..ControllerSettings::default()
+    };
+    // Watch what the controller publishes.
+    let setpoints = plant_side
+        .declare_subscriber(topic_key(&jet, Topic::Setpoint))
+        .await
+        .unwrap();
+    let stats = plant_side
+        .declare_subscriber(topic_key(&jet, Topic::Stats))
+        .await
+        .unwrap();
+    let measurements = plant_side
+        .declare_subscriber(topic_key(&jet, Topic::Measurement))
+        .await
+        .unwrap();
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let ctl = tokio::spawn({
+        let s = controller_side.clone();
+        async move {
+            run_controller(&s, ControllerCore::new(settings, controller), async {
+                let _ = stop_rx.await;
+            })
+            .await
+        }
+    });
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let samples = 70;
+    let plant = tokio::spawn({
+        let s = plant_side.clone();
+        let settings = PlantSettings {
+            jet: jet.clone(),
+            period,
+            max_samples: Some(samples),
+            ..PlantSettings::default()
+        };
+        async move { run_plant(&s, settings, std::future::pending()).await }
+    });
+    let counters = tokio::time::timeout(Duration::from_secs(30), plant)
+        .await
+        .expect("plant finishes")
+        .unwrap()
+        .unwrap();
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    stop_tx.send(()).unwrap();
+    let ctl_counters = ctl.await.unwrap().unwrap();
+
+    let ts: Vec<f64> = measurements
+        .drain()
+        .map(|s| decode::<Measurement>(&s.payload().to_bytes()).unwrap().ts_c)
+        .collect();
+    assert_eq!(ts.len() as u64, samples);
+    // From 3 W / 3 slm (Ts ≈ 32 °C) to 39 °C: the last 20 samples sit on the reference.
+    let tail = &ts[ts.len() - 20..];
+    let worst = tail.iter().map(|t| (t - 39.0).abs()).fold(0.0, f64::max);
+    assert!(worst < 0.3, "tracking error {worst} °C; Ts = {tail:?}");
+    assert!(ts[0] < 33.0);
+    for s in setpoints.drain() {
+        let sp: Setpoint = decode(&s.payload().to_bytes()).unwrap();
+        assert!(
+            INPUT_BOUNDS.contains(Inputs {
+                power_w: sp.power_w,
+                flow_slm: sp.flow_slm
+            }),
+            "{sp:?}"
+        );
+    }
+    let records: Vec<ControllerStats> = stats
+        .drain()
+        .map(|s| ControllerStats::from_json(&s.payload().to_bytes()).unwrap())
+        .collect();
+    assert!(
+        records.len() as u64 >= samples - 2,
+        "{} stats records",
+        records.len()
+    );
+    assert!(records.iter().any(|r| r.status == "converged"));
+    assert!(records.iter().take(5).all(|r| r.status == "waiting"));
+    assert_eq!(ctl_counters.fallbacks, 0);
+    assert_eq!(counters.setpoints_non_finite, 0);
+    assert!(counters.setpoints_accepted >= samples - 2);
+    plant_side.close().await.unwrap();
+    controller_side.close().await.unwrap();
+}
