@@ -43,6 +43,21 @@ enum Command {
     Monitor(MonitorArgs),
     /// Run an experiment of the paper in lock-step simulation and write its results.
     Experiment(ExperimentArgs),
+    /// Time one control step of each controller over closed-loop runs and print a table.
+    Bench(BenchStepArgs),
+}
+
+#[derive(Args)]
+struct BenchStepArgs {
+    /// `npv`, `neural`, `deepc`, `mpc`, a comma-separated list, or `all`.
+    #[arg(long, default_value = "all")]
+    controller: String,
+    /// Timed closed-loop runs of the `tracking` scenario (240 steps each) per controller.
+    #[arg(long, default_value_t = 3)]
+    runs: usize,
+    /// Controller configuration (TOML; default `configs/control.toml`).
+    #[arg(long, default_value = "configs/control.toml")]
+    config: PathBuf,
 }
 
 #[derive(Args)]
@@ -346,6 +361,33 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Monitor(a) => monitor(a)?,
         Command::Experiment(a) => experiment(a)?,
+        Command::Bench(a) => {
+            use appj::experiment::suite::{bench_steps, ControllerKind, SuiteSources};
+            let kinds = ControllerKind::parse_list(&a.controller).map_err(anyhow::Error::msg)?;
+            let config = appj::control::ControlConfig::load(&a.config)?;
+            let rows = bench_steps(
+                &kinds,
+                a.runs,
+                &config,
+                &SuiteSources::shipped(".".as_ref()),
+            )?;
+            println!("| controller | steps | mean ms | p50 ms | p90 ms | p99 ms | max ms | SQP iterations | not converged |");
+            println!("|---|---|---|---|---|---|---|---|---|");
+            for r in &rows {
+                println!(
+                    "| {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {} |",
+                    r.controller,
+                    r.steps,
+                    r.mean_ms,
+                    r.p50_ms,
+                    r.p90_ms,
+                    r.p99_ms,
+                    r.max_ms,
+                    r.iterations_mean,
+                    r.not_converged
+                );
+            }
+        }
         Command::BenchNn(a) => {
             let model = Model::load(&a.model)?;
             let t = pipeline::bench_predictor(&model, a.reps);

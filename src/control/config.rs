@@ -132,8 +132,8 @@ impl Default for SqpSettings {
         Self {
             max_iterations: 20,
             max_time_ms: 100.0,
-            tol_step: 1e-4,
-            tol_cost: 1e-7,
+            tol_step: 1e-3,
+            tol_cost: 1e-6,
         }
     }
 }

@@ -404,9 +404,9 @@ fn settings(time_limit: f64) -> DefaultSettings<f64> {
         .presolve_enable(false)
         .max_iter(200)
         .time_limit(time_limit)
-        .tol_gap_abs(1e-10)
-        .tol_gap_rel(1e-10)
-        .tol_feas(1e-10)
+        .tol_gap_abs(1e-8)
+        .tol_gap_rel(1e-8)
+        .tol_feas(1e-8)
         .build()
         .expect("valid Clarabel settings")
 }

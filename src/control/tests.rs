@@ -207,14 +207,16 @@ fn qp_matches_the_closed_form_least_squares_solution() {
     }
     let x = h.lu().solve(&(-g)).unwrap();
     let plan = ctl.plan().unwrap().to_vec();
+    // Clarabel stops at a relative duality gap of 1e-8; on this cost (curvature ~30 per W²,
+    // value ~100) that bounds the error of u by about sqrt(2·1e-6/30) ≈ 3e-4 W.
     for k in 0..m {
         assert!(
-            (plan[k] - x[k]).abs() < 1e-5,
+            (plan[k] - x[k]).abs() < 5e-4,
             "u[{k}]: QP {} closed form {}",
             plan[k],
             x[k]
         );
-        assert!((ctl.extra()[k] - x[m + k]).abs() < 1e-5, "w[{k}]");
+        assert!((ctl.extra()[k] - x[m + k]).abs() < 5e-4, "w[{k}]");
     }
     // The bounds were indeed inactive, so the comparison is fair.
     assert!(

@@ -168,3 +168,66 @@ pub fn run_scenario(
     }
     Ok((traces, metrics))
 }
+
+/// The distribution of one controller's step time over a closed-loop run.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct StepTimes {
+    /// Controller name.
+    pub controller: &'static str,
+    /// Steps timed.
+    pub steps: usize,
+    /// Mean, ms.
+    pub mean_ms: f64,
+    /// Median, ms.
+    pub p50_ms: f64,
+    /// 90th percentile, ms.
+    pub p90_ms: f64,
+    /// 99th percentile, ms.
+    pub p99_ms: f64,
+    /// Largest, ms.
+    pub max_ms: f64,
+    /// Mean SQP iterations.
+    pub iterations_mean: f64,
+    /// Steps that did not converge (iteration or time cap, fallback).
+    pub not_converged: usize,
+}
+
+/// Times every control step of `runs` noise-free `tracking` runs per controller, after one
+/// warm-up run that is not counted.
+pub fn bench_steps(
+    kinds: &[ControllerKind],
+    runs: usize,
+    config: &ControlConfig,
+    sources: &SuiteSources,
+) -> anyhow::Result<Vec<StepTimes>> {
+    use super::metrics::quantile;
+    let train = training_data(&sources.data)?;
+    let spec = super::RunSpec::for_scenario(super::ScenarioKind::Tracking, false, 7).remove(0);
+    let mut table = Vec::new();
+    for &kind in kinds {
+        let mut controller = build(kind, ObjectiveKind::Tracking, config, sources, Some(&train))?;
+        super::run_closed_loop(controller.as_mut(), &spec)?;
+        let mut times = Vec::new();
+        let (mut iterations, mut not_converged) = (0u64, 0);
+        for _ in 0..runs.max(1) {
+            let trace = super::run_closed_loop(controller.as_mut(), &spec)?;
+            for r in &trace.rows {
+                times.push(r.step_ms);
+                iterations += u64::from(r.iterations);
+                not_converged += usize::from(r.status != crate::control::StepStatus::Converged);
+            }
+        }
+        table.push(StepTimes {
+            controller: kind.name(),
+            steps: times.len(),
+            mean_ms: times.iter().sum::<f64>() / times.len() as f64,
+            p50_ms: quantile(&times, 0.5),
+            p90_ms: quantile(&times, 0.9),
+            p99_ms: quantile(&times, 0.99),
+            max_ms: quantile(&times, 1.0),
+            iterations_mean: iterations as f64 / times.len() as f64,
+            not_converged,
+        });
+    }
+    Ok(table)
+}
