@@ -161,8 +161,8 @@ mod tests {
         assert_eq!(c[19], 307.0); // Tg(k-1)
         assert_eq!(c[20], 8.0); // P(k)
         assert_eq!(c[39], 117.0); // q(k+9)
-        assert_eq!(hd.p[(0, j)], 403.0);
-        assert_eq!(hd.p[(4, j)], 407.0);
+        assert_eq!(hd.p[(0, j)], 404.0); // d(k-4)
+        assert_eq!(hd.p[(4, j)], 408.0); // d(k), the distance over the first predicted interval
         assert_eq!(hd.y_f[(0, j)], 208.0); // Ts(k)
         assert_eq!(hd.y_f[(19, j)], 317.0); // Tg(k+9)
         assert!(HankelData::build(&ts.slice(0, 14), h).is_err());
