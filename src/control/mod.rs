@@ -10,6 +10,10 @@
 //! All quantities here are physical: W, slm, °C, mm. Stacked vectors interleave the channels:
 //! `u = [P_0, q_0, P_1, q_1, …]`, `y = [Ts_0, Tg_0, Ts_1, Tg_1, …]`.
 
+// The matrix assembly indexes several arrays by the same (mathematical) index; iterator chains
+// would hide the formulas.
+#![allow(clippy::needless_range_loop)]
+
 pub mod config;
 pub mod deepc;
 pub mod mpc;
