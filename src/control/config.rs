@@ -56,6 +56,9 @@ pub struct Weights {
     pub slack_quadratic: f64,
     /// Linear (exact) penalty on output-bound slacks, 1/°C.
     pub slack_linear: f64,
+    /// Margin below the Ts upper bound (42.5 °C) that the controllers plan to, °C: the
+    /// predictions are not exact and the bound is soft, so a margin keeps the true Ts below it.
+    pub ts_backoff_c: f64,
 }
 
 impl Default for Weights {
@@ -68,6 +71,7 @@ impl Default for Weights {
             dose: 1.0e4,
             slack_quadratic: 1.0e4,
             slack_linear: 1.0e3,
+            ts_backoff_c: 0.5,
         }
     }
 }
@@ -188,6 +192,7 @@ impl ControlConfig {
             ("weights.dose", w.dose),
             ("weights.slack_quadratic", w.slack_quadratic),
             ("weights.slack_linear", w.slack_linear),
+            ("weights.ts_backoff_c", w.ts_backoff_c),
             ("neural.lambda_g", self.neural.lambda_g),
             ("neural.lambda_s", self.neural.lambda_s),
             ("deepc.lambda_g", self.deepc.lambda_g),

@@ -38,6 +38,9 @@ pub struct CostWeights {
     pub slack_quadratic: f64,
     /// Linear slack penalty, 1/°C.
     pub slack_linear: f64,
+    /// The Ts upper bound the controllers plan with, °C: Table I's 42.5 °C less a back-off for
+    /// the model's error (the bound is soft, so only a margin keeps the true Ts below it).
+    pub ts_max_c: f64,
 }
 
 /// The objective's data for one QP.
@@ -246,7 +249,7 @@ impl PredictiveQp {
                 (INPUT_BOUNDS.flow_slm.min, INPUT_BOUNDS.flow_slm.max)
             };
             let (ymin, ymax) = if k % NY == 0 {
-                (OUTPUT_BOUNDS.ts_c.min, OUTPUT_BOUNDS.ts_c.max)
+                (OUTPUT_BOUNDS.ts_c.min, self.weights.ts_max_c)
             } else {
                 (OUTPUT_BOUNDS.tg_c.min, OUTPUT_BOUNDS.tg_c.max)
             };

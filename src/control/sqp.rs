@@ -121,11 +121,12 @@ fn true_cost(
             cost += w[i] * c[(i, j)] * w[j];
         }
     }
+    let ts_bound = crate::limits::Interval {
+        min: OUTPUT_BOUNDS.ts_c.min,
+        max: weights.ts_max_c,
+    };
     for i in 0..n {
-        for (k, b) in [
-            (NY * i, OUTPUT_BOUNDS.ts_c),
-            (NY * i + 1, OUTPUT_BOUNDS.tg_c),
-        ] {
+        for (k, b) in [(NY * i, ts_bound), (NY * i + 1, OUTPUT_BOUNDS.tg_c)] {
             let s = (y[k] - b.max).max(b.min - y[k]).max(0.0);
             cost += weights.slack_quadratic * s * s + weights.slack_linear * s;
         }
@@ -161,6 +162,7 @@ impl<P: Predictor> SqpController<P> {
             dose: w.dose,
             slack_quadratic: w.slack_quadratic,
             slack_linear: w.slack_linear,
+            ts_max_c: OUTPUT_BOUNDS.ts_c.max - w.ts_backoff_c,
         };
         let qp = PredictiveQp::new(n, weights, predictor.extra_cost(), predictor.extra_map())?;
         let n_w = qp.extra_cost().nrows();
