@@ -138,3 +138,72 @@ async fn plant_publishes_across_sessions_and_declares_liveliness() {
     plant_side.close().await.unwrap();
     client.close().await.unwrap();
 }
+
+/// Two jets on one Zenoh network: a setpoint for one does not move the other.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn jets_with_different_ids_do_not_interfere() {
+    let s = session(None, None).await;
+    let (a, b) = (JetId::new("jet-a").unwrap(), JetId::new("jet-b").unwrap());
+    let sub_a = s
+        .declare_subscriber(topic_key(&a, Topic::Measurement))
+        .await
+        .unwrap();
+    let sub_b = s
+        .declare_subscriber(topic_key(&b, Topic::Measurement))
+        .await
+        .unwrap();
+    let setpoints_a = s
+        .declare_publisher(topic_key(&a, Topic::Setpoint))
+        .await
+        .unwrap();
+    let plants: Vec<_> = ["jet-a", "jet-b"]
+        .into_iter()
+        .map(|jet| {
+            let s = s.clone();
+            let settings = PlantSettings {
+                max_samples: Some(30),
+                ..fast_settings(jet)
+            };
+            tokio::spawn(async move { run_plant(&s, settings, std::future::pending()).await })
+        })
+        .collect();
+    let first_a: Measurement = decode(&next_payload(&sub_a, Duration::from_secs(5)).await).unwrap();
+    let first_b: Measurement = decode(&next_payload(&sub_b, Duration::from_secs(5)).await).unwrap();
+    let high = Setpoint {
+        seq: 0,
+        answers_seq: first_a.seq,
+        power_w: 8.0,
+        flow_slm: 3.0,
+    };
+    setpoints_a.put(encode(&high)).await.unwrap();
+    for p in plants {
+        tokio::time::timeout(Duration::from_secs(10), p)
+            .await
+            .unwrap()
+            .unwrap()
+            .unwrap();
+    }
+    let last = |sub: &zenoh::pubsub::Subscriber<
+        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
+    >|
+     -> Measurement {
+        let all: Vec<Measurement> = sub
+            .drain()
+            .map(|x| decode(&x.payload().to_bytes()).unwrap())
+            .collect();
+        all.last().unwrap().clone()
+    };
+    let (last_a, last_b) = (last(&sub_a), last(&sub_b));
+    assert_eq!(
+        (last_a.jet.as_str(), last_b.jet.as_str()),
+        ("jet-a", "jet-b")
+    );
+    assert!(last_a.ts_c > first_a.ts_c + 3.0, "jet a did not respond");
+    assert!(
+        (last_b.ts_c - first_b.ts_c).abs() < 1e-9,
+        "jet b moved: {} → {}",
+        first_b.ts_c,
+        last_b.ts_c
+    );
+    s.close().await.unwrap();
+}
