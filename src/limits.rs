@@ -53,6 +53,16 @@ impl InputBounds {
             flow_slm: self.flow_slm.clamp(u.flow_slm),
         }
     }
+
+    /// An input that is safe to send whatever `u` holds: a NaN or infinite component is
+    /// replaced by `fallback`'s, then both are clamped into the bounds.
+    pub fn sanitize(&self, u: Inputs, fallback: Inputs) -> Inputs {
+        let pick = |x: f64, f: f64| if x.is_finite() { x } else { f };
+        self.clamp(Inputs {
+            power_w: pick(u.power_w, fallback.power_w),
+            flow_slm: pick(u.flow_slm, fallback.flow_slm),
+        })
+    }
 }
 
 /// Soft bounds on the outputs (Table I): controllers penalise leaving them; experiments count it.
@@ -85,3 +95,39 @@ impl OutputBounds {
 
 /// Distances the HyperDNN was trained on (scenarios.md, "Data for training"), mm.
 pub const DISTANCE_RANGE_MM: Interval = Interval { min: 2.0, max: 7.0 };
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sanitize_replaces_non_finite_values_and_clamps() {
+        let fallback = Inputs {
+            power_w: 1.5,
+            flow_slm: 20.0,
+        };
+        let u = INPUT_BOUNDS.sanitize(
+            Inputs {
+                power_w: f64::NAN,
+                flow_slm: f64::INFINITY,
+            },
+            fallback,
+        );
+        assert_eq!(
+            u,
+            Inputs {
+                power_w: 1.5,
+                flow_slm: 6.0
+            }
+        );
+        let v = INPUT_BOUNDS.sanitize(
+            Inputs {
+                power_w: 9.0,
+                flow_slm: 2.0,
+            },
+            fallback,
+        );
+        assert_eq!((v.power_w, v.flow_slm), (8.0, 2.0));
+        assert!(INPUT_BOUNDS.contains(u) && INPUT_BOUNDS.contains(v));
+    }
+}

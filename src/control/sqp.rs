@@ -287,21 +287,20 @@ impl<P: Predictor> SqpController<P> {
     }
 }
 
+/// The plan `u` made safe to apply: non-finite entries become the lowest input, then all are
+/// clamped into the bounds.
 fn clamp_plan(u: &[f64]) -> Vec<f64> {
+    let lowest = Inputs {
+        power_w: INPUT_BOUNDS.power_w.min,
+        flow_slm: INPUT_BOUNDS.flow_slm.min,
+    };
     u.chunks(NU)
         .flat_map(|c| {
-            let i = INPUT_BOUNDS.clamp(Inputs {
-                power_w: if c[0].is_finite() {
-                    c[0]
-                } else {
-                    INPUT_BOUNDS.power_w.min
-                },
-                flow_slm: if c[1].is_finite() {
-                    c[1]
-                } else {
-                    INPUT_BOUNDS.flow_slm.min
-                },
-            });
+            let wanted = Inputs {
+                power_w: c[0],
+                flow_slm: c[1],
+            };
+            let i = INPUT_BOUNDS.sanitize(wanted, lowest);
             [i.power_w, i.flow_slm]
         })
         .collect()

@@ -173,22 +173,11 @@ impl ControllerCore {
     }
 
     fn reply(&mut self, answers: u64, input: Inputs, status: &str) -> StepReply {
-        let input = if INPUT_BOUNDS.contains(input) {
-            input
-        } else {
-            INPUT_BOUNDS.clamp(Inputs {
-                power_w: if input.power_w.is_finite() {
-                    input.power_w
-                } else {
-                    INPUT_BOUNDS.power_w.min
-                },
-                flow_slm: if input.flow_slm.is_finite() {
-                    input.flow_slm
-                } else {
-                    self.hold.flow_slm
-                },
-            })
+        let fallback = Inputs {
+            power_w: INPUT_BOUNDS.power_w.min,
+            flow_slm: self.hold.flow_slm,
         };
+        let input = INPUT_BOUNDS.sanitize(input, fallback);
         let setpoint = Setpoint {
             seq: self.next_setpoint_seq,
             answers_seq: answers,
