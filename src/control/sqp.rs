@@ -44,6 +44,11 @@ pub struct SqpController<P: Predictor> {
     config: ControlConfig,
     kind: ObjectiveKind,
     qp: PredictiveQp,
+    /// Copies of the QP's cost weights and of the predictor's `C` and `E`, kept beside the
+    /// predictor so that a step can read them while it calls the predictor.
+    weights: CostWeights,
+    extra_cost: DMatrix<f64>,
+    extra_map: DMatrix<f64>,
     /// The last plan, for the warm start and the fallback.
     plan: Option<Vec<f64>>,
     fallbacks: u64,
@@ -164,7 +169,8 @@ impl<P: Predictor> SqpController<P> {
             slack_linear: w.slack_linear,
             ts_max_c: OUTPUT_BOUNDS.ts_c.max - w.ts_backoff_c,
         };
-        let qp = PredictiveQp::new(n, weights, predictor.extra_cost(), predictor.extra_map())?;
+        let (extra_cost, extra_map) = (predictor.extra_cost(), predictor.extra_map());
+        let qp = PredictiveQp::new(n, weights.clone(), extra_cost.clone(), extra_map.clone())?;
         let n_w = qp.extra_cost().nrows();
         Ok(Self {
             name,
@@ -172,6 +178,9 @@ impl<P: Predictor> SqpController<P> {
             config: config.clone(),
             kind,
             qp,
+            weights,
+            extra_cost,
+            extra_map,
             plan: None,
             fallbacks: 0,
             u: vec![0.0; NU * n],
@@ -377,9 +386,9 @@ impl<P: Predictor> Controller for SqpController<P> {
         self.u.copy_from_slice(&warm);
         self.w.fill(0.0);
 
-        let weights = self.qp.weights().clone();
-        let c = self.qp.extra_cost().clone();
-        let e = self.qp.extra_map().clone();
+        let weights = &self.weights;
+        let c = &self.extra_cost;
+        let e = &self.extra_map;
         let single_qp = self.predictor.is_linear() && self.kind == ObjectiveKind::Tracking;
         let mut status = StepStatus::MaxIterations;
         let mut iterations = 0;
@@ -394,13 +403,13 @@ impl<P: Predictor> Controller for SqpController<P> {
         };
         predict_full(&mut self.predictor, &self.u, &self.w, &mut self.y_trial);
         let mut cost = true_cost(
-            &weights,
+            weights,
             &request.objective,
             u_last,
             &self.u,
             &self.y_trial,
             &self.w,
-            &c,
+            c,
         );
         while iterations < sqp.max_iterations {
             iterations += 1;
@@ -469,13 +478,13 @@ impl<P: Predictor> Controller for SqpController<P> {
                     &mut self.y_trial,
                 );
                 let trial = true_cost(
-                    &weights,
+                    weights,
                     &request.objective,
                     u_last,
                     &self.u_trial,
                     &self.y_trial,
                     &self.w_trial,
-                    &c,
+                    c,
                 );
                 if trial <= cost {
                     accepted = Some(trial);
