@@ -94,13 +94,6 @@ struct MonitorArgs {
     net: NetArgs,
 }
 
-fn runtime() -> Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .context("starting the async runtime")
-}
-
 fn experiment(a: ExperimentArgs) -> Result<()> {
     use appj::control::ControlConfig;
     use appj::experiment::suite::{run_scenario, ControllerKind, SuiteSources};
@@ -127,7 +120,7 @@ fn experiment(a: ExperimentArgs) -> Result<()> {
 }
 
 fn monitor(a: MonitorArgs) -> Result<()> {
-    runtime()?.block_on(async {
+    appj::node::runtime()?.block_on(async {
         let session = a.net.open(Role::Connector).await?;
         let result = appj::node::monitor::run_monitor(
             &session,
@@ -137,7 +130,7 @@ fn monitor(a: MonitorArgs) -> Result<()> {
             appj::node::shutdown_signal(),
         )
         .await;
-        session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        session.close().await.map_err(appj::node::zenoh_error)?;
         result.map(|_| ())
     })
 }

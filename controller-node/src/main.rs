@@ -95,18 +95,14 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
         appj::node::shutdown_signal(),
     )
     .await;
-    session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    session.close().await.map_err(appj::node::zenoh_error)?;
     result.map(|_| ())
 }
 
 fn main() -> ExitCode {
     appj::node::init_logging();
     let Command::Run(args) = Cli::parse().command;
-    let result = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .context("starting the async runtime")
-        .and_then(|rt| rt.block_on(run(args)));
+    let result = appj::node::runtime().and_then(|rt| rt.block_on(run(args)));
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -114,7 +114,7 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
     };
     let session = args.net.open(Role::Listener).await?;
     let result = run_plant(&session, settings, appj::node::shutdown_signal()).await;
-    session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    session.close().await.map_err(appj::node::zenoh_error)?;
     result.map(|_| ())
 }
 
@@ -122,11 +122,7 @@ fn main() -> ExitCode {
     appj::node::init_logging();
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Run(args) => tokio::runtime::Builder::new_multi_thread()
-            .enable_all()
-            .build()
-            .context("starting the async runtime")
-            .and_then(|rt| rt.block_on(run(args))),
+        Command::Run(args) => appj::node::runtime().and_then(|rt| rt.block_on(run(args))),
         Command::SteadyState {
             power,
             flow,

@@ -326,7 +326,7 @@ pub async fn run_controller(
     shutdown: impl Future<Output = ()>,
 ) -> anyhow::Result<ControllerCounters> {
     let jet = core.settings.jet.clone();
-    let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
+    let zerr = super::zenoh_error;
     let measurements = session
         .declare_subscriber(topic_key(&jet, Topic::Measurement))
         .await

@@ -18,6 +18,21 @@ pub fn unix_now_ns() -> u64 {
         .unwrap_or(0)
 }
 
+/// Zenoh's boxed error as an `anyhow` error, for the `?` of the run loops and binaries.
+pub fn zenoh_error(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("{e}")
+}
+
+/// The multi-threaded tokio runtime every node runs on (Zenoh panics on the current-thread
+/// runtime).
+pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    use anyhow::Context;
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
+}
+
 /// Completes on Ctrl-C (SIGINT) or SIGTERM, so that a node stops cleanly under a terminal or a
 /// launch script alike.
 pub async fn shutdown_signal() {

@@ -30,7 +30,7 @@ pub async fn run_monitor(
     mut out: impl Write,
     shutdown: impl Future<Output = ()>,
 ) -> anyhow::Result<MonitorCounts> {
-    let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
+    let zerr = super::zenoh_error;
     let measurements = session
         .declare_subscriber(topic_key(jet, Topic::Measurement))
         .await

@@ -39,7 +39,7 @@ impl NetArgs {
     pub fn to_config(&self, role: Role) -> anyhow::Result<zenoh::Config> {
         let mut config = match &self.zenoh_config {
             Some(path) => zenoh::Config::from_file(path)
-                .map_err(|e| anyhow::anyhow!("{e}"))
+                .map_err(super::zenoh_error)
                 .with_context(|| format!("reading Zenoh configuration {}", path.display()))?,
             None => {
                 let mut c = zenoh::Config::default();
@@ -74,7 +74,7 @@ impl NetArgs {
         let config = self.to_config(role)?;
         zenoh::open(config)
             .await
-            .map_err(|e| anyhow::anyhow!("{e}"))
+            .map_err(super::zenoh_error)
             .context("opening the Zenoh session (is the endpoint already in use?)")
     }
 }

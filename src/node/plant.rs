@@ -258,7 +258,7 @@ pub async fn run_plant(
 ) -> anyhow::Result<PlantCounters> {
     let jet = settings.jet.clone();
     let period = settings.period;
-    let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
+    let zerr = super::zenoh_error;
     let publisher = session
         .declare_publisher(topic_key(&jet, Topic::Measurement))
         .await
@@ -322,7 +322,7 @@ async fn wait_for_subscriber(
         let status = publisher
             .matching_status()
             .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+            .map_err(super::zenoh_error)?;
         if status.matching() {
             return Ok(());
         }
