@@ -75,6 +75,9 @@ plant_pid=$!
 pids+=($plant_pid)
 "$bin/appj" monitor --jet "$jet" "${count_args[@]}" 2>"$out/monitor.log" > >(tee "$out/monitor.txt") &
 pids+=($!)
+# Let the monitor connect first: the plant starts publishing on its first subscriber, and the
+# monitor should record from sequence number 0.
+sleep 1
 "$bin/controller-node" run --jet "$jet" --controller "$controller" --reference "$reference" \
   --period "$period" --config configs/control.toml 2>"$out/controller.log" &
 controller_pid=$!
