@@ -4,12 +4,16 @@
 //! - [`plant`]: the simulated jet (model, integrator, noise, distance profiles, thermal dose);
 //! - [`limits`]: the input and output constraints of the paper's Table I;
 //! - [`scenario`]: the fixed experiments of `shared/docs/scenarios.md`;
+//! - [`schedule`]: the `start_s:value,…` syntax of distance profiles and reference schedules;
 //! - [`data`]: recorded time series, the open-loop experiment, scaling and Hankel matrices;
 //! - [`nn`]: the HyperDNN and plain DNN: model files, least squares, inference with Jacobians;
 //! - [`train`]: training with candle (Adam, clipping, early stopping, condition-number penalty);
+//! - [`plot`]: figures of runs (experiment reports, `appj plot` of recordings);
 //! - [`pipeline`]: the workflows of the `appj` subcommands (gen-data, train, evaluate, study);
-//! - [`node`]: the Zenoh run loops of the plant node, kept here so tests can run them in one
-//!   process.
+//! - [`control`]: the predictive controllers; [`sysid`]: subspace identification for MPC;
+//! - [`experiment`]: the paper's experiments in lock-step simulation, their metrics and figures;
+//! - [`node`]: the Zenoh run loops of the plant, bridge, controller and monitor, kept here so
+//!   tests can run them in one process.
 
 pub mod control;
 pub mod data;
@@ -19,6 +23,8 @@ pub mod nn;
 pub mod node;
 pub mod pipeline;
 pub mod plant;
+pub mod plot;
 pub mod scenario;
+pub mod schedule;
 pub mod sysid;
 pub mod train;

@@ -39,8 +39,11 @@ enum Command {
     Study(StudyArgs),
     /// Time the predictor's hot path (forward pass and Jacobians) and print a table.
     BenchNn(BenchArgs),
-    /// Print a live line per measurement of a jet (Ts, Tg, d, and the latest P, q).
+    /// Print a live line per control step of a jet (Ts, Tg, d, P, q, reference, step time),
+    /// optionally recording it as CSV.
     Monitor(MonitorArgs),
+    /// Draw a CSV trace (an `appj monitor --record` file or an experiment trace) as an SVG.
+    Plot(PlotArgs),
     /// Run an experiment of the paper in lock-step simulation and write its results.
     Experiment(ExperimentArgs),
     /// Time one control step of each controller over closed-loop runs and print a table.
@@ -90,8 +93,39 @@ struct MonitorArgs {
     /// Stop after this many measurements (run until Ctrl-C otherwise).
     #[arg(long)]
     count: Option<u64>,
+    /// Also write every row to this CSV file (flushed row by row; `appj plot` draws it).
+    #[arg(long, value_name = "FILE")]
+    record: Option<PathBuf>,
     #[command(flatten)]
     net: NetArgs,
+}
+
+#[derive(Args)]
+struct PlotArgs {
+    /// The CSV trace.
+    file: PathBuf,
+    /// The SVG to write (default: the trace's path with `.svg`).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Add the thermal-dose panel (needs a `cem_min` column).
+    #[arg(long)]
+    dose: bool,
+}
+
+fn plot(a: PlotArgs) -> Result<()> {
+    let rows = appj::plot::read_csv(&a.file)?;
+    let out = a.out.unwrap_or_else(|| a.file.with_extension("svg"));
+    let label = a
+        .file
+        .file_stem()
+        .map_or("run".into(), |s| s.to_string_lossy());
+    let series = [appj::plot::Series {
+        label: &label,
+        rows: &rows,
+    }];
+    appj::plot::draw(&out, &a.file.display().to_string(), &series, a.dose)?;
+    eprintln!("{} samples drawn to {}", rows.len(), out.display());
+    Ok(())
 }
 
 fn experiment(a: ExperimentArgs) -> Result<()> {
@@ -120,13 +154,31 @@ fn experiment(a: ExperimentArgs) -> Result<()> {
 }
 
 fn monitor(a: MonitorArgs) -> Result<()> {
+    use appj::node::monitor::{run_monitor, MonitorSinks};
+    // Created before the session opens, so a bad path fails at once.
+    let mut record = a
+        .record
+        .as_ref()
+        .map(|p| {
+            std::fs::File::create(p)
+                .map(std::io::BufWriter::new)
+                .with_context(|| format!("creating the recording {}", p.display()))
+        })
+        .transpose()?;
+    let mut stdout = std::io::stdout();
     appj::node::runtime()?.block_on(async {
         let session = a.net.open(Role::Connector).await?;
-        let result = appj::node::monitor::run_monitor(
+        let sinks = MonitorSinks {
+            table: &mut stdout,
+            record: record
+                .as_mut()
+                .map(|r| r as &mut (dyn std::io::Write + Send)),
+        };
+        let result = run_monitor(
             &session,
             &a.jet,
             a.count,
-            std::io::stdout().lock(),
+            sinks,
             appj::node::shutdown_signal(),
         )
         .await;
@@ -353,6 +405,7 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Monitor(a) => monitor(a)?,
+        Command::Plot(a) => plot(a)?,
         Command::Experiment(a) => experiment(a)?,
         Command::Bench(a) => {
             use appj::experiment::suite::{bench_steps, ControllerKind, SuiteSources};

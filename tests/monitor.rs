@@ -1,7 +1,7 @@
 //! `appj monitor` prints the loop as it runs.
 
 use crate::support::session;
-use appj::node::monitor::{run_monitor, HEADER};
+use appj::node::monitor::{run_monitor, MonitorSinks, CSV_HEADER, HEADER};
 use appj::node::plant::{run_plant, PlantSettings};
 use appj_msgs::{encode, topic_key, JetId, Setpoint, Topic};
 use std::time::Duration;
@@ -37,9 +37,14 @@ async fn monitor_prints_a_line_per_measurement_with_the_latest_setpoint() {
         }
     });
     let mut out = Vec::new();
+    let mut csv = Vec::new();
+    let sinks = MonitorSinks {
+        table: &mut out,
+        record: Some(&mut csv),
+    };
     let counts = tokio::time::timeout(
         Duration::from_secs(10),
-        run_monitor(&s, &jet, Some(8), &mut out, std::future::pending()),
+        run_monitor(&s, &jet, Some(8), sinks, std::future::pending()),
     )
     .await
     .expect("monitor finishes after its count")
@@ -50,11 +55,22 @@ async fn monitor_prints_a_line_per_measurement_with_the_latest_setpoint() {
     let lines: Vec<&str> = text.lines().collect();
     assert_eq!(lines[0], HEADER);
     assert_eq!(lines.len(), 9, "{text}");
-    assert_eq!(counts.measurements, 8);
+    assert_eq!(counts.rows, 8);
     assert!(counts.setpoints > 0);
+    // No controller publishes statistics here, so rows are released by the next measurement,
+    // each with the setpoint that answered it.
     assert!(
-        lines.last().unwrap().contains("5.250"),
-        "latest setpoint missing: {text}"
+        lines[1..].iter().any(|l| l.contains("5.250")),
+        "setpoints missing: {text}"
     );
+    let csv = String::from_utf8(csv).unwrap();
+    let records: Vec<&str> = csv.lines().collect();
+    assert_eq!(records[0], CSV_HEADER);
+    assert_eq!(records.len(), 9, "{csv}");
+    let seqs: Vec<u64> = records[1..]
+        .iter()
+        .map(|r| r.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1), "{seqs:?}");
     s.close().await.unwrap();
 }

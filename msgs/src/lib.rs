@@ -78,6 +78,19 @@ impl Message for Setpoint {
     const NAME: &'static str = "setpoint";
 }
 
+/// A new Ts reference for the controller, published by an operator's tool on
+/// `appj/{jet}/reference`; it holds from the next control step until the next change.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReferenceChange {
+    /// The surface-temperature reference, °C.
+    pub ts_ref_c: f64,
+}
+
+impl Message for ReferenceChange {
+    const KIND: u8 = 3;
+    const NAME: &'static str = "reference";
+}
+
 /// Why bytes could not be decoded as a message.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DecodeError {

@@ -3,7 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 /// Version of the statistics record, carried in every record as `version`.
-pub const STATS_SCHEMA_VERSION: u32 = 1;
+pub const STATS_SCHEMA_VERSION: u32 = 2;
 
 /// One control step's timing and outcome, with the rolling figures of the run so far.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -18,6 +18,8 @@ pub struct ControllerStats {
     pub latency_us: u64,
     /// Time spent in the solver, µs.
     pub solve_us: u64,
+    /// The Ts reference this step tracked (its first predicted sample), °C.
+    pub ts_ref_c: f64,
     /// Solver iterations (SQP iterations for the neural controllers).
     pub iterations: u32,
     /// Solver status, such as `converged`, `max_iterations`, `max_time`, `fallback`, `waiting`.

@@ -51,6 +51,26 @@ fn setpoint_golden_bytes() {
 }
 
 #[test]
+fn reference_golden_bytes() {
+    let r = ReferenceChange { ts_ref_c: 40.0 };
+    let golden: Vec<u8> = [&[1u8, 3][..], &[0, 0, 0, 0, 0, 0, 0x44, 0x40]].concat();
+    assert_eq!(encode(&r), golden);
+    assert_eq!(decode::<ReferenceChange>(&golden).unwrap(), r);
+    assert!(matches!(
+        decode::<ReferenceChange>(&golden[..9]),
+        Err(DecodeError::Malformed { .. })
+    ));
+    assert!(matches!(
+        decode::<Setpoint>(&golden),
+        Err(DecodeError::WrongKind {
+            found: 3,
+            expected: 2,
+            ..
+        })
+    ));
+}
+
+#[test]
 fn wrong_version_kind_truncation_and_trailing_bytes_are_errors() {
     let good = encode(&measurement());
     let mut v2 = good.clone();
@@ -119,6 +139,7 @@ fn stats_round_trip_as_json_and_refuse_other_versions() {
         seq: 12,
         latency_us: 800,
         solve_us: 600,
+        ts_ref_c: 39.5,
         iterations: 3,
         status: "converged".into(),
         fallbacks: 0,
@@ -130,7 +151,9 @@ fn stats_round_trip_as_json_and_refuse_other_versions() {
     let json = stats.to_json();
     assert!(json.contains("\"latency_us\":800"), "{json}");
     assert_eq!(ControllerStats::from_json(json.as_bytes()).unwrap(), stats);
-    let other = json.replace("\"version\":1", "\"version\":9");
+    let version = format!("\"version\":{STATS_SCHEMA_VERSION}");
+    assert!(json.contains(&version), "{json}");
+    let other = json.replace(&version, "\"version\":9");
     assert!(ControllerStats::from_json(other.as_bytes()).is_err());
     assert!(ControllerStats::from_json(b"{not json").is_err());
 }

@@ -3,7 +3,6 @@
 
 use super::metrics::RunMetrics;
 use super::RunTrace;
-use plotters::prelude::*;
 use std::io::Write;
 use std::path::Path;
 
@@ -30,8 +29,7 @@ pub fn write_all(dir: &Path, traces: &[RunTrace], metrics: &[RunMetrics]) -> any
             .filter(|t| scenario_name(t) == scenario && t.spec.variant == variant)
             .collect();
         let path = dir.join(format!("{scenario}-{variant}.svg"));
-        plot(&path, &format!("{scenario}, {variant}"), &group)
-            .map_err(|e| anyhow::anyhow!("drawing {}: {e}", path.display()))?;
+        plot(&path, &format!("{scenario}, {variant}"), &group)?;
     }
     Ok(())
 }
@@ -122,99 +120,34 @@ pub fn markdown_table(metrics: &[RunMetrics]) -> String {
     s
 }
 
-const COLOURS: [RGBColor; 4] = [
-    RGBColor(214, 39, 40),
-    RGBColor(31, 119, 180),
-    RGBColor(44, 160, 44),
-    RGBColor(148, 103, 189),
-];
-
-type Panel<'a> = (
-    &'a str,
-    fn(&super::TraceRow) -> f64,
-    Option<fn(&super::TraceRow) -> f64>,
-);
-
-fn plot(path: &Path, title: &str, traces: &[&RunTrace]) -> Result<(), Box<dyn std::error::Error>> {
-    let dose = traces.first().is_some_and(|t| t.spec.is_dose());
-    let mut panels: Vec<Panel<'_>> = vec![
-        (
-            "Ts °C",
-            |r| r.ts_c,
-            if dose { None } else { Some(|r| r.ts_ref_c) },
-        ),
-        ("Tg °C", |r| r.tg_c, None),
-        ("P W", |r| r.power_w, None),
-        ("q slm", |r| r.flow_slm, None),
-        ("d mm", |r| r.distance_mm, None),
-    ];
-    if dose {
-        panels.push(("CEM min", |r| r.cem_min, None));
-    }
-    let root = SVGBackend::new(path, (900, 190 * panels.len() as u32)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let root = root.titled(title, ("sans-serif", 20))?;
-    let areas = root.split_evenly((panels.len(), 1));
-    let t_max = traces
+/// The rows of a trace as drawn.
+fn plot_rows(t: &RunTrace) -> Vec<crate::plot::PlotRow> {
+    let dose = t.spec.is_dose();
+    t.rows
         .iter()
-        .flat_map(|t| t.rows.last().map(|r| r.t_s))
-        .fold(1.0, f64::max);
-    for (area, (label, value, reference)) in areas.iter().zip(panels) {
-        let mut lo = f64::INFINITY;
-        let mut hi = f64::NEG_INFINITY;
-        for t in traces {
-            for r in &t.rows {
-                for v in [Some(value(r)), reference.map(|f| f(r))]
-                    .into_iter()
-                    .flatten()
-                {
-                    if v.is_finite() {
-                        lo = lo.min(v);
-                        hi = hi.max(v);
-                    }
-                }
-            }
-        }
-        if !lo.is_finite() {
-            continue;
-        }
-        let pad = ((hi - lo) * 0.08).max(0.05);
-        let mut chart = ChartBuilder::on(area)
-            .margin(6)
-            .x_label_area_size(22)
-            .y_label_area_size(55)
-            .build_cartesian_2d(0.0..t_max, (lo - pad)..(hi + pad))?;
-        chart
-            .configure_mesh()
-            .y_desc(label)
-            .x_desc("t s")
-            .light_line_style(WHITE)
-            .draw()?;
-        if let (Some(reference), Some(first)) = (reference, traces.first()) {
-            chart
-                .draw_series(LineSeries::new(
-                    first.rows.iter().map(|r| (r.t_s, reference(r))),
-                    BLACK.stroke_width(1),
-                ))?
-                .label("reference")
-                .legend(|(x, y)| PathElement::new([(x, y), (x + 16, y)], BLACK));
-        }
-        for (i, t) in traces.iter().enumerate() {
-            let colour = COLOURS[i % COLOURS.len()];
-            chart
-                .draw_series(LineSeries::new(
-                    t.rows.iter().map(|r| (r.t_s, value(r))),
-                    colour.stroke_width(2),
-                ))?
-                .label(t.controller)
-                .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], colour));
-        }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()?;
-    }
-    root.present()?;
-    Ok(())
+        .map(|r| crate::plot::PlotRow {
+            t_s: r.t_s,
+            ts_c: r.ts_c,
+            ts_ref_c: if dose { f64::NAN } else { r.ts_ref_c },
+            tg_c: r.tg_c,
+            power_w: r.power_w,
+            flow_slm: r.flow_slm,
+            distance_mm: r.distance_mm,
+            cem_min: r.cem_min,
+        })
+        .collect()
+}
+
+fn plot(path: &Path, title: &str, traces: &[&RunTrace]) -> anyhow::Result<()> {
+    let rows: Vec<Vec<crate::plot::PlotRow>> = traces.iter().map(|t| plot_rows(t)).collect();
+    let series: Vec<crate::plot::Series<'_>> = traces
+        .iter()
+        .zip(&rows)
+        .map(|(t, rows)| crate::plot::Series {
+            label: t.controller,
+            rows,
+        })
+        .collect();
+    let dose = traces.first().is_some_and(|t| t.spec.is_dose());
+    crate::plot::draw(path, title, &series, dose)
 }

@@ -8,38 +8,85 @@
 //! reset) the node holds its last input, so that every pair in the window has a known input.
 
 use crate::control::{Controller, Objective, PastWindow, StepRequest, StepStatus};
-use crate::limits::INPUT_BOUNDS;
+use crate::limits::{INPUT_BOUNDS, OUTPUT_BOUNDS};
 use crate::plant::{Inputs, Outputs, SAMPLE_TIME_S};
 use crate::scenario;
 use appj_msgs::{
-    alive_key, decode, encode, topic_key, ControllerStats, JetId, Measurement, Setpoint, Topic,
-    STATS_SCHEMA_VERSION,
+    alive_key, decode, encode, topic_key, ControllerStats, JetId, Measurement, ReferenceChange,
+    Setpoint, Topic, STATS_SCHEMA_VERSION,
 };
 use hdrhistogram::Histogram;
 use std::collections::VecDeque;
 use std::future::Future;
 use std::time::{Duration, Instant};
 
-/// What the controller is asked to follow.
+/// What the controller is asked to follow until a live change arrives on
+/// `appj/{jet}/reference`. Times are model time from the first valid measurement, s.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Reference {
     /// A constant Ts reference, °C.
     Constant(f64),
-    /// The `tracking` experiment's reference, from the first valid measurement on.
+    /// Steps `(start_s, ts_c)`: each value holds until the next start.
+    Steps(Vec<(f64, f64)>),
+    /// The `tracking` experiment's reference.
     Tracking,
+}
+
+/// References the node accepts, °C: the soft Ts bounds of Table I, since a reference outside
+/// them asks the controller to violate a constraint.
+pub const REFERENCE_RANGE_C: crate::limits::Interval = OUTPUT_BOUNDS.ts_c;
+
+impl Reference {
+    /// The Ts reference at model time `t_s`, °C.
+    pub fn at(&self, t_s: f64) -> f64 {
+        match self {
+            Self::Constant(r) => *r,
+            Self::Steps(steps) => crate::schedule::value_at(steps, t_s),
+            Self::Tracking => scenario::tracking_reference_c(t_s),
+        }
+    }
+}
+
+/// Checks that a reference value is one the node may track.
+pub fn check_reference_c(ts_c: f64) -> Result<f64, String> {
+    if REFERENCE_RANGE_C.contains(ts_c) {
+        Ok(ts_c)
+    } else {
+        Err(format!(
+            "reference {ts_c} °C is outside {}–{} °C (the Ts bounds)",
+            REFERENCE_RANGE_C.min, REFERENCE_RANGE_C.max
+        ))
+    }
 }
 
 impl std::str::FromStr for Reference {
     type Err = String;
+    /// Reads `tracking`, a constant such as `39.5`, or steps `start_s:ts_c,…` such as
+    /// `0:37,30:40`.
     fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let s = s.trim();
         if s == "tracking" {
             return Ok(Self::Tracking);
         }
-        s.parse::<f64>()
-            .ok()
-            .filter(|r| r.is_finite())
-            .map(Self::Constant)
-            .ok_or_else(|| format!("reference {s:?} is neither `tracking` nor a number in °C"))
+        let context = |e: String| {
+            format!(
+                "reference {s:?}: {e} (expected `tracking`, a number in °C or `start_s:ts_c,…`)"
+            )
+        };
+        if s.contains(':') {
+            let steps = crate::schedule::parse_steps(s).map_err(context)?;
+            if !crate::schedule::times_increase(&steps) {
+                return Err(context("step times must be finite and increasing".into()));
+            }
+            for &(_, r) in &steps {
+                check_reference_c(r).map_err(context)?;
+            }
+            return Ok(Self::Steps(steps));
+        }
+        let r = s
+            .parse::<f64>()
+            .map_err(|_| context(format!("{s:?} is not a number")))?;
+        check_reference_c(r).map(Self::Constant).map_err(context)
     }
 }
 
@@ -53,7 +100,7 @@ pub struct ControllerSettings {
     pub period: Duration,
     /// A measurement older than this when it arrives is stale.
     pub max_age: Duration,
-    /// The Ts reference.
+    /// The Ts reference until a live change.
     pub reference: Reference,
     /// The input held while the window fills.
     pub hold_input: Inputs,
@@ -92,6 +139,10 @@ pub struct ControllerCounters {
     pub fallbacks: u64,
     /// Steps that did not publish within the period.
     pub deadline_misses: u64,
+    /// Live reference changes applied.
+    pub references_applied: u64,
+    /// Live reference changes refused (malformed or out of range).
+    pub references_refused: u64,
 }
 
 /// The answer to one measurement.
@@ -105,6 +156,8 @@ pub struct StepReply {
     pub iterations: u32,
     /// Time in the solver.
     pub solve_time: Duration,
+    /// The Ts reference of the first predicted sample, °C.
+    pub ts_ref_c: f64,
 }
 
 /// Plausible ranges of the measured signals: values outside are sensor faults.
@@ -130,6 +183,8 @@ pub struct ControllerCore {
     last_sent: Option<(Inputs, f64)>,
     hold: Inputs,
     start_seq: Option<u64>,
+    /// A live reference change, which replaces the settings' schedule from its arrival on.
+    live_reference: Option<f64>,
     next_setpoint_seq: u64,
     counters: ControllerCounters,
     histogram: Histogram<u64>,
@@ -155,6 +210,7 @@ impl ControllerCore {
             last_seq: None,
             last_sent: None,
             start_seq: None,
+            live_reference: None,
             next_setpoint_seq: 0,
             counters: ControllerCounters::default(),
             histogram: Histogram::new_with_bounds(1, 60_000_000, 3).expect("valid bounds"),
@@ -164,6 +220,35 @@ impl ControllerCore {
     /// The counters so far.
     pub fn counters(&self) -> ControllerCounters {
         self.counters
+    }
+
+    /// Handles a payload received on the reference key: a valid [`ReferenceChange`] replaces
+    /// the reference from the next step on; anything else is refused and changes nothing.
+    pub fn on_reference(&mut self, payload: &[u8]) -> Result<f64, String> {
+        let applied = decode::<ReferenceChange>(payload)
+            .map_err(|e| e.to_string())
+            .and_then(|r| check_reference_c(r.ts_ref_c));
+        match applied {
+            Ok(r) => {
+                self.live_reference = Some(r);
+                self.counters.references_applied += 1;
+            }
+            Err(_) => self.counters.references_refused += 1,
+        }
+        applied
+    }
+
+    /// The Ts reference at model time `t_s`, °C.
+    fn reference_at(&self, t_s: f64) -> f64 {
+        self.live_reference
+            .unwrap_or_else(|| self.settings.reference.at(t_s))
+    }
+
+    /// Model time of the measurement `seq`, s from the first valid measurement.
+    fn model_time(&self, seq: u64) -> f64 {
+        self.start_seq.map_or(0.0, |start| {
+            seq.saturating_sub(start) as f64 * SAMPLE_TIME_S
+        })
     }
 
     fn reset(&mut self) {
@@ -191,6 +276,7 @@ impl ControllerCore {
             status: status.to_owned(),
             iterations: 0,
             solve_time: Duration::ZERO,
+            ts_ref_c: self.reference_at(self.model_time(answers) + SAMPLE_TIME_S),
         }
     }
 
@@ -243,7 +329,7 @@ impl ControllerCore {
         while self.window.len() > t_ini {
             self.window.pop_front();
         }
-        let start = *self.start_seq.get_or_insert(m.seq);
+        self.start_seq.get_or_insert(m.seq);
         if self.window.len() < t_ini {
             let reply = self.reply(m.seq, self.hold, "waiting");
             self.last_sent = Some((reply_input(&reply), m.distance_mm));
@@ -254,13 +340,10 @@ impl ControllerCore {
             y: self.window.iter().map(|p| p.1).collect(),
             d: self.window.iter().map(|p| p.2).collect(),
         };
-        let t = (m.seq - start) as f64 * SAMPLE_TIME_S;
+        let t = self.model_time(m.seq);
         let n = self.controller.horizon();
         let ts_ref_c = (1..=n)
-            .map(|i| match self.settings.reference {
-                Reference::Constant(r) => r,
-                Reference::Tracking => scenario::tracking_reference_c(t + i as f64 * SAMPLE_TIME_S),
-            })
+            .map(|i| self.reference_at(t + i as f64 * SAMPLE_TIME_S))
             .collect();
         let request = StepRequest {
             past,
@@ -301,6 +384,7 @@ impl ControllerCore {
             seq: reply.setpoint.answers_seq,
             latency_us: us,
             solve_us: reply.solve_time.as_micros() as u64,
+            ts_ref_c: reply.ts_ref_c,
             iterations: reply.iterations,
             status: reply.status.clone(),
             fallbacks: self.counters.fallbacks,
@@ -339,6 +423,10 @@ pub async fn run_controller(
         .declare_publisher(topic_key(&jet, Topic::Stats))
         .await
         .map_err(zerr)?;
+    let references = session
+        .declare_subscriber(topic_key(&jet, Topic::Reference))
+        .await
+        .map_err(zerr)?;
     let token = session
         .liveliness()
         .declare_token(alive_key(&jet, "controller"))
@@ -357,6 +445,13 @@ pub async fn run_controller(
                 setpoints.put(encode(&reply.setpoint)).await.map_err(zerr)?;
                 let record = core.record(&reply, received.elapsed());
                 stats.put(record.to_json()).await.map_err(zerr)?;
+            }
+            sample = references.recv_async() => {
+                let Ok(sample) = sample else { break };
+                match core.on_reference(&sample.payload().to_bytes()) {
+                    Ok(r) => tracing::info!(ts_ref_c = r, "reference changed"),
+                    Err(e) => tracing::warn!(error = %e, "reference change refused"),
+                }
             }
         }
     }

@@ -173,3 +173,73 @@ fn setpoints_stay_in_bounds_and_stats_count_deadline_misses() {
     assert_eq!(s.deadline_misses, 1);
     assert!(s.step_max_us >= 699_000 && s.step_p50_us >= 1900, "{s:?}");
 }
+
+fn tracked(log: &Arc<Mutex<Vec<StepRequest>>>) -> Vec<f64> {
+    match &log.lock().unwrap().last().unwrap().objective {
+        crate::control::Objective::Tracking { ts_ref_c } => ts_ref_c.clone(),
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn reference_schedules_parse_and_refuse_what_cannot_be_tracked() {
+    let r: Reference = "0:37, 30:40".parse().unwrap();
+    assert_eq!((r.at(0.0), r.at(29.5), r.at(30.0)), (37.0, 37.0, 40.0));
+    assert_eq!("39.5".parse::<Reference>(), Ok(Reference::Constant(39.5)));
+    assert_eq!("tracking".parse::<Reference>(), Ok(Reference::Tracking));
+    for bad in [
+        "",
+        "hot",
+        "50",
+        "nan",
+        "0:37,0:38",
+        "0:37,10:43",
+        "0:37;5:38",
+    ] {
+        assert!(bad.parse::<Reference>().is_err(), "{bad:?} accepted");
+    }
+}
+
+#[test]
+fn a_live_reference_change_applies_from_the_next_step_and_bad_ones_change_nothing() {
+    let (mut c, log) = core();
+    for seq in 0..5 {
+        c.on_payload(&m(seq, 35.0), NOW).unwrap();
+    }
+    assert_eq!(tracked(&log), vec![38.0; 4]);
+    for bad in [
+        encode(&appj_msgs::ReferenceChange { ts_ref_c: f64::NAN }),
+        encode(&appj_msgs::ReferenceChange { ts_ref_c: 60.0 }),
+        b"\x01\x03\x00".to_vec(),
+    ] {
+        assert!(c.on_reference(&bad).is_err());
+    }
+    let r = c.on_payload(&m(5, 35.0), NOW).unwrap();
+    assert_eq!((tracked(&log), r.ts_ref_c), (vec![38.0; 4], 38.0));
+    assert_eq!(
+        c.on_reference(&encode(&appj_msgs::ReferenceChange { ts_ref_c: 40.5 })),
+        Ok(40.5)
+    );
+    let r = c.on_payload(&m(6, 35.0), NOW).unwrap();
+    assert_eq!((tracked(&log), r.ts_ref_c), (vec![40.5; 4], 40.5));
+    let stats = c.record(&r, Duration::from_millis(1));
+    assert_eq!(stats.ts_ref_c, 40.5);
+    let n = c.counters();
+    assert_eq!((n.references_applied, n.references_refused), (1, 3));
+}
+
+#[test]
+fn a_schedule_runs_on_model_time_from_the_first_valid_measurement() {
+    let log = Arc::new(Mutex::new(Vec::new()));
+    let settings = ControllerSettings {
+        reference: "0:37,3:39".parse().unwrap(),
+        ..ControllerSettings::default()
+    };
+    let mut c = ControllerCore::new(settings, Box::new(Recorder(log.clone())));
+    // Sequence numbers start at 100: time 0 is the first measurement, whatever its number.
+    for seq in 100..104 {
+        c.on_payload(&m(seq, 35.0), NOW).unwrap();
+    }
+    // Step at seq 103 (t = 1.5 s) predicts t = 2, 2.5, 3, 3.5 s.
+    assert_eq!(tracked(&log), vec![37.0, 37.0, 39.0, 39.0]);
+}

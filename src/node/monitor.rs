@@ -1,15 +1,20 @@
-//! `appj monitor`: subscribes to a jet's topics and prints a line per measurement with the
-//! latest setpoint, so a person can watch the loop.
+//! `appj monitor`: subscribes to a jet's topics and prints one line per control step (the
+//! measurement joined with the setpoint and the statistics record that answer it, by sequence
+//! number), optionally recording the same rows as CSV.
 
+use crate::plant::SAMPLE_TIME_S;
 use appj_msgs::{decode, topic_key, ControllerStats, JetId, Measurement, Setpoint, Topic};
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
 use std::future::Future;
 use std::io::Write;
+use std::time::Duration;
 
 /// What the monitor saw.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct MonitorCounts {
-    /// Measurements printed.
-    pub measurements: u64,
+    /// Rows written (one per measurement).
+    pub rows: u64,
     /// Setpoints received.
     pub setpoints: u64,
     /// Statistics records received.
@@ -19,15 +24,196 @@ pub struct MonitorCounts {
 }
 
 /// The header of the monitor's table.
-pub const HEADER: &str = "    seq    Ts °C    Tg °C   d mm     P W   q slm  step ms";
+pub const HEADER: &str =
+    "    seq    Ts °C    Tg °C   d mm     P W   q slm  ref °C  step ms  status";
 
-/// Prints a line to `out` per measurement of `jet` until `shutdown` completes or `count`
-/// measurements have been printed.
+/// The header of the CSV recording; `appj plot` reads these columns by name.
+pub const CSV_HEADER: &str =
+    "seq,t_s,t_wall_s,ts_c,tg_c,distance_mm,power_w,flow_slm,ts_ref_c,step_ms,solve_ms,iterations,status";
+
+/// One control step as the monitor saw it: a measurement, and what answered it if anything did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepRow {
+    /// The measurement.
+    pub measurement: Measurement,
+    /// Model time, s: 0.5 s per sample from the first measurement seen.
+    pub t_s: f64,
+    /// Wall time since the first measurement seen (from the times of validity), s.
+    pub t_wall_s: f64,
+    /// The setpoint answering it.
+    pub setpoint: Option<Setpoint>,
+    /// The controller's statistics record of the step.
+    pub stats: Option<ControllerStats>,
+}
+
+impl StepRow {
+    /// The row as a line of the monitor's table (see [`HEADER`]).
+    pub fn table_line(&self) -> String {
+        let m = &self.measurement;
+        let opt = |v: Option<f64>, width: usize, digits: usize| {
+            v.map_or_else(
+                || format!("{:>width$}", "-"),
+                |x| format!("{x:>width$.digits$}"),
+            )
+        };
+        let mut line = format!(
+            "{:>7} {:>8.3} {:>8.3} {:>6.2} {} {} {} {}",
+            m.seq,
+            m.ts_c,
+            m.tg_c,
+            m.distance_mm,
+            opt(self.setpoint.as_ref().map(|s| s.power_w), 7, 3),
+            opt(self.setpoint.as_ref().map(|s| s.flow_slm), 7, 3),
+            opt(self.stats.as_ref().map(|s| s.ts_ref_c), 7, 2),
+            opt(self.stats.as_ref().map(|s| s.latency_us as f64 / 1e3), 8, 2),
+        );
+        let _ = write!(
+            line,
+            "  {}",
+            self.stats.as_ref().map_or("-", |s| s.status.as_str())
+        );
+        line
+    }
+
+    /// The row as a CSV record (see [`CSV_HEADER`]); what did not arrive is left empty.
+    pub fn csv_line(&self) -> String {
+        let m = &self.measurement;
+        let sp = self.setpoint.as_ref();
+        let st = self.stats.as_ref();
+        let opt = |v: Option<String>| v.unwrap_or_default();
+        format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            m.seq,
+            self.t_s,
+            self.t_wall_s,
+            m.ts_c,
+            m.tg_c,
+            m.distance_mm,
+            opt(sp.map(|s| s.power_w.to_string())),
+            opt(sp.map(|s| s.flow_slm.to_string())),
+            opt(st.map(|s| s.ts_ref_c.to_string())),
+            opt(st.map(|s| (s.latency_us as f64 / 1e3).to_string())),
+            opt(st.map(|s| (s.solve_us as f64 / 1e3).to_string())),
+            opt(st.map(|s| s.iterations.to_string())),
+            opt(st.map(|s| s.status.clone())),
+        )
+    }
+}
+
+/// Joins measurements, setpoints and statistics by sequence number.
+///
+/// A row is complete when both its setpoint and its statistics record have arrived; a row is
+/// also released, incomplete, when a later measurement arrives (the controller did not answer
+/// it in time, or is not running).
+#[derive(Debug, Default)]
+pub struct StepJoiner {
+    pending: BTreeMap<u64, StepRow>,
+    first: Option<(u64, u64)>,
+}
+
+impl StepJoiner {
+    /// Adds a measurement; returns the earlier rows it releases, oldest first.
+    pub fn measurement(&mut self, m: Measurement) -> Vec<StepRow> {
+        let (seq0, t0) = *self.first.get_or_insert((m.seq, m.t_valid_ns));
+        let released = self.release_before(m.seq);
+        let row = StepRow {
+            t_s: m.seq.saturating_sub(seq0) as f64 * SAMPLE_TIME_S,
+            t_wall_s: m.t_valid_ns.saturating_sub(t0) as f64 * 1e-9,
+            measurement: m,
+            setpoint: None,
+            stats: None,
+        };
+        self.pending.insert(row.measurement.seq, row);
+        released
+    }
+
+    /// Adds a setpoint; returns the row it completes (with any older rows), oldest first.
+    pub fn setpoint(&mut self, s: Setpoint) -> Vec<StepRow> {
+        let seq = s.answers_seq;
+        match self.pending.get_mut(&seq) {
+            Some(row) => row.setpoint = Some(s),
+            None => return Vec::new(),
+        }
+        self.take_if_complete(seq)
+    }
+
+    /// Adds a statistics record; returns the row it completes (with any older rows), oldest
+    /// first.
+    pub fn stats(&mut self, s: ControllerStats) -> Vec<StepRow> {
+        let seq = s.seq;
+        match self.pending.get_mut(&seq) {
+            Some(row) => row.stats = Some(s),
+            None => return Vec::new(),
+        }
+        self.take_if_complete(seq)
+    }
+
+    /// Every row still waiting, oldest first.
+    pub fn drain(&mut self) -> Vec<StepRow> {
+        std::mem::take(&mut self.pending).into_values().collect()
+    }
+
+    fn release_before(&mut self, seq: u64) -> Vec<StepRow> {
+        let later = self.pending.split_off(&seq);
+        std::mem::replace(&mut self.pending, later)
+            .into_values()
+            .collect()
+    }
+
+    fn take_if_complete(&mut self, seq: u64) -> Vec<StepRow> {
+        let complete = self
+            .pending
+            .get(&seq)
+            .is_some_and(|row| row.setpoint.is_some() && row.stats.is_some());
+        if !complete {
+            return Vec::new();
+        }
+        // Rows are written in order, so older incomplete ones go out first, as they are.
+        let mut out = self.release_before(seq);
+        out.extend(self.pending.remove(&seq));
+        out
+    }
+}
+
+/// Where the monitor writes: the live table, and optionally a CSV recording.
+pub struct MonitorSinks<'a> {
+    /// The live table (stdout for `appj monitor`).
+    pub table: &'a mut (dyn Write + Send),
+    /// The CSV recording, flushed after every row so that nothing is lost when stopped.
+    pub record: Option<&'a mut (dyn Write + Send)>,
+}
+
+impl MonitorSinks<'_> {
+    fn header(&mut self) -> std::io::Result<()> {
+        writeln!(self.table, "{HEADER}")?;
+        if let Some(r) = self.record.as_mut() {
+            writeln!(r, "{CSV_HEADER}")?;
+            r.flush()?;
+        }
+        Ok(())
+    }
+
+    fn row(&mut self, row: &StepRow) -> std::io::Result<()> {
+        writeln!(self.table, "{}", row.table_line())?;
+        self.table.flush()?;
+        if let Some(r) = self.record.as_mut() {
+            writeln!(r, "{}", row.csv_line())?;
+            r.flush()?;
+        }
+        Ok(())
+    }
+}
+
+/// How long the monitor waits, after its last counted measurement, for the answer to it.
+const LAST_ROW_GRACE: Duration = Duration::from_secs(1);
+
+/// Writes a row per measurement of `jet` until `shutdown` completes or `count` rows have been
+/// written.
 pub async fn run_monitor(
     session: &zenoh::Session,
     jet: &JetId,
     count: Option<u64>,
-    mut out: impl Write,
+    mut sinks: MonitorSinks<'_>,
     shutdown: impl Future<Output = ()>,
 ) -> anyhow::Result<MonitorCounts> {
     let zerr = super::zenoh_error;
@@ -44,30 +230,36 @@ pub async fn run_monitor(
         .await
         .map_err(zerr)?;
     let mut counts = MonitorCounts::default();
-    let mut last_setpoint: Option<Setpoint> = None;
-    let mut last_step_ms: Option<f64> = None;
-    writeln!(out, "{HEADER}")?;
-    tokio::pin!(shutdown);
+    let mut joiner = StepJoiner::default();
+    let mut measured = 0u64;
+    let write = |rows: Vec<StepRow>, counts: &mut MonitorCounts, sinks: &mut MonitorSinks| {
+        for row in rows {
+            if count.is_some_and(|n| counts.rows >= n) {
+                break;
+            }
+            sinks.row(&row)?;
+            counts.rows += 1;
+        }
+        std::io::Result::Ok(())
+    };
+    sinks.header()?;
+    let never = tokio::time::Instant::now() + Duration::from_secs(365 * 86_400);
+    let grace = tokio::time::sleep_until(never);
+    tokio::pin!(shutdown, grace);
     loop {
+        if count.is_some_and(|n| counts.rows >= n) {
+            break;
+        }
         tokio::select! {
             _ = &mut shutdown => break,
+            _ = &mut grace => break,
             Ok(sample) = measurements.recv_async() => {
                 match decode::<Measurement>(&sample.payload().to_bytes()) {
                     Ok(m) => {
-                        let (p, q) = last_setpoint.as_ref().map_or(
-                            ("-".to_owned(), "-".to_owned()),
-                            |s| (format!("{:.3}", s.power_w), format!("{:.3}", s.flow_slm)),
-                        );
-                        writeln!(
-                            out,
-                            "{:>7} {:>8.3} {:>8.3} {:>6.2} {:>7} {:>7} {:>8}",
-                            m.seq, m.ts_c, m.tg_c, m.distance_mm, p, q,
-                            last_step_ms.map_or("-".to_owned(), |t| format!("{t:.2}")),
-                        )?;
-                        out.flush()?;
-                        counts.measurements += 1;
-                        if count.is_some_and(|n| counts.measurements >= n) {
-                            break;
+                        measured += 1;
+                        write(joiner.measurement(m), &mut counts, &mut sinks)?;
+                        if count.is_some_and(|n| measured >= n) {
+                            grace.as_mut().reset(tokio::time::Instant::now() + LAST_ROW_GRACE);
                         }
                     }
                     Err(e) => {
@@ -80,7 +272,7 @@ pub async fn run_monitor(
                 match decode::<Setpoint>(&sample.payload().to_bytes()) {
                     Ok(s) => {
                         counts.setpoints += 1;
-                        last_setpoint = Some(s);
+                        write(joiner.setpoint(s), &mut counts, &mut sinks)?;
                     }
                     Err(e) => {
                         counts.malformed += 1;
@@ -92,7 +284,7 @@ pub async fn run_monitor(
                 match ControllerStats::from_json(&sample.payload().to_bytes()) {
                     Ok(s) => {
                         counts.stats += 1;
-                        last_step_ms = Some(s.latency_us as f64 / 1000.0);
+                        write(joiner.stats(s), &mut counts, &mut sinks)?;
                     }
                     Err(e) => {
                         counts.malformed += 1;
@@ -102,5 +294,100 @@ pub async fn run_monitor(
             }
         }
     }
+    write(joiner.drain(), &mut counts, &mut sinks)?;
     Ok(counts)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn m(seq: u64) -> Measurement {
+        Measurement {
+            jet: "j".into(),
+            seq,
+            t_valid_ns: 1_000_000_000 + seq * 500_000_000,
+            ts_c: 30.0 + seq as f64,
+            tg_c: 50.0,
+            distance_mm: 4.0,
+        }
+    }
+
+    fn sp(seq: u64) -> Setpoint {
+        Setpoint {
+            seq: seq + 100,
+            answers_seq: seq,
+            power_w: 3.0,
+            flow_slm: 2.0,
+        }
+    }
+
+    fn st(seq: u64) -> ControllerStats {
+        ControllerStats {
+            version: appj_msgs::STATS_SCHEMA_VERSION,
+            jet: "j".into(),
+            seq,
+            latency_us: 1500,
+            solve_us: 1200,
+            ts_ref_c: 39.0,
+            iterations: 3,
+            status: "converged".into(),
+            fallbacks: 0,
+            deadline_misses: 0,
+            step_p50_us: 1,
+            step_p99_us: 1,
+            step_max_us: 1,
+        }
+    }
+
+    #[test]
+    fn rows_join_by_sequence_number() {
+        let mut j = StepJoiner::default();
+        assert!(j.measurement(m(4)).is_empty());
+        assert!(j.setpoint(sp(4)).is_empty());
+        let row = j.stats(st(4)).pop().expect("complete row");
+        assert_eq!((row.measurement.seq, row.t_s, row.t_wall_s), (4, 0.0, 0.0));
+        assert_eq!(row.setpoint.unwrap().answers_seq, 4);
+        // An unanswered measurement is released by the next one; answers to unknown
+        // measurements are ignored.
+        assert!(j.measurement(m(5)).is_empty());
+        assert!(j.setpoint(sp(99)).is_empty());
+        let released = j.measurement(m(6));
+        assert_eq!(released.len(), 1);
+        assert_eq!(released[0].measurement.seq, 5);
+        assert!(released[0].setpoint.is_none() && released[0].stats.is_none());
+        let rest = j.drain();
+        assert_eq!(rest.len(), 1);
+        assert!((rest[0].t_s - 1.0).abs() < 1e-12 && (rest[0].t_wall_s - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn csv_lines_have_one_field_per_header_column() {
+        let mut j = StepJoiner::default();
+        j.measurement(m(0));
+        j.setpoint(sp(0));
+        let full = j.stats(st(0)).pop().unwrap();
+        j.measurement(m(1));
+        let empty = j.drain().pop().unwrap();
+        let columns = CSV_HEADER.split(',').count();
+        for row in [&full, &empty] {
+            assert_eq!(
+                row.csv_line().split(',').count(),
+                columns,
+                "{}",
+                row.csv_line()
+            );
+        }
+        assert!(
+            full.csv_line().ends_with(",39,1.5,1.2,3,converged"),
+            "{}",
+            full.csv_line()
+        );
+        assert!(full.table_line().contains("39.00") && full.table_line().contains("converged"));
+        assert!(
+            empty.table_line().ends_with("-  -"),
+            "{}",
+            empty.table_line()
+        );
+    }
 }

@@ -62,10 +62,8 @@ impl DistanceProfile {
                     return Err(ProfileError::Empty);
                 }
                 steps.iter().try_for_each(|&(_, d)| check(d))?;
-                let times: Vec<f64> = steps.iter().map(|s| s.0).collect();
-                let increasing = times.windows(2).all(|w| w[0] < w[1]);
-                if !increasing || times.iter().any(|t| !t.is_finite()) {
-                    return Err(ProfileError::BadTimes(times));
+                if !crate::schedule::times_increase(steps) {
+                    return Err(ProfileError::BadTimes(steps.iter().map(|s| s.0).collect()));
                 }
                 Ok(())
             }
@@ -76,14 +74,7 @@ impl DistanceProfile {
     pub fn at(&self, t_s: f64) -> f64 {
         match self {
             Self::Constant(d) => *d,
-            Self::Piecewise(steps) => {
-                steps
-                    .iter()
-                    .take_while(|(start, _)| *start <= t_s)
-                    .last()
-                    .unwrap_or(&steps[0])
-                    .1
-            }
+            Self::Piecewise(steps) => crate::schedule::value_at(steps, t_s),
         }
     }
 }
@@ -110,20 +101,7 @@ impl FromStr for DistanceProfile {
             profile.validate()?;
             return Ok(profile);
         }
-        let steps = trimmed
-            .split(',')
-            .map(|step| {
-                let (t, d) = step
-                    .split_once(':')
-                    .ok_or_else(|| syntax(format!("step {step:?} is not `start_s:d_mm`")))?;
-                let number = |s: &str| {
-                    s.trim()
-                        .parse::<f64>()
-                        .map_err(|_| syntax(format!("{s:?} is not a number")))
-                };
-                Ok((number(t)?, number(d)?))
-            })
-            .collect::<Result<Vec<_>, ProfileError>>()?;
+        let steps = crate::schedule::parse_steps(trimmed).map_err(syntax)?;
         Self::piecewise(steps)
     }
 }
