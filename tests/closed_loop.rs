@@ -108,8 +108,8 @@ async fn npv_deepc_tracks_a_reference_change_between_two_sessions() {
     assert!(records.iter().any(|r| r.status == "converged"));
     assert!(records.iter().take(5).all(|r| r.status == "waiting"));
     assert_eq!(ctl_counters.fallbacks, 0);
-    assert_eq!(counters.setpoints_non_finite, 0);
-    assert!(counters.setpoints_accepted >= samples - 2);
+    assert_eq!(counters.setpoints.non_finite, 0);
+    assert!(counters.setpoints.accepted >= samples - 2);
     plant_side.close().await.unwrap();
     controller_side.close().await.unwrap();
 }

@@ -1,13 +1,13 @@
-//! `appj monitor` prints the loop as it runs.
+//! `appj monitor` prints and records the loop as it runs, one row per measurement.
 
 use crate::support::session;
 use appj::node::monitor::{run_monitor, MonitorSinks, CSV_HEADER, HEADER};
 use appj::node::plant::{run_plant, PlantSettings};
-use appj_msgs::{encode, topic_key, JetId, Setpoint, Topic};
+use appj_msgs::{decode, encode, topic_key, JetId, Measurement, Setpoint, Topic};
 use std::time::Duration;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn monitor_prints_a_line_per_measurement_with_the_latest_setpoint() {
+async fn monitor_prints_and_records_a_row_per_measurement_with_its_answer() {
     let s = session(None, None).await;
     let jet = JetId::new("watched").unwrap();
     let settings = PlantSettings {
@@ -20,20 +20,28 @@ async fn monitor_prints_a_line_per_measurement_with_the_latest_setpoint() {
         let s = s.clone();
         async move { run_plant(&s, settings, std::future::pending()).await }
     });
+    // A stand-in controller answers every measurement with 5.25 W.
     let setpoints = s
         .declare_publisher(topic_key(&jet, Topic::Setpoint))
         .await
         .unwrap();
+    let measurements = s
+        .declare_subscriber(topic_key(&jet, Topic::Measurement))
+        .await
+        .unwrap();
     let sender = tokio::spawn(async move {
-        for seq in 0..20 {
+        for seq in 0..12 {
+            let Ok(sample) = measurements.recv_async().await else {
+                break;
+            };
+            let m: Measurement = decode(&sample.payload().to_bytes()).unwrap();
             let sp = Setpoint {
                 seq,
-                answers_seq: seq,
+                answers_seq: m.seq,
                 power_w: 5.25,
                 flow_slm: 2.5,
             };
             setpoints.put(encode(&sp)).await.unwrap();
-            tokio::time::sleep(Duration::from_millis(30)).await;
         }
     });
     let mut out = Vec::new();
@@ -60,7 +68,7 @@ async fn monitor_prints_a_line_per_measurement_with_the_latest_setpoint() {
     // No controller publishes statistics here, so rows are released by the next measurement,
     // each with the setpoint that answered it.
     assert!(
-        lines[1..].iter().any(|l| l.contains("5.250")),
+        lines[1..].iter().all(|l| l.contains("5.250")),
         "setpoints missing: {text}"
     );
     let csv = String::from_utf8(csv).unwrap();

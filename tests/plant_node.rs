@@ -86,9 +86,9 @@ async fn measurements_respond_to_setpoints_over_zenoh() {
     );
     stop_tx.send(()).unwrap();
     let counters = node.await.unwrap().unwrap();
-    assert_eq!(counters.setpoints_accepted, 2);
-    assert_eq!(counters.setpoints_malformed, 1);
-    assert_eq!(counters.setpoints_non_finite, 1);
+    assert_eq!(counters.setpoints.accepted, 2);
+    assert_eq!(counters.setpoints.malformed, 1);
+    assert_eq!(counters.setpoints.non_finite, 1);
     s.close().await.unwrap();
 }
 
@@ -134,7 +134,7 @@ async fn plant_publishes_across_sessions_and_declares_liveliness() {
         .unwrap();
     assert_eq!(counters.measurements, 40);
     // With no controller the watchdog (30 s) never trips in this short run.
-    assert_eq!(counters.watchdog_trips, 0);
+    assert_eq!(counters.setpoints.watchdog_trips, 0);
     plant_side.close().await.unwrap();
     client.close().await.unwrap();
 }

@@ -23,6 +23,9 @@ struct Cli {
 enum Command {
     /// Run the plant daemon: publish measurements every period and apply setpoints.
     Run(RunArgs),
+    /// Run a lab program in the plant's place: its stdout lines are published as measurements,
+    /// setpoints are written to its stdin (JSON lines; see `msgs/README.md`).
+    Bridge(BridgeArgs),
     /// Print the steady state for constant inputs as one JSON object.
     SteadyState {
         /// Power, W.
@@ -86,6 +89,36 @@ struct RunArgs {
     net: NetArgs,
 }
 
+#[derive(Debug, clap::Args)]
+struct BridgeArgs {
+    /// Jet id: the topics are appj/{jet}/….
+    #[arg(long, default_value = appj_msgs::DEFAULT_JET)]
+    jet: JetId,
+    /// Seconds without a valid setpoint after which the program is sent the safe input
+    /// (minimum power).
+    #[arg(long, default_value_t = 2.0)]
+    watchdog: f64,
+    #[command(flatten)]
+    net: NetArgs,
+    /// The lab program and its arguments, after `--`.
+    #[arg(last = true, required = true, value_name = "COMMAND")]
+    command: Vec<String>,
+}
+
+async fn bridge(args: BridgeArgs) -> anyhow::Result<()> {
+    use appj::node::bridge::{run_bridge, BridgeSettings};
+    let settings = BridgeSettings {
+        jet: args.jet,
+        command: args.command,
+        watchdog: seconds(args.watchdog, "watchdog")?,
+        ..BridgeSettings::default()
+    };
+    let session = args.net.open(Role::Listener).await?;
+    let result = run_bridge(&session, settings, appj::node::shutdown_signal()).await;
+    session.close().await.map_err(appj::node::zenoh_error)?;
+    result.map(|_| ())
+}
+
 fn seconds(s: f64, what: &str) -> anyhow::Result<Duration> {
     Duration::try_from_secs_f64(s)
         .with_context(|| format!("--{what} must be a positive number of seconds, got {s}"))
@@ -123,6 +156,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Run(args) => appj::node::runtime().and_then(|rt| rt.block_on(run(args))),
+        Command::Bridge(args) => appj::node::runtime().and_then(|rt| rt.block_on(bridge(args))),
         Command::SteadyState {
             power,
             flow,

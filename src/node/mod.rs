@@ -3,7 +3,9 @@
 //! Each node splits into a synchronous core that holds the logic and state (tested without a
 //! network, with injected time) and an async loop that wires the core to Zenoh topics.
 
+pub mod bridge;
 pub mod controller;
+pub mod gate;
 pub mod monitor;
 pub mod net;
 pub mod plant;

@@ -1,11 +1,12 @@
 //! The plant node: simulates the jet, publishes a [`Measurement`] every period and applies the
-//! latest valid [`Setpoint`], clamped to the input bounds, with a watchdog that takes the jet to
+//! latest valid [`appj_msgs::Setpoint`], clamped to the input bounds, with a watchdog that takes the jet to
 //! a safe input when the controller goes silent.
 
+use super::gate::{log_outcome, SetpointCounters, SetpointGate, SetpointOutcome};
 use crate::limits::INPUT_BOUNDS;
 use crate::plant::{DistanceProfile, Inputs, MeasurementNoise, Plant, SAMPLE_TIME_S};
 use anyhow::Context;
-use appj_msgs::{alive_key, decode, encode, topic_key, JetId, Measurement, Setpoint, Topic};
+use appj_msgs::{alive_key, encode, topic_key, JetId, Measurement, Topic};
 use serde::Serialize;
 use std::future::Future;
 use std::time::{Duration, Instant};
@@ -56,49 +57,14 @@ impl Default for PlantSettings {
     }
 }
 
-/// The safe input the watchdog applies: minimum power, the flow left as it was.
-pub fn safe_input(current: Inputs) -> Inputs {
-    Inputs {
-        power_w: INPUT_BOUNDS.power_w.min,
-        flow_slm: current.flow_slm,
-    }
-}
-
 /// What the plant node did, counted.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct PlantCounters {
     /// Measurements produced.
     pub measurements: u64,
-    /// Setpoints accepted (possibly after clamping).
-    pub setpoints_accepted: u64,
-    /// Accepted setpoints that had to be clamped into the input bounds.
-    pub setpoints_clamped: u64,
-    /// Setpoints refused for a NaN or infinite value.
-    pub setpoints_non_finite: u64,
-    /// Payloads on the setpoint key that did not decode.
-    pub setpoints_malformed: u64,
-    /// Setpoints answering an older measurement than one already applied (late or duplicate).
-    pub setpoints_stale: u64,
-    /// Times the watchdog took the jet to the safe input.
-    pub watchdog_trips: u64,
-}
-
-/// What happened to one setpoint payload.
-#[derive(Debug, Clone, PartialEq)]
-pub enum SetpointOutcome {
-    /// Accepted as the input to apply; `clamped` if it was moved into the bounds.
-    Accepted {
-        /// The input that will be applied.
-        input: Inputs,
-        /// Whether clamping changed it.
-        clamped: bool,
-    },
-    /// Refused: a NaN or infinite value.
-    NonFinite,
-    /// Refused: answers an older measurement than one already applied.
-    Stale,
-    /// Refused: the bytes are not a setpoint.
-    Malformed(String),
+    /// What happened to the setpoints.
+    #[serde(flatten)]
+    pub setpoints: SetpointCounters,
 }
 
 /// The plant node's logic without the network: time is passed in, so tests are exact.
@@ -109,14 +75,10 @@ pub struct PlantCore {
     noise: MeasurementNoise,
     /// Samples published so far; the next measurement has this sequence number.
     next_seq: u64,
-    /// The latest accepted setpoint's input (or the initial input).
-    commanded: Inputs,
+    gate: SetpointGate,
     /// What was applied over the last sample.
     applied: Inputs,
-    last_answered_seq: Option<u64>,
-    last_valid_setpoint: Instant,
-    watchdog_tripped: bool,
-    counters: PlantCounters,
+    measurements: u64,
 }
 
 impl PlantCore {
@@ -137,52 +99,19 @@ impl PlantCore {
             .with_context(|| format!("noise deviation {} °C", settings.noise_std_c))?;
         let plant = Plant::at_steady_state(settings.initial_input, settings.distance.at(0.0))?;
         Ok(Self {
-            commanded: settings.initial_input,
+            gate: SetpointGate::new(settings.initial_input, settings.watchdog, now),
             applied: settings.initial_input,
             settings,
             plant,
             noise,
             next_seq: 0,
-            last_answered_seq: None,
-            last_valid_setpoint: now,
-            watchdog_tripped: false,
-            counters: PlantCounters::default(),
+            measurements: 0,
         })
     }
 
     /// Handles a payload received on the setpoint key at `now`.
     pub fn on_setpoint(&mut self, payload: &[u8], now: Instant) -> SetpointOutcome {
-        let sp = match decode::<Setpoint>(payload) {
-            Ok(sp) => sp,
-            Err(e) => {
-                self.counters.setpoints_malformed += 1;
-                return SetpointOutcome::Malformed(e.to_string());
-            }
-        };
-        if !(sp.power_w.is_finite() && sp.flow_slm.is_finite()) {
-            self.counters.setpoints_non_finite += 1;
-            return SetpointOutcome::NonFinite;
-        }
-        if self
-            .last_answered_seq
-            .is_some_and(|last| sp.answers_seq < last)
-        {
-            self.counters.setpoints_stale += 1;
-            return SetpointOutcome::Stale;
-        }
-        let wanted = Inputs {
-            power_w: sp.power_w,
-            flow_slm: sp.flow_slm,
-        };
-        let input = INPUT_BOUNDS.clamp(wanted);
-        let clamped = input != wanted;
-        self.counters.setpoints_accepted += 1;
-        self.counters.setpoints_clamped += u64::from(clamped);
-        self.last_answered_seq = Some(sp.answers_seq);
-        self.last_valid_setpoint = now;
-        self.watchdog_tripped = false;
-        self.commanded = input;
-        SetpointOutcome::Accepted { input, clamped }
+        self.gate.on_setpoint(payload, now)
     }
 
     /// Produces the next measurement at wall time `now`, stamped `t_valid_ns`.
@@ -192,21 +121,10 @@ impl PlantCore {
     /// watchdog has expired) at the distance of the start of the sample.
     pub fn tick(&mut self, now: Instant, t_valid_ns: u64) -> Measurement {
         if self.next_seq > 0 {
-            let silent = now.saturating_duration_since(self.last_valid_setpoint);
-            if silent > self.settings.watchdog {
-                if !self.watchdog_tripped {
-                    self.watchdog_tripped = true;
-                    self.counters.watchdog_trips += 1;
-                    tracing::warn!(
-                        silent_ms = silent.as_millis() as u64,
-                        "no valid setpoint within the watchdog time: applying the safe input"
-                    );
-                }
-                self.commanded = safe_input(self.commanded);
-            }
+            self.gate.expire(now);
             let t_start = (self.next_seq - 1) as f64 * self.settings.sample_time_s;
             let d = self.settings.distance.at(t_start);
-            self.applied = self.commanded;
+            self.applied = self.gate.commanded();
             self.plant
                 .advance(self.applied, d, self.settings.sample_time_s)
                 .expect("inputs are clamped and the profile validated");
@@ -222,7 +140,7 @@ impl PlantCore {
             distance_mm: self.settings.distance.at(t_now),
         };
         self.next_seq += 1;
-        self.counters.measurements += 1;
+        self.measurements += 1;
         m
     }
 
@@ -238,14 +156,17 @@ impl PlantCore {
 
     /// The counters so far.
     pub fn counters(&self) -> PlantCounters {
-        self.counters
+        PlantCounters {
+            measurements: self.measurements,
+            setpoints: self.gate.counters(),
+        }
     }
 
     /// Whether the settings' sample limit has been reached.
     pub fn finished(&self) -> bool {
         self.settings
             .max_samples
-            .is_some_and(|n| self.counters.measurements >= n)
+            .is_some_and(|n| self.measurements >= n)
     }
 }
 
@@ -294,15 +215,7 @@ pub async fn run_plant(
             }
             sample = setpoints.recv_async() => {
                 let Ok(sample) = sample else { break };
-                match core.on_setpoint(&sample.payload().to_bytes(), Instant::now()) {
-                    SetpointOutcome::Accepted { clamped: true, input } => {
-                        tracing::warn!(?input, "setpoint outside the input bounds: clamped");
-                    }
-                    SetpointOutcome::Accepted { .. } => {}
-                    SetpointOutcome::NonFinite => tracing::warn!("setpoint with NaN or infinity refused"),
-                    SetpointOutcome::Stale => tracing::debug!("late or duplicate setpoint dropped"),
-                    SetpointOutcome::Malformed(e) => tracing::warn!(error = %e, "malformed setpoint refused"),
-                }
+                log_outcome(&core.on_setpoint(&sample.payload().to_bytes(), Instant::now()));
             }
         }
     }
@@ -341,6 +254,7 @@ async fn wait_for_subscriber(
 mod tests {
     use super::*;
     use crate::plant::steady_state;
+    use appj_msgs::Setpoint;
 
     fn setpoint(answers_seq: u64, p: f64, q: f64) -> Vec<u8> {
         encode(&Setpoint {
@@ -381,6 +295,7 @@ mod tests {
         assert_eq!(
             out,
             SetpointOutcome::Accepted {
+                answers_seq: 0,
                 input: clamped,
                 clamped: true
             }
@@ -405,15 +320,9 @@ mod tests {
             c.on_setpoint(&setpoint(4, 5.0, 5.0), t0),
             SetpointOutcome::Stale
         );
-        let n = c.counters();
+        let n = c.counters().setpoints;
         assert_eq!(
-            (
-                n.setpoints_accepted,
-                n.setpoints_clamped,
-                n.setpoints_non_finite,
-                n.setpoints_malformed,
-                n.setpoints_stale
-            ),
+            (n.accepted, n.clamped, n.non_finite, n.malformed, n.stale),
             (2, 1, 2, 1, 1)
         );
     }
@@ -451,7 +360,7 @@ mod tests {
                 flow_slm: 4.0
             }
         );
-        assert_eq!(c.counters().watchdog_trips, 1);
+        assert_eq!(c.counters().setpoints.watchdog_trips, 1);
         let t = t0 + Duration::from_millis(2000);
         c.on_setpoint(&setpoint(3, 5.0, 2.0), t);
         c.tick(t + Duration::from_millis(100), 0);

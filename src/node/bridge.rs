@@ -1,0 +1,341 @@
+//! `plant-node bridge`: takes the plant node's place on the network for a lab program that
+//! drives the real jet. The program runs as a child process and speaks JSON lines:
+//!
+//! - it writes one measurement per sample to its stdout,
+//!   `{"ts_c": 37.2, "tg_c": 55.1, "distance_mm": 4.0}` (optionally with `"t_valid_ns"`, the
+//!   sampling time in ns since the Unix epoch; the time the line arrives otherwise);
+//! - it reads inputs to apply from its stdin,
+//!   `{"answers_seq": 12, "power_w": 3.5, "flow_slm": 2.0, "source": "controller"}`, where
+//!   `source` is `controller`, `watchdog` (the safe input after the controller went silent) or
+//!   `shutdown` (the safe input as the bridge stops, just before it closes the program's stdin).
+//!
+//! The bridge numbers the lines 0, 1, 2, … as the measurements' sequence numbers. A line that
+//! is not a valid measurement keeps its number but is not published, so the controller sees
+//! the gap and does not mistake the next sample for a consecutive one. Setpoints pass the same
+//! [`SetpointGate`] as in the plant node: only finite inputs, clamped into the bounds, reach
+//! the program.
+
+use super::gate::{log_outcome, safe_input, SetpointCounters, SetpointGate, SetpointOutcome};
+use crate::plant::Inputs;
+use anyhow::Context;
+use appj_msgs::{alive_key, encode, topic_key, JetId, Measurement, Topic};
+use serde::{Deserialize, Serialize};
+use std::future::Future;
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
+
+/// Settings of the bridge.
+#[derive(Debug, Clone)]
+pub struct BridgeSettings {
+    /// The jet the program drives.
+    pub jet: JetId,
+    /// The lab program and its arguments.
+    pub command: Vec<String>,
+    /// With no valid setpoint for this long, the program is sent the safe input.
+    pub watchdog: Duration,
+    /// The input the watchdog's safe input is derived from until the first setpoint (its flow
+    /// is kept).
+    pub initial_input: Inputs,
+    /// How long the program may take to exit after its stdin is closed before it is killed.
+    pub exit_grace: Duration,
+}
+
+impl Default for BridgeSettings {
+    fn default() -> Self {
+        Self {
+            jet: JetId::default(),
+            command: Vec::new(),
+            watchdog: Duration::from_secs(2),
+            initial_input: crate::scenario::INITIAL_INPUT,
+            exit_grace: Duration::from_secs(2),
+        }
+    }
+}
+
+/// A measurement line of the program.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeasurementLine {
+    /// Surface temperature, °C.
+    pub ts_c: f64,
+    /// Gas temperature, °C.
+    pub tg_c: f64,
+    /// Tip-to-surface distance, mm.
+    pub distance_mm: f64,
+    /// Sampling time, ns since the Unix epoch.
+    #[serde(default)]
+    pub t_valid_ns: Option<u64>,
+}
+
+/// Why an input line is sent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InputSource {
+    /// A setpoint of the controller, after the gate.
+    Controller,
+    /// The watchdog's safe input.
+    Watchdog,
+    /// The safe input as the bridge stops.
+    Shutdown,
+}
+
+/// An input line for the program.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct InputLine {
+    /// The measurement the input answers (the latest one for the watchdog and shutdown).
+    pub answers_seq: Option<u64>,
+    /// Power, W.
+    pub power_w: f64,
+    /// Helium flow, slm.
+    pub flow_slm: f64,
+    /// Why the line is sent.
+    pub source: InputSource,
+}
+
+impl InputLine {
+    fn new(answers_seq: Option<u64>, u: Inputs, source: InputSource) -> Self {
+        Self {
+            answers_seq,
+            power_w: u.power_w,
+            flow_slm: u.flow_slm,
+            source,
+        }
+    }
+}
+
+/// Reads one line of the program as the measurement number `seq` of `jet`, received at
+/// `now_ns`; the error says what is wrong with the line.
+pub fn parse_measurement(
+    line: &str,
+    jet: &JetId,
+    seq: u64,
+    now_ns: u64,
+) -> Result<Measurement, String> {
+    let m: MeasurementLine = serde_json::from_str(line).map_err(|e| e.to_string())?;
+    for (name, v) in [
+        ("ts_c", m.ts_c),
+        ("tg_c", m.tg_c),
+        ("distance_mm", m.distance_mm),
+    ] {
+        if !v.is_finite() {
+            return Err(format!("{name} is not a finite number"));
+        }
+    }
+    Ok(Measurement {
+        jet: jet.to_string(),
+        seq,
+        t_valid_ns: m.t_valid_ns.unwrap_or(now_ns),
+        ts_c: m.ts_c,
+        tg_c: m.tg_c,
+        distance_mm: m.distance_mm,
+    })
+}
+
+/// What the bridge did, counted.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct BridgeCounters {
+    /// Measurement lines published.
+    pub measurements: u64,
+    /// Lines of the program that were not valid measurements (not published).
+    pub bad_lines: u64,
+    /// Input lines written to the program.
+    pub inputs_written: u64,
+    /// What happened to the setpoints.
+    #[serde(flatten)]
+    pub setpoints: SetpointCounters,
+}
+
+/// The longest the program may take to accept an input line before the bridge gives up on it.
+const WRITE_TIMEOUT: Duration = Duration::from_secs(1);
+
+/// Runs the bridge on `session` until `shutdown` completes or the program ends; returns its
+/// counters. Fails when the program cannot start, exits with an error, or stops reading its
+/// stdin.
+pub async fn run_bridge(
+    session: &zenoh::Session,
+    settings: BridgeSettings,
+    shutdown: impl Future<Output = ()>,
+) -> anyhow::Result<BridgeCounters> {
+    let (program, args) = settings
+        .command
+        .split_first()
+        .context("the bridge needs a command to run")?;
+    let mut child = tokio::process::Command::new(program)
+        .args(args)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .kill_on_drop(true)
+        .spawn()
+        .with_context(|| format!("starting the lab program {program:?}"))?;
+    let mut stdin = child.stdin.take().context("the program's stdin")?;
+    let mut lines = BufReader::new(child.stdout.take().context("the program's stdout")?).lines();
+
+    let jet = settings.jet.clone();
+    let zerr = super::zenoh_error;
+    let publisher = session
+        .declare_publisher(topic_key(&jet, Topic::Measurement))
+        .await
+        .map_err(zerr)?;
+    let setpoints = session
+        .declare_subscriber(topic_key(&jet, Topic::Setpoint))
+        .await
+        .map_err(zerr)?;
+    let token = session
+        .liveliness()
+        .declare_token(alive_key(&jet, "plant"))
+        .await
+        .map_err(zerr)?;
+    tracing::info!(%jet, ?program, "bridge running");
+
+    let mut gate = SetpointGate::new(settings.initial_input, settings.watchdog, Instant::now());
+    let mut counters = BridgeCounters::default();
+    let mut next_seq = 0u64;
+    let mut watchdog = tokio::time::interval(Duration::from_millis(100));
+    watchdog.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    tokio::pin!(shutdown);
+    let ended: anyhow::Result<()> = async {
+        loop {
+            tokio::select! {
+                _ = &mut shutdown => return Ok(()),
+                line = lines.next_line() => {
+                    let Some(line) = line.context("reading the program's stdout")? else {
+                        tracing::info!("the lab program closed its stdout");
+                        return Ok(());
+                    };
+                    let seq = next_seq;
+                    next_seq += 1;
+                    match parse_measurement(&line, &jet, seq, super::unix_now_ns()) {
+                        Ok(m) => {
+                            publisher.put(encode(&m)).await.map_err(zerr)?;
+                            counters.measurements += 1;
+                        }
+                        Err(e) => {
+                            counters.bad_lines += 1;
+                            tracing::warn!(seq, error = %e, line = %line, "not a measurement: sample dropped");
+                        }
+                    }
+                }
+                sample = setpoints.recv_async() => {
+                    let Ok(sample) = sample else { return Ok(()) };
+                    let outcome = gate.on_setpoint(&sample.payload().to_bytes(), Instant::now());
+                    log_outcome(&outcome);
+                    if let SetpointOutcome::Accepted { answers_seq, input, .. } = outcome {
+                        let line = InputLine::new(Some(answers_seq), input, InputSource::Controller);
+                        write_line(&mut stdin, &line).await?;
+                        counters.inputs_written += 1;
+                    }
+                }
+                _ = watchdog.tick() => {
+                    if gate.expire(Instant::now()) {
+                        let line = InputLine::new(next_seq.checked_sub(1), gate.commanded(), InputSource::Watchdog);
+                        write_line(&mut stdin, &line).await?;
+                        counters.inputs_written += 1;
+                    }
+                }
+            }
+        }
+    }
+    .await;
+
+    // Leave the jet at the safe input whatever happened, then let the program finish.
+    let last = InputLine::new(
+        next_seq.checked_sub(1),
+        safe_input(gate.commanded()),
+        InputSource::Shutdown,
+    );
+    if write_line(&mut stdin, &last).await.is_ok() {
+        counters.inputs_written += 1;
+    }
+    drop(stdin);
+    let status = match tokio::time::timeout(settings.exit_grace, child.wait()).await {
+        Ok(status) => Some(status.context("waiting for the lab program")?),
+        Err(_) => {
+            tracing::warn!("the lab program did not exit after its stdin closed: killing it");
+            child.kill().await.ok();
+            None
+        }
+    };
+    token.undeclare().await.map_err(zerr)?;
+    counters.setpoints = gate.counters();
+    tracing::info!(?counters, ?status, "bridge stopped");
+    ended?;
+    if let Some(status) = status.filter(|s| !s.success()) {
+        anyhow::bail!("the lab program {program:?} exited with {status}");
+    }
+    Ok(counters)
+}
+
+async fn write_line(
+    stdin: &mut tokio::process::ChildStdin,
+    line: &InputLine,
+) -> anyhow::Result<()> {
+    let mut text = serde_json::to_string(line).expect("plain struct serialises");
+    text.push('\n');
+    tokio::time::timeout(WRITE_TIMEOUT, async {
+        stdin.write_all(text.as_bytes()).await?;
+        stdin.flush().await
+    })
+    .await
+    .context("the lab program does not read its stdin")?
+    .context("writing to the lab program's stdin")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn measurement_lines_are_checked_and_numbered() {
+        let jet = JetId::new("lab").unwrap();
+        let m = parse_measurement(
+            r#"{"ts_c": 37.5, "tg_c": 55, "distance_mm": 4.0}"#,
+            &jet,
+            7,
+            99,
+        )
+        .unwrap();
+        assert_eq!(
+            (m.seq, m.t_valid_ns, m.ts_c, m.jet.as_str()),
+            (7, 99, 37.5, "lab")
+        );
+        let stamped = parse_measurement(
+            r#"{"ts_c": 1, "tg_c": 2, "distance_mm": 3, "t_valid_ns": 5}"#,
+            &jet,
+            0,
+            99,
+        )
+        .unwrap();
+        assert_eq!(stamped.t_valid_ns, 5);
+        for bad in [
+            "",
+            "37.5",
+            r#"{"ts_c": 37.5, "tg_c": 55}"#,
+            r#"{"ts_c": null, "tg_c": 55, "distance_mm": 4}"#,
+            r#"{"ts_c": 1e999, "tg_c": 55, "distance_mm": 4}"#,
+            r#"{"ts_c": 37.5, "tg_c": 55, "distance_mm": 4, "power": 3}"#,
+        ] {
+            assert!(
+                parse_measurement(bad, &jet, 0, 0).is_err(),
+                "{bad:?} accepted"
+            );
+        }
+    }
+
+    #[test]
+    fn input_lines_are_one_json_object() {
+        let line = InputLine::new(
+            Some(3),
+            Inputs {
+                power_w: 3.5,
+                flow_slm: 2.0,
+            },
+            InputSource::Watchdog,
+        );
+        assert_eq!(
+            serde_json::to_string(&line).unwrap(),
+            r#"{"answers_seq":3,"power_w":3.5,"flow_slm":2.0,"source":"watchdog"}"#
+        );
+    }
+}

@@ -1,0 +1,163 @@
+//! The plant side's guard on setpoints, shared by the plant node and the hardware bridge: what
+//! reaches the jet is always a finite input inside the bounds, never older than one already
+//! applied, and the safe input once the controller has gone silent.
+
+use crate::limits::INPUT_BOUNDS;
+use crate::plant::Inputs;
+use appj_msgs::{decode, Setpoint};
+use serde::Serialize;
+use std::time::{Duration, Instant};
+
+/// The safe input the watchdog applies: minimum power, the flow left as it was (stopping the
+/// helium flow would let air into the jet).
+pub fn safe_input(current: Inputs) -> Inputs {
+    Inputs {
+        power_w: INPUT_BOUNDS.power_w.min,
+        flow_slm: current.flow_slm,
+    }
+}
+
+/// What happened to one setpoint payload.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SetpointOutcome {
+    /// Accepted as the input to apply; `clamped` if it was moved into the bounds.
+    Accepted {
+        /// The measurement the setpoint answers.
+        answers_seq: u64,
+        /// The input that will be applied.
+        input: Inputs,
+        /// Whether clamping changed it.
+        clamped: bool,
+    },
+    /// Refused: a NaN or infinite value.
+    NonFinite,
+    /// Refused: answers an older measurement than one already applied.
+    Stale,
+    /// Refused: the bytes are not a setpoint.
+    Malformed(String),
+}
+
+/// The gate's counts.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct SetpointCounters {
+    /// Setpoints accepted (possibly after clamping).
+    pub accepted: u64,
+    /// Accepted setpoints that had to be clamped into the input bounds.
+    pub clamped: u64,
+    /// Setpoints refused for a NaN or infinite value.
+    pub non_finite: u64,
+    /// Payloads on the setpoint key that did not decode.
+    pub malformed: u64,
+    /// Setpoints answering an older measurement than one already applied (late or duplicate).
+    pub stale: u64,
+    /// Times the watchdog took the jet to the safe input.
+    pub watchdog_trips: u64,
+}
+
+/// Accepts or refuses setpoints and runs the watchdog.
+#[derive(Debug, Clone)]
+pub struct SetpointGate {
+    commanded: Inputs,
+    last_answered_seq: Option<u64>,
+    last_valid: Instant,
+    watchdog: Duration,
+    tripped: bool,
+    counters: SetpointCounters,
+}
+
+impl SetpointGate {
+    /// A gate commanding `initial` (which must be within the bounds) whose watchdog expires
+    /// `watchdog` after the last valid setpoint, counting from `now`.
+    pub fn new(initial: Inputs, watchdog: Duration, now: Instant) -> Self {
+        Self {
+            commanded: INPUT_BOUNDS.clamp(initial),
+            last_answered_seq: None,
+            last_valid: now,
+            watchdog,
+            tripped: false,
+            counters: SetpointCounters::default(),
+        }
+    }
+
+    /// Handles a payload received on the setpoint key at `now`; a refused one changes nothing
+    /// but its counter.
+    pub fn on_setpoint(&mut self, payload: &[u8], now: Instant) -> SetpointOutcome {
+        let sp = match decode::<Setpoint>(payload) {
+            Ok(sp) => sp,
+            Err(e) => {
+                self.counters.malformed += 1;
+                return SetpointOutcome::Malformed(e.to_string());
+            }
+        };
+        if !(sp.power_w.is_finite() && sp.flow_slm.is_finite()) {
+            self.counters.non_finite += 1;
+            return SetpointOutcome::NonFinite;
+        }
+        if self
+            .last_answered_seq
+            .is_some_and(|last| sp.answers_seq < last)
+        {
+            self.counters.stale += 1;
+            return SetpointOutcome::Stale;
+        }
+        let wanted = Inputs {
+            power_w: sp.power_w,
+            flow_slm: sp.flow_slm,
+        };
+        let input = INPUT_BOUNDS.clamp(wanted);
+        let clamped = input != wanted;
+        self.counters.accepted += 1;
+        self.counters.clamped += u64::from(clamped);
+        self.last_answered_seq = Some(sp.answers_seq);
+        self.last_valid = now;
+        self.tripped = false;
+        self.commanded = input;
+        SetpointOutcome::Accepted {
+            answers_seq: sp.answers_seq,
+            input,
+            clamped,
+        }
+    }
+
+    /// Checks the watchdog at `now`: with no valid setpoint for longer than the watchdog time,
+    /// the commanded input becomes the safe input. Returns `true` exactly when it trips.
+    pub fn expire(&mut self, now: Instant) -> bool {
+        let silent = now.saturating_duration_since(self.last_valid);
+        if silent <= self.watchdog || self.tripped {
+            return false;
+        }
+        self.tripped = true;
+        self.counters.watchdog_trips += 1;
+        self.commanded = safe_input(self.commanded);
+        tracing::warn!(
+            silent_ms = silent.as_millis() as u64,
+            "no valid setpoint within the watchdog time: applying the safe input"
+        );
+        true
+    }
+
+    /// The input to apply now.
+    pub fn commanded(&self) -> Inputs {
+        self.commanded
+    }
+
+    /// The counts so far.
+    pub fn counters(&self) -> SetpointCounters {
+        self.counters
+    }
+}
+
+/// Logs what the gate did with a setpoint, the same way for the plant node and the bridge.
+pub fn log_outcome(outcome: &SetpointOutcome) {
+    match outcome {
+        SetpointOutcome::Accepted {
+            clamped: true,
+            input,
+            ..
+        } => tracing::warn!(?input, "setpoint outside the input bounds: clamped"),
+        SetpointOutcome::Accepted { .. } => {}
+        SetpointOutcome::NonFinite => tracing::warn!("setpoint with NaN or infinity refused"),
+        SetpointOutcome::Stale => tracing::debug!("late or duplicate setpoint dropped"),
+        SetpointOutcome::Malformed(e) => tracing::warn!(error = %e, "malformed setpoint refused"),
+    }
+}

@@ -1,0 +1,332 @@
+//! Faults over Zenoh, with the real NPV-DeePC controller node in the loop: the test plays the
+//! plant with a [`PlantCore`] so that it can stop publishing, send garbage, a NaN measurement
+//! and a stray out-of-bounds setpoint at chosen samples; a second test stops the controller
+//! under a running plant node. Every time, the loop must resume and no setpoint outside the
+//! input bounds may appear.
+
+use crate::support::{linked_sessions, session};
+use appj::control::{ControlConfig, ObjectiveKind};
+use appj::experiment::suite::{build, ControllerKind, SuiteSources};
+use appj::limits::INPUT_BOUNDS;
+use appj::node::controller::{
+    run_controller, ControllerCore, ControllerCounters, ControllerSettings, Reference,
+};
+use appj::node::plant::{run_plant, PlantCore, PlantSettings};
+use appj::node::unix_now_ns;
+use appj::plant::Inputs;
+use appj_msgs::{decode, encode, topic_key, ControllerStats, JetId, Measurement, Setpoint, Topic};
+use std::time::{Duration, Instant};
+use tokio::sync::oneshot;
+
+const REFERENCE_C: f64 = 39.0;
+
+/// The sequence number of the stray setpoint, to tell it from the controller's.
+const STRAY_SEQ: u64 = 999_999;
+
+fn npv_core(jet: &JetId, period: Duration) -> ControllerCore {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let controller = build(
+        ControllerKind::Npv,
+        ObjectiveKind::Tracking,
+        &ControlConfig::default(),
+        &SuiteSources::shipped(root),
+        None,
+    )
+    .unwrap();
+    let settings = ControllerSettings {
+        jet: jet.clone(),
+        period,
+        max_age: Duration::from_secs(1),
+        reference: Reference::Constant(REFERENCE_C),
+        ..ControllerSettings::default()
+    };
+    ControllerCore::new(settings, controller)
+}
+
+/// Starts a controller node on `session`; send on the returned channel to stop it.
+fn start_controller(
+    session: &zenoh::Session,
+    core: ControllerCore,
+) -> (
+    oneshot::Sender<()>,
+    tokio::task::JoinHandle<anyhow::Result<ControllerCounters>>,
+) {
+    let (tx, rx) = oneshot::channel::<()>();
+    let s = session.clone();
+    let task = tokio::spawn(async move {
+        run_controller(&s, core, async {
+            let _ = rx.await;
+        })
+        .await
+    });
+    (tx, task)
+}
+
+fn in_bounds(sp: &Setpoint) -> bool {
+    INPUT_BOUNDS.contains(Inputs {
+        power_w: sp.power_w,
+        flow_slm: sp.flow_slm,
+    })
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Fault {
+    None,
+    /// The plant publishes nothing for this sample.
+    Silent,
+    /// Bytes that are not a measurement.
+    Garbage,
+    /// A measurement with Ts = NaN.
+    NanTs,
+}
+
+fn fault_at(k: u64) -> Fault {
+    match k {
+        30..=35 => Fault::Silent,
+        50 => Fault::Garbage,
+        65 => Fault::NanTs,
+        _ => Fault::None,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_controller_survives_plant_faults_and_resumes_tracking() {
+    let (plant_side, controller_side) = linked_sessions().await;
+    let jet = JetId::new("faulty").unwrap();
+    let (stop, ctl) = start_controller(&controller_side, npv_core(&jet, Duration::from_secs(1)));
+    let publisher = plant_side
+        .declare_publisher(topic_key(&jet, Topic::Measurement))
+        .await
+        .unwrap();
+    let setpoints = plant_side
+        .declare_subscriber(topic_key(&jet, Topic::Setpoint))
+        .await
+        .unwrap();
+    let stats = plant_side
+        .declare_subscriber(topic_key(&jet, Topic::Stats))
+        .await
+        .unwrap();
+    let stray = controller_side
+        .declare_publisher(topic_key(&jet, Topic::Setpoint))
+        .await
+        .unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+
+    let t0 = Instant::now();
+    let mut plant = PlantCore::new(
+        PlantSettings {
+            jet: jet.clone(),
+            watchdog: Duration::from_secs(60),
+            ..PlantSettings::default()
+        },
+        t0,
+    )
+    .unwrap();
+    let mut all_setpoints = Vec::new();
+    let mut ts = Vec::new();
+    for k in 0..110u64 {
+        // Model time advances 0.5 s per sample, whatever the wall clock does.
+        let now = t0 + Duration::from_millis(500 * k);
+        let mut m = plant.tick(now, unix_now_ns());
+        ts.push(plant.plant().outputs().ts_c);
+        let payload = match fault_at(k) {
+            Fault::Silent => continue,
+            Fault::Garbage => b"\x01\x01not a measurement".to_vec(),
+            Fault::NanTs => {
+                m.ts_c = f64::NAN;
+                encode(&m)
+            }
+            Fault::None => encode(&m),
+        };
+        publisher.put(payload).await.unwrap();
+        if fault_at(k) == Fault::Garbage {
+            continue;
+        }
+        // Lock-step: apply every setpoint that arrives until the answer to this measurement.
+        loop {
+            let sample = tokio::time::timeout(Duration::from_secs(5), setpoints.recv_async())
+                .await
+                .unwrap_or_else(|_| panic!("no setpoint answers sample {k}"))
+                .unwrap();
+            let payload = sample.payload().to_bytes();
+            plant.on_setpoint(&payload, now);
+            let sp: Setpoint = decode(&payload).unwrap();
+            let answered = sp.answers_seq == m.seq && sp.seq != STRAY_SEQ;
+            all_setpoints.push(sp);
+            if answered {
+                break;
+            }
+        }
+        if k == 80 {
+            // A stray publisher elsewhere on the network asks for 20 W: the plant clamps it
+            // to 8 W, and the controller takes over again at the next sample.
+            let bad = Setpoint {
+                seq: STRAY_SEQ,
+                answers_seq: m.seq,
+                power_w: 20.0,
+                flow_slm: 3.0,
+            };
+            stray.put(encode(&bad)).await.unwrap();
+        }
+    }
+    stop.send(()).unwrap();
+    let counters = ctl.await.unwrap().unwrap();
+
+    let (strays, ours): (Vec<Setpoint>, Vec<Setpoint>) = all_setpoints
+        .into_iter()
+        .partition(|sp| sp.seq == STRAY_SEQ);
+    assert_eq!(strays.len(), 1);
+    assert!(ours.iter().all(in_bounds), "the controller left the bounds");
+    assert_eq!(plant.counters().setpoints.clamped, 1);
+    assert_eq!(counters.malformed, 1);
+    assert_eq!(counters.invalid, 1);
+    // The silent samples and the garbage one are gaps in the sequence.
+    assert_eq!(counters.gaps, 2);
+    assert_eq!(counters.resets, 3);
+    assert_eq!(counters.fallbacks, 0);
+    let records: Vec<ControllerStats> = stats
+        .drain()
+        .map(|s| ControllerStats::from_json(&s.payload().to_bytes()).unwrap())
+        .collect();
+    let status = |seq: u64| {
+        records
+            .iter()
+            .find(|r| r.seq == seq)
+            .map(|r| r.status.as_str())
+            .unwrap_or("missing")
+    };
+    // After each fault the window refills (T_ini = 5 pairs) before the solver runs again.
+    for resumed in [36u64, 51, 66] {
+        assert_eq!(status(resumed), "waiting", "seq {resumed}");
+        assert_eq!(status(resumed + 5), "converged", "seq {resumed} + 5");
+    }
+    assert_eq!(status(65), "invalid");
+    // And tracking resumes: the last 20 samples sit on the reference.
+    let worst = ts[90..]
+        .iter()
+        .map(|t| (t - REFERENCE_C).abs())
+        .fold(0.0, f64::max);
+    assert!(worst < 0.3, "tracking error {worst} °C after the faults");
+    plant_side.close().await.unwrap();
+    controller_side.close().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_plant_goes_safe_when_the_controller_stops_and_recovers_when_it_returns() {
+    let (plant_side, controller_side) = linked_sessions().await;
+    let jet = JetId::new("orphan").unwrap();
+    let period = Duration::from_millis(40);
+    let measurements = controller_side
+        .declare_subscriber(topic_key(&jet, Topic::Measurement))
+        .await
+        .unwrap();
+    let (stop_plant, plant_stop) = oneshot::channel::<()>();
+    let plant = tokio::spawn({
+        let s = plant_side.clone();
+        let settings = PlantSettings {
+            jet: jet.clone(),
+            period,
+            watchdog: Duration::from_millis(300),
+            ..PlantSettings::default()
+        };
+        async move {
+            run_plant(&s, settings, async {
+                let _ = plant_stop.await;
+            })
+            .await
+        }
+    });
+    let ts_over = |n: usize| {
+        let measurements = &measurements;
+        async move {
+            let mut ts = Vec::new();
+            while ts.len() < n {
+                let s = tokio::time::timeout(Duration::from_secs(5), measurements.recv_async())
+                    .await
+                    .expect("the plant keeps publishing")
+                    .unwrap();
+                ts.push(decode::<Measurement>(&s.payload().to_bytes()).unwrap().ts_c);
+            }
+            ts
+        }
+    };
+    let (stop, ctl) = start_controller(&controller_side, npv_core(&jet, period));
+    let controlled = ts_over(70).await;
+    stop.send(()).unwrap();
+    ctl.await.unwrap().unwrap();
+    let orphaned = ts_over(30).await;
+    let (stop, ctl) = start_controller(&controller_side, npv_core(&jet, period));
+    let resumed = ts_over(70).await;
+    stop.send(()).unwrap();
+    ctl.await.unwrap().unwrap();
+    stop_plant.send(()).unwrap();
+    let counters = plant.await.unwrap().unwrap();
+
+    let near = |ts: &[f64]| ts.iter().all(|t| (t - REFERENCE_C).abs() < 0.3);
+    assert!(
+        near(&controlled[50..]),
+        "not tracking before: {controlled:?}"
+    );
+    // At minimum power the surface cools by degrees within the silent second.
+    let (before, after) = (orphaned[0], *orphaned.last().unwrap());
+    assert!(after < before - 2.0, "Ts {before} → {after} while orphaned");
+    assert_eq!(counters.setpoints.watchdog_trips, 1);
+    assert!(near(&resumed[50..]), "not tracking after: {resumed:?}");
+    plant_side.close().await.unwrap();
+    controller_side.close().await.unwrap();
+}
+
+/// Two loops on one Zenoh network, told apart by their jet ids only.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_jets_on_one_network_do_not_interfere() {
+    let s = session(None, None).await;
+    let period = Duration::from_millis(40);
+    let references = [("left", 37.0), ("right", 40.0)];
+    let mut tasks = Vec::new();
+    for (name, reference) in references {
+        let jet = JetId::new(name).unwrap();
+        let mut core = npv_core(&jet, period);
+        core.on_reference(&encode(&appj_msgs::ReferenceChange {
+            ts_ref_c: reference,
+        }))
+        .unwrap();
+        let (stop, ctl) = start_controller(&s, core);
+        let measurements = s
+            .declare_subscriber(topic_key(&jet, Topic::Measurement))
+            .await
+            .unwrap();
+        let plant = tokio::spawn({
+            let s = s.clone();
+            let settings = PlantSettings {
+                jet,
+                period,
+                max_samples: Some(70),
+                ..PlantSettings::default()
+            };
+            async move { run_plant(&s, settings, std::future::pending()).await }
+        });
+        tasks.push((name, reference, stop, ctl, measurements, plant));
+    }
+    for (name, reference, stop, ctl, measurements, plant) in tasks {
+        tokio::time::timeout(Duration::from_secs(30), plant)
+            .await
+            .expect("plant finishes")
+            .unwrap()
+            .unwrap();
+        stop.send(()).unwrap();
+        let counters = ctl.await.unwrap().unwrap();
+        let ts: Vec<Measurement> = measurements
+            .drain()
+            .map(|m| decode(&m.payload().to_bytes()).unwrap())
+            .collect();
+        assert_eq!(ts.len(), 70, "{name}");
+        assert!(ts.iter().all(|m| m.jet == name));
+        let worst = ts[50..]
+            .iter()
+            .map(|m| (m.ts_c - reference).abs())
+            .fold(0.0, f64::max);
+        assert!(worst < 0.3, "{name}: error {worst} °C");
+        assert_eq!(counters.malformed, 0, "{name} saw the other jet's messages");
+    }
+    s.close().await.unwrap();
+}
