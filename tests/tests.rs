@@ -1,5 +1,6 @@
 //! Integration tests: whole nodes over Zenoh in one process.
 
+mod access_control;
 mod bridge;
 mod closed_loop;
 mod faults;

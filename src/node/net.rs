@@ -29,13 +29,24 @@ pub struct NetArgs {
     /// Endpoint to connect to, such as tcp/127.0.0.1:7447 (repeatable; replaces the default).
     #[arg(long, value_name = "ENDPOINT")]
     pub connect: Vec<String>,
+    /// The user name this node authenticates with (with a configuration that requires it,
+    /// such as configs/zenoh/secure.json5).
+    #[arg(long, value_name = "USER", requires = "zenoh_password_file")]
+    pub zenoh_user: Option<String>,
+    /// A file holding the password: a line `USER:PASSWORD` for the --zenoh-user (the format
+    /// of the peers' dictionary, configs/zenoh/users.txt), or just the password.
+    #[arg(long, value_name = "FILE", requires = "zenoh_user")]
+    pub zenoh_password_file: Option<PathBuf>,
 }
 
 impl NetArgs {
     /// The Zenoh configuration for a node of `role`.
     ///
     /// Without a file: peer mode, multicast scouting off, and loopback endpoints only (see
-    /// [`Role`]). With a file, only the endpoints given on the command line are overridden.
+    /// [`Role`]). With a file, its settings hold, except that endpoints given on the command
+    /// line replace the file's and endpoints the file leaves empty get the role's default (a
+    /// client gets no listen endpoint).
+    /// `--zenoh-user` and `--zenoh-password-file` set the user-password credentials.
     pub fn to_config(&self, role: Role) -> anyhow::Result<zenoh::Config> {
         let mut config = match &self.zenoh_config {
             Some(path) => zenoh::Config::from_file(path)
@@ -45,26 +56,47 @@ impl NetArgs {
                 let mut c = zenoh::Config::default();
                 set(&mut c, "mode", "\"peer\"")?;
                 set(&mut c, "scouting/multicast/enabled", "false")?;
-                let (listen, connect): (&[&str], &[&str]) = match role {
-                    Role::Listener => (&[DEFAULT_ENDPOINT], &[]),
-                    Role::Connector => (&["tcp/127.0.0.1:0"], &[DEFAULT_ENDPOINT]),
-                };
-                set(&mut c, "listen/endpoints", &json_list(listen))?;
-                set(&mut c, "connect/endpoints", &json_list(connect))?;
                 // Reconnect quickly when the plant (or bridge) restarts.
                 set(
                     &mut c,
                     "connect/retry",
                     "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}",
                 )?;
+                set(&mut c, "listen/endpoints", "[]")?;
+                set(&mut c, "connect/endpoints", "[]")?;
                 c
             }
         };
-        if !self.listen.is_empty() {
-            set(&mut config, "listen/endpoints", &json_list(&self.listen))?;
+        // A client does not listen: it reaches everyone through its router.
+        let client = config.get_json("mode").is_ok_and(|m| m == "\"client\"");
+        let (listen, connect): (&[&str], &[&str]) = match role {
+            Role::Listener => (&[DEFAULT_ENDPOINT], &[]),
+            Role::Connector if client => (&[], &[DEFAULT_ENDPOINT]),
+            Role::Connector => (&["tcp/127.0.0.1:0"], &[DEFAULT_ENDPOINT]),
+        };
+        // The command line wins; else the file's endpoints; else the role's loopback default.
+        for (key, given, default) in [
+            ("listen/endpoints", &self.listen, listen),
+            ("connect/endpoints", &self.connect, connect),
+        ] {
+            if !given.is_empty() {
+                set(&mut config, key, &json_list(given))?;
+            } else if endpoints_unset(&config, key) {
+                set(&mut config, key, &json_list(default))?;
+            }
         }
-        if !self.connect.is_empty() {
-            set(&mut config, "connect/endpoints", &json_list(&self.connect))?;
+        if let (Some(user), Some(file)) = (&self.zenoh_user, &self.zenoh_password_file) {
+            let password = password_for(user, file)?;
+            set(
+                &mut config,
+                "transport/auth/usrpwd/user",
+                &json_string(user),
+            )?;
+            set(
+                &mut config,
+                "transport/auth/usrpwd/password",
+                &json_string(&password),
+            )?;
         }
         Ok(config)
     }
@@ -83,11 +115,59 @@ impl NetArgs {
 /// building block of in-process tests.
 pub fn loopback_config(listen: &[String], connect: &[String]) -> anyhow::Result<zenoh::Config> {
     NetArgs {
-        zenoh_config: None,
         listen: listen.to_vec(),
         connect: connect.to_vec(),
+        ..NetArgs::default()
     }
     .to_config(Role::Listener)
+}
+
+/// Whether a configuration leaves `key` without endpoints (empty, or absent for this mode).
+fn endpoints_unset(config: &zenoh::Config, key: &str) -> bool {
+    config
+        .get_json(key)
+        .ok()
+        .and_then(|json| serde_json::from_str::<serde_json::Value>(&json).ok())
+        .is_none_or(|v| match v {
+            serde_json::Value::Array(a) => a.is_empty(),
+            serde_json::Value::Null => true,
+            // A per-mode value ({peer: [...], ...}): unset if this mode's list is empty.
+            serde_json::Value::Object(o) => o
+                .get("peer")
+                .and_then(|p| p.as_array())
+                .is_none_or(|a| a.is_empty()),
+            _ => false,
+        })
+}
+
+/// The password of `user` in `file`: its line `user:password`, or the file's only line.
+fn password_for(user: &str, file: &std::path::Path) -> anyhow::Result<String> {
+    let text = std::fs::read_to_string(file)
+        .with_context(|| format!("reading the password file {}", file.display()))?;
+    let lines: Vec<&str> = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect();
+    let found = lines
+        .iter()
+        .find_map(|l| {
+            l.split_once(':')
+                .filter(|(u, _)| *u == user)
+                .map(|(_, p)| p)
+        })
+        .or(match lines[..] {
+            [only] if !only.contains(':') => Some(only),
+            _ => None,
+        });
+    match found {
+        Some(p) if !p.is_empty() => Ok(p.to_owned()),
+        _ => anyhow::bail!("{} holds no password for user {user:?}", file.display()),
+    }
+}
+
+fn json_string(s: &str) -> String {
+    serde_json::to_string(s).expect("strings serialise")
 }
 
 fn set(config: &mut zenoh::Config, key: &str, value: &str) -> anyhow::Result<()> {
@@ -97,9 +177,6 @@ fn set(config: &mut zenoh::Config, key: &str, value: &str) -> anyhow::Result<()>
 }
 
 fn json_list<S: AsRef<str>>(items: &[S]) -> String {
-    let quoted: Vec<String> = items
-        .iter()
-        .map(|s| serde_json::to_string(s.as_ref()).expect("strings serialise"))
-        .collect();
+    let quoted: Vec<String> = items.iter().map(|s| json_string(s.as_ref())).collect();
     format!("[{}]", quoted.join(","))
 }
