@@ -9,11 +9,17 @@
 //! - hard input bounds; soft output bounds `y_min − s ≤ y ≤ y_max + s`, `s ≥ 0`;
 //! - cost: tracking `Σ q_i (Ts_i − r_i)²` (terminal weight on the last), or the linearised
 //!   terminal dose error `W (CEM_T − a − bᵀ Ts)²`; `Σ ΔuᵀRΔu` with `Δu_0 = u_0 − u_last`;
-//!   `wᵀ C w`; `ρ₂‖s‖² + ρ₁ 1ᵀs`; and optional Levenberg–Marquardt damping `μ‖u − u⁰‖²`.
+//!   `wᵀ C w`; `ρ₂‖s‖² + ρ₁ 1ᵀs`.
+//!
+//! Each QP is centred on the current iterate (see [`PredictiveQp::centre`]), so that Clarabel's
+//! tolerances are tolerances on the cost.
 //!
 //! The matrices are accumulated dense (at most ~100 × 130 here) and gathered into a CSC pattern
 //! fixed at construction, so the solver is built once and later steps only call Clarabel's
-//! `update_*` without allocating.
+//! `update_*` without allocating. The pattern holds only what can be non-zero: the dense Ts
+//! block of the dose term only for a dose QP, and the entries of `C` and `E` that are non-zero
+//! (`E` is diagonal for the neural predictors); every structural entry is fill in the KKT
+//! factorisation that Clarabel repeats at each interior-point iteration.
 
 #![allow(non_snake_case)]
 
@@ -66,12 +72,13 @@ pub struct QpData<'a> {
     pub J: &'a DMatrix<f64>,
     /// Linearisation point of the inputs (2N).
     pub u0: &'a [f64],
+    /// Current iterate of the extra variables (n_w): with `u0` it fixes the point the QP is
+    /// centred on.
+    pub w0: &'a [f64],
     /// The objective.
     pub objective: QpObjective<'a>,
     /// The input applied over the last interval, `[P, q]`.
     pub u_last: [f64; NU],
-    /// Levenberg–Marquardt damping μ on ‖u − u⁰‖².
-    pub damping: f64,
 }
 
 /// The solution of one QP.
@@ -100,6 +107,10 @@ pub struct PredictiveQp {
     dense_A: DMatrix<f64>,
     q: Vec<f64>,
     b: Vec<f64>,
+    /// `b` before centring: the constant bound rows and, per QP, the prediction rows.
+    b_abs: Vec<f64>,
+    /// The point the QP is centred on, `[u⁰ | f + E w⁰ | w⁰ | 0]`.
+    x0: Vec<f64>,
     P: CscMatrix<f64>,
     A: CscMatrix<f64>,
     /// For each stored entry of `P` and `A`, its (row, column) in the dense matrices.
@@ -126,6 +137,7 @@ impl PredictiveQp {
         weights: CostWeights,
         C: DMatrix<f64>,
         E: DMatrix<f64>,
+        dose: bool,
     ) -> Result<Self, ControlError> {
         let n_w = C.nrows();
         if weights.ts.len() != n || C.ncols() != n_w || E.nrows() != NY * n || E.ncols() != n_w {
@@ -150,9 +162,9 @@ impl PredictiveQp {
                     i == j || (j >= NU && i == j - NU)
                 } else if j < iw {
                     let (yi, yj) = (i.wrapping_sub(iy), j - iy);
-                    i >= iy && (yi == yj || (yi % NY == 0 && yj % NY == 0))
+                    i >= iy && (yi == yj || (dose && yi % NY == 0 && yj % NY == 0))
                 } else if j < is {
-                    i >= iw
+                    i >= iw && C[(i - iw, j - iw)] != 0.0
                 } else {
                     i == j
                 };
@@ -180,7 +192,9 @@ impl PredictiveQp {
                 A_entries.push((lb_y + k, c));
             } else if c < is {
                 for r in 0..2 * n {
-                    A_entries.push((eq + r, c));
+                    if E[(r, c - iw)] != 0.0 {
+                        A_entries.push((eq + r, c));
+                    }
                 }
             } else {
                 let k = c - is;
@@ -205,6 +219,8 @@ impl PredictiveQp {
             dense_A: DMatrix::zeros(rows, nx),
             q: vec![0.0; nx],
             b: vec![0.0; rows],
+            x0: vec![0.0; nx],
+            b_abs: vec![0.0; rows],
             P,
             A,
             P_entries,
@@ -255,15 +271,15 @@ impl PredictiveQp {
             };
             A[(k, iy + k)] = 1.0;
             A[(ub_u + k, k)] = 1.0;
-            self.b[ub_u + k] = umax;
+            self.b_abs[ub_u + k] = umax;
             A[(lb_u + k, k)] = -1.0;
-            self.b[lb_u + k] = -umin;
+            self.b_abs[lb_u + k] = -umin;
             A[(ub_y + k, iy + k)] = 1.0;
             A[(ub_y + k, is + k)] = -1.0;
-            self.b[ub_y + k] = ymax;
+            self.b_abs[ub_y + k] = ymax;
             A[(lb_y + k, iy + k)] = -1.0;
             A[(lb_y + k, is + k)] = -1.0;
-            self.b[lb_y + k] = -ymin;
+            self.b_abs[lb_y + k] = -ymin;
             A[(s_nn + k, is + k)] = -1.0;
         }
         for r in 0..2 * n {
@@ -295,12 +311,6 @@ impl PredictiveQp {
         }
         for c in 0..NU {
             self.q[c] -= 2.0 * w.r[c] * data.u_last[c];
-        }
-        if data.damping > 0.0 {
-            for k in 0..2 * n {
-                P[(k, k)] += 2.0 * data.damping;
-                self.q[k] -= 2.0 * data.damping * data.u0[k];
-            }
         }
         match data.objective {
             QpObjective::Tracking(r) => {
@@ -340,8 +350,9 @@ impl PredictiveQp {
                 self.dense_A[(r, c)] = -j;
                 rhs -= j * data.u0[c];
             }
-            self.b[r] = rhs;
+            self.b_abs[r] = rhs;
         }
+        self.centre(data);
         for (v, &(i, j)) in self.P.nzval.iter_mut().zip(&self.P_entries) {
             *v = self.dense_P[(i, j)];
         }
@@ -350,11 +361,48 @@ impl PredictiveQp {
         }
     }
 
+    /// Moves the origin of the QP to the current iterate `x⁰ = [u⁰ | f + E w⁰ | w⁰ | 0]`: the
+    /// variables become `x − x⁰`, `q ← q + P x⁰` (the cost's gradient at the iterate) and
+    /// `b ← b − A x⁰`. The objective then starts at 0 and ends at minus the predicted decrease,
+    /// a number of the size of the true cost, so Clarabel's gap tolerances are tolerances on the
+    /// cost itself; uncentred, the objective is of the order of −Σ q_i r_i² (about −10⁵) and its
+    /// relative gap of 10⁻⁸ would allow an absolute error of 10⁻³ in the cost.
+    fn centre(&mut self, data: &QpData<'_>) {
+        let n = self.n;
+        let (iy, iw, is) = (2 * n, 4 * n, 4 * n + self.n_w);
+        self.x0[..iy].copy_from_slice(data.u0);
+        for r in 0..2 * n {
+            let mut y = data.f[r];
+            for c in 0..self.n_w {
+                y += self.E[(r, c)] * data.w0[c];
+            }
+            self.x0[iy + r] = y;
+        }
+        self.x0[iw..is].copy_from_slice(data.w0);
+        self.x0[is..].fill(0.0);
+        // P is stored as its upper triangle.
+        for &(i, j) in &self.P_entries {
+            let v = self.dense_P[(i, j)];
+            self.q[i] += v * self.x0[j];
+            if i != j {
+                self.q[j] += v * self.x0[i];
+            }
+        }
+        self.b.copy_from_slice(&self.b_abs);
+        for &(i, j) in &self.A_entries {
+            self.b[i] -= self.dense_A[(i, j)] * self.x0[j];
+        }
+    }
+
     /// Solves the QP for `data`; the solver's time limit is `time_limit_s`, fixed when the
     /// solver is first built (Clarabel's settings cannot change without reallocating).
     pub fn solve(&mut self, data: &QpData<'_>, time_limit_s: f64) -> Result<QpSolution, String> {
         let n2 = 2 * self.n;
-        if data.f.len() != n2 || data.u0.len() != n2 || data.J.shape() != (n2, n2) {
+        if data.f.len() != n2
+            || data.u0.len() != n2
+            || data.w0.len() != self.n_w
+            || data.J.shape() != (n2, n2)
+        {
             return Err("QP data of the wrong shape".into());
         }
         self.assemble(data);
@@ -392,24 +440,37 @@ impl PredictiveQp {
             return Err("QP solution is not finite".into());
         }
         let (iy, iw, is) = (n2, 2 * n2, 2 * n2 + self.n_w);
+        let x = |range: std::ops::Range<usize>| -> Vec<f64> {
+            range.map(|k| self.x0[k] + sol.x[k]).collect()
+        };
         Ok(QpSolution {
-            u: sol.x[..iy].to_vec(),
-            y: sol.x[iy..iw].to_vec(),
-            w: sol.x[iw..is].to_vec(),
+            u: x(0..iy),
+            y: x(iy..iw),
+            w: x(iw..is),
             iterations: sol.iterations,
         })
     }
 }
 
+/// Clarabel's settings. The tolerances apply to the centred QP, whose objective is of the size
+/// of the true cost (about 10⁻³ to 10 near the solution, in units of `q_ts`·°C²): a gap of
+/// 10⁻⁷ is a Ts error of 10⁻⁴ °C in one sample. Measured over the tracking run, 10⁻⁷ keeps
+/// every applied input within 1.2·10⁻⁴ W (or slm) of the one at 10⁻¹⁰, a tenth of the SQP's
+/// step tolerance; 10⁻⁸ costs half an interior-point iteration more for no visible change.
+/// Iterative refinement of the KKT solves is off: termination is judged on the unregularised
+/// residuals either way, the interior-point iteration count is the same with and without it,
+/// and without it a QP takes half the time (0.33 instead of 0.70 ms, measured on the NPV-DeePC
+/// tracking run).
 fn settings(time_limit: f64) -> DefaultSettings<f64> {
     DefaultSettingsBuilder::default()
         .verbose(false)
         .presolve_enable(false)
         .max_iter(200)
         .time_limit(time_limit)
-        .tol_gap_abs(1e-8)
-        .tol_gap_rel(1e-8)
-        .tol_feas(1e-8)
+        .tol_gap_abs(1e-7)
+        .tol_gap_rel(1e-7)
+        .tol_feas(1e-7)
+        .iterative_refinement_enable(false)
         .build()
         .expect("valid Clarabel settings")
 }

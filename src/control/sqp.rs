@@ -170,7 +170,13 @@ impl<P: Predictor> SqpController<P> {
             ts_max_c: OUTPUT_BOUNDS.ts_c.max - w.ts_backoff_c,
         };
         let (extra_cost, extra_map) = (predictor.extra_cost(), predictor.extra_map());
-        let qp = PredictiveQp::new(n, weights.clone(), extra_cost.clone(), extra_map.clone())?;
+        let qp = PredictiveQp::new(
+            n,
+            weights.clone(),
+            extra_cost.clone(),
+            extra_map.clone(),
+            kind == ObjectiveKind::Dose,
+        )?;
         let n_w = qp.extra_cost().nrows();
         Ok(Self {
             name,
@@ -439,9 +445,9 @@ impl<P: Predictor> Controller for SqpController<P> {
                 f: &self.f,
                 J: &self.jac,
                 u0: &self.u,
+                w0: &self.w,
                 objective,
                 u_last,
-                damping: if single_qp { 0.0 } else { 1e-3 },
             };
             let solution = match self.qp.solve(&data, budget.as_secs_f64()) {
                 Ok(s) => s,

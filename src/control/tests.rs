@@ -207,8 +207,9 @@ fn qp_matches_the_closed_form_least_squares_solution() {
     }
     let x = h.lu().solve(&(-g)).unwrap();
     let plan = ctl.plan().unwrap().to_vec();
-    // Clarabel stops at a relative duality gap of 1e-8; on this cost (curvature ~30 per W²,
-    // value ~100) that bounds the error of u by about sqrt(2·1e-6/30) ≈ 3e-4 W.
+    // Clarabel stops at a duality gap of 1e-7 on the centred QP, whose objective is the cost
+    // minus its value at the iterate; on this cost (curvature ~30 per W²) that bounds the error
+    // of u by about sqrt(2·1e-7/30) ≈ 1e-4 W.
     for k in 0..m {
         assert!(
             (plan[k] - x[k]).abs() < 5e-4,
