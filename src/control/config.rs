@@ -125,9 +125,15 @@ pub struct SqpSettings {
     pub max_iterations: u32,
     /// Time cap of one control step, ms.
     pub max_time_ms: f64,
-    /// Converged when the largest input step is below this, in W or slm.
+    /// Converged when the estimated distance of the inputs from the solution, max |u − u*| in
+    /// W or slm, is below this; the estimate is the last step scaled by the contraction of the
+    /// last two steps, θ/(1 − θ) (see the SQP). The plant's steady-state gains are about
+    /// 4 °C/W and −3 °C/slm, so 10⁻³ moves Ts by a few 10⁻³ °C, 50 times less than the
+    /// measurement noise (σ = 0.2 °C).
     pub tol_step: f64,
-    /// … or when the relative decrease of the cost is below this.
+    /// … or when a step shorter than `tol_step` lowered the cost by less than this, relative
+    /// (a stall at the QP's accuracy). Not a test on its own: where Gauss–Newton contracts
+    /// slowly the cost stops falling long before the inputs stop moving.
     pub tol_cost: f64,
 }
 

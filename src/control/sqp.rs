@@ -417,6 +417,8 @@ impl<P: Predictor> Controller for SqpController<P> {
             &self.w,
             c,
         );
+        // The last step not shortened by the line search, for the convergence test.
+        let mut previous_step: Option<f64> = None;
         while iterations < sqp.max_iterations {
             iterations += 1;
             self.predictor
@@ -498,6 +500,15 @@ impl<P: Predictor> Controller for SqpController<P> {
                 }
                 alpha *= 0.5;
             }
+            tracing::trace!(
+                controller = self.name,
+                it = iterations,
+                qp_iterations = solution.iterations,
+                alpha,
+                cost,
+                new_cost = accepted.unwrap_or(f64::NAN),
+                "SQP iteration"
+            );
             let Some(new_cost) = accepted else {
                 // No descent along the QP step: the iterate is stationary to the model's
                 // accuracy.
@@ -515,7 +526,25 @@ impl<P: Predictor> Controller for SqpController<P> {
             self.u.copy_from_slice(&self.u_trial);
             self.w.copy_from_slice(&self.w_trial);
             cost = new_cost;
-            if step < sqp.tol_step || decrease < sqp.tol_cost {
+            // The distance of the new iterate from the solution, estimated from the contraction
+            // θ = ‖Δ_k‖/‖Δ_{k−1}‖ of the last two full steps: if the error keeps shrinking by θ
+            // per iteration it is at most ‖Δ_k‖ θ/(1 − θ). After the first full step there is no
+            // θ yet and the step itself is used (the estimate for θ = ½); a step the line search
+            // shortened says nothing about the distance left.
+            let full_step = alpha == 1.0;
+            let remaining = match previous_step {
+                _ if !full_step => f64::INFINITY,
+                Some(p) if step < p => {
+                    let theta = step / p;
+                    step * theta / (1.0 - theta)
+                }
+                Some(_) => f64::INFINITY,
+                None => step,
+            };
+            previous_step = full_step.then_some(step);
+
+            // A small step that no longer lowers the cost is a stall at the QP's accuracy.
+            if remaining < sqp.tol_step || (step < sqp.tol_step && decrease < sqp.tol_cost) {
                 status = StepStatus::Converged;
                 break;
             }
@@ -538,6 +567,13 @@ impl<P: Predictor> Controller for SqpController<P> {
             );
             return Ok(self.fallback(request, started));
         }
+        tracing::trace!(
+            controller = self.name,
+            iterations,
+            ms = started.elapsed().as_secs_f64() * 1e3,
+            ?status,
+            "SQP step"
+        );
         self.plan = Some(planned.clone());
         Ok(StepOutcome {
             input: Inputs {
