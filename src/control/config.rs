@@ -148,6 +148,27 @@ impl Default for SqpSettings {
     }
 }
 
+/// Offset-free prediction for the predictors that lack it (NPV-DeePC, Neural DeePC, DeePC; MPC's
+/// Kalman filter already estimates an output disturbance): a constant output disturbance `b`
+/// is added to every predicted output and updated each step from the one-step prediction error,
+/// `b ← b + gain · (y_measured − ŷ − b)`, where `ŷ` is the predictor's output for the newest
+/// sample from the previous step. Without it a model bias (the HyperDNN under-predicts Ts by
+/// 0.4 °C at 7 mm and 1.4 slm) is a steady tracking offset. Off by default: it lowers every
+/// controller's error in the distance sweep, DeePC's the most, and costs the dose experiment
+/// part of its Ts margin (docs/results.md).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DisturbanceSettings {
+    /// Filter gain of the disturbance estimate per sample, 0 … 1 (0: off, 1: the last error).
+    pub gain: f64,
+}
+
+impl Default for DisturbanceSettings {
+    fn default() -> Self {
+        Self { gain: 0.0 }
+    }
+}
+
 /// Everything the controllers are configured with.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -162,6 +183,8 @@ pub struct ControlConfig {
     pub deepc: DeepcSettings,
     /// The SQP.
     pub sqp: SqpSettings,
+    /// Offset-free prediction.
+    pub disturbance: DisturbanceSettings,
 }
 
 impl ControlConfig {
@@ -219,6 +242,12 @@ impl ControlConfig {
                 "weights.r_power and weights.r_flow must be > 0 (they keep the QP strictly convex)"
                     .into(),
             ));
+        }
+        let g = self.disturbance.gain;
+        if !(0.0..=1.0).contains(&g) {
+            return Err(ControlError::BadConfig(format!(
+                "disturbance.gain must be in [0, 1], got {g}"
+            )));
         }
         if self.sqp.max_iterations == 0 {
             return Err(ControlError::BadConfig(

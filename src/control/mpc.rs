@@ -111,6 +111,10 @@ impl Predictor for MpcPredictor {
         true
     }
 
+    fn is_offset_free(&self) -> bool {
+        true
+    }
+
     fn extra_cost(&self) -> DMatrix<f64> {
         DMatrix::zeros(0, 0)
     }

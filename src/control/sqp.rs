@@ -33,6 +33,11 @@ pub trait Predictor: Send {
     fn extra_cost(&self) -> DMatrix<f64>;
     /// How the extra variables enter the prediction, `E` (2N × n_w).
     fn extra_map(&self) -> DMatrix<f64>;
+    /// Whether the prediction already corrects its own steady offset (MPC's offset-free
+    /// Kalman filter); the SQP then adds no output-disturbance estimate of its own.
+    fn is_offset_free(&self) -> bool {
+        false
+    }
     /// Forgets online state (a state estimate) before a new run.
     fn reset(&mut self) {}
 }
@@ -51,6 +56,11 @@ pub struct SqpController<P: Predictor> {
     extra_map: DMatrix<f64>,
     /// The last plan, for the warm start and the fallback.
     plan: Option<Vec<f64>>,
+    /// The output-disturbance estimate added to every predicted output (Ts, Tg), °C.
+    bias: [f64; NY],
+    /// The predictor's output (without the bias and the extra variables) for the sample the
+    /// next measurement will be, from the last step, °C.
+    expected: Option<[f64; NY]>,
     fallbacks: u64,
     // Work buffers, allocated once.
     u: Vec<f64>,
@@ -188,6 +198,8 @@ impl<P: Predictor> SqpController<P> {
             extra_cost,
             extra_map,
             plan: None,
+            bias: [0.0; NY],
+            expected: None,
             fallbacks: 0,
             u: vec![0.0; NU * n],
             w: vec![0.0; n_w],
@@ -211,6 +223,7 @@ impl<P: Predictor> SqpController<P> {
         self.predictor.predict(u, &mut y, None);
         let e = self.qp.extra_map().clone();
         for r in 0..y.len() {
+            y[r] += self.bias[r % NY];
             for c in 0..w.len() {
                 y[r] += e[(r, c)] * w[c];
             }
@@ -354,6 +367,8 @@ impl<P: Predictor> Controller for SqpController<P> {
 
     fn reset(&mut self) {
         self.plan = None;
+        self.bias = [0.0; NY];
+        self.expected = None;
         self.predictor.reset();
     }
 
@@ -370,6 +385,15 @@ impl<P: Predictor> Controller for SqpController<P> {
         }
         self.predictor
             .set_context(&request.past, request.distance_mm)?;
+        let gain = self.config.disturbance.gain;
+        if gain > 0.0 && !self.predictor.is_offset_free() {
+            if let (Some(expected), Some(y)) = (self.expected, request.past.y.last()) {
+                for (i, measured) in [y.ts_c, y.tg_c].into_iter().enumerate() {
+                    self.bias[i] += gain * (measured - expected[i] - self.bias[i]);
+                }
+            }
+        }
+        self.expected = None;
         let n = self.qp.horizon();
         let sqp = self.config.sqp.clone();
         let budget = Duration::from_secs_f64(sqp.max_time_ms / 1000.0);
@@ -399,9 +423,11 @@ impl<P: Predictor> Controller for SqpController<P> {
         let mut status = StepStatus::MaxIterations;
         let mut iterations = 0;
         let mut sensitivity = vec![0.0; n];
+        let bias = self.bias;
         let predict_full = |pred: &mut P, u: &[f64], w: &[f64], y: &mut [f64]| {
             pred.predict(u, y, None);
             for r in 0..y.len() {
+                y[r] += bias[r % NY];
                 for k in 0..w.len() {
                     y[r] += e[(r, k)] * w[k];
                 }
@@ -423,6 +449,9 @@ impl<P: Predictor> Controller for SqpController<P> {
             iterations += 1;
             self.predictor
                 .predict(&self.u, &mut self.f, Some(&mut self.jac));
+            for r in 0..self.f.len() {
+                self.f[r] += bias[r % NY];
+            }
             // The dose, linearised at the current outputs: CEM(N) ≈ a + bᵀ Ts.
             let objective = match &request.objective {
                 Objective::Tracking { ts_ref_c } => QpObjective::Tracking(ts_ref_c),
@@ -574,6 +603,8 @@ impl<P: Predictor> Controller for SqpController<P> {
             ?status,
             "SQP step"
         );
+        self.predictor.predict(&planned, &mut self.f, None);
+        self.expected = Some([self.f[0], self.f[1]]);
         self.plan = Some(planned.clone());
         Ok(StepOutcome {
             input: Inputs {

@@ -399,3 +399,46 @@ fn shipped_tolerances_stop_within_tol_step_of_the_solution() {
     }
     assert!(converged > 0, "the reachable reference must converge");
 }
+
+/// With a disturbance gain of 1 the estimate is the last one-step prediction error, and it
+/// shifts every predicted output by that amount.
+#[test]
+fn disturbance_estimate_is_the_one_step_error_and_shifts_the_prediction() {
+    let n = 4;
+    let mut cfg = config(n);
+    cfg.disturbance.gain = 1.0;
+    let toy = Toy::new(n, true);
+    let mut ctl = SqpController::new("toy", toy.clone(), &cfg, ObjectiveKind::Tracking).unwrap();
+    let req = request(n, |_| 34.0);
+    let first = ctl.step(&req).unwrap();
+    // What the predictor alone expects for the newest sample of the next window.
+    let mut model = toy;
+    model.set_context(&req.past, req.distance_mm).unwrap();
+    let mut y = vec![0.0; 2 * n];
+    model.predict(ctl.plan().unwrap(), &mut y, None);
+    // The next window: the oldest pair drops out, the applied input and a measurement 0.7 °C
+    // above the expectation come in.
+    let mut next = req.clone();
+    next.past.u.remove(0);
+    next.past.u.push(first.input);
+    next.past.y.remove(0);
+    next.past.y.push(Outputs {
+        ts_c: y[0] + 0.7,
+        tg_c: y[1] - 0.3,
+    });
+    next.last_input = first.input;
+    let second = ctl.step(&next).unwrap();
+    model.set_context(&next.past, next.distance_mm).unwrap();
+    model.predict(ctl.plan().unwrap(), &mut y, None);
+    let w = ctl.extra();
+    for (i, p) in second.predicted_y.iter().enumerate() {
+        assert!(
+            (p.ts_c - (y[2 * i] + w[2 * i] + 0.7)).abs() < 1e-9,
+            "Ts[{i}]"
+        );
+        assert!(
+            (p.tg_c - (y[2 * i + 1] + w[2 * i + 1] - 0.3)).abs() < 1e-9,
+            "Tg[{i}]"
+        );
+    }
+}
