@@ -11,7 +11,7 @@
 //!   terminal dose error `W (CEM_T − a − bᵀ Ts)²`; `Σ ΔuᵀRΔu` with `Δu_0 = u_0 − u_last`;
 //!   `wᵀ C w`; `ρ₂‖s‖² + ρ₁ 1ᵀs`.
 //!
-//! Each QP is centred on the current iterate (see [`PredictiveQp::centre`]), so that Clarabel's
+//! Each QP is centred on the current iterate (see `PredictiveQp::centre`), so that Clarabel's
 //! tolerances are tolerances on the cost.
 //!
 //! The matrices are accumulated dense (at most ~100 × 130 here) and gathered into a CSC pattern
@@ -131,7 +131,8 @@ impl std::fmt::Debug for PredictiveQp {
 
 impl PredictiveQp {
     /// A QP for horizon `n` with extra variables of cost `C` (n_w × n_w, symmetric PSD) entering
-    /// the prediction through `E` (2N × n_w).
+    /// the prediction through `E` (2N × n_w); `dose` makes room for the dose objective's dense
+    /// Ts block, which a tracking QP does not need.
     pub fn new(
         n: usize,
         weights: CostWeights,

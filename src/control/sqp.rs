@@ -603,8 +603,10 @@ impl<P: Predictor> Controller for SqpController<P> {
             ?status,
             "SQP step"
         );
-        self.predictor.predict(&planned, &mut self.f, None);
-        self.expected = Some([self.f[0], self.f[1]]);
+        if self.config.disturbance.gain > 0.0 && !self.predictor.is_offset_free() {
+            self.predictor.predict(&planned, &mut self.f, None);
+            self.expected = Some([self.f[0], self.f[1]]);
+        }
         self.plan = Some(planned.clone());
         Ok(StepOutcome {
             input: Inputs {
