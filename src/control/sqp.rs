@@ -70,6 +70,7 @@ pub struct SqpController<P: Predictor> {
     y_trial: Vec<f64>,
     u_trial: Vec<f64>,
     w_trial: Vec<f64>,
+    sensitivity: Vec<f64>,
 }
 
 impl<P: Predictor> std::fmt::Debug for SqpController<P> {
@@ -208,6 +209,7 @@ impl<P: Predictor> SqpController<P> {
             y_trial: vec![0.0; NY * n],
             u_trial: vec![0.0; NU * n],
             w_trial: vec![0.0; n_w],
+            sensitivity: vec![0.0; n],
         })
     }
 
@@ -422,7 +424,6 @@ impl<P: Predictor> Controller for SqpController<P> {
         let single_qp = self.predictor.is_linear() && self.kind == ObjectiveKind::Tracking;
         let mut status = StepStatus::MaxIterations;
         let mut iterations = 0;
-        let mut sensitivity = vec![0.0; n];
         let bias = self.bias;
         let predict_full = |pred: &mut P, u: &[f64], w: &[f64], y: &mut [f64]| {
             pred.predict(u, y, None);
@@ -463,12 +464,12 @@ impl<P: Predictor> Controller for SqpController<P> {
                     for i in 0..n {
                         let ts = self.y_trial[NY * i];
                         let inc = planned_dose_increment_min(ts);
-                        sensitivity[i] = inc * std::f64::consts::LN_2;
-                        a += inc - sensitivity[i] * ts;
+                        self.sensitivity[i] = inc * std::f64::consts::LN_2;
+                        a += inc - self.sensitivity[i] * ts;
                     }
                     QpObjective::Dose {
                         residual_offset: target_cem_min - a,
-                        sensitivity: &sensitivity,
+                        sensitivity: &self.sensitivity,
                     }
                 }
             };
