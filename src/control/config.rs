@@ -125,9 +125,15 @@ pub struct SqpSettings {
     pub max_iterations: u32,
     /// Time cap of one control step, ms.
     pub max_time_ms: f64,
-    /// Converged when the largest input step is below this, in W or slm.
+    /// Converged when the estimated distance of the inputs from the solution, max |u − u*| in
+    /// W or slm, is below this; the estimate is the last step scaled by the contraction of the
+    /// last two steps, θ/(1 − θ) (see the SQP). The plant's steady-state gains are about
+    /// 4 °C/W and −3 °C/slm, so 10⁻³ moves Ts by a few 10⁻³ °C, 50 times less than the
+    /// measurement noise (σ = 0.2 °C).
     pub tol_step: f64,
-    /// … or when the relative decrease of the cost is below this.
+    /// … or when a step shorter than `tol_step` lowered the cost by less than this, relative
+    /// (a stall at the QP's accuracy). Not a test on its own: where Gauss–Newton contracts
+    /// slowly the cost stops falling long before the inputs stop moving.
     pub tol_cost: f64,
 }
 
@@ -139,6 +145,27 @@ impl Default for SqpSettings {
             tol_step: 1e-3,
             tol_cost: 1e-6,
         }
+    }
+}
+
+/// Offset-free prediction for the predictors that lack it (NPV-DeePC, Neural DeePC, DeePC; MPC's
+/// Kalman filter already estimates an output disturbance): a constant output disturbance `b`
+/// is added to every predicted output and updated each step from the one-step prediction error,
+/// `b ← b + gain · (y_measured − ŷ − b)`, where `ŷ` is the predictor's output for the newest
+/// sample from the previous step. Without it a model bias (the HyperDNN under-predicts Ts by
+/// 0.4 °C at 7 mm and 1.4 slm) is a steady tracking offset. Off by default: it lowers every
+/// controller's error in the distance sweep, DeePC's the most, and costs the dose experiment
+/// part of its Ts margin (docs/results.md).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DisturbanceSettings {
+    /// Filter gain of the disturbance estimate per sample, 0 … 1 (0: off, 1: the last error).
+    pub gain: f64,
+}
+
+impl Default for DisturbanceSettings {
+    fn default() -> Self {
+        Self { gain: 0.0 }
     }
 }
 
@@ -156,6 +183,8 @@ pub struct ControlConfig {
     pub deepc: DeepcSettings,
     /// The SQP.
     pub sqp: SqpSettings,
+    /// Offset-free prediction.
+    pub disturbance: DisturbanceSettings,
 }
 
 impl ControlConfig {
@@ -213,6 +242,12 @@ impl ControlConfig {
                 "weights.r_power and weights.r_flow must be > 0 (they keep the QP strictly convex)"
                     .into(),
             ));
+        }
+        let g = self.disturbance.gain;
+        if !(0.0..=1.0).contains(&g) {
+            return Err(ControlError::BadConfig(format!(
+                "disturbance.gain must be in [0, 1], got {g}"
+            )));
         }
         if self.sqp.max_iterations == 0 {
             return Err(ControlError::BadConfig(

@@ -33,6 +33,11 @@ pub trait Predictor: Send {
     fn extra_cost(&self) -> DMatrix<f64>;
     /// How the extra variables enter the prediction, `E` (2N × n_w).
     fn extra_map(&self) -> DMatrix<f64>;
+    /// Whether the prediction already corrects its own steady offset (MPC's offset-free
+    /// Kalman filter); the SQP then adds no output-disturbance estimate of its own.
+    fn is_offset_free(&self) -> bool {
+        false
+    }
     /// Forgets online state (a state estimate) before a new run.
     fn reset(&mut self) {}
 }
@@ -51,6 +56,11 @@ pub struct SqpController<P: Predictor> {
     extra_map: DMatrix<f64>,
     /// The last plan, for the warm start and the fallback.
     plan: Option<Vec<f64>>,
+    /// The output-disturbance estimate added to every predicted output (Ts, Tg), °C.
+    bias: [f64; NY],
+    /// The predictor's output (without the bias and the extra variables) for the sample the
+    /// next measurement will be, from the last step, °C.
+    expected: Option<[f64; NY]>,
     fallbacks: u64,
     // Work buffers, allocated once.
     u: Vec<f64>,
@@ -60,6 +70,7 @@ pub struct SqpController<P: Predictor> {
     y_trial: Vec<f64>,
     u_trial: Vec<f64>,
     w_trial: Vec<f64>,
+    sensitivity: Vec<f64>,
 }
 
 impl<P: Predictor> std::fmt::Debug for SqpController<P> {
@@ -170,7 +181,13 @@ impl<P: Predictor> SqpController<P> {
             ts_max_c: OUTPUT_BOUNDS.ts_c.max - w.ts_backoff_c,
         };
         let (extra_cost, extra_map) = (predictor.extra_cost(), predictor.extra_map());
-        let qp = PredictiveQp::new(n, weights.clone(), extra_cost.clone(), extra_map.clone())?;
+        let qp = PredictiveQp::new(
+            n,
+            weights.clone(),
+            extra_cost.clone(),
+            extra_map.clone(),
+            kind == ObjectiveKind::Dose,
+        )?;
         let n_w = qp.extra_cost().nrows();
         Ok(Self {
             name,
@@ -182,6 +199,8 @@ impl<P: Predictor> SqpController<P> {
             extra_cost,
             extra_map,
             plan: None,
+            bias: [0.0; NY],
+            expected: None,
             fallbacks: 0,
             u: vec![0.0; NU * n],
             w: vec![0.0; n_w],
@@ -190,6 +209,7 @@ impl<P: Predictor> SqpController<P> {
             y_trial: vec![0.0; NY * n],
             u_trial: vec![0.0; NU * n],
             w_trial: vec![0.0; n_w],
+            sensitivity: vec![0.0; n],
         })
     }
 
@@ -205,6 +225,7 @@ impl<P: Predictor> SqpController<P> {
         self.predictor.predict(u, &mut y, None);
         let e = self.qp.extra_map().clone();
         for r in 0..y.len() {
+            y[r] += self.bias[r % NY];
             for c in 0..w.len() {
                 y[r] += e[(r, c)] * w[c];
             }
@@ -348,6 +369,8 @@ impl<P: Predictor> Controller for SqpController<P> {
 
     fn reset(&mut self) {
         self.plan = None;
+        self.bias = [0.0; NY];
+        self.expected = None;
         self.predictor.reset();
     }
 
@@ -364,6 +387,15 @@ impl<P: Predictor> Controller for SqpController<P> {
         }
         self.predictor
             .set_context(&request.past, request.distance_mm)?;
+        let gain = self.config.disturbance.gain;
+        if gain > 0.0 && !self.predictor.is_offset_free() {
+            if let (Some(expected), Some(y)) = (self.expected, request.past.y.last()) {
+                for (i, measured) in [y.ts_c, y.tg_c].into_iter().enumerate() {
+                    self.bias[i] += gain * (measured - expected[i] - self.bias[i]);
+                }
+            }
+        }
+        self.expected = None;
         let n = self.qp.horizon();
         let sqp = self.config.sqp.clone();
         let budget = Duration::from_secs_f64(sqp.max_time_ms / 1000.0);
@@ -392,10 +424,11 @@ impl<P: Predictor> Controller for SqpController<P> {
         let single_qp = self.predictor.is_linear() && self.kind == ObjectiveKind::Tracking;
         let mut status = StepStatus::MaxIterations;
         let mut iterations = 0;
-        let mut sensitivity = vec![0.0; n];
+        let bias = self.bias;
         let predict_full = |pred: &mut P, u: &[f64], w: &[f64], y: &mut [f64]| {
             pred.predict(u, y, None);
             for r in 0..y.len() {
+                y[r] += bias[r % NY];
                 for k in 0..w.len() {
                     y[r] += e[(r, k)] * w[k];
                 }
@@ -411,10 +444,15 @@ impl<P: Predictor> Controller for SqpController<P> {
             &self.w,
             c,
         );
+        // The last step not shortened by the line search, for the convergence test.
+        let mut previous_step: Option<f64> = None;
         while iterations < sqp.max_iterations {
             iterations += 1;
             self.predictor
                 .predict(&self.u, &mut self.f, Some(&mut self.jac));
+            for r in 0..self.f.len() {
+                self.f[r] += bias[r % NY];
+            }
             // The dose, linearised at the current outputs: CEM(N) ≈ a + bᵀ Ts.
             let objective = match &request.objective {
                 Objective::Tracking { ts_ref_c } => QpObjective::Tracking(ts_ref_c),
@@ -426,12 +464,12 @@ impl<P: Predictor> Controller for SqpController<P> {
                     for i in 0..n {
                         let ts = self.y_trial[NY * i];
                         let inc = planned_dose_increment_min(ts);
-                        sensitivity[i] = inc * std::f64::consts::LN_2;
-                        a += inc - sensitivity[i] * ts;
+                        self.sensitivity[i] = inc * std::f64::consts::LN_2;
+                        a += inc - self.sensitivity[i] * ts;
                     }
                     QpObjective::Dose {
                         residual_offset: target_cem_min - a,
-                        sensitivity: &sensitivity,
+                        sensitivity: &self.sensitivity,
                     }
                 }
             };
@@ -439,9 +477,9 @@ impl<P: Predictor> Controller for SqpController<P> {
                 f: &self.f,
                 J: &self.jac,
                 u0: &self.u,
+                w0: &self.w,
                 objective,
                 u_last,
-                damping: if single_qp { 0.0 } else { 1e-3 },
             };
             let solution = match self.qp.solve(&data, budget.as_secs_f64()) {
                 Ok(s) => s,
@@ -492,6 +530,15 @@ impl<P: Predictor> Controller for SqpController<P> {
                 }
                 alpha *= 0.5;
             }
+            tracing::trace!(
+                controller = self.name,
+                it = iterations,
+                qp_iterations = solution.iterations,
+                alpha,
+                cost,
+                new_cost = accepted.unwrap_or(f64::NAN),
+                "SQP iteration"
+            );
             let Some(new_cost) = accepted else {
                 // No descent along the QP step: the iterate is stationary to the model's
                 // accuracy.
@@ -509,7 +556,25 @@ impl<P: Predictor> Controller for SqpController<P> {
             self.u.copy_from_slice(&self.u_trial);
             self.w.copy_from_slice(&self.w_trial);
             cost = new_cost;
-            if step < sqp.tol_step || decrease < sqp.tol_cost {
+            // The distance of the new iterate from the solution, estimated from the contraction
+            // θ = ‖Δ_k‖/‖Δ_{k−1}‖ of the last two full steps: if the error keeps shrinking by θ
+            // per iteration it is at most ‖Δ_k‖ θ/(1 − θ). After the first full step there is no
+            // θ yet and the step itself is used (the estimate for θ = ½); a step the line search
+            // shortened says nothing about the distance left.
+            let full_step = alpha == 1.0;
+            let remaining = match previous_step {
+                _ if !full_step => f64::INFINITY,
+                Some(p) if step < p => {
+                    let theta = step / p;
+                    step * theta / (1.0 - theta)
+                }
+                Some(_) => f64::INFINITY,
+                None => step,
+            };
+            previous_step = full_step.then_some(step);
+
+            // A small step that no longer lowers the cost is a stall at the QP's accuracy.
+            if remaining < sqp.tol_step || (step < sqp.tol_step && decrease < sqp.tol_cost) {
                 status = StepStatus::Converged;
                 break;
             }
@@ -531,6 +596,17 @@ impl<P: Predictor> Controller for SqpController<P> {
                 "solution outside bounds or not finite: fallback"
             );
             return Ok(self.fallback(request, started));
+        }
+        tracing::trace!(
+            controller = self.name,
+            iterations,
+            ms = started.elapsed().as_secs_f64() * 1e3,
+            ?status,
+            "SQP step"
+        );
+        if self.config.disturbance.gain > 0.0 && !self.predictor.is_offset_free() {
+            self.predictor.predict(&planned, &mut self.f, None);
+            self.expected = Some([self.f[0], self.f[1]]);
         }
         self.plan = Some(planned.clone());
         Ok(StepOutcome {

@@ -207,8 +207,9 @@ fn qp_matches_the_closed_form_least_squares_solution() {
     }
     let x = h.lu().solve(&(-g)).unwrap();
     let plan = ctl.plan().unwrap().to_vec();
-    // Clarabel stops at a relative duality gap of 1e-8; on this cost (curvature ~30 per W²,
-    // value ~100) that bounds the error of u by about sqrt(2·1e-6/30) ≈ 3e-4 W.
+    // Clarabel stops at a duality gap of 1e-7 on the centred QP, whose objective is the cost
+    // minus its value at the iterate; on this cost (curvature ~30 per W²) that bounds the error
+    // of u by about sqrt(2·1e-7/30) ≈ 1e-4 W.
     for k in 0..m {
         assert!(
             (plan[k] - x[k]).abs() < 5e-4,
@@ -357,4 +358,87 @@ fn bad_requests_are_errors_and_leave_the_plan_alone() {
         Err(ControlError::BadObjective(_))
     ));
     assert_eq!(ctl.plan().unwrap(), &plan[..]);
+}
+
+/// Whenever the shipped SQP tolerances report convergence, the plan is within `tol_step` of
+/// the tightly converged solution: the convergence test's distance estimate is not optimistic.
+/// The second reference is the KKT test's (P at its bound, Gauss–Newton contracting by only
+/// ≈ 0.7 per iteration), where a test on the relative cost decrease alone stopped 0.03 W short.
+#[test]
+fn shipped_tolerances_stop_within_tol_step_of_the_solution() {
+    let n = 5;
+    let mut shipped = config(n);
+    shipped.sqp = ControlConfig::default().sqp;
+    let mut converged = 0;
+    for req in [
+        request(n, |i| 34.0 + 0.5 * i as f64),
+        request(n, |i| if i < 2 { 34.0 } else { 39.0 }),
+    ] {
+        let toy = || Toy::new(n, false);
+        let mut tight =
+            SqpController::new("toy", toy(), &config(n), ObjectiveKind::Tracking).unwrap();
+        tight.step(&req).unwrap();
+        let mut ctl = SqpController::new("toy", toy(), &shipped, ObjectiveKind::Tracking).unwrap();
+        let out = ctl.step(&req).unwrap();
+        if out.status != StepStatus::Converged {
+            continue;
+        }
+        converged += 1;
+        let err = ctl
+            .plan()
+            .unwrap()
+            .iter()
+            .zip(tight.plan().unwrap())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            err < shipped.sqp.tol_step,
+            "converged {err} W from the solution after {} iterations",
+            out.iterations
+        );
+    }
+    assert!(converged > 0, "the reachable reference must converge");
+}
+
+/// With a disturbance gain of 1 the estimate is the last one-step prediction error, and it
+/// shifts every predicted output by that amount.
+#[test]
+fn disturbance_estimate_is_the_one_step_error_and_shifts_the_prediction() {
+    let n = 4;
+    let mut cfg = config(n);
+    cfg.disturbance.gain = 1.0;
+    let toy = Toy::new(n, true);
+    let mut ctl = SqpController::new("toy", toy.clone(), &cfg, ObjectiveKind::Tracking).unwrap();
+    let req = request(n, |_| 34.0);
+    let first = ctl.step(&req).unwrap();
+    // What the predictor alone expects for the newest sample of the next window.
+    let mut model = toy;
+    model.set_context(&req.past, req.distance_mm).unwrap();
+    let mut y = vec![0.0; 2 * n];
+    model.predict(ctl.plan().unwrap(), &mut y, None);
+    // The next window: the oldest pair drops out, the applied input and a measurement 0.7 °C
+    // above the expectation come in.
+    let mut next = req.clone();
+    next.past.u.remove(0);
+    next.past.u.push(first.input);
+    next.past.y.remove(0);
+    next.past.y.push(Outputs {
+        ts_c: y[0] + 0.7,
+        tg_c: y[1] - 0.3,
+    });
+    next.last_input = first.input;
+    let second = ctl.step(&next).unwrap();
+    model.set_context(&next.past, next.distance_mm).unwrap();
+    model.predict(ctl.plan().unwrap(), &mut y, None);
+    let w = ctl.extra();
+    for (i, p) in second.predicted_y.iter().enumerate() {
+        assert!(
+            (p.ts_c - (y[2 * i] + w[2 * i] + 0.7)).abs() < 1e-9,
+            "Ts[{i}]"
+        );
+        assert!(
+            (p.tg_c - (y[2 * i + 1] + w[2 * i + 1] - 0.3)).abs() < 1e-9,
+            "Tg[{i}]"
+        );
+    }
 }
