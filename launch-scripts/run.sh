@@ -4,18 +4,23 @@
 # crosses the topics.
 #
 #   launch-scripts/run.sh [--period S] [--duration S] [--distance PROFILE] [--noise STD]
-#                         [--controller npv|neural|deepc|mpc] [--reference tracking|°C]
-#                         [--jet ID] [--out DIR]
+#                         [--controller npv|neural|deepc|mpc] [--reference REF]
+#                         [--jet ID] [--secure] [--out DIR]
 #
 # --period    wall-clock seconds per 0.5 s sample (default 0.5; 0.05 plays 10x faster)
 # --duration  model seconds to run (default 120); 0 runs until Ctrl-C
 # --distance  constant mm, steps `t:d,...`, or a scenario name (default: tracking)
 # --noise     measurement noise σ on Ts and Tg in °C (default 0)
-# --controller  which controller (default npv); --reference  Ts reference (default tracking)
+# --controller  which controller (default npv)
+# --reference Ts reference: tracking, a constant °C, or steps `t:°C,...` (default tracking)
 # --jet       jet id (default jet0)
+# --secure    run the secured loop: the plant node is a router enforcing the access-control
+#             rules of configs/zenoh/secure-router.json5, the others authenticate as its clients
 # --out       directory for logs and the recording (default runs/<timestamp>)
 #
-# Ctrl-C stops every process cleanly; logs stay in the output directory.
+# The output directory gets plant.log, controller.log, monitor.log, the monitor's table
+# (monitor.txt), its CSV recording (recording.csv) and a figure of it (recording.svg).
+# Ctrl-C stops every process cleanly; logs and the recording stay in the output directory.
 set -euo pipefail
 
 period=0.5
@@ -26,6 +31,7 @@ jet=jet0
 out=""
 controller=npv
 reference=tracking
+secure=0
 while [ $# -gt 0 ]; do
   case "$1" in
     --period) period="$2"; shift 2 ;;
@@ -36,7 +42,8 @@ while [ $# -gt 0 ]; do
     --controller) controller="$2"; shift 2 ;;
     --reference) reference="$2"; shift 2 ;;
     --out) out="$2"; shift 2 ;;
-    -h|--help) sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --secure) secure=1; shift ;;
+    -h|--help) sed -n '2,24p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run.sh: unknown option $1 (try --help)" >&2; exit 2 ;;
   esac
 done
@@ -59,6 +66,17 @@ if [ "$duration" != "0" ]; then
   count_args=(--count "$samples")
 fi
 
+plant_net=()
+client_net=()
+controller_net=()
+if [ "$secure" = 1 ]; then
+  plant_net=(--zenoh-config configs/zenoh/secure-router.json5)
+  client_net=(--zenoh-config configs/zenoh/secure-client.json5
+    --zenoh-user monitor --zenoh-password-file configs/zenoh/users.txt)
+  controller_net=(--zenoh-config configs/zenoh/secure-client.json5
+    --zenoh-user controller --zenoh-password-file configs/zenoh/users.txt)
+fi
+
 pids=()
 stop() {
   trap - INT TERM
@@ -67,19 +85,22 @@ stop() {
 }
 trap 'stop; exit 130' INT TERM
 
-# The plant listens first and holds its first measurement until someone subscribes, so the
-# monitor's recording starts at sequence number 0.
+# The plant listens first and holds its first measurement until the controller is alive; the
+# monitor connects before the controller, so the recording starts at sequence number 0 and
+# the controller acts from the first sample.
 "$bin/plant-node" run --jet "$jet" --period "$period" --distance "$distance" \
-  --noise-std "$noise" --wait-for-subscriber 30 "${samples_args[@]}" 2>"$out/plant.log" &
+  --noise-std "$noise" --wait-for-controller 60 "${samples_args[@]}" "${plant_net[@]}" \
+  2>"$out/plant.log" &
 plant_pid=$!
 pids+=($plant_pid)
-"$bin/appj" monitor --jet "$jet" "${count_args[@]}" 2>"$out/monitor.log" > >(tee "$out/monitor.txt") &
+"$bin/appj" monitor --jet "$jet" "${count_args[@]}" --record "$out/recording.csv" \
+  "${client_net[@]}" 2>"$out/monitor.log" > >(tee "$out/monitor.txt") &
 pids+=($!)
-# Let the monitor connect first: the plant starts publishing on its first subscriber, and the
-# monitor should record from sequence number 0.
+# Let the monitor connect before the controller (whose liveliness starts the plant).
 sleep 1
 "$bin/controller-node" run --jet "$jet" --controller "$controller" --reference "$reference" \
-  --period "$period" --config configs/control.toml 2>"$out/controller.log" &
+  --period "$period" --config configs/control.toml "${controller_net[@]}" \
+  2>"$out/controller.log" &
 controller_pid=$!
 pids+=($controller_pid)
 
@@ -98,4 +119,6 @@ if [ "$status" -ne 0 ]; then
   tail -n 20 "$out/plant.log" >&2
   exit "$status"
 fi
+"$bin/appj" plot "$out/recording.csv" --out "$out/recording.svg" 2>>"$out/monitor.log" ||
+  echo "run.sh: could not draw the recording; see $out/monitor.log" >&2
 echo "run.sh: done; logs and recording in $out" >&2

@@ -44,6 +44,11 @@ enum Command {
     Monitor(MonitorArgs),
     /// Draw a CSV trace (an `appj monitor --record` file or an experiment trace) as an SVG.
     Plot(PlotArgs),
+    /// Print the figures of an `appj monitor --record` file (latency, statuses, RMSE) as JSON.
+    Summary {
+        /// The recording.
+        file: PathBuf,
+    },
     /// Run an experiment of the paper in lock-step simulation and write its results.
     Experiment(ExperimentArgs),
     /// Time one control step of each controller over closed-loop runs and print a table.
@@ -406,6 +411,10 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Monitor(a) => monitor(a)?,
         Command::Plot(a) => plot(a)?,
+        Command::Summary { file } => {
+            let summary = appj::node::monitor::summarize(&file)?;
+            println!("{}", serde_json::to_string_pretty(&summary)?);
+        }
         Command::Experiment(a) => experiment(a)?,
         Command::Bench(a) => {
             use appj::experiment::suite::{bench_steps, ControllerKind, SuiteSources};

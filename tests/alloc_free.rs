@@ -39,19 +39,27 @@ fn hot_path_does_not_allocate() {
             let mut y = vec![0.0; h.output_dim()];
             let mut jf = DMatrix::zeros(h.output_dim(), 2 * h.n);
             let mut jall = DMatrix::zeros(h.output_dim(), h.input_dim());
-            let region = Region::new(GLOBAL);
-            for _ in 0..3 {
-                pred.set_context(&p);
-                pred.set_context_physical(&d_mm, &mut buf);
-                pred.evaluate(&x);
-                pred.y_hat_physical_into(&mut y);
-                pred.evaluate_with_jacobian(&x, JacobianWrt::Future);
-                pred.output_jacobian_physical_into(&mut jf);
-                pred.evaluate_with_jacobian(&x, JacobianWrt::Full);
-                pred.output_jacobian_physical_into(&mut jall);
-            }
-            let st = region.change();
-            let n = st.allocations + st.reallocations;
+            // The allocator counts the whole process, so a stray allocation by the test
+            // harness's own thread can land in a region. The hot path is deterministic: if it
+            // allocated, every repetition would, so the quietest of five regions is its count.
+            let n = (0..5)
+                .map(|_| {
+                    let region = Region::new(GLOBAL);
+                    for _ in 0..3 {
+                        pred.set_context(&p);
+                        pred.set_context_physical(&d_mm, &mut buf);
+                        pred.evaluate(&x);
+                        pred.y_hat_physical_into(&mut y);
+                        pred.evaluate_with_jacobian(&x, JacobianWrt::Future);
+                        pred.output_jacobian_physical_into(&mut jf);
+                        pred.evaluate_with_jacobian(&x, JacobianWrt::Full);
+                        pred.output_jacobian_physical_into(&mut jall);
+                    }
+                    let st = region.change();
+                    st.allocations + st.reallocations
+                })
+                .min()
+                .expect("five regions");
             assert_eq!(
                 n, 0,
                 "{preset:?} hyper={hyper}: {n} allocations in the hot path"

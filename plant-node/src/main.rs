@@ -85,6 +85,10 @@ struct RunArgs {
     /// controller or monitor), so that it sees the run from sequence number 0.
     #[arg(long, value_name = "SECONDS")]
     wait_for_subscriber: Option<f64>,
+    /// Before the first measurement, wait up to this many seconds for the controller node's
+    /// liveliness token, so that the controller acts from the first sample.
+    #[arg(long, value_name = "SECONDS")]
+    wait_for_controller: Option<f64>,
     #[command(flatten)]
     net: NetArgs,
 }
@@ -142,6 +146,10 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
         wait_for_subscriber: args
             .wait_for_subscriber
             .map(|s| seconds(s, "wait-for-subscriber"))
+            .transpose()?,
+        wait_for_controller: args
+            .wait_for_controller
+            .map(|s| seconds(s, "wait-for-controller"))
             .transpose()?,
         ..PlantSettings::default()
     };

@@ -85,7 +85,7 @@ impl StepRow {
             "{},{},{},{},{},{},{},{},{},{},{},{},{}",
             m.seq,
             self.t_s,
-            self.t_wall_s,
+            format_args!("{:.6}", self.t_wall_s),
             m.ts_c,
             m.tg_c,
             m.distance_mm,
@@ -389,5 +389,110 @@ mod tests {
             "{}",
             empty.table_line()
         );
+    }
+}
+
+/// Figures of a recording (`appj monitor --record`), as `appj summary` prints them.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct RecordingSummary {
+    /// Rows recorded.
+    pub rows: usize,
+    /// Rows that no setpoint answered.
+    pub unanswered: usize,
+    /// Rows per controller status (`converged`, `waiting`, …).
+    pub statuses: BTreeMap<String, usize>,
+    /// Median receive-to-publish latency, ms.
+    pub latency_p50_ms: f64,
+    /// 99th percentile of the latency, ms.
+    pub latency_p99_ms: f64,
+    /// Largest latency, ms.
+    pub latency_max_ms: f64,
+    /// RMSE of the measured Ts against the reference it was steered to, °C: Ts at sample k
+    /// against the reference that the step at k − 1 planned for k, over every k whose previous
+    /// step was a solve (not `waiting`, `invalid`, `stale`).
+    pub rmse_measured_c: f64,
+}
+
+#[derive(Debug, serde::Deserialize)]
+struct RecordedRow {
+    seq: u64,
+    ts_c: f64,
+    ts_ref_c: Option<f64>,
+    step_ms: Option<f64>,
+    status: Option<String>,
+    power_w: Option<f64>,
+}
+
+/// Reads a recording and computes its [`RecordingSummary`].
+pub fn summarize(path: &std::path::Path) -> anyhow::Result<RecordingSummary> {
+    use anyhow::Context;
+    let mut reader = csv::Reader::from_path(path)
+        .with_context(|| format!("opening the recording {}", path.display()))?;
+    let rows = reader
+        .deserialize::<RecordedRow>()
+        .enumerate()
+        .map(|(i, r)| r.with_context(|| format!("{}: record {}", path.display(), i + 1)))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    anyhow::ensure!(!rows.is_empty(), "{} holds no rows", path.display());
+    let mut statuses = BTreeMap::new();
+    for r in &rows {
+        *statuses
+            .entry(r.status.clone().unwrap_or_else(|| "-".into()))
+            .or_insert(0) += 1;
+    }
+    let mut latency: Vec<f64> = rows.iter().filter_map(|r| r.step_ms).collect();
+    latency.sort_by(f64::total_cmp);
+    let quantile = |p: f64| {
+        if latency.is_empty() {
+            return f64::NAN;
+        }
+        let i = ((p * latency.len() as f64).ceil() as usize).clamp(1, latency.len()) - 1;
+        latency[i]
+    };
+    let solved = |r: &RecordedRow| {
+        r.status
+            .as_deref()
+            .is_some_and(|s| !matches!(s, "waiting" | "invalid" | "stale"))
+    };
+    let errors: Vec<f64> = rows
+        .windows(2)
+        .filter(|w| w[1].seq == w[0].seq + 1 && solved(&w[0]))
+        .filter_map(|w| w[0].ts_ref_c.map(|r| w[1].ts_c - r))
+        .collect();
+    let rmse = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
+    Ok(RecordingSummary {
+        rows: rows.len(),
+        unanswered: rows.iter().filter(|r| r.power_w.is_none()).count(),
+        statuses,
+        latency_p50_ms: quantile(0.5),
+        latency_p99_ms: quantile(0.99),
+        latency_max_ms: latency.last().copied().unwrap_or(f64::NAN),
+        rmse_measured_c: rmse,
+    })
+}
+
+#[cfg(test)]
+mod summary_tests {
+    use super::*;
+
+    #[test]
+    fn summary_aligns_each_sample_with_the_reference_planned_for_it() {
+        let path = std::env::temp_dir().join(format!("appj-summary-{}.csv", std::process::id()));
+        let body = [
+            CSV_HEADER,
+            "0,0,0,30,50,4,3,3,38,1,0,0,waiting",
+            "1,0.5,0.5,37,50,4,3,3,38,2,1,3,converged",
+            "2,1,1,38.5,50,4,3,3,40,3,2,3,converged",
+            "3,1.5,1.5,39,50,4,,,,,,,",
+        ]
+        .join("\n");
+        std::fs::write(&path, body).unwrap();
+        let s = summarize(&path).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        assert_eq!((s.rows, s.unanswered), (4, 1));
+        assert_eq!(s.statuses["converged"], 2);
+        assert_eq!((s.latency_p50_ms, s.latency_max_ms), (2.0, 3.0));
+        // Errors: Ts(2) − 38 = 0.5 and Ts(3) − 40 = −1 (the waiting step's sample is skipped).
+        assert!((s.rmse_measured_c - (1.25f64 / 2.0).sqrt()).abs() < 1e-12);
     }
 }

@@ -38,6 +38,9 @@ pub struct PlantSettings {
     /// Before the first measurement, wait up to this long for a subscriber to the measurement
     /// key, so that a recording starts at sequence number 0 (no wait if `None`).
     pub wait_for_subscriber: Option<Duration>,
+    /// Before the first measurement, wait up to this long for the controller's liveliness
+    /// token, so that the controller acts from the first sample (no wait if `None`).
+    pub wait_for_controller: Option<Duration>,
 }
 
 impl Default for PlantSettings {
@@ -53,6 +56,7 @@ impl Default for PlantSettings {
             watchdog: Duration::from_secs(2),
             max_samples: None,
             wait_for_subscriber: None,
+            wait_for_controller: None,
         }
     }
 }
@@ -196,6 +200,9 @@ pub async fn run_plant(
     if let Some(limit) = settings.wait_for_subscriber {
         wait_for_subscriber(&publisher, limit).await?;
     }
+    if let Some(limit) = settings.wait_for_controller {
+        wait_for_controller(session, &jet, limit).await?;
+    }
     let mut core = PlantCore::new(settings, Instant::now())?;
     tracing::info!(%jet, period_ms = period.as_millis() as u64, "plant node running");
 
@@ -219,10 +226,47 @@ pub async fn run_plant(
             }
         }
     }
+    if core.finished() {
+        // Stay on the network one more period, so that the answer to the last measurement
+        // still reaches everyone routed through this node (and is counted).
+        let linger = tokio::time::sleep(period.min(Duration::from_secs(1)));
+        tokio::pin!(linger);
+        loop {
+            tokio::select! {
+                _ = &mut linger => break,
+                sample = setpoints.recv_async() => {
+                    let Ok(sample) = sample else { break };
+                    log_outcome(&core.on_setpoint(&sample.payload().to_bytes(), Instant::now()));
+                }
+            }
+        }
+    }
     token.undeclare().await.map_err(zerr)?;
     let counters = core.counters();
     tracing::info!(?counters, "plant node stopped");
     Ok(counters)
+}
+
+/// Waits for the controller's liveliness token of `jet`, or until `limit` passes.
+async fn wait_for_controller(
+    session: &zenoh::Session,
+    jet: &JetId,
+    limit: Duration,
+) -> anyhow::Result<()> {
+    let tokens = session
+        .liveliness()
+        .declare_subscriber(alive_key(jet, "controller"))
+        .history(true)
+        .await
+        .map_err(super::zenoh_error)?;
+    match tokio::time::timeout(limit, tokens.recv_async()).await {
+        Ok(_) => tracing::info!("controller is alive: starting"),
+        Err(_) => tracing::warn!(
+            waited_ms = limit.as_millis() as u64,
+            "no controller yet: starting anyway"
+        ),
+    }
+    tokens.undeclare().await.map_err(super::zenoh_error)
 }
 
 /// Polls the publisher's matching status until someone subscribes or `limit` passes.
