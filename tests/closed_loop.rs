@@ -1,9 +1,7 @@
 //! Both nodes in one process over Zenoh: NPV-DeePC on the shipped HyperDNN closes the loop
 //! around the simulated jet.
 
-use crate::support::linked_sessions;
-use appj::control::{ControlConfig, ObjectiveKind};
-use appj::experiment::suite::{build, ControllerKind, SuiteSources};
+use crate::support::{linked_sessions, npv_controller};
 use appj::limits::INPUT_BOUNDS;
 use appj::node::controller::{run_controller, ControllerCore, ControllerSettings, Reference};
 use appj::node::plant::{run_plant, PlantSettings};
@@ -15,15 +13,7 @@ use std::time::Duration;
 async fn npv_deepc_tracks_a_reference_change_between_two_sessions() {
     let (plant_side, controller_side) = linked_sessions().await;
     let jet = JetId::new("loop").unwrap();
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-    let controller = build(
-        ControllerKind::Npv,
-        ObjectiveKind::Tracking,
-        &ControlConfig::default(),
-        &SuiteSources::shipped(root),
-        None,
-    )
-    .unwrap();
+    let controller = npv_controller();
     let period = Duration::from_millis(60);
     let settings = ControllerSettings {
         jet: jet.clone(),

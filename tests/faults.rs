@@ -4,9 +4,7 @@
 //! under a running plant node. Every time, the loop must resume and no setpoint outside the
 //! input bounds may appear.
 
-use crate::support::{linked_sessions, session};
-use appj::control::{ControlConfig, ObjectiveKind};
-use appj::experiment::suite::{build, ControllerKind, SuiteSources};
+use crate::support::{linked_sessions, npv_controller, session};
 use appj::limits::INPUT_BOUNDS;
 use appj::node::controller::{
     run_controller, ControllerCore, ControllerCounters, ControllerSettings, Reference,
@@ -24,15 +22,7 @@ const REFERENCE_C: f64 = 39.0;
 const STRAY_SEQ: u64 = 999_999;
 
 fn npv_core(jet: &JetId, period: Duration) -> ControllerCore {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-    let controller = build(
-        ControllerKind::Npv,
-        ObjectiveKind::Tracking,
-        &ControlConfig::default(),
-        &SuiteSources::shipped(root),
-        None,
-    )
-    .unwrap();
+    let controller = npv_controller();
     let settings = ControllerSettings {
         jet: jet.clone(),
         period,

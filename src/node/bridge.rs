@@ -18,7 +18,7 @@
 use super::gate::{log_outcome, safe_input, SetpointCounters, SetpointGate, SetpointOutcome};
 use crate::plant::Inputs;
 use anyhow::Context;
-use appj_msgs::{alive_key, encode, topic_key, JetId, Measurement, Topic};
+use appj_msgs::{encode, JetId, Measurement};
 use serde::{Deserialize, Serialize};
 use std::future::Future;
 use std::process::Stdio;
@@ -174,19 +174,11 @@ pub async fn run_bridge(
 
     let jet = settings.jet.clone();
     let zerr = super::zenoh_error;
-    let publisher = session
-        .declare_publisher(topic_key(&jet, Topic::Measurement))
-        .await
-        .map_err(zerr)?;
-    let setpoints = session
-        .declare_subscriber(topic_key(&jet, Topic::Setpoint))
-        .await
-        .map_err(zerr)?;
-    let token = session
-        .liveliness()
-        .declare_token(alive_key(&jet, "plant"))
-        .await
-        .map_err(zerr)?;
+    let super::plant::PlantSide {
+        publisher,
+        setpoints,
+        token,
+    } = super::plant::PlantSide::declare(session, &jet).await?;
     tracing::info!(%jet, ?program, "bridge running");
 
     let mut gate = SetpointGate::new(settings.initial_input, settings.watchdog, Instant::now());

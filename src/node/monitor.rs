@@ -103,28 +103,36 @@ impl StepRow {
 /// Joins measurements, setpoints and statistics by sequence number.
 ///
 /// A row is complete when both its setpoint and its statistics record have arrived; a row is
-/// also released, incomplete, when a later measurement arrives (the controller did not answer
-/// it in time, or is not running).
+/// also released, incomplete, when the measurement after the next one arrives (the controller
+/// did not answer it within a period, or is not running). Answers that arrive before their
+/// measurement (they travel on other keys) wait for it.
 #[derive(Debug, Default)]
 pub struct StepJoiner {
     pending: BTreeMap<u64, StepRow>,
+    /// Answers that overtook their measurement (they travel on other keys), by its `seq`.
+    early: BTreeMap<u64, (Option<Setpoint>, Option<ControllerStats>)>,
+    /// Rows below this sequence number have been released: answers to them are late.
+    released_below: u64,
     first: Option<(u64, u64)>,
 }
 
 impl StepJoiner {
-    /// Adds a measurement; returns the earlier rows it releases, oldest first.
+    /// Adds a measurement; returns the rows it completes or releases, oldest first.
     pub fn measurement(&mut self, m: Measurement) -> Vec<StepRow> {
         let (seq0, t0) = *self.first.get_or_insert((m.seq, m.t_valid_ns));
-        let released = self.release_before(m.seq);
+        let seq = m.seq;
+        let mut out = self.release_before(seq.saturating_sub(1));
+        let (setpoint, stats) = self.early.remove(&seq).unwrap_or_default();
         let row = StepRow {
-            t_s: m.seq.saturating_sub(seq0) as f64 * SAMPLE_TIME_S,
+            t_s: seq.saturating_sub(seq0) as f64 * SAMPLE_TIME_S,
             t_wall_s: m.t_valid_ns.saturating_sub(t0) as f64 * 1e-9,
             measurement: m,
-            setpoint: None,
-            stats: None,
+            setpoint,
+            stats,
         };
-        self.pending.insert(row.measurement.seq, row);
-        released
+        self.pending.insert(seq, row);
+        out.extend(self.take_if_complete(seq));
+        out
     }
 
     /// Adds a setpoint; returns the row it completes (with any older rows), oldest first.
@@ -132,6 +140,7 @@ impl StepJoiner {
         let seq = s.answers_seq;
         match self.pending.get_mut(&seq) {
             Some(row) => row.setpoint = Some(s),
+            None if seq >= self.released_below => self.early.entry(seq).or_default().0 = Some(s),
             None => return Vec::new(),
         }
         self.take_if_complete(seq)
@@ -143,6 +152,7 @@ impl StepJoiner {
         let seq = s.seq;
         match self.pending.get_mut(&seq) {
             Some(row) => row.stats = Some(s),
+            None if seq >= self.released_below => self.early.entry(seq).or_default().1 = Some(s),
             None => return Vec::new(),
         }
         self.take_if_complete(seq)
@@ -154,6 +164,9 @@ impl StepJoiner {
     }
 
     fn release_before(&mut self, seq: u64) -> Vec<StepRow> {
+        self.released_below = self.released_below.max(seq);
+        // Answers to measurements that never came are dropped with the rows of their time.
+        self.early = self.early.split_off(&self.released_below);
         let later = self.pending.split_off(&seq);
         std::mem::replace(&mut self.pending, later)
             .into_values()
@@ -170,6 +183,7 @@ impl StepJoiner {
         }
         // Rows are written in order, so older incomplete ones go out first, as they are.
         let mut out = self.release_before(seq);
+        self.released_below = self.released_below.max(seq + 1);
         out.extend(self.pending.remove(&seq));
         out
     }
@@ -217,16 +231,17 @@ pub async fn run_monitor(
     shutdown: impl Future<Output = ()>,
 ) -> anyhow::Result<MonitorCounts> {
     let zerr = super::zenoh_error;
-    let measurements = session
-        .declare_subscriber(topic_key(jet, Topic::Measurement))
-        .await
-        .map_err(zerr)?;
+    // Answers first: whatever measurement the monitor sees, it also sees what answered it.
     let setpoints = session
         .declare_subscriber(topic_key(jet, Topic::Setpoint))
         .await
         .map_err(zerr)?;
     let stats = session
         .declare_subscriber(topic_key(jet, Topic::Stats))
+        .await
+        .map_err(zerr)?;
+    let measurements = session
+        .declare_subscriber(topic_key(jet, Topic::Measurement))
         .await
         .map_err(zerr)?;
     let mut counts = MonitorCounts::default();
@@ -250,24 +265,12 @@ pub async fn run_monitor(
         if count.is_some_and(|n| counts.rows >= n) {
             break;
         }
+        // Biased towards the answers: when the monitor falls behind, the answer to a
+        // measurement is taken before the next measurement, which would release its row.
         tokio::select! {
+            biased;
             _ = &mut shutdown => break,
             _ = &mut grace => break,
-            Ok(sample) = measurements.recv_async() => {
-                match decode::<Measurement>(&sample.payload().to_bytes()) {
-                    Ok(m) => {
-                        measured += 1;
-                        write(joiner.measurement(m), &mut counts, &mut sinks)?;
-                        if count.is_some_and(|n| measured >= n) {
-                            grace.as_mut().reset(tokio::time::Instant::now() + LAST_ROW_GRACE);
-                        }
-                    }
-                    Err(e) => {
-                        counts.malformed += 1;
-                        tracing::warn!(error = %e, "malformed measurement");
-                    }
-                }
-            }
             Ok(sample) = setpoints.recv_async() => {
                 match decode::<Setpoint>(&sample.payload().to_bytes()) {
                     Ok(s) => {
@@ -289,6 +292,21 @@ pub async fn run_monitor(
                     Err(e) => {
                         counts.malformed += 1;
                         tracing::warn!(error = %e, "malformed statistics record");
+                    }
+                }
+            }
+            Ok(sample) = measurements.recv_async() => {
+                match decode::<Measurement>(&sample.payload().to_bytes()) {
+                    Ok(m) => {
+                        measured += 1;
+                        write(joiner.measurement(m), &mut counts, &mut sinks)?;
+                        if count.is_some_and(|n| measured >= n) {
+                            grace.as_mut().reset(tokio::time::Instant::now() + LAST_ROW_GRACE);
+                        }
+                    }
+                    Err(e) => {
+                        counts.malformed += 1;
+                        tracing::warn!(error = %e, "malformed measurement");
                     }
                 }
             }
@@ -348,17 +366,33 @@ mod tests {
         let row = j.stats(st(4)).pop().expect("complete row");
         assert_eq!((row.measurement.seq, row.t_s, row.t_wall_s), (4, 0.0, 0.0));
         assert_eq!(row.setpoint.unwrap().answers_seq, 4);
-        // An unanswered measurement is released by the next one; answers to unknown
-        // measurements are ignored.
+        // An answer may come up to a period late; an unanswered measurement is released by
+        // the one after next. Answers to unknown measurements are ignored.
         assert!(j.measurement(m(5)).is_empty());
         assert!(j.setpoint(sp(99)).is_empty());
-        let released = j.measurement(m(6));
+        assert!(j.measurement(m(6)).is_empty());
+        let released = j.measurement(m(7));
         assert_eq!(released.len(), 1);
         assert_eq!(released[0].measurement.seq, 5);
         assert!(released[0].setpoint.is_none() && released[0].stats.is_none());
         let rest = j.drain();
-        assert_eq!(rest.len(), 1);
+        assert_eq!(rest.len(), 2);
         assert!((rest[0].t_s - 1.0).abs() < 1e-12 && (rest[0].t_wall_s - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn answers_that_overtake_their_measurement_are_kept() {
+        let mut j = StepJoiner::default();
+        assert!(j.setpoint(sp(3)).is_empty());
+        assert!(j.stats(st(3)).is_empty());
+        let rows = j.measurement(m(3));
+        assert_eq!(rows.len(), 1);
+        assert!(rows[0].setpoint.is_some() && rows[0].stats.is_some());
+        // Late answers to released rows, and early ones whose measurement never comes, go.
+        assert!(j.setpoint(sp(2)).is_empty());
+        j.setpoint(sp(4));
+        j.measurement(m(6));
+        assert!(j.early.is_empty(), "{:?}", j.early);
     }
 
     #[test]

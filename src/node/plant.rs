@@ -184,19 +184,11 @@ pub async fn run_plant(
     let jet = settings.jet.clone();
     let period = settings.period;
     let zerr = super::zenoh_error;
-    let publisher = session
-        .declare_publisher(topic_key(&jet, Topic::Measurement))
-        .await
-        .map_err(zerr)?;
-    let setpoints = session
-        .declare_subscriber(topic_key(&jet, Topic::Setpoint))
-        .await
-        .map_err(zerr)?;
-    let token = session
-        .liveliness()
-        .declare_token(alive_key(&jet, "plant"))
-        .await
-        .map_err(zerr)?;
+    let PlantSide {
+        publisher,
+        setpoints,
+        token,
+    } = PlantSide::declare(session, &jet).await?;
     if let Some(limit) = settings.wait_for_subscriber {
         wait_for_subscriber(&publisher, limit).await?;
     }
@@ -245,6 +237,39 @@ pub async fn run_plant(
     let counters = core.counters();
     tracing::info!(?counters, "plant node stopped");
     Ok(counters)
+}
+
+/// What the plant's place on the network holds, for the plant node and the bridge alike: the
+/// measurement publisher, the setpoint subscriber and the `plant` liveliness token.
+pub(super) struct PlantSide<'a> {
+    pub(super) publisher: zenoh::pubsub::Publisher<'a>,
+    pub(super) setpoints:
+        zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    pub(super) token: zenoh::liveliness::LivelinessToken,
+}
+
+impl PlantSide<'_> {
+    pub(super) async fn declare(session: &zenoh::Session, jet: &JetId) -> anyhow::Result<Self> {
+        let zerr = super::zenoh_error;
+        let publisher = session
+            .declare_publisher(topic_key(jet, Topic::Measurement))
+            .await
+            .map_err(zerr)?;
+        let setpoints = session
+            .declare_subscriber(topic_key(jet, Topic::Setpoint))
+            .await
+            .map_err(zerr)?;
+        let token = session
+            .liveliness()
+            .declare_token(alive_key(jet, "plant"))
+            .await
+            .map_err(zerr)?;
+        Ok(Self {
+            publisher,
+            setpoints,
+            token,
+        })
+    }
 }
 
 /// Waits for the controller's liveliness token of `jet`, or until `limit` passes.

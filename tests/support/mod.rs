@@ -49,3 +49,17 @@ pub async fn next_payload(
         .expect("subscriber closed");
     sample.payload().to_bytes().into_owned()
 }
+
+/// NPV-DeePC on the shipped HyperDNN with the built-in configuration, for the tracking objective.
+pub fn npv_controller() -> Box<dyn appj::control::Controller> {
+    use appj::experiment::suite::{build, ControllerKind, SuiteSources};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    build(
+        ControllerKind::Npv,
+        appj::control::ObjectiveKind::Tracking,
+        &appj::control::ControlConfig::default(),
+        &SuiteSources::shipped(root),
+        None,
+    )
+    .expect("the shipped NPV-DeePC builds")
+}
