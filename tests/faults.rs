@@ -266,7 +266,8 @@ async fn the_plant_goes_safe_when_the_controller_stops_and_recovers_when_it_retu
     controller_side.close().await.unwrap();
 }
 
-/// Two loops on one Zenoh network, told apart by their jet ids only.
+/// Two loops on one Zenoh network, told apart by their jet ids only, each given its reference
+/// on its own reference topic.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn two_jets_on_one_network_do_not_interfere() {
     let s = session(None, None).await;
@@ -275,12 +276,16 @@ async fn two_jets_on_one_network_do_not_interfere() {
     let mut tasks = Vec::new();
     for (name, reference) in references {
         let jet = JetId::new(name).unwrap();
-        let mut core = npv_core(&jet, period);
-        core.on_reference(&encode(&appj_msgs::ReferenceChange {
+        let (stop, ctl) = start_controller(&s, npv_core(&jet, period));
+        // Each loop gets its reference live, over its own reference topic.
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        let change = appj_msgs::ReferenceChange {
             ts_ref_c: reference,
-        }))
-        .unwrap();
-        let (stop, ctl) = start_controller(&s, core);
+        };
+        s.put(topic_key(&jet, Topic::Reference), encode(&change))
+            .await
+            .unwrap();
+        tokio::time::sleep(Duration::from_millis(100)).await;
         let measurements = s
             .declare_subscriber(topic_key(&jet, Topic::Measurement))
             .await
@@ -317,6 +322,7 @@ async fn two_jets_on_one_network_do_not_interfere() {
             .fold(0.0, f64::max);
         assert!(worst < 0.3, "{name}: error {worst} °C");
         assert_eq!(counters.malformed, 0, "{name} saw the other jet's messages");
+        assert_eq!(counters.references_applied, 1, "{name}");
     }
     s.close().await.unwrap();
 }

@@ -58,7 +58,7 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
         [k] => k,
         _ => anyhow::bail!("--controller takes one of npv, neural, deepc, mpc"),
     };
-    let config = match &args.config {
+    let mut config = match &args.config {
         Some(p) => ControlConfig::load(p)?,
         None => ControlConfig::default(),
     };
@@ -66,6 +66,15 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
         .ok()
         .filter(|p| !p.is_zero())
         .with_context(|| format!("--period must be > 0 s, got {}", args.period))?;
+    // A solve may use at most half the period, so that the fallback still goes out in time.
+    let half_period_ms = period.as_secs_f64() * 1e3 / 2.0;
+    if config.sqp.max_time_ms > half_period_ms {
+        tracing::info!(
+            max_time_ms = half_period_ms,
+            "SQP time cap lowered to half the period"
+        );
+        config.sqp.max_time_ms = half_period_ms;
+    }
     let mut sources = SuiteSources::shipped(std::path::Path::new("."));
     sources.npv_model = args.model;
     sources.neural_model = args.dnn_model;
