@@ -8,7 +8,8 @@
 //! - [`data`]: recorded time series, the open-loop experiment, scaling and Hankel matrices;
 //! - [`nn`]: the HyperDNN and plain DNN: model files, least squares, inference with Jacobians;
 //! - [`train`]: training with candle (Adam, clipping, early stopping, condition-number penalty);
-//! - [`plot`]: figures of runs (experiment reports, `appj plot` of recordings);
+//! - [`plot`]: figures of runs (experiment reports, `appj plot` of recordings); [`records`]:
+//!   reading CSV records by column name;
 //! - [`pipeline`]: the workflows of the `appj` subcommands (gen-data, train, evaluate, study);
 //! - [`control`]: the predictive controllers; [`sysid`]: subspace identification for MPC;
 //! - [`experiment`]: the paper's experiments in lock-step simulation, their metrics and figures;
@@ -24,6 +25,7 @@ pub mod node;
 pub mod pipeline;
 pub mod plant;
 pub mod plot;
+pub mod records;
 pub mod scenario;
 pub mod schedule;
 pub mod sysid;

@@ -2,7 +2,6 @@
 //! dose experiment) the delivered dose over time, one panel each, several runs overlaid. Used by
 //! `appj experiment` for its reports and by `appj plot` for recordings of live runs.
 
-use anyhow::Context;
 use plotters::prelude::*;
 use serde::Deserialize;
 use std::path::Path;
@@ -48,15 +47,7 @@ fn number_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error
 /// (`runs/experiment-*/traces/*.csv`). Needs `t_s`, `ts_c`, `tg_c`, `power_w`, `flow_slm` and
 /// `distance_mm`; `ts_ref_c` and `cem_min` are drawn when present.
 pub fn read_csv(path: &Path) -> anyhow::Result<Vec<PlotRow>> {
-    let mut reader = csv::Reader::from_path(path)
-        .with_context(|| format!("opening the trace {}", path.display()))?;
-    let rows = reader
-        .deserialize::<PlotRow>()
-        .enumerate()
-        .map(|(i, row)| row.with_context(|| format!("{}: record {}", path.display(), i + 1)))
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    anyhow::ensure!(!rows.is_empty(), "{} holds no samples", path.display());
-    Ok(rows)
+    crate::records::read(path, "the trace")
 }
 
 /// One run to draw, with its legend label.

@@ -459,15 +459,7 @@ struct RecordedRow {
 
 /// Reads a recording and computes its [`RecordingSummary`].
 pub fn summarize(path: &std::path::Path) -> anyhow::Result<RecordingSummary> {
-    use anyhow::Context;
-    let mut reader = csv::Reader::from_path(path)
-        .with_context(|| format!("opening the recording {}", path.display()))?;
-    let rows = reader
-        .deserialize::<RecordedRow>()
-        .enumerate()
-        .map(|(i, r)| r.with_context(|| format!("{}: record {}", path.display(), i + 1)))
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    anyhow::ensure!(!rows.is_empty(), "{} holds no rows", path.display());
+    let rows: Vec<RecordedRow> = crate::records::read(path, "the recording")?;
     let mut statuses = BTreeMap::new();
     for r in &rows {
         *statuses
