@@ -131,3 +131,33 @@ fn simulate_refuses_bad_rows_and_writes_nothing() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("line 3"), "{err}");
 }
+
+fn free_endpoint() -> String {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .unwrap();
+    format!("tcp/127.0.0.1:{port}")
+}
+
+#[test]
+fn bridge_runs_the_command_after_the_double_dash_and_reports_its_failure() {
+    let ep = free_endpoint();
+    let out = plant_node(
+        &[
+            "bridge",
+            "--listen",
+            &ep,
+            "--",
+            "sh",
+            "-c",
+            "echo oops; exit 3",
+        ],
+        "",
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("exited with") && err.contains("3"), "{err}");
+    let none = plant_node(&["bridge", "--listen", &ep], "");
+    assert!(!none.status.success(), "a bridge without a command ran");
+}
