@@ -43,7 +43,7 @@ while [ $# -gt 0 ]; do
     --reference) reference="$2"; shift 2 ;;
     --out) out="$2"; shift 2 ;;
     --secure) secure=1; shift ;;
-    -h|--help) sed -n '2,24p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,23p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run.sh: unknown option $1 (try --help)" >&2; exit 2 ;;
   esac
 done
