@@ -83,7 +83,11 @@ stop() {
   for pid in "${pids[@]}"; do kill -INT "$pid" 2>/dev/null || true; done
   wait || true
 }
-trap 'stop; exit 130' INT TERM
+draw() {
+  "$bin/appj" plot "$out/recording.csv" --out "$out/recording.svg" 2>>"$out/monitor.log" ||
+    echo "run.sh: could not draw the recording; see $out/monitor.log" >&2
+}
+trap 'stop; draw; echo "run.sh: stopped; logs and recording in $out" >&2; exit 130' INT TERM
 
 # The plant listens first and holds its first measurement until the controller is alive; the
 # monitor connects before the controller, so the recording starts at sequence number 0 and
@@ -119,6 +123,5 @@ if [ "$status" -ne 0 ]; then
   tail -n 20 "$out/plant.log" >&2
   exit "$status"
 fi
-"$bin/appj" plot "$out/recording.csv" --out "$out/recording.svg" 2>>"$out/monitor.log" ||
-  echo "run.sh: could not draw the recording; see $out/monitor.log" >&2
+draw
 echo "run.sh: done; logs and recording in $out" >&2
