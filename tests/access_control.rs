@@ -125,7 +125,7 @@ async fn only_the_controller_drives_setpoints_and_only_the_plant_measurements() 
 }
 
 #[test]
-fn the_secure_configurations_fill_in_each_role_and_refuse_unknown_users() {
+fn the_secure_configurations_set_each_role_and_refuse_unknown_users() {
     let router = router_args("tcp/127.0.0.1:7447")
         .to_config(Role::Listener)
         .unwrap();

@@ -137,23 +137,29 @@ impl StepJoiner {
 
     /// Adds a setpoint; returns the row it completes (with any older rows), oldest first.
     pub fn setpoint(&mut self, s: Setpoint) -> Vec<StepRow> {
-        let seq = s.answers_seq;
-        match self.pending.get_mut(&seq) {
-            Some(row) => row.setpoint = Some(s),
-            None if seq >= self.released_below => self.early.entry(seq).or_default().0 = Some(s),
-            None => return Vec::new(),
-        }
-        self.take_if_complete(seq)
+        self.answer(s.answers_seq, |setpoint, _| *setpoint = Some(s))
     }
 
     /// Adds a statistics record; returns the row it completes (with any older rows), oldest
     /// first.
     pub fn stats(&mut self, s: ControllerStats) -> Vec<StepRow> {
-        let seq = s.seq;
-        match self.pending.get_mut(&seq) {
-            Some(row) => row.stats = Some(s),
-            None if seq >= self.released_below => self.early.entry(seq).or_default().1 = Some(s),
-            None => return Vec::new(),
+        self.answer(s.seq, |_, stats| *stats = Some(s))
+    }
+
+    /// Files an answer to measurement `seq` with its row, or with the early answers if the
+    /// measurement has not arrived yet; drops it if that row is already out.
+    fn answer(
+        &mut self,
+        seq: u64,
+        file: impl FnOnce(&mut Option<Setpoint>, &mut Option<ControllerStats>),
+    ) -> Vec<StepRow> {
+        if let Some(row) = self.pending.get_mut(&seq) {
+            file(&mut row.setpoint, &mut row.stats);
+        } else if seq >= self.released_below {
+            let (setpoint, stats) = self.early.entry(seq).or_default();
+            file(setpoint, stats);
+        } else {
+            return Vec::new();
         }
         self.take_if_complete(seq)
     }

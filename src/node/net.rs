@@ -43,10 +43,9 @@ impl NetArgs {
     /// The Zenoh configuration for a node of `role`.
     ///
     /// Without a file: peer mode, multicast scouting off, and loopback endpoints only (see
-    /// [`Role`]). With a file, its settings hold, except that endpoints given on the command
-    /// line replace the file's and endpoints the file leaves empty get the role's default (a
-    /// client gets no listen endpoint).
-    /// `--zenoh-user` and `--zenoh-password-file` set the user-password credentials.
+    /// [`Role`]). With a file, its settings hold (the shipped ones set their endpoints), except
+    /// that endpoints given on the command line replace the file's. `--zenoh-user` and
+    /// `--zenoh-password-file` set the user-password credentials.
     pub fn to_config(&self, role: Role) -> anyhow::Result<zenoh::Config> {
         let mut config = match &self.zenoh_config {
             Some(path) => zenoh::Config::from_file(path)
@@ -62,28 +61,20 @@ impl NetArgs {
                     "connect/retry",
                     "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}",
                 )?;
-                set(&mut c, "listen/endpoints", "[]")?;
-                set(&mut c, "connect/endpoints", "[]")?;
+                let (listen, connect): (&[&str], &[&str]) = match role {
+                    Role::Listener => (&[DEFAULT_ENDPOINT], &[]),
+                    Role::Connector => (&["tcp/127.0.0.1:0"], &[DEFAULT_ENDPOINT]),
+                };
+                set(&mut c, "listen/endpoints", &json_list(listen))?;
+                set(&mut c, "connect/endpoints", &json_list(connect))?;
                 c
             }
         };
-        // A client does not listen: it reaches everyone through its router.
-        let client = config.get_json("mode").is_ok_and(|m| m == "\"client\"");
-        let (listen, connect): (&[&str], &[&str]) = match role {
-            Role::Listener => (&[DEFAULT_ENDPOINT], &[]),
-            Role::Connector if client => (&[], &[DEFAULT_ENDPOINT]),
-            Role::Connector => (&["tcp/127.0.0.1:0"], &[DEFAULT_ENDPOINT]),
-        };
-        // The command line wins; else the file's endpoints; else the role's loopback default.
-        for (key, given, default) in [
-            ("listen/endpoints", &self.listen, listen),
-            ("connect/endpoints", &self.connect, connect),
-        ] {
-            if !given.is_empty() {
-                set(&mut config, key, &json_list(given))?;
-            } else if endpoints_unset(&config, key) {
-                set(&mut config, key, &json_list(default))?;
-            }
+        if !self.listen.is_empty() {
+            set(&mut config, "listen/endpoints", &json_list(&self.listen))?;
+        }
+        if !self.connect.is_empty() {
+            set(&mut config, "connect/endpoints", &json_list(&self.connect))?;
         }
         if let (Some(user), Some(file)) = (&self.zenoh_user, &self.zenoh_password_file) {
             let password = password_for(user, file)?;
@@ -120,24 +111,6 @@ pub fn loopback_config(listen: &[String], connect: &[String]) -> anyhow::Result<
         ..NetArgs::default()
     }
     .to_config(Role::Listener)
-}
-
-/// Whether a configuration leaves `key` without endpoints (empty, or absent for this mode).
-fn endpoints_unset(config: &zenoh::Config, key: &str) -> bool {
-    config
-        .get_json(key)
-        .ok()
-        .and_then(|json| serde_json::from_str::<serde_json::Value>(&json).ok())
-        .is_none_or(|v| match v {
-            serde_json::Value::Array(a) => a.is_empty(),
-            serde_json::Value::Null => true,
-            // A per-mode value ({peer: [...], ...}): unset if this mode's list is empty.
-            serde_json::Value::Object(o) => o
-                .get("peer")
-                .and_then(|p| p.as_array())
-                .is_none_or(|a| a.is_empty()),
-            _ => false,
-        })
 }
 
 /// The password of `user` in `file`: its line `user:password`, or the file's only line.
