@@ -200,6 +200,26 @@ struct DataGenArgs {
     /// Seed of the open-loop experiment when data are generated.
     #[arg(long, default_value_t = GenerateSettings::default().seed)]
     data_seed: u64,
+    /// Shortest and longest hold of each random input, samples, as `MIN:MAX` [default: the
+    /// generator's, 1:20].
+    #[arg(long, value_parser = parse_hold)]
+    input_hold: Option<(usize, usize)>,
+}
+
+fn parse_hold(s: &str) -> Result<(usize, usize), String> {
+    let (lo, hi) = s
+        .split_once(':')
+        .ok_or_else(|| format!("expected MIN:MAX samples, got {s:?}"))?;
+    let parse = |v: &str| {
+        v.trim()
+            .parse::<usize>()
+            .map_err(|e| format!("{v:?} is not a number of samples: {e}"))
+    };
+    let (lo, hi) = (parse(lo)?, parse(hi)?);
+    if lo == 0 || hi < lo {
+        return Err(format!("need 1 ≤ MIN ≤ MAX, got {lo}:{hi}"));
+    }
+    Ok((lo, hi))
 }
 
 impl DataGenArgs {
@@ -207,6 +227,9 @@ impl DataGenArgs {
         GenerateSettings {
             samples: self.samples,
             seed: self.data_seed,
+            input_hold: self
+                .input_hold
+                .unwrap_or(GenerateSettings::default().input_hold),
             ..GenerateSettings::default()
         }
     }
@@ -275,6 +298,10 @@ struct TrainArgs {
     /// Output model directory.
     #[arg(long)]
     out: PathBuf,
+    /// Fine-tune this trained model (same configuration) instead of starting from random
+    /// weights; its least-squares output layer is the starting output layer.
+    #[arg(long, value_name = "MODEL_DIR")]
+    init_from: Option<PathBuf>,
     #[command(flatten)]
     gen: DataGenArgs,
     #[command(flatten)]
@@ -362,6 +389,7 @@ fn run(cli: Cli) -> Result<()> {
                 arch: a.config.architecture(Horizons::default(), !a.no_hyper),
                 settings: a.training.settings(),
                 split: Split::default(),
+                init_from: a.init_from.clone(),
             };
             let stop = stop_flag()?;
             let pb = progress(req.settings.epochs, a.config.name());
@@ -467,6 +495,20 @@ fn main() -> ExitCode {
         Err(e) => {
             eprintln!("appj: error: {e:#}");
             ExitCode::FAILURE
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_hold;
+
+    #[test]
+    fn input_hold_parses_min_max_and_refuses_the_rest() {
+        assert_eq!(parse_hold("1:40"), Ok((1, 40)));
+        assert_eq!(parse_hold(" 5 : 5 "), Ok((5, 5)));
+        for bad in ["40", "0:10", "10:5", "a:3", "1:"] {
+            assert!(parse_hold(bad).is_err(), "{bad:?} accepted");
         }
     }
 }

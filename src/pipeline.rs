@@ -3,13 +3,13 @@
 //! parses arguments, shows progress and prints.
 
 use crate::data::{
-    generate, Dataset, GenerateSettings, Horizons, Split, TimeSeries, TimeSeriesError,
+    generate, Dataset, GenerateSettings, Horizons, Scalers, Split, TimeSeries, TimeSeriesError,
 };
-use crate::nn::{Architecture, DataProvenance, JacobianWrt, Model, ModelError, Preset};
+use crate::nn::{Architecture, DataProvenance, JacobianWrt, Model, ModelError, Preset, Weights};
 use crate::plant::PlantError;
 use crate::train::{self, EpochReport, Metrics, StopReason, TrainError, TrainSettings};
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
@@ -28,6 +28,9 @@ pub enum PipelineError {
     /// Reading or writing a model failed.
     #[error(transparent)]
     Model(#[from] ModelError),
+    /// The model to fine-tune from does not fit the request.
+    #[error("cannot start from that model: {0}")]
+    Init(String),
     /// The model's data cannot be regenerated (not simulated, or settings missing).
     #[error("cannot regenerate the model's data: {0}")]
     Provenance(String),
@@ -53,6 +56,43 @@ pub struct TrainRequest {
     pub settings: TrainSettings,
     /// Chronological split.
     pub split: Split,
+    /// A trained model to start from (fine-tuning), with its output layer replaced by its
+    /// least-squares `θ_o^LS`; `None` starts from random weights.
+    pub init_from: Option<PathBuf>,
+}
+
+/// What a fine-tuning run starts from: the model in `dir`, whose architecture must be `arch`.
+struct Start {
+    /// Its weights with the least-squares output layer as the trained one.
+    weights: Weights,
+    /// Its scalers, which the new data must be scaled with.
+    scalers: Scalers,
+    /// Its metrics, recorded in the new model's provenance.
+    metrics: Metrics,
+}
+
+fn start_from(dir: &Path, arch: &Architecture) -> Result<Start, PipelineError> {
+    let model = Model::load(dir)?;
+    if &model.meta.architecture != arch {
+        return Err(PipelineError::Init(format!(
+            "{} has the architecture {:?}, not the requested {:?}",
+            dir.display(),
+            model.meta.architecture,
+            arch
+        )));
+    }
+    let metrics: Metrics = serde_json::from_value(model.meta.metrics.clone())
+        .map_err(|e| PipelineError::Init(format!("{}: no metrics ({e})", dir.display())))?;
+    let theta = model.theta_ls();
+    let mut weights = model.weights;
+    let n_l = weights.output.w.ncols();
+    weights.output.w.copy_from(&theta.columns(0, n_l));
+    weights.output.b.copy_from(&theta.column(n_l));
+    Ok(Start {
+        weights,
+        scalers: model.meta.scalers,
+        metrics,
+    })
 }
 
 /// What `appj train` reports.
@@ -79,13 +119,34 @@ pub fn train_model(
     stop: &AtomicBool,
     on_epoch: &mut dyn FnMut(&EpochReport),
 ) -> Result<(Model, TrainSummary), PipelineError> {
-    let data = Dataset::from_timeseries(ts, req.arch.horizons, req.split)?;
-    let outcome = train::train(&req.arch, &data, &req.settings, stop, on_epoch)?;
+    let start = match &req.init_from {
+        Some(dir) => Some(start_from(dir, &req.arch)?),
+        None => None,
+    };
+    let data = match &start {
+        Some(s) => Dataset::with_scalers(ts, req.arch.horizons, req.split, s.scalers)?,
+        None => Dataset::from_timeseries(ts, req.arch.horizons, req.split)?,
+    };
+    let init_record = start.as_ref().map(|s| {
+        serde_json::json!({
+            "model": req.init_from.as_ref().map(|d| d.display().to_string()),
+            "metrics": s.metrics,
+        })
+    });
+    let outcome = train::train(
+        &req.arch,
+        &data,
+        &req.settings,
+        start.map(|s| s.weights),
+        stop,
+        on_epoch,
+    )?;
     let t0 = Instant::now();
     let training = serde_json::json!({
         "settings": req.settings,
         "optimizer": "Adam (candle-nn AdamW with weight_decay 0), f32 on CPU",
         "loss": "mean over batch and outputs of (Y_f - Phi_NN)^2 + lambda_kappa * kappa(col(Phi_HL, 1^T)) on the batch",
+        "init_from": init_record,
         "best_epoch": outcome.best_epoch,
         "epochs_run": outcome.history.len(),
         "stop": outcome.stop,
@@ -241,6 +302,7 @@ pub fn study(
             arch: preset.architecture(horizons, true),
             settings: settings.clone(),
             split,
+            init_from: None,
         };
         let (model, summary) = train_model(ts, &req, stop, &mut |r| on_epoch(preset, r))?;
         let t = bench_predictor(&model, 2000);
@@ -309,6 +371,7 @@ mod tests {
                 ..TrainSettings::default()
             },
             split: Split::default(),
+            init_from: None,
         };
         let stop = AtomicBool::new(false);
         let (model, summary) = train_model(&ts, &req, &stop, &mut |_| {}).unwrap();
@@ -327,6 +390,43 @@ mod tests {
         assert_eq!(fresh.train_columns, stored.train_columns);
         let t = bench_predictor(&model, 10);
         assert!(t.forward.mean_us > 0.0 && t.forward_jacobian_full.mean_us > 0.0);
+
+        // Fine-tuning from the saved model: an interrupted run keeps it (with its least-squares
+        // output layer), and another architecture is refused by name.
+        let tune = TrainRequest {
+            init_from: Some(dir.clone()),
+            ..req.clone()
+        };
+        let raised = AtomicBool::new(true);
+        let (tuned, s) = train_model(&ts, &tune, &raised, &mut |_| {}).unwrap();
+        assert_eq!(s.stop, StopReason::Interrupted);
+        assert_eq!(tuned.weights.fixed, model.weights.fixed);
+        assert_eq!(tuned.weights.hyper, model.weights.hyper);
+        assert!(
+            (tuned.weights.trained_theta() - model.theta_ls())
+                .abs()
+                .max()
+                < 1e-12
+        );
+        assert!((s.metrics.test_mse - stored.test_mse).abs() < 1e-9 * (1.0 + stored.test_mse));
+        assert!(tuned.meta.training["init_from"]["metrics"].is_object());
+        // On other data the start model's scaling is kept, not refitted.
+        let other_ts = load_or_generate(None, &GenerateSettings { seed: 6, ..gen }).unwrap();
+        let refit = Dataset::from_timeseries(&other_ts, Horizons::default(), Split::default())
+            .unwrap()
+            .scalers;
+        assert_ne!(refit, model.meta.scalers);
+        let (on_other, _) = train_model(&other_ts, &tune, &raised, &mut |_| {}).unwrap();
+        assert_eq!(on_other.meta.scalers, model.meta.scalers);
+        let other = TrainRequest {
+            arch: Preset::C2.architecture(Horizons::default(), true),
+            ..tune
+        };
+        let err = train_model(&ts, &other, &stop, &mut |_| {}).unwrap_err();
+        assert!(
+            matches!(err, PipelineError::Init(ref m) if m.contains("architecture")),
+            "{err}"
+        );
         std::fs::remove_dir_all(dir).unwrap();
     }
 }

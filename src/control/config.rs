@@ -288,5 +288,6 @@ mod tests {
             assert!(err.contains(want), "{text:?}: {err}");
         }
         assert!(ControlConfig::load(&dir.join("missing.toml")).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

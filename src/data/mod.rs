@@ -61,6 +61,26 @@ impl Dataset {
         horizons: Horizons,
         split: Split,
     ) -> Result<Self, TimeSeriesError> {
+        Self::build(ts, horizons, split, None)
+    }
+
+    /// As [`Dataset::from_timeseries`], but scaled with given `scalers` instead of ones fitted
+    /// here: fine-tuning a model on new data must keep the scaling its weights were trained in.
+    pub fn with_scalers(
+        ts: &TimeSeries,
+        horizons: Horizons,
+        split: Split,
+        scalers: Scalers,
+    ) -> Result<Self, TimeSeriesError> {
+        Self::build(ts, horizons, split, Some(scalers))
+    }
+
+    fn build(
+        ts: &TimeSeries,
+        horizons: Horizons,
+        split: Split,
+        scalers: Option<Scalers>,
+    ) -> Result<Self, TimeSeriesError> {
         let n = ts.len();
         if !(split.train > 0.0 && split.val >= 0.0 && split.train + split.val < 1.0) {
             return Err(TimeSeriesError::Invalid(format!(
@@ -73,7 +93,10 @@ impl Dataset {
         let train = ts.slice(0, n_train);
         let val = ts.slice(n_train, n_train + n_val);
         let test = ts.slice(n_train + n_val, n);
-        let scalers = Scalers::fit(&train)?;
+        let scalers = match scalers {
+            Some(s) => s,
+            None => Scalers::fit(&train)?,
+        };
         let build = |part: &TimeSeries| HankelData::build(&scalers.scale_series(part), horizons);
         Ok(Self {
             horizons,

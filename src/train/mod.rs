@@ -188,13 +188,15 @@ fn eval_set(net: &CandleNet, x: &Tensor, p: &Tensor, y: &Tensor) -> Result<(f64,
     Ok((mse, k))
 }
 
-/// Trains a fresh network of `arch` on `data`. `stop` is polled after every batch: raising it
-/// ends training with the best weights so far. `on_epoch` is called after every epoch (progress
-/// display).
+/// Trains a network of `arch` on `data`, from `init` (fine-tuning a trained model) or, if
+/// `None`, from random weights drawn with `settings.seed`. `stop` is polled after every batch:
+/// raising it ends training with the best weights so far. `on_epoch` is called after every epoch
+/// (progress display).
 pub fn train(
     arch: &Architecture,
     data: &Dataset,
     settings: &TrainSettings,
+    init: Option<Weights>,
     stop: &AtomicBool,
     on_epoch: &mut dyn FnMut(&EpochReport),
 ) -> Result<TrainOutcome, TrainError> {
@@ -202,7 +204,16 @@ pub fn train(
     arch.validate().map_err(TrainError::Settings)?;
     let dev = Device::Cpu;
     let mut rng = ChaCha8Rng::seed_from_u64(settings.seed);
-    let init = Weights::init(arch, &mut rng);
+    let random = Weights::init(arch, &mut rng);
+    let init = match init {
+        Some(w) if !same_shapes(&w, &random) => {
+            return Err(TrainError::Settings(
+                "the initial weights do not have the shapes of the architecture".into(),
+            ))
+        }
+        Some(w) => w,
+        None => random,
+    };
     let net = CandleNet::from_weights(arch, &init, &dev)?;
     let (xt, pt, yt) = hankel_tensors(&data.train, &dev)?;
     let (xv, pv, yv) = hankel_tensors(&data.val, &dev)?;
@@ -319,6 +330,13 @@ pub fn train(
         stop: reason,
         wall_time_s: start.elapsed().as_secs_f64(),
     })
+}
+
+fn same_shapes(a: &Weights, b: &Weights) -> bool {
+    a.layers().count() == b.layers().count()
+        && a.layers()
+            .zip(b.layers())
+            .all(|(x, y)| x.w.shape() == y.w.shape() && x.b.len() == y.b.len())
 }
 
 /// Builds the model file contents from trained weights: `θ_o^LS` and `M` on the whole training

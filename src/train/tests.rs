@@ -83,7 +83,7 @@ fn short_training_reduces_the_loss_and_is_reproducible() {
         ..TrainSettings::default()
     };
     let stop = AtomicBool::new(false);
-    let a = train(&arch, &data, &settings, &stop, &mut |_| {}).unwrap();
+    let a = train(&arch, &data, &settings, None, &stop, &mut |_| {}).unwrap();
     assert_eq!(a.history.len(), 6);
     let first = a.history[0].val_mse;
     let best = a
@@ -93,7 +93,7 @@ fn short_training_reduces_the_loss_and_is_reproducible() {
         .fold(f64::INFINITY, f64::min);
     assert!(best < 0.7 * first, "val mse {first} -> {best}");
     assert!(a.best_epoch >= 1);
-    let b = train(&arch, &data, &settings, &stop, &mut |_| {}).unwrap();
+    let b = train(&arch, &data, &settings, None, &stop, &mut |_| {}).unwrap();
     assert_eq!(a.weights, b.weights, "same seed, same weights");
 
     // The least-squares output layer is at least as good as the trained one on the training set.
@@ -132,9 +132,51 @@ fn raised_stop_flag_ends_training_with_the_initial_weights() {
     let data = Dataset::from_timeseries(&ts, Horizons::default(), Split::default()).unwrap();
     let arch = Preset::C1.architecture(Horizons::default(), false);
     let stop = AtomicBool::new(true);
-    let out = train(&arch, &data, &TrainSettings::default(), &stop, &mut |_| {}).unwrap();
+    let out = train(
+        &arch,
+        &data,
+        &TrainSettings::default(),
+        None,
+        &stop,
+        &mut |_| {},
+    )
+    .unwrap();
     assert_eq!(out.stop, StopReason::Interrupted);
     assert!(out.history.is_empty());
     let mut rng = ChaCha8Rng::seed_from_u64(TrainSettings::default().seed);
     assert_eq!(out.weights, Weights::init(&arch, &mut rng));
+}
+
+#[test]
+fn fine_tuning_starts_from_the_given_weights_and_refuses_other_shapes() {
+    let ts = tiny_series(400);
+    let data = Dataset::from_timeseries(&ts, Horizons::default(), Split::default()).unwrap();
+    let arch = Preset::C1.architecture(Horizons::default(), true);
+    let mut rng = ChaCha8Rng::seed_from_u64(99);
+    let start = Weights::init(&arch, &mut rng);
+    let stop = AtomicBool::new(true);
+    let settings = TrainSettings::default();
+    let out = train(
+        &arch,
+        &data,
+        &settings,
+        Some(start.clone()),
+        &stop,
+        &mut |_| {},
+    )
+    .unwrap();
+    assert_eq!(
+        out.weights, start,
+        "an interrupted fine-tune keeps its start"
+    );
+
+    let other = Weights::init(
+        &Preset::C2.architecture(Horizons::default(), true),
+        &mut rng,
+    );
+    let err = train(&arch, &data, &settings, Some(other), &stop, &mut |_| {}).unwrap_err();
+    assert!(
+        matches!(err, TrainError::Settings(ref m) if m.contains("shapes")),
+        "{err}"
+    );
 }
