@@ -5,10 +5,9 @@
 use anyhow::{Context, Result};
 use appj::data::{GenerateSettings, Horizons, Split};
 use appj::nn::{Model, Preset};
-use appj::node::net::{NetArgs, Role};
+use appj::node::net::{NodeArgs, Role};
 use appj::pipeline::{self, TrainRequest};
 use appj::train::{EpochReport, TrainSettings};
-use appj_msgs::JetId;
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
@@ -92,17 +91,14 @@ struct ExperimentArgs {
 
 #[derive(Args)]
 struct MonitorArgs {
-    /// Jet id.
-    #[arg(long, default_value = appj_msgs::DEFAULT_JET)]
-    jet: JetId,
+    #[command(flatten)]
+    node: NodeArgs,
     /// Stop after this many measurements (run until Ctrl-C otherwise).
     #[arg(long)]
     count: Option<u64>,
     /// Also write every row to this CSV file (flushed row by row; `appj plot` draws it).
     #[arg(long, value_name = "FILE")]
     record: Option<PathBuf>,
-    #[command(flatten)]
-    net: NetArgs,
 }
 
 #[derive(Args)]
@@ -172,7 +168,7 @@ fn monitor(a: MonitorArgs) -> Result<()> {
         .transpose()?;
     let mut stdout = std::io::stdout();
     appj::node::runtime()?.block_on(async {
-        let session = a.net.open(Role::Connector).await?;
+        let session = a.node.net.open(Role::Connector).await?;
         let sinks = MonitorSinks {
             table: &mut stdout,
             record: record
@@ -181,7 +177,7 @@ fn monitor(a: MonitorArgs) -> Result<()> {
         };
         let result = run_monitor(
             &session,
-            &a.jet,
+            &a.node.jet,
             a.count,
             sinks,
             appj::node::shutdown_signal(),

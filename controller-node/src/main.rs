@@ -5,8 +5,7 @@ use anyhow::Context;
 use appj::control::{ControlConfig, ObjectiveKind};
 use appj::experiment::suite::{build, training_data, ControllerKind, SuiteSources};
 use appj::node::controller::{run_controller, ControllerCore, ControllerSettings, Reference};
-use appj::node::net::{NetArgs, Role};
-use appj_msgs::JetId;
+use appj::node::net::{NodeArgs, Role};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -28,9 +27,8 @@ enum Command {
 
 #[derive(Debug, clap::Args)]
 struct RunArgs {
-    /// Jet id: the topics are appj/{jet}/….
-    #[arg(long, default_value = appj_msgs::DEFAULT_JET)]
-    jet: JetId,
+    #[command(flatten)]
+    node: NodeArgs,
     /// `npv` (default), `neural`, `deepc` or `mpc`.
     #[arg(long, default_value = "npv")]
     controller: String,
@@ -43,14 +41,14 @@ struct RunArgs {
     /// Controller configuration (TOML); the built-in defaults if absent.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Ts reference: `tracking` (the experiment's schedule) or a constant in °C.
+    /// Ts reference until a change arrives on appj/{jet}/reference: `tracking` (the
+    /// experiment's schedule), a constant in °C (`39.5`), or steps `start_s:ts_c,…` in model
+    /// seconds (`0:37,30:40`); every value within the Ts bounds, 25–42.5 °C.
     #[arg(long, default_value = "tracking")]
     reference: Reference,
     /// Period of the measurements, s (a step slower than this is a deadline miss).
     #[arg(long, default_value_t = 0.5)]
     period: f64,
-    #[command(flatten)]
-    net: NetArgs,
 }
 
 async fn run(args: RunArgs) -> anyhow::Result<()> {
@@ -91,13 +89,13 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
         train.as_ref(),
     )?;
     let settings = ControllerSettings {
-        jet: args.jet,
+        jet: args.node.jet,
         period,
         max_age: period * 2,
         reference: args.reference,
         ..ControllerSettings::default()
     };
-    let session = args.net.open(Role::Connector).await?;
+    let session = args.node.net.open(Role::Connector).await?;
     let result = run_controller(
         &session,
         ControllerCore::new(settings, controller),

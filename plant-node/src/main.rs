@@ -3,10 +3,9 @@
 mod simulate;
 
 use anyhow::Context;
-use appj::node::net::{NetArgs, Role};
+use appj::node::net::{NodeArgs, Role};
 use appj::node::plant::{run_plant, PlantSettings};
 use appj::plant::{steady_state, DistanceProfile, Inputs, MeasurementNoise};
-use appj_msgs::JetId;
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 use std::time::Duration;
@@ -52,9 +51,8 @@ enum Command {
 
 #[derive(Debug, clap::Args)]
 struct RunArgs {
-    /// Jet id: the topics are appj/{jet}/….
-    #[arg(long, default_value = appj_msgs::DEFAULT_JET)]
-    jet: JetId,
+    #[command(flatten)]
+    node: NodeArgs,
     /// Wall-clock seconds between measurements (the model always advances 0.5 s per sample, so
     /// a shorter period plays the experiment faster).
     #[arg(long, default_value_t = 0.5)]
@@ -89,21 +87,16 @@ struct RunArgs {
     /// liveliness token, so that the controller acts from the first sample.
     #[arg(long, value_name = "SECONDS")]
     wait_for_controller: Option<f64>,
-    #[command(flatten)]
-    net: NetArgs,
 }
 
 #[derive(Debug, clap::Args)]
 struct BridgeArgs {
-    /// Jet id: the topics are appj/{jet}/….
-    #[arg(long, default_value = appj_msgs::DEFAULT_JET)]
-    jet: JetId,
+    #[command(flatten)]
+    node: NodeArgs,
     /// Seconds without a valid setpoint after which the program is sent the safe input
     /// (minimum power).
     #[arg(long, default_value_t = 2.0)]
     watchdog: f64,
-    #[command(flatten)]
-    net: NetArgs,
     /// The lab program and its arguments, after `--`.
     #[arg(last = true, required = true, value_name = "COMMAND")]
     command: Vec<String>,
@@ -112,12 +105,12 @@ struct BridgeArgs {
 async fn bridge(args: BridgeArgs) -> anyhow::Result<()> {
     use appj::node::bridge::{run_bridge, BridgeSettings};
     let settings = BridgeSettings {
-        jet: args.jet,
+        jet: args.node.jet,
         command: args.command,
         watchdog: seconds(args.watchdog, "watchdog")?,
         ..BridgeSettings::default()
     };
-    let session = args.net.open(Role::Listener).await?;
+    let session = args.node.net.open(Role::Listener).await?;
     let result = run_bridge(&session, settings, appj::node::shutdown_signal()).await;
     session.close().await.map_err(appj::node::zenoh_error)?;
     result.map(|_| ())
@@ -132,7 +125,7 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
     let period = seconds(args.period, "period")?;
     anyhow::ensure!(!period.is_zero(), "--period must be > 0");
     let settings = PlantSettings {
-        jet: args.jet,
+        jet: args.node.jet,
         period,
         distance: args.distance,
         noise_std_c: args.noise_std,
@@ -153,7 +146,7 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
             .transpose()?,
         ..PlantSettings::default()
     };
-    let session = args.net.open(Role::Listener).await?;
+    let session = args.node.net.open(Role::Listener).await?;
     let result = run_plant(&session, settings, appj::node::shutdown_signal()).await;
     session.close().await.map_err(appj::node::zenoh_error)?;
     result.map(|_| ())

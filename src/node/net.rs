@@ -17,6 +17,17 @@ pub enum Role {
     Connector,
 }
 
+/// What every node's command line takes: which jet, and how to reach the network.
+#[derive(Debug, Clone, clap::Args)]
+pub struct NodeArgs {
+    /// Jet id: the topics are appj/{jet}/….
+    #[arg(long, default_value = appj_msgs::DEFAULT_JET)]
+    pub jet: appj_msgs::JetId,
+    /// How to reach the network.
+    #[command(flatten)]
+    pub net: NetArgs,
+}
+
 /// Network options every node takes (flattened into each command line).
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct NetArgs {
@@ -30,7 +41,7 @@ pub struct NetArgs {
     #[arg(long, value_name = "ENDPOINT")]
     pub connect: Vec<String>,
     /// The user name this node authenticates with (with a configuration that requires it,
-    /// such as configs/zenoh/secure.json5).
+    /// such as configs/zenoh/secure-client.json5).
     #[arg(long, value_name = "USER", requires = "zenoh_password_file")]
     pub zenoh_user: Option<String>,
     /// A file holding the password: a line `USER:PASSWORD` for the --zenoh-user (the format
