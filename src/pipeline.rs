@@ -75,7 +75,7 @@ fn start_from(dir: &Path, arch: &Architecture) -> Result<Start, PipelineError> {
     let model = Model::load(dir)?;
     if &model.meta.architecture != arch {
         return Err(PipelineError::Init(format!(
-            "{} has the architecture {:?}, not the requested {:?}",
+            "{} has the architecture {}, not the requested {}",
             dir.display(),
             model.meta.architecture,
             arch

@@ -15,20 +15,21 @@ use std::path::Path;
 #[derive(Debug, thiserror::Error)]
 pub enum TimeSeriesError {
     /// The file could not be read or written.
-    #[error("time series file {path}: {source}")]
+    #[error("time series file {path}: {error}")]
     Io {
         /// The file.
         path: String,
-        /// The underlying error.
-        source: std::io::Error,
+        /// The underlying error (in the message, so not also a `source()` that would print it
+        /// twice in an error chain).
+        error: std::io::Error,
     },
     /// The file is not a valid time-series JSON document.
-    #[error("time series file {path} is not valid JSON: {source}")]
+    #[error("time series file {path} is not valid JSON: {error}")]
     Parse {
         /// The file.
         path: String,
-        /// The underlying error.
-        source: serde_json::Error,
+        /// The underlying error (in the message).
+        error: serde_json::Error,
     },
     /// The contents are inconsistent (lengths, non-finite values, too short, constant signal).
     #[error("invalid time series: {0}")]
@@ -108,12 +109,12 @@ impl TimeSeries {
     /// Reads and validates a time series from a JSON file.
     pub fn load(path: &Path) -> Result<Self, TimeSeriesError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| TimeSeriesError::Io {
+        let text = std::fs::read_to_string(path).map_err(|error| TimeSeriesError::Io {
             path: p.clone(),
-            source,
+            error,
         })?;
         let ts: TimeSeries = serde_json::from_str(&text)
-            .map_err(|source| TimeSeriesError::Parse { path: p, source })?;
+            .map_err(|error| TimeSeriesError::Parse { path: p, error })?;
         ts.validate()?;
         Ok(ts)
     }
@@ -121,9 +122,9 @@ impl TimeSeries {
     /// Writes the series as JSON (creating parent directories).
     pub fn save(&self, path: &Path) -> Result<(), TimeSeriesError> {
         let p = path.display().to_string();
-        let io = |source| TimeSeriesError::Io {
+        let io = |error| TimeSeriesError::Io {
             path: p.clone(),
-            source,
+            error,
         };
         if let Some(parent) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(parent).map_err(io)?;

@@ -21,6 +21,18 @@ pub struct Architecture {
     pub hyper_hidden: Option<Vec<usize>>,
 }
 
+/// `main [64, 32], hypernetwork [32], T_ini 5, N 10` (or `no hypernetwork`), for messages.
+impl std::fmt::Display for Architecture {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "main {:?}, ", self.main_hidden)?;
+        match &self.hyper_hidden {
+            Some(h) => write!(f, "hypernetwork {h:?}")?,
+            None => write!(f, "no hypernetwork")?,
+        }
+        write!(f, ", T_ini {}, N {}", self.horizons.t_ini, self.horizons.n)
+    }
+}
+
 /// The configurations C1–C5 of `scenarios.md` ("network-study").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]

@@ -20,20 +20,21 @@ pub const META_FILE: &str = "model.json";
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
     /// A file is missing or unreadable, or could not be written.
-    #[error("model file {path}: {source}")]
+    #[error("model file {path}: {error}")]
     Io {
         /// The file.
         path: String,
-        /// The underlying error.
-        source: std::io::Error,
+        /// The underlying error (in the message, so not also a `source()` that would print it
+        /// twice in an error chain).
+        error: std::io::Error,
     },
     /// `model.json` is not valid JSON of the expected structure.
-    #[error("model metadata {path} is invalid: {source}")]
+    #[error("model metadata {path} is invalid: {error}")]
     Meta {
         /// The file.
         path: String,
-        /// The underlying error.
-        source: serde_json::Error,
+        /// The underlying error (in the message).
+        error: serde_json::Error,
     },
     /// The format version is not one this code reads.
     #[error("model format version {found} is not supported (expected {FORMAT_VERSION})")]
@@ -228,13 +229,13 @@ impl Model {
         self.validate()?;
         let io = |path: &Path| {
             let p = path.display().to_string();
-            move |source| ModelError::Io { path: p, source }
+            move |error| ModelError::Io { path: p, error }
         };
         std::fs::create_dir_all(dir).map_err(io(dir))?;
         let meta_path = dir.join(META_FILE);
-        let text = serde_json::to_string_pretty(&self.meta).map_err(|source| ModelError::Meta {
+        let text = serde_json::to_string_pretty(&self.meta).map_err(|error| ModelError::Meta {
             path: meta_path.display().to_string(),
-            source,
+            error,
         })?;
         std::fs::write(&meta_path, text + "\n").map_err(io(&meta_path))?;
 
@@ -271,12 +272,12 @@ impl Model {
     pub fn load(dir: &Path) -> Result<Self, ModelError> {
         let meta_path = dir.join(META_FILE);
         let mp = meta_path.display().to_string();
-        let text = std::fs::read_to_string(&meta_path).map_err(|source| ModelError::Io {
+        let text = std::fs::read_to_string(&meta_path).map_err(|error| ModelError::Io {
             path: mp.clone(),
-            source,
+            error,
         })?;
         let meta: ModelMeta =
-            serde_json::from_str(&text).map_err(|source| ModelError::Meta { path: mp, source })?;
+            serde_json::from_str(&text).map_err(|error| ModelError::Meta { path: mp, error })?;
         if meta.format_version != FORMAT_VERSION {
             return Err(ModelError::UnsupportedVersion {
                 found: meta.format_version,
@@ -287,9 +288,9 @@ impl Model {
             .map_err(ModelError::Architecture)?;
         let wpath = dir.join(WEIGHTS_FILE);
         let wp = wpath.display().to_string();
-        let bytes = std::fs::read(&wpath).map_err(|source| ModelError::Io {
+        let bytes = std::fs::read(&wpath).map_err(|error| ModelError::Io {
             path: wp.clone(),
-            source,
+            error,
         })?;
         let st = SafeTensors::deserialize(&bytes).map_err(|e| ModelError::Corrupt {
             path: wp,
@@ -437,7 +438,11 @@ mod tests {
     fn every_broken_file_gives_its_error() {
         let dir = tmp("broken");
         let m = model();
-        assert!(matches!(Model::load(&dir), Err(ModelError::Io { .. })));
+        let missing = Model::load(&dir).unwrap_err();
+        assert!(matches!(missing, ModelError::Io { .. }));
+        // The cause is in the message once, also where a chain of sources is printed.
+        let chain = format!("{:#}", anyhow::Error::from(missing));
+        assert_eq!(chain.matches("os error").count(), 1, "{chain}");
 
         m.save(&dir).unwrap();
         std::fs::write(dir.join(META_FILE), "{ not json").unwrap();
