@@ -196,8 +196,8 @@ struct DataGenArgs {
     /// Seed of the open-loop experiment when data are generated.
     #[arg(long, default_value_t = GenerateSettings::default().seed)]
     data_seed: u64,
-    /// Shortest and longest hold of each random input, samples, as `MIN:MAX` [default: the
-    /// generator's, 1:20].
+    /// Shortest and longest hold of each random input when data are generated, samples, as
+    /// `MIN:MAX` [default: 1:20].
     #[arg(long, value_parser = parse_hold)]
     input_hold: Option<(usize, usize)>,
 }
@@ -295,7 +295,8 @@ struct TrainArgs {
     #[arg(long)]
     out: PathBuf,
     /// Fine-tune this trained model (same configuration) instead of starting from random
-    /// weights; its least-squares output layer is the starting output layer.
+    /// weights: its least-squares output layer is the starting output layer and its scalers
+    /// are kept.
     #[arg(long, value_name = "MODEL_DIR")]
     init_from: Option<PathBuf>,
     #[command(flatten)]

@@ -67,8 +67,8 @@ struct Start {
     weights: Weights,
     /// Its scalers, which the new data must be scaled with.
     scalers: Scalers,
-    /// Its metrics, recorded in the new model's provenance.
-    metrics: Metrics,
+    /// Its stored metrics, recorded in the new model's provenance.
+    metrics: serde_json::Value,
 }
 
 fn start_from(dir: &Path, arch: &Architecture) -> Result<Start, PipelineError> {
@@ -81,8 +81,7 @@ fn start_from(dir: &Path, arch: &Architecture) -> Result<Start, PipelineError> {
             arch
         )));
     }
-    let metrics: Metrics = serde_json::from_value(model.meta.metrics.clone())
-        .map_err(|e| PipelineError::Init(format!("{}: no metrics ({e})", dir.display())))?;
+    let metrics = model.meta.metrics.clone();
     let theta = model.theta_ls();
     let mut weights = model.weights;
     let n_l = weights.output.w.ncols();
