@@ -251,6 +251,9 @@ struct TrainingArgs {
     /// Weight of the condition-number penalty.
     #[arg(long, default_value_t = TrainSettings::default().lambda_kappa)]
     lambda_kappa: f64,
+    /// Decay of a moving average of the weights that is validated and saved (0: off).
+    #[arg(long, default_value_t = TrainSettings::default().weight_ema)]
+    weight_ema: f64,
     /// Initial learning rate of Adam.
     #[arg(long, default_value_t = TrainSettings::default().learning_rate)]
     lr: f64,
@@ -271,6 +274,7 @@ impl TrainingArgs {
             epochs: self.epochs,
             seed: self.seed,
             lambda_kappa: self.lambda_kappa,
+            weight_ema: self.weight_ema,
             learning_rate: self.lr,
             batch_size: self.batch_size,
             patience: self.patience,

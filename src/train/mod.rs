@@ -57,6 +57,13 @@ pub struct TrainSettings {
     pub learning_rate: f64,
     /// Weight λ_κ of the condition-number penalty.
     pub lambda_kappa: f64,
+    /// Decay of an exponential moving average of the weights, updated after every batch and
+    /// used for validation, early stopping and the saved model (0: the raw weights). Not in
+    /// the paper: averaging out the last ≈100 batches' noise gave C3 a better validation loss
+    /// and test BFR for both seeds tried (`docs/training.md`). Old model files, which lack the
+    /// field, read as 0, which is how they were trained.
+    #[serde(default)]
+    pub weight_ema: f64,
     /// Global ℓ2 norm the gradient is clipped to (paper: 1.0).
     pub clip_norm: f64,
     /// Minimum improvement of the validation loss that counts (paper: 1e-6).
@@ -80,6 +87,7 @@ impl Default for TrainSettings {
             batch_size: 256,
             learning_rate: 1e-3,
             lambda_kappa: 5e-4,
+            weight_ema: 0.99,
             clip_norm: 1.0,
             min_delta: 1e-6,
             patience: 40,
@@ -103,6 +111,9 @@ impl TrainSettings {
         }
         if !(self.lambda_kappa >= 0.0 && self.clip_norm > 0.0) {
             return bad("λ_κ must be ≥ 0 and the clip norm > 0");
+        }
+        if !(0.0..1.0).contains(&self.weight_ema) {
+            return bad("the weight EMA decay must be in [0, 1)");
         }
         if !(self.lr_factor > 0.0 && self.lr_factor < 1.0) {
             return bad("lr factor must be in (0, 1)");
@@ -234,6 +245,9 @@ pub fn train(
     let (mut since_best, mut since_lr) = (0usize, 0usize);
     let mut history = Vec::new();
     let mut reason = StopReason::MaxEpochs;
+    let averaged = CandleNet::from_weights(arch, &best.2, &dev)?;
+    let averaged_vars = averaged.vars();
+    let decay = settings.weight_ema;
     'epochs: for epoch in 1..=settings.epochs {
         order.shuffle(&mut rng);
         let (mut sum_loss, mut sum_mse, mut batches) = (0.0, 0.0, 0usize);
@@ -281,16 +295,22 @@ pub fn train(
                 }
             }
             opt.step(&grads)?;
+            if decay > 0.0 {
+                for (a, v) in averaged_vars.iter().zip(&vars) {
+                    a.set(&((a.as_tensor() * decay)? + (v.as_tensor() * (1.0 - decay))?)?)?;
+                }
+            }
             let m = mse.to_scalar::<f32>()? as f64;
             sum_mse += m;
             sum_loss += m + settings.lambda_kappa * kappa;
             batches += 1;
         }
-        let (val_mse, val_kappa) = eval_set(&net, &xv, &pv, &yv)?;
+        let judged = if decay > 0.0 { &averaged } else { &net };
+        let (val_mse, val_kappa) = eval_set(judged, &xv, &pv, &yv)?;
         let val_loss = val_mse + settings.lambda_kappa * val_kappa;
         let lr = opt.learning_rate();
         if val_loss < best.0 - settings.min_delta {
-            best = (val_loss, epoch, net.to_weights()?);
+            best = (val_loss, epoch, judged.to_weights()?);
             since_best = 0;
         } else {
             since_best += 1;

@@ -180,3 +180,41 @@ fn fine_tuning_starts_from_the_given_weights_and_refuses_other_shapes() {
         "{err}"
     );
 }
+
+#[test]
+fn the_weight_average_is_what_is_validated_and_saved() {
+    let ts = tiny_series(600);
+    let data = Dataset::from_timeseries(&ts, Horizons::default(), Split::default()).unwrap();
+    let arch = Preset::C1.architecture(Horizons::default(), true);
+    let stop = AtomicBool::new(false);
+    let run = |weight_ema: f64| {
+        let settings = TrainSettings {
+            epochs: 2,
+            batch_size: 32,
+            learning_rate: 3e-3,
+            weight_ema,
+            ..TrainSettings::default()
+        };
+        train(&arch, &data, &settings, None, &stop, &mut |_| {}).unwrap()
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(TrainSettings::default().seed);
+    let init = Weights::init(&arch, &mut rng);
+    let distance = |w: &Weights| {
+        w.layers()
+            .zip(init.layers())
+            .map(|(a, b)| (&a.w - &b.w).abs().max().max((&a.b - &b.b).abs().max()))
+            .fold(0.0f64, f64::max)
+    };
+    let raw = run(0.0);
+    let frozen = run(1.0 - 1e-9);
+    let averaged = run(0.9);
+    assert!(raw.best_epoch >= 1 && frozen.best_epoch >= 1);
+    // An average that (almost) never moves keeps the start; a real one lags the raw weights.
+    assert!(
+        distance(&frozen.weights) < 1e-6,
+        "{}",
+        distance(&frozen.weights)
+    );
+    assert!(distance(&raw.weights) > 1e-2);
+    assert!(distance(&averaged.weights) > 1e-4 && averaged.weights != raw.weights);
+}
