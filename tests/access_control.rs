@@ -4,7 +4,7 @@
 //! setpoint key and only the plant the measurement key; other authenticated users may watch,
 //! and a peer without credentials cannot connect at all.
 
-use crate::support::{endpoint, free_port};
+use crate::support::{endpoint, free_port, subscriber_to};
 use appj::node::net::{NetArgs, Role};
 use appj_msgs::{topic_key, JetId, Topic};
 use std::path::PathBuf;
@@ -58,18 +58,9 @@ async fn only_the_controller_drives_setpoints_and_only_the_plant_measurements() 
     let watcher = open(client_args("monitor", &ep), Role::Connector).await;
     tokio::time::sleep(Duration::from_millis(500)).await;
 
-    let setpoints_at_plant = plant
-        .declare_subscriber(topic_key(&jet, Topic::Setpoint))
-        .await
-        .unwrap();
-    let measurements_at_controller = controller
-        .declare_subscriber(topic_key(&jet, Topic::Measurement))
-        .await
-        .unwrap();
-    let measurements_at_watcher = watcher
-        .declare_subscriber(topic_key(&jet, Topic::Measurement))
-        .await
-        .unwrap();
+    let setpoints_at_plant = subscriber_to(&plant, &jet, Topic::Setpoint).await;
+    let measurements_at_controller = subscriber_to(&controller, &jet, Topic::Measurement).await;
+    let measurements_at_watcher = subscriber_to(&watcher, &jet, Topic::Measurement).await;
     tokio::time::sleep(Duration::from_millis(300)).await;
 
     let put = |s: &zenoh::Session, topic: Topic, payload: &'static [u8]| {

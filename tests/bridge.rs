@@ -1,9 +1,9 @@
 //! `plant-node bridge` with a small script playing the jet (launch-scripts/examples/toy-plant.sh):
 //! its lines become measurements, setpoints reach it through the same gate as the plant node's.
 
-use crate::support::{next_payload, session};
+use crate::support::{next_payload, publisher_to, session, subscriber_to};
 use appj::node::bridge::{run_bridge, BridgeSettings};
-use appj_msgs::{alive_key, decode, encode, topic_key, JetId, Measurement, Setpoint, Topic};
+use appj_msgs::{alive_key, decode, encode, JetId, Measurement, Setpoint, Topic};
 use std::time::Duration;
 
 fn toy_plant(samples: u32) -> Vec<String> {
@@ -18,14 +18,8 @@ fn toy_plant(samples: u32) -> Vec<String> {
 async fn a_script_plays_the_plant_through_the_bridge() {
     let s = session(None, None).await;
     let jet = JetId::new("lab").unwrap();
-    let measurements = s
-        .declare_subscriber(topic_key(&jet, Topic::Measurement))
-        .await
-        .unwrap();
-    let setpoints = s
-        .declare_publisher(topic_key(&jet, Topic::Setpoint))
-        .await
-        .unwrap();
+    let measurements = subscriber_to(&s, &jet, Topic::Measurement).await;
+    let setpoints = publisher_to(&s, &jet, Topic::Setpoint).await;
     let settings = BridgeSettings {
         jet: jet.clone(),
         command: toy_plant(12),

@@ -1,12 +1,12 @@
 //! Both nodes in one process over Zenoh: NPV-DeePC on the shipped HyperDNN closes the loop
 //! around the simulated jet.
 
-use crate::support::{linked_sessions, npv_controller};
+use crate::support::{linked_sessions, npv_controller, subscriber_to};
 use appj::limits::INPUT_BOUNDS;
 use appj::node::controller::{run_controller, ControllerCore, ControllerSettings, Reference};
 use appj::node::plant::{run_plant, PlantSettings};
 use appj::plant::Inputs;
-use appj_msgs::{decode, topic_key, ControllerStats, JetId, Measurement, Setpoint, Topic};
+use appj_msgs::{decode, ControllerStats, JetId, Measurement, Setpoint, Topic};
 use std::time::Duration;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -23,18 +23,9 @@ async fn npv_deepc_tracks_a_reference_change_between_two_sessions() {
         ..ControllerSettings::default()
     };
     // Watch what the controller publishes.
-    let setpoints = plant_side
-        .declare_subscriber(topic_key(&jet, Topic::Setpoint))
-        .await
-        .unwrap();
-    let stats = plant_side
-        .declare_subscriber(topic_key(&jet, Topic::Stats))
-        .await
-        .unwrap();
-    let measurements = plant_side
-        .declare_subscriber(topic_key(&jet, Topic::Measurement))
-        .await
-        .unwrap();
+    let setpoints = subscriber_to(&plant_side, &jet, Topic::Setpoint).await;
+    let stats = subscriber_to(&plant_side, &jet, Topic::Stats).await;
+    let measurements = subscriber_to(&plant_side, &jet, Topic::Measurement).await;
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let ctl = tokio::spawn({
         let s = controller_side.clone();

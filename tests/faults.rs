@@ -4,7 +4,7 @@
 //! under a running plant node. Every time, the loop must resume and no setpoint outside the
 //! input bounds may appear.
 
-use crate::support::{linked_sessions, npv_controller, session};
+use crate::support::{linked_sessions, npv_controller, publisher_to, session, subscriber_to};
 use appj::limits::INPUT_BOUNDS;
 use appj::node::controller::{
     run_controller, ControllerCore, ControllerCounters, ControllerSettings, Reference,
@@ -84,22 +84,10 @@ async fn the_controller_survives_plant_faults_and_resumes_tracking() {
     let (plant_side, controller_side) = linked_sessions().await;
     let jet = JetId::new("faulty").unwrap();
     let (stop, ctl) = start_controller(&controller_side, npv_core(&jet, Duration::from_secs(1)));
-    let publisher = plant_side
-        .declare_publisher(topic_key(&jet, Topic::Measurement))
-        .await
-        .unwrap();
-    let setpoints = plant_side
-        .declare_subscriber(topic_key(&jet, Topic::Setpoint))
-        .await
-        .unwrap();
-    let stats = plant_side
-        .declare_subscriber(topic_key(&jet, Topic::Stats))
-        .await
-        .unwrap();
-    let stray = controller_side
-        .declare_publisher(topic_key(&jet, Topic::Setpoint))
-        .await
-        .unwrap();
+    let publisher = publisher_to(&plant_side, &jet, Topic::Measurement).await;
+    let setpoints = subscriber_to(&plant_side, &jet, Topic::Setpoint).await;
+    let stats = subscriber_to(&plant_side, &jet, Topic::Stats).await;
+    let stray = publisher_to(&controller_side, &jet, Topic::Setpoint).await;
     tokio::time::sleep(Duration::from_millis(300)).await;
 
     let t0 = Instant::now();
@@ -206,10 +194,7 @@ async fn the_plant_goes_safe_when_the_controller_stops_and_recovers_when_it_retu
     let (plant_side, controller_side) = linked_sessions().await;
     let jet = JetId::new("orphan").unwrap();
     let period = Duration::from_millis(40);
-    let measurements = controller_side
-        .declare_subscriber(topic_key(&jet, Topic::Measurement))
-        .await
-        .unwrap();
+    let measurements = subscriber_to(&controller_side, &jet, Topic::Measurement).await;
     let (stop_plant, plant_stop) = oneshot::channel::<()>();
     let plant = tokio::spawn({
         let s = plant_side.clone();
@@ -286,10 +271,7 @@ async fn two_jets_on_one_network_do_not_interfere() {
             .await
             .unwrap();
         tokio::time::sleep(Duration::from_millis(100)).await;
-        let measurements = s
-            .declare_subscriber(topic_key(&jet, Topic::Measurement))
-            .await
-            .unwrap();
+        let measurements = subscriber_to(&s, &jet, Topic::Measurement).await;
         let plant = tokio::spawn({
             let s = s.clone();
             let settings = PlantSettings {

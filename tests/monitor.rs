@@ -1,9 +1,9 @@
 //! `appj monitor` prints and records the loop as it runs, one row per measurement.
 
-use crate::support::session;
+use crate::support::{publisher_to, session, subscriber_to};
 use appj::node::monitor::{run_monitor, MonitorSinks, CSV_HEADER, HEADER};
 use appj::node::plant::{run_plant, PlantSettings};
-use appj_msgs::{decode, encode, topic_key, JetId, Measurement, Setpoint, Topic};
+use appj_msgs::{decode, encode, JetId, Measurement, Setpoint, Topic};
 use std::time::Duration;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -21,14 +21,8 @@ async fn monitor_prints_and_records_a_row_per_measurement_with_its_answer() {
         async move { run_plant(&s, settings, std::future::pending()).await }
     });
     // A stand-in controller answers every measurement with 5.25 W.
-    let setpoints = s
-        .declare_publisher(topic_key(&jet, Topic::Setpoint))
-        .await
-        .unwrap();
-    let measurements = s
-        .declare_subscriber(topic_key(&jet, Topic::Measurement))
-        .await
-        .unwrap();
+    let setpoints = publisher_to(&s, &jet, Topic::Setpoint).await;
+    let measurements = subscriber_to(&s, &jet, Topic::Measurement).await;
     let sender = tokio::spawn(async move {
         for seq in 0..12 {
             let Ok(sample) = measurements.recv_async().await else {

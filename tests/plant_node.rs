@@ -1,8 +1,8 @@
 //! The plant node's run loop over real Zenoh sessions in this process.
 
-use crate::support::{linked_sessions, next_payload, session};
+use crate::support::{linked_sessions, next_payload, publisher_to, session, subscriber_to};
 use appj::node::plant::{run_plant, PlantSettings};
-use appj_msgs::{alive_key, decode, encode, topic_key, JetId, Measurement, Setpoint, Topic};
+use appj_msgs::{alive_key, decode, encode, JetId, Measurement, Setpoint, Topic};
 use std::time::Duration;
 
 fn fast_settings(jet: &str) -> PlantSettings {
@@ -19,14 +19,8 @@ fn fast_settings(jet: &str) -> PlantSettings {
 async fn measurements_respond_to_setpoints_over_zenoh() {
     let s = session(None, None).await;
     let jet = JetId::new("respond").unwrap();
-    let measurements = s
-        .declare_subscriber(topic_key(&jet, Topic::Measurement))
-        .await
-        .unwrap();
-    let setpoints = s
-        .declare_publisher(topic_key(&jet, Topic::Setpoint))
-        .await
-        .unwrap();
+    let measurements = subscriber_to(&s, &jet, Topic::Measurement).await;
+    let setpoints = publisher_to(&s, &jet, Topic::Setpoint).await;
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let node = {
         let s = s.clone();
@@ -98,10 +92,7 @@ async fn measurements_respond_to_setpoints_over_zenoh() {
 async fn plant_publishes_across_sessions_and_declares_liveliness() {
     let (plant_side, client) = linked_sessions().await;
     let jet = JetId::new("linked").unwrap();
-    let measurements = client
-        .declare_subscriber(topic_key(&jet, Topic::Measurement))
-        .await
-        .unwrap();
+    let measurements = subscriber_to(&client, &jet, Topic::Measurement).await;
     let settings = PlantSettings {
         max_samples: Some(40),
         ..fast_settings("linked")
@@ -144,18 +135,9 @@ async fn plant_publishes_across_sessions_and_declares_liveliness() {
 async fn jets_with_different_ids_do_not_interfere() {
     let s = session(None, None).await;
     let (a, b) = (JetId::new("jet-a").unwrap(), JetId::new("jet-b").unwrap());
-    let sub_a = s
-        .declare_subscriber(topic_key(&a, Topic::Measurement))
-        .await
-        .unwrap();
-    let sub_b = s
-        .declare_subscriber(topic_key(&b, Topic::Measurement))
-        .await
-        .unwrap();
-    let setpoints_a = s
-        .declare_publisher(topic_key(&a, Topic::Setpoint))
-        .await
-        .unwrap();
+    let sub_a = subscriber_to(&s, &a, Topic::Measurement).await;
+    let sub_b = subscriber_to(&s, &b, Topic::Measurement).await;
+    let setpoints_a = publisher_to(&s, &a, Topic::Setpoint).await;
     let plants: Vec<_> = ["jet-a", "jet-b"]
         .into_iter()
         .map(|jet| {

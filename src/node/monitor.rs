@@ -23,6 +23,18 @@ pub struct MonitorCounts {
     pub malformed: u64,
 }
 
+impl MonitorCounts {
+    /// The decoded message, or `None` for a payload that did not decode, counted and logged
+    /// as malformed `what`.
+    fn decoded<T, E: std::fmt::Display>(&mut self, r: Result<T, E>, what: &str) -> Option<T> {
+        r.map_err(|e| {
+            self.malformed += 1;
+            tracing::warn!(error = %e, "malformed {what}");
+        })
+        .ok()
+    }
+}
+
 /// The header of the monitor's table.
 pub const HEADER: &str =
     "    seq    Ts °C    Tg °C   d mm     P W   q slm  ref °C  step ms  status";
@@ -278,41 +290,26 @@ pub async fn run_monitor(
             _ = &mut shutdown => break,
             _ = &mut grace => break,
             Ok(sample) = setpoints.recv_async() => {
-                match decode::<Setpoint>(&sample.payload().to_bytes()) {
-                    Ok(s) => {
-                        counts.setpoints += 1;
-                        write(joiner.setpoint(s), &mut counts, &mut sinks)?;
-                    }
-                    Err(e) => {
-                        counts.malformed += 1;
-                        tracing::warn!(error = %e, "malformed setpoint");
-                    }
+                let decoded = decode::<Setpoint>(&sample.payload().to_bytes());
+                if let Some(s) = counts.decoded(decoded, "setpoint") {
+                    counts.setpoints += 1;
+                    write(joiner.setpoint(s), &mut counts, &mut sinks)?;
                 }
             }
             Ok(sample) = stats.recv_async() => {
-                match ControllerStats::from_json(&sample.payload().to_bytes()) {
-                    Ok(s) => {
-                        counts.stats += 1;
-                        write(joiner.stats(s), &mut counts, &mut sinks)?;
-                    }
-                    Err(e) => {
-                        counts.malformed += 1;
-                        tracing::warn!(error = %e, "malformed statistics record");
-                    }
+                let decoded = ControllerStats::from_json(&sample.payload().to_bytes());
+                if let Some(s) = counts.decoded(decoded, "statistics record") {
+                    counts.stats += 1;
+                    write(joiner.stats(s), &mut counts, &mut sinks)?;
                 }
             }
             Ok(sample) = measurements.recv_async() => {
-                match decode::<Measurement>(&sample.payload().to_bytes()) {
-                    Ok(m) => {
-                        measured += 1;
-                        write(joiner.measurement(m), &mut counts, &mut sinks)?;
-                        if count.is_some_and(|n| measured >= n) {
-                            grace.as_mut().reset(tokio::time::Instant::now() + LAST_ROW_GRACE);
-                        }
-                    }
-                    Err(e) => {
-                        counts.malformed += 1;
-                        tracing::warn!(error = %e, "malformed measurement");
+                let decoded = decode::<Measurement>(&sample.payload().to_bytes());
+                if let Some(m) = counts.decoded(decoded, "measurement") {
+                    measured += 1;
+                    write(joiner.measurement(m), &mut counts, &mut sinks)?;
+                    if count.is_some_and(|n| measured >= n) {
+                        grace.as_mut().reset(tokio::time::Instant::now() + LAST_ROW_GRACE);
                     }
                 }
             }

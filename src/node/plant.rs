@@ -82,7 +82,6 @@ pub struct PlantCore {
     gate: SetpointGate,
     /// What was applied over the last sample.
     applied: Inputs,
-    measurements: u64,
 }
 
 impl PlantCore {
@@ -109,7 +108,6 @@ impl PlantCore {
             plant,
             noise,
             next_seq: 0,
-            measurements: 0,
         })
     }
 
@@ -144,7 +142,6 @@ impl PlantCore {
             distance_mm: self.settings.distance.at(t_now),
         };
         self.next_seq += 1;
-        self.measurements += 1;
         m
     }
 
@@ -161,7 +158,7 @@ impl PlantCore {
     /// The counters so far.
     pub fn counters(&self) -> PlantCounters {
         PlantCounters {
-            measurements: self.measurements,
+            measurements: self.next_seq,
             setpoints: self.gate.counters(),
         }
     }
@@ -170,7 +167,7 @@ impl PlantCore {
     pub fn finished(&self) -> bool {
         self.settings
             .max_samples
-            .is_some_and(|n| self.measurements >= n)
+            .is_some_and(|n| self.next_seq >= n)
     }
 }
 

@@ -63,3 +63,27 @@ pub fn npv_controller() -> Box<dyn appj::control::Controller> {
     )
     .expect("the shipped NPV-DeePC builds")
 }
+
+/// A subscriber on `session` to `topic` of `jet`.
+pub async fn subscriber_to(
+    session: &zenoh::Session,
+    jet: &appj_msgs::JetId,
+    topic: appj_msgs::Topic,
+) -> zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>> {
+    session
+        .declare_subscriber(appj_msgs::topic_key(jet, topic))
+        .await
+        .expect("declare a subscriber")
+}
+
+/// A publisher on `session` to `topic` of `jet`.
+pub async fn publisher_to(
+    session: &zenoh::Session,
+    jet: &appj_msgs::JetId,
+    topic: appj_msgs::Topic,
+) -> zenoh::pubsub::Publisher<'static> {
+    session
+        .declare_publisher(appj_msgs::topic_key(jet, topic))
+        .await
+        .expect("declare a publisher")
+}
