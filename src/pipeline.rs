@@ -386,6 +386,10 @@ mod tests {
         // Same data, same network (weights stored as f32, trained in f32): same metrics.
         assert!((fresh.test_mse - stored.test_mse).abs() < 1e-9 * (1.0 + stored.test_mse));
         assert!((fresh.kappa - stored.kappa).abs() < 1e-9 * stored.kappa);
+        assert!((fresh.val_mse - stored.val_mse).abs() < 1e-9 * (1.0 + stored.val_mse));
+        // The validation metrics are the validation split's, not a copy of the test split's.
+        assert_ne!(fresh.val_mse, fresh.test_mse);
+        assert!(fresh.val_bfr_percent > 0.0 && fresh.val_bfr_percent <= 100.0);
         assert_eq!(fresh.train_columns, stored.train_columns);
         let t = bench_predictor(&model, 10);
         assert!(t.forward.mean_us > 0.0 && t.forward_jacobian_full.mean_us > 0.0);

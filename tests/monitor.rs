@@ -1,6 +1,7 @@
 //! `appj monitor` prints and records the loop as it runs, one row per measurement.
 
-use crate::support::{publisher_to, session, subscriber_to};
+use crate::support::process::Daemon;
+use crate::support::{endpoint, free_port, publisher_to, session, subscriber_to};
 use appj::node::monitor::{run_monitor, MonitorSinks, CSV_HEADER, HEADER};
 use appj::node::plant::{run_plant, PlantSettings};
 use appj_msgs::{decode, encode, JetId, Measurement, Setpoint, Topic};
@@ -75,4 +76,88 @@ async fn monitor_prints_and_records_a_row_per_measurement_with_its_answer() {
         .collect();
     assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1), "{seqs:?}");
     s.close().await.unwrap();
+}
+
+/// Ctrl-C stops the `appj monitor` binary cleanly: it exits with success, and its recording
+/// holds whole rows with no gap, as a user who stops a recording at the terminal expects.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ctrl_c_stops_the_monitor_binary_with_its_recording_whole() {
+    let ep = endpoint(free_port());
+    let s = session(Some(&ep), None).await;
+    let jet = JetId::new("interrupted").unwrap();
+    let (stop_plant, plant_stopped) = tokio::sync::oneshot::channel::<()>();
+    let plant = tokio::spawn({
+        let s = s.clone();
+        let settings = PlantSettings {
+            jet: jet.clone(),
+            period: Duration::from_millis(40),
+            ..PlantSettings::default()
+        };
+        async move {
+            run_plant(&s, settings, async {
+                let _ = plant_stopped.await;
+            })
+            .await
+        }
+    });
+    let dir = std::env::temp_dir().join(format!("appj-monitor-sigint-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let record = dir.join("loop.csv");
+    let args = [
+        "monitor",
+        "--jet",
+        jet.as_str(),
+        "--connect",
+        &ep,
+        "--record",
+        record.to_str().unwrap(),
+    ]
+    .map(String::from);
+    let (record_text, status, log) = tokio::task::spawn_blocking({
+        let (record, dir) = (record.clone(), dir.clone());
+        move || {
+            let args: Vec<&str> = args.iter().map(String::as_str).collect();
+            let mut monitor = Daemon::start(env!("CARGO_BIN_EXE_appj"), &args, &dir);
+            let rows = || {
+                std::fs::read_to_string(&record)
+                    .map(|t| t.lines().count().saturating_sub(1))
+                    .unwrap_or(0)
+            };
+            let deadline = std::time::Instant::now() + Duration::from_secs(20);
+            while rows() < 5 && std::time::Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            monitor.signal("INT");
+            let status = monitor.wait_exit(Duration::from_secs(10));
+            let log = monitor.full_log();
+            (std::fs::read_to_string(&record).unwrap(), status, log)
+        }
+    })
+    .await
+    .unwrap();
+    let _ = stop_plant.send(());
+    plant.await.unwrap().unwrap();
+    s.close().await.unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+
+    let status = status.unwrap_or_else(|| panic!("the monitor ignored SIGINT:\n{log}"));
+    assert!(status.success(), "{status}\n{log}");
+    assert!(log.contains("shutdown requested"), "{log}");
+    let lines: Vec<&str> = record_text.lines().collect();
+    assert_eq!(lines[0], CSV_HEADER);
+    assert!(
+        lines.len() > 5,
+        "too few rows before the signal:\n{record_text}"
+    );
+    let fields = CSV_HEADER.split(',').count();
+    assert!(
+        lines[1..].iter().all(|l| l.split(',').count() == fields),
+        "a partial row:\n{record_text}"
+    );
+    assert!(record_text.ends_with('\n'), "the last row is cut short");
+    let seqs: Vec<u64> = lines[1..]
+        .iter()
+        .map(|r| r.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1), "{seqs:?}");
 }

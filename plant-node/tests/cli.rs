@@ -1,7 +1,12 @@
 //! The `plant-node` command-line tools, run as a user would.
 
+#[path = "../../tests/support/process.rs"]
+mod process;
+
+use process::{endpoint, free_port, Daemon};
 use std::io::Write;
 use std::process::{Command, Output, Stdio};
+use std::time::Duration;
 
 fn plant_node(args: &[&str], stdin: &str) -> Output {
     let mut child = Command::new(env!("CARGO_BIN_EXE_plant-node"))
@@ -160,4 +165,35 @@ fn bridge_runs_the_command_after_the_double_dash_and_reports_its_failure() {
     assert!(err.contains("exited with") && err.contains("3"), "{err}");
     let none = plant_node(&["bridge", "--listen", &ep], "");
     assert!(!none.status.success(), "a bridge without a command ran");
+}
+
+#[test]
+fn sigterm_stops_the_plant_daemon_cleanly() {
+    let ep = endpoint(free_port());
+    let args = [
+        "run",
+        "--jet",
+        "terminated",
+        "--listen",
+        &ep,
+        "--period",
+        "0.05",
+    ];
+    let mut plant = Daemon::start(
+        env!("CARGO_BIN_EXE_plant-node"),
+        &args,
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")),
+    );
+    assert!(
+        plant.wait_for_log("plant node running", Duration::from_secs(30)),
+        "{}",
+        plant.full_log()
+    );
+    plant.signal("TERM");
+    let status = plant.wait_exit(Duration::from_secs(10));
+    let log = plant.full_log();
+    let status = status.unwrap_or_else(|| panic!("the plant node ignored SIGTERM:\n{log}"));
+    assert!(status.success(), "{status}\n{log}");
+    assert!(log.contains("shutdown requested"), "{log}");
+    assert!(log.contains("plant node stopped"), "{log}");
 }

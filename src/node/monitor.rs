@@ -239,6 +239,14 @@ impl MonitorSinks<'_> {
 /// How long the monitor waits, after its last counted measurement, for the answer to it.
 const LAST_ROW_GRACE: Duration = Duration::from_secs(1);
 
+/// Completes at `deadline`, or never without one.
+async fn until(deadline: Option<tokio::time::Instant>) {
+    match deadline {
+        Some(t) => tokio::time::sleep_until(t).await,
+        None => std::future::pending().await,
+    }
+}
+
 /// Writes a row per measurement of `jet` until `shutdown` completes or `count` rows have been
 /// written.
 pub async fn run_monitor(
@@ -276,9 +284,9 @@ pub async fn run_monitor(
         std::io::Result::Ok(())
     };
     sinks.header()?;
-    let never = tokio::time::Instant::now() + Duration::from_secs(365 * 86_400);
-    let grace = tokio::time::sleep_until(never);
-    tokio::pin!(shutdown, grace);
+    // Set once the last counted measurement is in: the time left for its answer.
+    let mut grace_end: Option<tokio::time::Instant> = None;
+    tokio::pin!(shutdown);
     loop {
         if count.is_some_and(|n| counts.rows >= n) {
             break;
@@ -288,7 +296,7 @@ pub async fn run_monitor(
         tokio::select! {
             biased;
             _ = &mut shutdown => break,
-            _ = &mut grace => break,
+            _ = until(grace_end) => break,
             Ok(sample) = setpoints.recv_async() => {
                 let decoded = decode::<Setpoint>(&sample.payload().to_bytes());
                 if let Some(s) = counts.decoded(decoded, "setpoint") {
@@ -309,7 +317,7 @@ pub async fn run_monitor(
                     measured += 1;
                     write(joiner.measurement(m), &mut counts, &mut sinks)?;
                     if count.is_some_and(|n| measured >= n) {
-                        grace.as_mut().reset(tokio::time::Instant::now() + LAST_ROW_GRACE);
+                        grace_end = Some(tokio::time::Instant::now() + LAST_ROW_GRACE);
                     }
                 }
             }

@@ -6,6 +6,8 @@
 //! - BFR per output channel `c ∈ {Ts, Tg}`: over all test columns and horizon steps, in °C,
 //!   `BFR_c = max(1 − ‖y_c − ŷ_c‖ / ‖y_c − ȳ_c‖, 0) · 100 %` with `ȳ_c` the mean of the true
 //!   values; `test_bfr_percent` is the mean of the two channels.
+//! - `val_mse`, `val_bfr_percent`: the same on the validation split, for choosing settings
+//!   (λ_κ, epochs) without looking at the test split.
 //! - `kappa = ς_max/ς_min` and `sigma_min` of `col(Φ_HL, 1ᵀ)` on the training Hankel, singular
 //!   values divided by `√K` (so they do not scale with the data length; κ is unaffected).
 
@@ -26,6 +28,10 @@ pub struct Metrics {
     pub test_bfr_ts_percent: f64,
     /// BFR of Tg, %.
     pub test_bfr_tg_percent: f64,
+    /// Validation MSE, °C²: what settings are chosen by, so that the test split stays unseen.
+    pub val_mse: f64,
+    /// Mean of the per-channel BFRs on the validation split, %.
+    pub val_bfr_percent: f64,
     /// Condition number of `col(Φ_HL, 1ᵀ)` on the training Hankel.
     pub kappa: f64,
     /// Smallest singular value of `col(Φ_HL, 1ᵀ)` / √K on the training Hankel.
@@ -84,12 +90,15 @@ pub fn evaluate(model: &Model, dataset: &Dataset) -> Metrics {
     let sv = lifted::normalized_singular_values(&phi);
     let (smax, smin) = (sv[0], sv[sv.len() - 1]);
     let (mse, mse_scaled, bfr) = prediction_metrics(model, &dataset.test);
+    let (val_mse, _, val_bfr) = prediction_metrics(model, &dataset.val);
     Metrics {
         test_mse: mse,
         test_mse_scaled: mse_scaled,
         test_bfr_percent: 0.5 * (bfr[0] + bfr[1]),
         test_bfr_ts_percent: bfr[0],
         test_bfr_tg_percent: bfr[1],
+        val_mse,
+        val_bfr_percent: 0.5 * (val_bfr[0] + val_bfr[1]),
         kappa: smax / smin,
         sigma_min: smin,
         sigma_max: smax,

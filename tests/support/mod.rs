@@ -1,20 +1,11 @@
 //! Helpers shared by the integration tests: free loopback ports and Zenoh sessions.
 
+pub mod process;
+
+pub use process::{endpoint, free_port};
+
 use appj::node::net::loopback_config;
 use std::time::Duration;
-
-/// A TCP port on 127.0.0.1 that was free a moment ago.
-pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("bind an ephemeral loopback port")
-}
-
-/// `tcp/127.0.0.1:{port}`.
-pub fn endpoint(port: u16) -> String {
-    format!("tcp/127.0.0.1:{port}")
-}
 
 /// A session that listens on `listen` (if any) and connects to `connect` (if any), loopback only.
 pub async fn session(listen: Option<&str>, connect: Option<&str>) -> zenoh::Session {
