@@ -87,6 +87,27 @@ struct ExperimentArgs {
     /// Directory holding `models/` (default: the current directory).
     #[arg(long, default_value = ".")]
     root: PathBuf,
+    /// NPV-DeePC's HyperDNN model directory, to compare another model with the shipped one
+    /// [default: ROOT/models/npv-c3].
+    #[arg(long, value_name = "DIR")]
+    model: Option<PathBuf>,
+    /// Neural DeePC's plain DNN model directory [default: ROOT/models/neural-dnn].
+    #[arg(long, value_name = "DIR")]
+    dnn_model: Option<PathBuf>,
+}
+
+impl ExperimentArgs {
+    /// The shipped models under `--root`, each replaced by its option if given.
+    fn sources(&self) -> appj::experiment::suite::SuiteSources {
+        let mut sources = appj::experiment::suite::SuiteSources::shipped(&self.root);
+        if let Some(m) = &self.model {
+            sources.npv_model = m.clone();
+        }
+        if let Some(m) = &self.dnn_model {
+            sources.neural_model = m.clone();
+        }
+        sources
+    }
 }
 
 #[derive(Args)]
@@ -131,7 +152,7 @@ fn plot(a: PlotArgs) -> Result<()> {
 
 fn experiment(a: ExperimentArgs) -> Result<()> {
     use appj::control::ControlConfig;
-    use appj::experiment::suite::{run_scenario, ControllerKind, SuiteSources};
+    use appj::experiment::suite::{run_scenario, ControllerKind};
     let kinds = ControllerKind::parse_list(&a.controller).map_err(anyhow::Error::msg)?;
     let default_config = a.root.join("configs/control.toml");
     let config = match &a.config {
@@ -143,10 +164,10 @@ fn experiment(a: ExperimentArgs) -> Result<()> {
         .as_str()
         .unwrap_or("experiment")
         .to_owned();
+    let sources = a.sources();
     let out = a
         .out
         .unwrap_or_else(|| PathBuf::from(format!("runs/experiment-{scenario_name}")));
-    let sources = SuiteSources::shipped(&a.root);
     let (traces, metrics) = run_scenario(a.scenario, &kinds, a.noise, &config, &sources)?;
     appj::experiment::report::write_all(&out, &traces, &metrics)?;
     println!("{}", appj::experiment::report::markdown_table(&metrics));
@@ -502,7 +523,28 @@ fn main() -> ExitCode {
 
 #[cfg(test)]
 mod tests {
-    use super::parse_hold;
+    use super::{parse_hold, Cli, Command};
+    use clap::Parser;
+    use std::path::Path;
+
+    #[test]
+    fn experiment_models_default_to_the_root_and_can_be_replaced() {
+        let sources = |args: &[&str]| {
+            let cli =
+                Cli::try_parse_from(["appj", "experiment", "tracking"].iter().chain(args)).unwrap();
+            let Command::Experiment(a) = cli.command else {
+                panic!("not an experiment");
+            };
+            a.sources()
+        };
+        let shipped = sources(&["--root", "/r"]);
+        assert_eq!(shipped.npv_model, Path::new("/r/models/npv-c3"));
+        assert_eq!(shipped.neural_model, Path::new("/r/models/neural-dnn"));
+        let other = sources(&["--root", "/r", "--model", "/m/c3k", "--dnn-model", "/m/dnn"]);
+        assert_eq!(other.npv_model, Path::new("/m/c3k"));
+        assert_eq!(other.neural_model, Path::new("/m/dnn"));
+        assert_eq!(other.data, shipped.data);
+    }
 
     #[test]
     fn input_hold_parses_min_max_and_refuses_the_rest() {

@@ -432,4 +432,34 @@ mod tests {
         );
         std::fs::remove_dir_all(dir).unwrap();
     }
+
+    /// Every shipped model's `model.json` states the metrics that evaluating it on the
+    /// regenerated data gives, so the numbers in the docs can be checked from the files; the
+    /// κ-regularised C3 meets the HyperDNN targets (BFR ≥ 92.8 %, κ ≤ 3).
+    #[test]
+    fn shipped_models_reproduce_their_stored_metrics() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+        for name in ["npv-c3", "npv-c3-kappa3", "neural-dnn"] {
+            let dir = root.join(name);
+            let stored = Model::load(&dir).unwrap().meta.metrics;
+            let fresh = serde_json::to_value(evaluate_model(&dir, None).unwrap()).unwrap();
+            let stored = stored.as_object().expect("metrics are an object");
+            assert!(stored.contains_key("kappa") && stored.contains_key("test_bfr_percent"));
+            // Files written before the validation metrics existed lack them; the rest agree.
+            for (key, value) in stored {
+                let (a, b) = (value.as_f64().unwrap(), fresh[key].as_f64().unwrap());
+                assert!(
+                    (a - b).abs() <= 1e-9 * (1.0 + a.abs()),
+                    "{name} {key}: {a} vs {b}"
+                );
+            }
+            if name == "npv-c3-kappa3" {
+                let (bfr, kappa) = (
+                    fresh["test_bfr_percent"].as_f64().unwrap(),
+                    fresh["kappa"].as_f64().unwrap(),
+                );
+                assert!(bfr >= 92.8 && kappa <= 3.0, "BFR {bfr} %, κ {kappa}");
+            }
+        }
+    }
 }

@@ -113,7 +113,7 @@ async fn ctrl_c_stops_the_monitor_binary_with_its_recording_whole() {
         record.to_str().unwrap(),
     ]
     .map(String::from);
-    let (record_text, status, log) = tokio::task::spawn_blocking({
+    let record_text = tokio::task::spawn_blocking({
         let (record, dir) = (record.clone(), dir.clone());
         move || {
             let args: Vec<&str> = args.iter().map(String::as_str).collect();
@@ -127,10 +127,8 @@ async fn ctrl_c_stops_the_monitor_binary_with_its_recording_whole() {
             while rows() < 5 && std::time::Instant::now() < deadline {
                 std::thread::sleep(Duration::from_millis(50));
             }
-            monitor.signal("INT");
-            let status = monitor.wait_exit(Duration::from_secs(10));
-            let log = monitor.full_log();
-            (std::fs::read_to_string(&record).unwrap(), status, log)
+            monitor.stop_cleanly("INT");
+            std::fs::read_to_string(&record).unwrap()
         }
     })
     .await
@@ -140,9 +138,6 @@ async fn ctrl_c_stops_the_monitor_binary_with_its_recording_whole() {
     s.close().await.unwrap();
     std::fs::remove_dir_all(&dir).unwrap();
 
-    let status = status.unwrap_or_else(|| panic!("the monitor ignored SIGINT:\n{log}"));
-    assert!(status.success(), "{status}\n{log}");
-    assert!(log.contains("shutdown requested"), "{log}");
     let lines: Vec<&str> = record_text.lines().collect();
     assert_eq!(lines[0], CSV_HEADER);
     assert!(

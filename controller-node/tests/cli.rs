@@ -16,16 +16,7 @@ fn ctrl_c_stops_the_controller_daemon_cleanly() {
     // The workspace root, where the default model paths (`models/…`) resolve.
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
     let mut controller = Daemon::start(env!("CARGO_BIN_EXE_controller-node"), &args, root);
-    assert!(
-        controller.wait_for_log("controller node running", Duration::from_secs(60)),
-        "{}",
-        controller.full_log()
-    );
-    controller.signal("INT");
-    let status = controller.wait_exit(Duration::from_secs(10));
-    let log = controller.full_log();
-    let status = status.unwrap_or_else(|| panic!("the controller node ignored SIGINT:\n{log}"));
-    assert!(status.success(), "{status}\n{log}");
-    assert!(log.contains("shutdown requested"), "{log}");
+    controller.expect_log("controller node running", Duration::from_secs(60));
+    let log = controller.stop_cleanly("INT");
     assert!(log.contains("controller node stopped"), "{log}");
 }

@@ -184,16 +184,7 @@ fn sigterm_stops_the_plant_daemon_cleanly() {
         &args,
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")),
     );
-    assert!(
-        plant.wait_for_log("plant node running", Duration::from_secs(30)),
-        "{}",
-        plant.full_log()
-    );
-    plant.signal("TERM");
-    let status = plant.wait_exit(Duration::from_secs(10));
-    let log = plant.full_log();
-    let status = status.unwrap_or_else(|| panic!("the plant node ignored SIGTERM:\n{log}"));
-    assert!(status.success(), "{status}\n{log}");
-    assert!(log.contains("shutdown requested"), "{log}");
+    plant.expect_log("plant node running", Duration::from_secs(30));
+    let log = plant.stop_cleanly("TERM");
     assert!(log.contains("plant node stopped"), "{log}");
 }

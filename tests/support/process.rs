@@ -80,6 +80,13 @@ impl Daemon {
         }
     }
 
+    /// Fails the test unless a log line containing `needle` comes within `timeout`.
+    pub fn expect_log(&mut self, needle: &str, timeout: Duration) {
+        if !self.wait_for_log(needle, timeout) {
+            panic!("no {needle:?} within {timeout:?}:\n{}", self.full_log());
+        }
+    }
+
     /// Sends the signal `name` (`INT`, `TERM`) with `kill`, which every Unix has, so that no
     /// signal-handling crate is needed for the tests.
     pub fn signal(&self, name: &str) {
@@ -103,6 +110,18 @@ impl Daemon {
             }
             std::thread::sleep(Duration::from_millis(20));
         }
+    }
+
+    /// Sends the signal `name` and checks that the node exits with success within 10 s, having
+    /// logged that a shutdown was requested; returns its whole log for further checks.
+    pub fn stop_cleanly(&mut self, name: &str) -> String {
+        self.signal(name);
+        let status = self.wait_exit(Duration::from_secs(10));
+        let log = self.full_log();
+        let status = status.unwrap_or_else(|| panic!("SIG{name} ignored:\n{log}"));
+        assert!(status.success(), "{status} after SIG{name}\n{log}");
+        assert!(log.contains("shutdown requested"), "{log}");
+        log
     }
 
     /// The whole log of an exited process (up to the end of its stderr), one line each.
