@@ -1,6 +1,6 @@
 //! `appj monitor` prints and records the loop as it runs, one row per measurement.
 
-use crate::support::process::Daemon;
+use crate::support::process::{Daemon, Signal};
 use crate::support::{endpoint, free_port, publisher_to, session, subscriber_to};
 use appj::node::monitor::{run_monitor, MonitorSinks, CSV_HEADER, HEADER};
 use appj::node::plant::{run_plant, PlantSettings};
@@ -127,7 +127,7 @@ async fn ctrl_c_stops_the_monitor_binary_with_its_recording_whole() {
             while rows() < 5 && std::time::Instant::now() < deadline {
                 std::thread::sleep(Duration::from_millis(50));
             }
-            monitor.stop_cleanly("INT");
+            monitor.stop_cleanly(Signal::SIGINT);
             std::fs::read_to_string(&record).unwrap()
         }
     })

@@ -3,7 +3,7 @@
 #[path = "../../tests/support/process.rs"]
 mod process;
 
-use process::{endpoint, free_port, Daemon};
+use process::{endpoint, free_port, Daemon, Signal};
 use std::path::Path;
 use std::time::Duration;
 
@@ -17,6 +17,6 @@ fn ctrl_c_stops_the_controller_daemon_cleanly() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
     let mut controller = Daemon::start(env!("CARGO_BIN_EXE_controller-node"), &args, root);
     controller.expect_log("controller node running", Duration::from_secs(60));
-    let log = controller.stop_cleanly("INT");
+    let log = controller.stop_cleanly(Signal::SIGINT);
     assert!(log.contains("controller node stopped"), "{log}");
 }

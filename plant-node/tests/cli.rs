@@ -3,7 +3,7 @@
 #[path = "../../tests/support/process.rs"]
 mod process;
 
-use process::{endpoint, free_port, Daemon};
+use process::{endpoint, free_port, Daemon, Signal};
 use std::io::Write;
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
@@ -185,6 +185,6 @@ fn sigterm_stops_the_plant_daemon_cleanly() {
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")),
     );
     plant.expect_log("plant node running", Duration::from_secs(30));
-    let log = plant.stop_cleanly("TERM");
+    let log = plant.stop_cleanly(Signal::SIGTERM);
     assert!(log.contains("plant node stopped"), "{log}");
 }

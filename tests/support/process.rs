@@ -5,6 +5,10 @@
 
 #![allow(dead_code)] // Each including test crate uses its own part of this.
 
+pub use nix::sys::signal::Signal;
+
+use nix::sys::signal::kill;
+use nix::unistd::Pid;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -87,15 +91,10 @@ impl Daemon {
         }
     }
 
-    /// Sends the signal `name` (`INT`, `TERM`) with `kill`, which every Unix has, so that no
-    /// signal-handling crate is needed for the tests.
-    pub fn signal(&self, name: &str) {
-        let status = Command::new("kill")
-            .arg(format!("-{name}"))
-            .arg(self.child.id().to_string())
-            .status()
-            .expect("run kill");
-        assert!(status.success(), "kill -{name} failed");
+    /// Sends `signal` to the process.
+    pub fn signal(&self, signal: Signal) {
+        let pid = Pid::from_raw(i32::try_from(self.child.id()).expect("a pid fits an i32"));
+        kill(pid, signal).unwrap_or_else(|e| panic!("sending {signal}: {e}"));
     }
 
     /// Waits up to `timeout` for the process to exit; `None` if it is still running.
@@ -112,14 +111,14 @@ impl Daemon {
         }
     }
 
-    /// Sends the signal `name` and checks that the node exits with success within 10 s, having
-    /// logged that a shutdown was requested; returns its whole log for further checks.
-    pub fn stop_cleanly(&mut self, name: &str) -> String {
-        self.signal(name);
+    /// Sends `signal` and checks that the node exits with success within 10 s, having logged
+    /// that a shutdown was requested; returns its whole log for further checks.
+    pub fn stop_cleanly(&mut self, signal: Signal) -> String {
+        self.signal(signal);
         let status = self.wait_exit(Duration::from_secs(10));
         let log = self.full_log();
-        let status = status.unwrap_or_else(|| panic!("SIG{name} ignored:\n{log}"));
-        assert!(status.success(), "{status} after SIG{name}\n{log}");
+        let status = status.unwrap_or_else(|| panic!("{signal} ignored:\n{log}"));
+        assert!(status.success(), "{status} after {signal}\n{log}");
         assert!(log.contains("shutdown requested"), "{log}");
         log
     }
