@@ -1,10 +1,10 @@
 //! Both nodes in one process over Zenoh: NPV-DeePC on the shipped HyperDNN closes the loop
 //! around the simulated jet.
 
-use crate::support::{linked_sessions, npv_controller, subscriber_to};
+use crate::support::{linked_sessions, npv_controller, spawn_plant, subscriber_to};
 use appj::limits::INPUT_BOUNDS;
 use appj::node::controller::{run_controller, ControllerCore, ControllerSettings, Reference};
-use appj::node::plant::{run_plant, PlantSettings};
+use appj::node::plant::PlantSettings;
 use appj::plant::Inputs;
 use appj_msgs::{decode, ControllerStats, JetId, Measurement, Setpoint, Topic};
 use std::time::Duration;
@@ -38,16 +38,13 @@ async fn npv_deepc_tracks_a_reference_change_between_two_sessions() {
     });
     tokio::time::sleep(Duration::from_millis(300)).await;
     let samples = 70;
-    let plant = tokio::spawn({
-        let s = plant_side.clone();
-        let settings = PlantSettings {
-            jet: jet.clone(),
-            period,
-            max_samples: Some(samples),
-            ..PlantSettings::default()
-        };
-        async move { run_plant(&s, settings, std::future::pending()).await }
-    });
+    let settings = PlantSettings {
+        jet: jet.clone(),
+        period,
+        max_samples: Some(samples),
+        ..PlantSettings::default()
+    };
+    let (plant, _) = spawn_plant(&plant_side, settings);
     let counters = tokio::time::timeout(Duration::from_secs(30), plant)
         .await
         .expect("plant finishes")

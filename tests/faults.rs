@@ -4,12 +4,14 @@
 //! under a running plant node. Every time, the loop must resume and no setpoint outside the
 //! input bounds may appear.
 
-use crate::support::{linked_sessions, npv_controller, publisher_to, session, subscriber_to};
+use crate::support::{
+    linked_sessions, npv_controller, publisher_to, session, spawn_plant, subscriber_to,
+};
 use appj::limits::INPUT_BOUNDS;
 use appj::node::controller::{
     run_controller, ControllerCore, ControllerCounters, ControllerSettings, Reference,
 };
-use appj::node::plant::{run_plant, PlantCore, PlantSettings};
+use appj::node::plant::{PlantCore, PlantSettings};
 use appj::node::unix_now_ns;
 use appj::plant::Inputs;
 use appj_msgs::{decode, encode, topic_key, ControllerStats, JetId, Measurement, Setpoint, Topic};
@@ -195,22 +197,13 @@ async fn the_plant_goes_safe_when_the_controller_stops_and_recovers_when_it_retu
     let jet = JetId::new("orphan").unwrap();
     let period = Duration::from_millis(40);
     let measurements = subscriber_to(&controller_side, &jet, Topic::Measurement).await;
-    let (stop_plant, plant_stop) = oneshot::channel::<()>();
-    let plant = tokio::spawn({
-        let s = plant_side.clone();
-        let settings = PlantSettings {
-            jet: jet.clone(),
-            period,
-            watchdog: Duration::from_millis(300),
-            ..PlantSettings::default()
-        };
-        async move {
-            run_plant(&s, settings, async {
-                let _ = plant_stop.await;
-            })
-            .await
-        }
-    });
+    let settings = PlantSettings {
+        jet: jet.clone(),
+        period,
+        watchdog: Duration::from_millis(300),
+        ..PlantSettings::default()
+    };
+    let (plant, stop_plant) = spawn_plant(&plant_side, settings);
     let ts_over = |n: usize| {
         let measurements = &measurements;
         async move {
@@ -272,16 +265,13 @@ async fn two_jets_on_one_network_do_not_interfere() {
             .unwrap();
         tokio::time::sleep(Duration::from_millis(100)).await;
         let measurements = subscriber_to(&s, &jet, Topic::Measurement).await;
-        let plant = tokio::spawn({
-            let s = s.clone();
-            let settings = PlantSettings {
-                jet,
-                period,
-                max_samples: Some(70),
-                ..PlantSettings::default()
-            };
-            async move { run_plant(&s, settings, std::future::pending()).await }
-        });
+        let settings = PlantSettings {
+            jet,
+            period,
+            max_samples: Some(70),
+            ..PlantSettings::default()
+        };
+        let (plant, _) = spawn_plant(&s, settings);
         tasks.push((name, reference, stop, ctl, measurements, plant));
     }
     for (name, reference, stop, ctl, measurements, plant) in tasks {

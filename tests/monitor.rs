@@ -1,9 +1,9 @@
 //! `appj monitor` prints and records the loop as it runs, one row per measurement.
 
 use crate::support::process::{Daemon, Signal};
-use crate::support::{endpoint, free_port, publisher_to, session, subscriber_to};
+use crate::support::{endpoint, free_port, publisher_to, session, spawn_plant, subscriber_to};
 use appj::node::monitor::{run_monitor, MonitorSinks, CSV_HEADER, HEADER};
-use appj::node::plant::{run_plant, PlantSettings};
+use appj::node::plant::PlantSettings;
 use appj_msgs::{decode, encode, JetId, Measurement, Setpoint, Topic};
 use std::time::Duration;
 
@@ -17,10 +17,7 @@ async fn monitor_prints_and_records_a_row_per_measurement_with_its_answer() {
         max_samples: Some(200),
         ..PlantSettings::default()
     };
-    let plant = tokio::spawn({
-        let s = s.clone();
-        async move { run_plant(&s, settings, std::future::pending()).await }
-    });
+    let (plant, _) = spawn_plant(&s, settings);
     // A stand-in controller answers every measurement with 5.25 W.
     let setpoints = publisher_to(&s, &jet, Topic::Setpoint).await;
     let measurements = subscriber_to(&s, &jet, Topic::Measurement).await;
@@ -85,21 +82,12 @@ async fn ctrl_c_stops_the_monitor_binary_with_its_recording_whole() {
     let ep = endpoint(free_port());
     let s = session(Some(&ep), None).await;
     let jet = JetId::new("interrupted").unwrap();
-    let (stop_plant, plant_stopped) = tokio::sync::oneshot::channel::<()>();
-    let plant = tokio::spawn({
-        let s = s.clone();
-        let settings = PlantSettings {
-            jet: jet.clone(),
-            period: Duration::from_millis(40),
-            ..PlantSettings::default()
-        };
-        async move {
-            run_plant(&s, settings, async {
-                let _ = plant_stopped.await;
-            })
-            .await
-        }
-    });
+    let settings = PlantSettings {
+        jet: jet.clone(),
+        period: Duration::from_millis(40),
+        ..PlantSettings::default()
+    };
+    let (plant, stop_plant) = spawn_plant(&s, settings);
     let dir = std::env::temp_dir().join(format!("appj-monitor-sigint-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let record = dir.join("loop.csv");

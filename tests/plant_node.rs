@@ -1,7 +1,9 @@
 //! The plant node's run loop over real Zenoh sessions in this process.
 
-use crate::support::{linked_sessions, next_payload, publisher_to, session, subscriber_to};
-use appj::node::plant::{run_plant, PlantSettings};
+use crate::support::{
+    linked_sessions, next_payload, publisher_to, session, spawn_plant, subscriber_to,
+};
+use appj::node::plant::PlantSettings;
 use appj_msgs::{alive_key, decode, encode, JetId, Measurement, Setpoint, Topic};
 use std::time::Duration;
 
@@ -21,16 +23,7 @@ async fn measurements_respond_to_setpoints_over_zenoh() {
     let jet = JetId::new("respond").unwrap();
     let measurements = subscriber_to(&s, &jet, Topic::Measurement).await;
     let setpoints = publisher_to(&s, &jet, Topic::Setpoint).await;
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let node = {
-        let s = s.clone();
-        tokio::spawn(async move {
-            run_plant(&s, fast_settings("respond"), async {
-                let _ = stop_rx.await;
-            })
-            .await
-        })
-    };
+    let (node, stop_tx) = spawn_plant(&s, fast_settings("respond"));
     let first: Measurement =
         decode(&next_payload(&measurements, Duration::from_secs(5)).await).unwrap();
     assert_eq!(first.jet, "respond");
@@ -97,10 +90,7 @@ async fn plant_publishes_across_sessions_and_declares_liveliness() {
         max_samples: Some(40),
         ..fast_settings("linked")
     };
-    let node = tokio::spawn({
-        let s = plant_side.clone();
-        async move { run_plant(&s, settings, std::future::pending()).await }
-    });
+    let (node, _) = spawn_plant(&plant_side, settings);
     let m: Measurement =
         decode(&next_payload(&measurements, Duration::from_secs(5)).await).unwrap();
     assert_eq!(m.distance_mm, 4.0);
@@ -141,12 +131,11 @@ async fn jets_with_different_ids_do_not_interfere() {
     let plants: Vec<_> = ["jet-a", "jet-b"]
         .into_iter()
         .map(|jet| {
-            let s = s.clone();
             let settings = PlantSettings {
                 max_samples: Some(30),
                 ..fast_settings(jet)
             };
-            tokio::spawn(async move { run_plant(&s, settings, std::future::pending()).await })
+            spawn_plant(&s, settings).0
         })
         .collect();
     let first_a: Measurement = decode(&next_payload(&sub_a, Duration::from_secs(5)).await).unwrap();

@@ -36,27 +36,49 @@ pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
 }
 
 /// Completes on Ctrl-C (SIGINT) or SIGTERM, so that a node stops cleanly under a terminal or a
-/// launch script alike.
-pub async fn shutdown_signal() {
-    let ctrl_c = async {
-        let _ = tokio::signal::ctrl_c().await;
-    };
+/// launch script alike. On Unix the handlers are installed by this call, not at the future's
+/// first poll: a signal that arrives before the node's loop first waits on it is kept, not left to
+/// the default action (which kills the process without closing the session). Call it inside the
+/// Tokio runtime, once the node is about to run, so that a Ctrl-C during a hung start-up (a
+/// Zenoh peer that does not answer) still ends the process.
+pub fn shutdown_signal() -> impl std::future::Future<Output = ()> + Send {
     #[cfg(unix)]
-    let term = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut s) => {
-                s.recv().await;
+    let waits = {
+        use tokio::signal::unix::{signal, SignalKind};
+        let install = |kind: SignalKind, name: &str| {
+            signal(kind)
+                .map_err(|e| tracing::warn!("cannot handle {name}: {e}"))
+                .ok()
+        };
+        let (int, term) = (
+            install(SignalKind::interrupt(), "SIGINT"),
+            install(SignalKind::terminate(), "SIGTERM"),
+        );
+        let recv = |s: Option<tokio::signal::unix::Signal>| async move {
+            match s {
+                Some(mut s) => {
+                    s.recv().await;
+                }
+                None => std::future::pending::<()>().await,
             }
-            Err(_) => std::future::pending::<()>().await,
-        }
+        };
+        (recv(int), recv(term))
     };
     #[cfg(not(unix))]
-    let term = std::future::pending::<()>();
-    tokio::select! {
-        _ = ctrl_c => {}
-        _ = term => {}
+    let waits = (
+        async {
+            let _ = tokio::signal::ctrl_c().await;
+        },
+        std::future::pending::<()>(),
+    );
+    async move {
+        let (int, term) = waits;
+        tokio::select! {
+            _ = int => {}
+            _ = term => {}
+        }
+        tracing::info!("shutdown requested");
     }
-    tracing::info!("shutdown requested");
 }
 
 /// Logs to stderr with `tracing`, at the level of `RUST_LOG` (default `info`).

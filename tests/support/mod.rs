@@ -29,6 +29,28 @@ pub async fn linked_sessions() -> (zenoh::Session, zenoh::Session) {
     (a, b)
 }
 
+/// The plant node on `session` in a task, with the sender that stops it. A dropped sender
+/// stops nothing: the plant then runs to its sample limit (or until the task is aborted).
+pub fn spawn_plant(
+    session: &zenoh::Session,
+    settings: appj::node::plant::PlantSettings,
+) -> (
+    tokio::task::JoinHandle<anyhow::Result<appj::node::plant::PlantCounters>>,
+    tokio::sync::oneshot::Sender<()>,
+) {
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let s = session.clone();
+    let task = tokio::spawn(async move {
+        let shutdown = async {
+            if stopped.await.is_err() {
+                std::future::pending::<()>().await;
+            }
+        };
+        appj::node::plant::run_plant(&s, settings, shutdown).await
+    });
+    (task, stop)
+}
+
 /// Waits for the next payload on `sub`, failing the test after `timeout`.
 pub async fn next_payload(
     sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
