@@ -245,9 +245,15 @@ pub fn train(
     let (mut since_best, mut since_lr) = (0usize, 0usize);
     let mut history = Vec::new();
     let mut reason = StopReason::MaxEpochs;
-    let averaged = CandleNet::from_weights(arch, &best.2, &dev)?;
-    let averaged_vars = averaged.vars();
     let decay = settings.weight_ema;
+    // The moving average of the weights, with its variables, when one is kept.
+    let averaged = if decay > 0.0 {
+        let a = CandleNet::from_weights(arch, &best.2, &dev)?;
+        let v = a.vars();
+        Some((a, v))
+    } else {
+        None
+    };
     'epochs: for epoch in 1..=settings.epochs {
         order.shuffle(&mut rng);
         let (mut sum_loss, mut sum_mse, mut batches) = (0.0, 0.0, 0usize);
@@ -295,7 +301,7 @@ pub fn train(
                 }
             }
             opt.step(&grads)?;
-            if decay > 0.0 {
+            if let Some((_, averaged_vars)) = &averaged {
                 for (a, v) in averaged_vars.iter().zip(&vars) {
                     a.set(&((a.as_tensor() * decay)? + (v.as_tensor() * (1.0 - decay))?)?)?;
                 }
@@ -305,7 +311,7 @@ pub fn train(
             sum_loss += m + settings.lambda_kappa * kappa;
             batches += 1;
         }
-        let judged = if decay > 0.0 { &averaged } else { &net };
+        let judged = averaged.as_ref().map_or(&net, |(a, _)| a);
         let (val_mse, val_kappa) = eval_set(judged, &xv, &pv, &yv)?;
         let val_loss = val_mse + settings.lambda_kappa * val_kappa;
         let lr = opt.learning_rate();

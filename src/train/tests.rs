@@ -14,6 +14,11 @@ fn tiny_series(samples: usize) -> TimeSeries {
     .unwrap()
 }
 
+/// [`tiny_series`] split and scaled with the default horizons.
+fn tiny_dataset(samples: usize) -> Dataset {
+    Dataset::from_timeseries(&tiny_series(samples), Horizons::default(), Split::default()).unwrap()
+}
+
 #[test]
 fn candle_forward_equals_nalgebra_inference() {
     let ts = tiny_series(200);
@@ -128,8 +133,7 @@ fn short_training_reduces_the_loss_and_is_reproducible() {
 
 #[test]
 fn raised_stop_flag_ends_training_with_the_initial_weights() {
-    let ts = tiny_series(400);
-    let data = Dataset::from_timeseries(&ts, Horizons::default(), Split::default()).unwrap();
+    let data = tiny_dataset(400);
     let arch = Preset::C1.architecture(Horizons::default(), false);
     let stop = AtomicBool::new(true);
     let out = train(
@@ -149,8 +153,7 @@ fn raised_stop_flag_ends_training_with_the_initial_weights() {
 
 #[test]
 fn fine_tuning_starts_from_the_given_weights_and_refuses_other_shapes() {
-    let ts = tiny_series(400);
-    let data = Dataset::from_timeseries(&ts, Horizons::default(), Split::default()).unwrap();
+    let data = tiny_dataset(400);
     let arch = Preset::C1.architecture(Horizons::default(), true);
     let mut rng = ChaCha8Rng::seed_from_u64(99);
     let start = Weights::init(&arch, &mut rng);
@@ -183,8 +186,7 @@ fn fine_tuning_starts_from_the_given_weights_and_refuses_other_shapes() {
 
 #[test]
 fn the_weight_average_is_what_is_validated_and_saved() {
-    let ts = tiny_series(600);
-    let data = Dataset::from_timeseries(&ts, Horizons::default(), Split::default()).unwrap();
+    let data = tiny_dataset(600);
     let arch = Preset::C1.architecture(Horizons::default(), true);
     let stop = AtomicBool::new(false);
     let run = |weight_ema: f64| {

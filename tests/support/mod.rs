@@ -1,4 +1,6 @@
-//! Helpers shared by the integration tests: free loopback ports and Zenoh sessions.
+//! Helpers shared by the integration tests: loopback Zenoh sessions, typed publishers and
+//! subscribers, the plant node in a task, the shipped NPV-DeePC, and (in `process`) node
+//! binaries run as daemons.
 
 pub mod process;
 
