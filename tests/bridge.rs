@@ -48,6 +48,7 @@ async fn a_script_plays_the_plant_through_the_bridge() {
             answer += 1;
             Setpoint {
                 seq: answer,
+                run_id: m.run_id,
                 answers_seq: m.seq,
                 power_w: p,
                 flow_slm: 2.0,

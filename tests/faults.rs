@@ -142,6 +142,7 @@ async fn the_controller_survives_plant_faults_and_resumes_tracking() {
             // to 8 W, and the controller takes over again at the next sample.
             let bad = Setpoint {
                 seq: STRAY_SEQ,
+                run_id: m.run_id,
                 answers_seq: m.seq,
                 power_w: 20.0,
                 flow_slm: 3.0,

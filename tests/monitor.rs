@@ -29,6 +29,7 @@ async fn monitor_prints_and_records_a_row_per_measurement_with_its_answer() {
             let m: Measurement = decode(&sample.payload().to_bytes()).unwrap();
             let sp = Setpoint {
                 seq,
+                run_id: m.run_id,
                 answers_seq: m.seq,
                 power_w: 5.25,
                 flow_slm: 2.5,
@@ -69,7 +70,7 @@ async fn monitor_prints_and_records_a_row_per_measurement_with_its_answer() {
     assert_eq!(records.len(), 9, "{csv}");
     let seqs: Vec<u64> = records[1..]
         .iter()
-        .map(|r| r.split(',').next().unwrap().parse().unwrap())
+        .map(|r| r.split(',').nth(1).unwrap().parse().unwrap())
         .collect();
     assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1), "{seqs:?}");
     s.close().await.unwrap();
@@ -140,7 +141,7 @@ async fn ctrl_c_stops_the_monitor_binary_with_its_recording_whole() {
     assert!(record_text.ends_with('\n'), "the last row is cut short");
     let seqs: Vec<u64> = lines[1..]
         .iter()
-        .map(|r| r.split(',').next().unwrap().parse().unwrap())
+        .map(|r| r.split(',').nth(1).unwrap().parse().unwrap())
         .collect();
     assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1), "{seqs:?}");
 }

@@ -31,6 +31,7 @@ async fn measurements_respond_to_setpoints_over_zenoh() {
     setpoints.put(b"\x01\x02\x03".to_vec()).await.unwrap();
     let nan = Setpoint {
         seq: 0,
+        run_id: first.run_id,
         answers_seq: first.seq,
         power_w: f64::NAN,
         flow_slm: 3.0,
@@ -38,6 +39,7 @@ async fn measurements_respond_to_setpoints_over_zenoh() {
     setpoints.put(encode(&nan)).await.unwrap();
     let high = Setpoint {
         seq: 1,
+        run_id: first.run_id,
         answers_seq: first.seq,
         power_w: 8.0,
         flow_slm: 3.0,
@@ -57,6 +59,7 @@ async fn measurements_respond_to_setpoints_over_zenoh() {
     // Back to low power: Ts falls again.
     let low = Setpoint {
         seq: 2,
+        run_id: last.run_id,
         answers_seq: last.seq,
         power_w: 1.5,
         flow_slm: 3.0,
@@ -142,6 +145,7 @@ async fn jets_with_different_ids_do_not_interfere() {
     let first_b: Measurement = decode(&next_payload(&sub_b, Duration::from_secs(5)).await).unwrap();
     let high = Setpoint {
         seq: 0,
+        run_id: first_a.run_id,
         answers_seq: first_a.seq,
         power_w: 8.0,
         flow_slm: 3.0,

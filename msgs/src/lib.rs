@@ -16,8 +16,16 @@ pub use stats::{ControllerStats, STATS_SCHEMA_VERSION};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-/// Version of the binary layouts; bumped on any change of a layout.
-pub const SCHEMA_VERSION: u8 = 1;
+/// Version of the binary layouts; bumped on any change of a layout. Version 2 added the plant
+/// run id to the measurement and the setpoint; version 1 is refused.
+pub const SCHEMA_VERSION: u8 = 2;
+
+/// Identifies one run of a plant node or bridge: drawn at random when it starts, carried by
+/// every measurement it publishes and echoed by every setpoint that answers one. Sequence
+/// numbers start again at 0 in a new run; the run id is how a receiver tells a restarted plant
+/// from a duplicate, and a setpoint meant for an earlier run from one meant for this run.
+/// A `u32`, so that it survives JSON and JavaScript numbers unchanged.
+pub type RunId = u32;
 
 /// A binary wire message: its kind byte and a check of what the layout alone cannot express.
 pub trait Message: Serialize + DeserializeOwned {
@@ -36,7 +44,10 @@ pub trait Message: Serialize + DeserializeOwned {
 pub struct Measurement {
     /// The jet this measurement is of (also in the key expression).
     pub jet: String,
-    /// Sequence number, +1 per sample from the publisher's start.
+    /// The run of the plant node or bridge that took it (see [`RunId`]).
+    #[serde(with = "postcard::fixint::le")]
+    pub run_id: RunId,
+    /// Sequence number, +1 per sample from the start of the run.
     #[serde(with = "postcard::fixint::le")]
     pub seq: u64,
     /// Time of validity: when the outputs were sampled, ns since the Unix epoch.
@@ -64,6 +75,10 @@ pub struct Setpoint {
     /// Sequence number of this setpoint, +1 per setpoint from the publisher's start.
     #[serde(with = "postcard::fixint::le")]
     pub seq: u64,
+    /// The plant run of the measurement this setpoint answers; a plant refuses a setpoint of
+    /// another run.
+    #[serde(with = "postcard::fixint::le")]
+    pub run_id: RunId,
     /// Sequence number of the measurement this setpoint answers.
     #[serde(with = "postcard::fixint::le")]
     pub answers_seq: u64,
@@ -103,7 +118,7 @@ pub enum DecodeError {
         len: usize,
     },
     /// A schema version this build does not speak.
-    #[error("{name}: schema version {found}, this build speaks version {expected}")]
+    #[error("{name}: schema version {found}, this build speaks version {expected}{}", version_hint(*found))]
     WrongVersion {
         /// The expected message.
         name: &'static str,
@@ -122,7 +137,8 @@ pub enum DecodeError {
         /// The kind byte of the expected message.
         expected: u8,
     },
-    /// The body does not follow the layout (truncated, bad string, …).
+    /// The body does not follow the layout (truncated, bad string, a length written in more
+    /// bytes than its value needs, …).
     #[error("{name}: malformed body: {reason}")]
     Malformed {
         /// The expected message.
@@ -146,6 +162,14 @@ pub enum DecodeError {
         /// What is wrong.
         reason: String,
     },
+}
+
+/// What a peer speaking `found` should do about it.
+fn version_hint(found: u8) -> &'static str {
+    match found {
+        1 => " (version 1 has no plant run id: update the publisher to the layouts of msgs/README.md)",
+        _ => "",
+    }
 }
 
 /// Encodes a message: version byte, kind byte, postcard body.
@@ -189,6 +213,16 @@ pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
         return Err(DecodeError::TrailingBytes {
             name,
             extra: rest.len(),
+        });
+    }
+    // Postcard also reads varints written in more bytes than needed (`84 00` for 4); the
+    // layout allows one encoding of each message, the one `encode` writes.
+    let canonical = postcard::to_stdvec(&message).expect("postcard serialises plain structs");
+    if canonical != body {
+        return Err(DecodeError::Malformed {
+            name,
+            reason: "a length is not written in the fewest bytes (a jet id's length is one byte)"
+                .into(),
         });
     }
     message

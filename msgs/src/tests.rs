@@ -4,6 +4,7 @@ use proptest::prelude::*;
 fn measurement() -> Measurement {
     Measurement {
         jet: "jet0".into(),
+        run_id: 0x0A0B_0C0D,
         seq: 1,
         t_valid_ns: 2,
         ts_c: 1.0,
@@ -17,8 +18,9 @@ fn measurement() -> Measurement {
 #[test]
 fn measurement_golden_bytes() {
     let golden: Vec<u8> = [
-        &[1u8, 1][..],
+        &[2u8, 1][..],
         &[4, b'j', b'e', b't', b'0'],
+        &[0x0D, 0x0C, 0x0B, 0x0A],
         &[1, 0, 0, 0, 0, 0, 0, 0],
         &[2, 0, 0, 0, 0, 0, 0, 0],
         &[0, 0, 0, 0, 0, 0, 0xF0, 0x3F],
@@ -34,13 +36,15 @@ fn measurement_golden_bytes() {
 fn setpoint_golden_bytes() {
     let sp = Setpoint {
         seq: 7,
+        run_id: 0x0A0B_0C0D,
         answers_seq: 6,
         power_w: 3.5,
         flow_slm: 2.0,
     };
     let golden: Vec<u8> = [
-        &[1u8, 2][..],
+        &[2u8, 2][..],
         &[7, 0, 0, 0, 0, 0, 0, 0],
+        &[0x0D, 0x0C, 0x0B, 0x0A],
         &[6, 0, 0, 0, 0, 0, 0, 0],
         &[0, 0, 0, 0, 0, 0, 0x0C, 0x40],
         &[0, 0, 0, 0, 0, 0, 0, 0x40],
@@ -53,7 +57,7 @@ fn setpoint_golden_bytes() {
 #[test]
 fn reference_golden_bytes() {
     let r = ReferenceChange { ts_ref_c: 40.0 };
-    let golden: Vec<u8> = [&[1u8, 3][..], &[0, 0, 0, 0, 0, 0, 0x44, 0x40]].concat();
+    let golden: Vec<u8> = [&[2u8, 3][..], &[0, 0, 0, 0, 0, 0, 0x44, 0x40]].concat();
     assert_eq!(encode(&r), golden);
     assert_eq!(decode::<ReferenceChange>(&golden).unwrap(), r);
     assert!(matches!(
@@ -73,11 +77,11 @@ fn reference_golden_bytes() {
 #[test]
 fn wrong_version_kind_truncation_and_trailing_bytes_are_errors() {
     let good = encode(&measurement());
-    let mut v2 = good.clone();
-    v2[0] = 2;
+    let mut v1 = good.clone();
+    v1[0] = 1;
     assert!(matches!(
-        decode::<Measurement>(&v2),
-        Err(DecodeError::WrongVersion { found: 2, .. })
+        decode::<Measurement>(&v1),
+        Err(DecodeError::WrongVersion { found: 1, .. })
     ));
     assert!(matches!(
         decode::<Setpoint>(&good),
@@ -111,8 +115,26 @@ fn wrong_version_kind_truncation_and_trailing_bytes_are_errors() {
         Err(DecodeError::Invalid { .. })
     ));
     // The error says what went wrong in words.
-    let text = decode::<Measurement>(&v2).unwrap_err().to_string();
-    assert!(text.contains("schema version 2"), "{text}");
+    let text = decode::<Measurement>(&v1).unwrap_err().to_string();
+    assert!(
+        text.contains("schema version 1") && text.contains("no plant run id"),
+        "{text}"
+    );
+}
+
+/// The jet id's length as a longer varint (`84 00`, `84 80 00` for 4) is the same value to
+/// postcard, but not the layout of the README: refused.
+#[test]
+fn a_jet_id_length_in_more_than_one_byte_is_refused() {
+    let good = encode(&measurement());
+    for long_length in [&[0x84u8, 0x00][..], &[0x84, 0x80, 0x00]] {
+        let bytes = [&good[..2], long_length, &good[3..]].concat();
+        let err = decode::<Measurement>(&bytes).unwrap_err();
+        assert!(
+            matches!(err, DecodeError::Malformed { .. }),
+            "{bytes:02x?} gave {err:?}"
+        );
+    }
 }
 
 #[test]
@@ -136,6 +158,7 @@ fn stats_round_trip_as_json_and_refuse_other_versions() {
     let stats = ControllerStats {
         version: STATS_SCHEMA_VERSION,
         jet: "jet0".into(),
+        run_id: 77,
         seq: 12,
         latency_us: 800,
         solve_us: 600,
@@ -156,27 +179,38 @@ fn stats_round_trip_as_json_and_refuse_other_versions() {
     let other = json.replace(&version, "\"version\":9");
     assert!(ControllerStats::from_json(other.as_bytes()).is_err());
     assert!(ControllerStats::from_json(b"{not json").is_err());
+    let older = json
+        .replace(&version, "\"version\":2")
+        .replace("\"run_id\":77,", "");
+    let err = ControllerStats::from_json(older.as_bytes()).unwrap_err();
+    assert!(err.contains("version 2"), "{err}");
+    let unknown = json.replace("\"seq\"", "\"extra\":1,\"seq\"");
+    assert!(ControllerStats::from_json(unknown.as_bytes()).is_err());
+    let missing = json.replace("\"run_id\":77,", "");
+    assert!(ControllerStats::from_json(missing.as_bytes()).is_err());
+    let bad_jet = json.replace("\"jet0\"", "\"a/b\"");
+    assert!(ControllerStats::from_json(bad_jet.as_bytes()).is_err());
 }
 
 proptest! {
     #[test]
     fn measurements_round_trip(
         jet in "[A-Za-z0-9_-]{1,64}",
-        seq: u64, t: u64, ts: f64, tg: f64, d: f64,
+        run_id: u32, seq: u64, t: u64, ts: f64, tg: f64, d: f64,
     ) {
-        let m = Measurement { jet, seq, t_valid_ns: t, ts_c: ts, tg_c: tg, distance_mm: d };
+        let m = Measurement { jet, run_id, seq, t_valid_ns: t, ts_c: ts, tg_c: tg, distance_mm: d };
         let back: Measurement = decode(&encode(&m)).unwrap();
         // Compare bit patterns so that NaN payloads round-trip too.
         prop_assert_eq!(back.jet, m.jet);
-        prop_assert_eq!((back.seq, back.t_valid_ns), (m.seq, m.t_valid_ns));
+        prop_assert_eq!((back.run_id, back.seq, back.t_valid_ns), (m.run_id, m.seq, m.t_valid_ns));
         prop_assert_eq!(back.ts_c.to_bits(), m.ts_c.to_bits());
         prop_assert_eq!(back.tg_c.to_bits(), m.tg_c.to_bits());
         prop_assert_eq!(back.distance_mm.to_bits(), m.distance_mm.to_bits());
     }
 
     #[test]
-    fn setpoints_round_trip(seq: u64, answers: u64, p in -1e6f64..1e6, q in -1e6f64..1e6) {
-        let sp = Setpoint { seq, answers_seq: answers, power_w: p, flow_slm: q };
+    fn setpoints_round_trip(seq: u64, run_id: u32, answers: u64, p in -1e6f64..1e6, q in -1e6f64..1e6) {
+        let sp = Setpoint { seq, run_id, answers_seq: answers, power_w: p, flow_slm: q };
         prop_assert_eq!(decode::<Setpoint>(&encode(&sp)).unwrap(), sp);
     }
 

@@ -14,6 +14,11 @@
 //! Each QP is centred on the current iterate (see `PredictiveQp::centre`), so that Clarabel's
 //! tolerances are tolerances on the cost.
 //!
+//! The solve keeps a deadline on the project's own clock (see [`PredictiveQp::solve`]):
+//! Clarabel's `time_limit` is left infinite, because its clock adds the setup time and the
+//! post-processing of every earlier solve of a solver reused through `update_*` (upstream
+//! Clarabel.rs issue 233), so a finite limit is eventually exceeded by every solve.
+//!
 //! The matrices are accumulated dense (at most ~100 × 130 here) and gathered into a CSC pattern
 //! fixed at construction, so the solver is built once and later steps only call Clarabel's
 //! `update_*` without allocating. The pattern holds only what can be non-zero: the dense Ts
@@ -30,6 +35,32 @@ use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
 use nalgebra::DMatrix;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// Why a QP gave no solution.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum QpError {
+    /// The data does not have the shapes the QP was built for.
+    #[error("QP data of the wrong shape")]
+    WrongShape,
+    /// Clarabel refused the problem or its update.
+    #[error("{0}")]
+    Setup(String),
+    /// The deadline passed before the interior-point method finished.
+    #[error("QP deadline passed after {iterations} interior-point iterations")]
+    Deadline {
+        /// Interior-point iterations done.
+        iterations: u32,
+    },
+    /// Clarabel stopped without a solution (infeasible, iteration limit, numerical trouble).
+    #[error("QP solver status {0:?}")]
+    Status(SolverStatus),
+    /// Clarabel reported success with a non-finite solution.
+    #[error("QP solution is not finite")]
+    NotFinite,
+}
 
 /// The cost terms of the QP that do not come from the predictor.
 #[derive(Debug, Clone, PartialEq)]
@@ -118,6 +149,10 @@ pub struct PredictiveQp {
     A_entries: Vec<(usize, usize)>,
     cones: Vec<SupportedConeT<f64>>,
     solver: Option<DefaultSolver<f64>>,
+    /// The current solve's deadline, ns after `epoch`, read by the solver's termination
+    /// callback at every interior-point iteration.
+    deadline_ns: Arc<AtomicU64>,
+    epoch: Instant,
 }
 
 impl std::fmt::Debug for PredictiveQp {
@@ -228,6 +263,8 @@ impl PredictiveQp {
             A_entries,
             cones,
             solver: None,
+            deadline_ns: Arc::new(AtomicU64::new(u64::MAX)),
+            epoch: Instant::now(),
         };
         qp.fill_constant_parts();
         Ok(qp)
@@ -395,19 +432,32 @@ impl PredictiveQp {
         }
     }
 
-    /// Solves the QP for `data`; the solver's time limit is `time_limit_s`, fixed when the
-    /// solver is first built (Clarabel's settings cannot change without reallocating).
-    pub fn solve(&mut self, data: &QpData<'_>, time_limit_s: f64) -> Result<QpSolution, String> {
+    /// Clarabel's own reading of its last solve's time, s: for a reused solver it includes the
+    /// setup and the post-processing of every earlier solve, which is why the QP does not let
+    /// Clarabel keep the deadline.
+    #[cfg(test)]
+    pub(crate) fn clarabel_clock_s(&self) -> f64 {
+        self.solver.as_ref().map_or(0.0, |s| s.info.solve_time)
+    }
+
+    /// Solves the QP for `data`, giving up at `deadline` (checked at every interior-point
+    /// iteration, on the monotonic clock). The solver is built at the first call and updated in
+    /// place afterwards.
+    pub fn solve(&mut self, data: &QpData<'_>, deadline: Instant) -> Result<QpSolution, QpError> {
         let n2 = 2 * self.n;
         if data.f.len() != n2
             || data.u0.len() != n2
             || data.w0.len() != self.n_w
             || data.J.shape() != (n2, n2)
         {
-            return Err("QP data of the wrong shape".into());
+            return Err(QpError::WrongShape);
         }
         self.assemble(data);
-        let time_limit = time_limit_s.max(1e-4);
+        let deadline_ns = deadline.saturating_duration_since(self.epoch).as_nanos();
+        self.deadline_ns.store(
+            u64::try_from(deadline_ns).unwrap_or(u64::MAX),
+            Ordering::Relaxed,
+        );
         match &mut self.solver {
             Some(solver) => {
                 solver
@@ -415,18 +465,16 @@ impl PredictiveQp {
                     .and_then(|_| solver.update_q(&self.q))
                     .and_then(|_| solver.update_A(&self.A.nzval))
                     .and_then(|_| solver.update_b(&self.b))
-                    .map_err(|e| format!("updating the QP: {e}"))?;
+                    .map_err(|e| QpError::Setup(format!("updating the QP: {e}")))?;
             }
             None => {
-                let solver = DefaultSolver::new(
-                    &self.P,
-                    &self.q,
-                    &self.A,
-                    &self.b,
-                    &self.cones,
-                    settings(time_limit),
-                )
-                .map_err(|e| format!("building the QP solver: {e}"))?;
+                let mut solver =
+                    DefaultSolver::new(&self.P, &self.q, &self.A, &self.b, &self.cones, settings())
+                        .map_err(|e| QpError::Setup(format!("building the QP solver: {e}")))?;
+                let (epoch, deadline_ns) = (self.epoch, Arc::clone(&self.deadline_ns));
+                solver.set_termination_callback(move |_| {
+                    epoch.elapsed().as_nanos() >= u128::from(deadline_ns.load(Ordering::Relaxed))
+                });
                 self.solver = Some(solver);
             }
         }
@@ -435,10 +483,15 @@ impl PredictiveQp {
         let sol = &solver.solution;
         match sol.status {
             SolverStatus::Solved | SolverStatus::AlmostSolved => {}
-            other => return Err(format!("QP solver status {other:?}")),
+            SolverStatus::CallbackTerminated => {
+                return Err(QpError::Deadline {
+                    iterations: sol.iterations,
+                })
+            }
+            other => return Err(QpError::Status(other)),
         }
         if sol.x.iter().any(|v| !v.is_finite()) {
-            return Err("QP solution is not finite".into());
+            return Err(QpError::NotFinite);
         }
         let (iy, iw, is) = (n2, 2 * n2, 2 * n2 + self.n_w);
         let x = |range: std::ops::Range<usize>| -> Vec<f64> {
@@ -461,13 +514,13 @@ impl PredictiveQp {
 /// Iterative refinement of the KKT solves is off: termination is judged on the unregularised
 /// residuals either way, the interior-point iteration count is the same with and without it,
 /// and without it a QP takes half the time (0.33 instead of 0.70 ms, measured on the NPV-DeePC
-/// tracking run).
-fn settings(time_limit: f64) -> DefaultSettings<f64> {
+/// tracking run). No time limit: the deadline is kept by the termination callback.
+fn settings() -> DefaultSettings<f64> {
     DefaultSettingsBuilder::default()
         .verbose(false)
         .presolve_enable(false)
         .max_iter(200)
-        .time_limit(time_limit)
+        .time_limit(f64::INFINITY)
         .tol_gap_abs(1e-7)
         .tol_gap_rel(1e-7)
         .tol_feas(1e-7)

@@ -6,7 +6,7 @@
 //! after it; the neural predictors and the (nonlinear) dose cost iterate.
 
 use super::config::{ControlConfig, ObjectiveKind};
-use super::qp::{CostWeights, PredictiveQp, QpData, QpObjective};
+use super::qp::{CostWeights, PredictiveQp, QpData, QpError, QpObjective};
 use super::{
     ControlError, Controller, Objective, PastWindow, StepOutcome, StepRequest, StepStatus, NU, NY,
 };
@@ -398,7 +398,7 @@ impl<P: Predictor> Controller for SqpController<P> {
         self.expected = None;
         let n = self.qp.horizon();
         let sqp = self.config.sqp.clone();
-        let budget = Duration::from_secs_f64(sqp.max_time_ms / 1000.0);
+        let deadline = started + Duration::from_secs_f64(sqp.max_time_ms / 1000.0);
         let u_last = [last.power_w, last.flow_slm];
 
         // Warm start: the previous plan shifted by one sample, or the last input held.
@@ -481,7 +481,7 @@ impl<P: Predictor> Controller for SqpController<P> {
                 objective,
                 u_last,
             };
-            let solution = match self.qp.solve(&data, budget.as_secs_f64()) {
+            let solution = match self.qp.solve(&data, deadline) {
                 Ok(s) => s,
                 Err(reason) if iterations == 1 => {
                     tracing::warn!(controller = self.name, %reason, "QP failed: fallback");
@@ -489,7 +489,10 @@ impl<P: Predictor> Controller for SqpController<P> {
                 }
                 Err(reason) => {
                     tracing::debug!(controller = self.name, %reason, "QP failed: keeping the iterate");
-                    status = StepStatus::MaxIterations;
+                    status = match reason {
+                        QpError::Deadline { .. } => StepStatus::MaxTime,
+                        _ => StepStatus::MaxIterations,
+                    };
                     break;
                 }
             };
@@ -578,7 +581,7 @@ impl<P: Predictor> Controller for SqpController<P> {
                 status = StepStatus::Converged;
                 break;
             }
-            if started.elapsed() >= budget {
+            if Instant::now() >= deadline {
                 status = StepStatus::MaxTime;
                 break;
             }

@@ -442,3 +442,106 @@ fn disturbance_estimate_is_the_one_step_error_and_shifts_the_prediction() {
         );
     }
 }
+
+/// A small tracking QP (horizon 2, no extra variables) and its data, for the solver-reuse
+/// tests: a step of the reference with a linear prediction `y = f0 + J u`.
+fn small_qp() -> (super::qp::PredictiveQp, Vec<f64>, DMatrix<f64>, Vec<f64>) {
+    use super::qp::{CostWeights, PredictiveQp};
+    let n = 2;
+    let weights = CostWeights {
+        ts: vec![10.0; n],
+        r: [0.1, 0.1],
+        dose: 0.0,
+        slack_quadratic: 1e3,
+        slack_linear: 1e2,
+        ts_max_c: 42.0,
+    };
+    let qp = PredictiveQp::new(
+        n,
+        weights,
+        DMatrix::zeros(0, 0),
+        DMatrix::zeros(2 * n, 0),
+        false,
+    )
+    .unwrap();
+    let f0 = vec![35.0, 50.0, 35.0, 50.0];
+    let jac = DMatrix::from_fn(2 * n, 2 * n, |r, c| if c <= r { 0.8 } else { 0.0 });
+    let u0 = vec![3.0, 3.0, 3.0, 3.0];
+    (qp, f0, jac, u0)
+}
+
+/// Clarabel's own clock adds the setup and every earlier solve's post-processing of a reused
+/// solver (upstream Clarabel.rs issue 233): with its time limit in charge, a solver reused for
+/// tens of thousands of solves times out at every later one. The QP keeps its deadline on its
+/// own clock, so the 100,000th solve meets a 5 ms deadline as the first did, although Clarabel's
+/// clock has by then run past 5 ms. (Misses of a thread the test machine preempts for longer
+/// than the deadline are tolerated up to 1 %; the defect made every solve after the point where
+/// Clarabel's clock passes 5 ms miss, two thirds of them here.)
+#[test]
+fn a_solver_reused_for_100k_solves_still_meets_its_deadline() {
+    use super::qp::{QpData, QpError, QpObjective};
+    use std::time::{Duration, Instant};
+    const SOLVES: u32 = 100_000;
+    const DEADLINE: Duration = Duration::from_millis(5);
+    let (mut qp, f0, jac, u0) = small_qp();
+    let mut missed = 0u32;
+    for k in 0..SOLVES {
+        let r = 36.0 + (k % 7) as f64 * 0.5;
+        let refs = [r, r];
+        let data = QpData {
+            f: &f0,
+            J: &jac,
+            u0: &u0,
+            w0: &[],
+            objective: QpObjective::Tracking(&refs),
+            u_last: [3.0, 3.0],
+        };
+        match qp.solve(&data, Instant::now() + DEADLINE) {
+            Ok(s) => assert!(s.u.iter().all(|u| u.is_finite())),
+            Err(QpError::Deadline { .. }) => missed += 1,
+            Err(e) => panic!("solve {k}: {e}"),
+        }
+    }
+    assert!(
+        missed <= SOLVES / 100,
+        "{missed} of {SOLVES} solves missed a {DEADLINE:?} deadline"
+    );
+    // The condition under which Clarabel's own time limit would have failed every solve.
+    assert!(
+        qp.clarabel_clock_s() > DEADLINE.as_secs_f64(),
+        "Clarabel's clock reads {} s: this test no longer reaches the case it guards",
+        qp.clarabel_clock_s()
+    );
+}
+
+/// A deadline that has passed stops the solve at its first check, with a typed error; the SQP
+/// then falls back (first iteration) within the bounds.
+#[test]
+fn a_passed_deadline_stops_the_qp_and_the_step_falls_back() {
+    use super::qp::{QpData, QpError, QpObjective};
+    use std::time::Instant;
+    let (mut qp, f0, jac, u0) = small_qp();
+    let refs = [38.0, 38.0];
+    let data = QpData {
+        f: &f0,
+        J: &jac,
+        u0: &u0,
+        w0: &[],
+        objective: QpObjective::Tracking(&refs),
+        u_last: [3.0, 3.0],
+    };
+    let err = qp.solve(&data, Instant::now()).unwrap_err();
+    assert!(matches!(err, QpError::Deadline { .. }), "{err:?}");
+    // The same solver still solves once given time.
+    let later = Instant::now() + std::time::Duration::from_secs(1);
+    assert!(qp.solve(&data, later).is_ok());
+
+    let n = 4;
+    let mut cfg = config(n);
+    cfg.sqp.max_time_ms = 0.0;
+    let mut ctl =
+        SqpController::new("toy", Toy::new(n, false), &cfg, ObjectiveKind::Tracking).unwrap();
+    let out = ctl.step(&request(n, |_| 36.0)).unwrap();
+    assert_eq!(out.status, StepStatus::Fallback);
+    assert!(crate::limits::INPUT_BOUNDS.contains(out.input));
+}

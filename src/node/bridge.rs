@@ -7,7 +7,9 @@
 //! - it reads inputs to apply from its stdin,
 //!   `{"answers_seq": 12, "power_w": 3.5, "flow_slm": 2.0, "source": "controller"}`, where
 //!   `source` is `controller`, `watchdog` (the safe input after the controller went silent) or
-//!   `shutdown` (the safe input as the bridge stops, just before it closes the program's stdin).
+//!   `shutdown` (the safe input as the bridge stops, just before it closes the program's stdin);
+//!   `answers_seq` is left out of a watchdog or shutdown line sent before the first
+//!   measurement.
 //!
 //! The bridge numbers the lines 0, 1, 2, … as the measurements' sequence numbers. A line that
 //! is not a valid measurement keeps its number but is not published, so the controller sees
@@ -18,7 +20,7 @@
 use super::gate::{log_outcome, safe_input, SetpointCounters, SetpointGate, SetpointOutcome};
 use crate::plant::Inputs;
 use anyhow::Context;
-use appj_msgs::{encode, JetId, Measurement};
+use appj_msgs::{encode, JetId, Measurement, RunId};
 use serde::{Deserialize, Serialize};
 use std::future::Future;
 use std::process::Stdio;
@@ -83,7 +85,9 @@ pub enum InputSource {
 /// An input line for the program.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct InputLine {
-    /// The measurement the input answers (the latest one for the watchdog and shutdown).
+    /// The measurement the input answers (the latest one for the watchdog and shutdown); left
+    /// out of the line, never `null`, when no measurement has been taken yet.
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub answers_seq: Option<u64>,
     /// Power, W.
     pub power_w: f64,
@@ -104,11 +108,12 @@ impl InputLine {
     }
 }
 
-/// Reads one line of the program as the measurement number `seq` of `jet`, received at
-/// `now_ns`; the error says what is wrong with the line.
+/// Reads one line of the program as the measurement number `seq` of `jet` in the bridge's run
+/// `run_id`, received at `now_ns`; the error says what is wrong with the line.
 pub fn parse_measurement(
     line: &str,
     jet: &JetId,
+    run_id: RunId,
     seq: u64,
     now_ns: u64,
 ) -> Result<Measurement, String> {
@@ -124,6 +129,7 @@ pub fn parse_measurement(
     }
     Ok(Measurement {
         jet: jet.to_string(),
+        run_id,
         seq,
         t_valid_ns: m.t_valid_ns.unwrap_or(now_ns),
         ts_c: m.ts_c,
@@ -179,9 +185,15 @@ pub async fn run_bridge(
         setpoints,
         token,
     } = super::plant::PlantSide::declare(session, &jet).await?;
-    tracing::info!(%jet, ?program, "bridge running");
+    let run_id = super::new_run_id();
+    tracing::info!(%jet, run_id, ?program, "bridge running");
 
-    let mut gate = SetpointGate::new(settings.initial_input, settings.watchdog, Instant::now());
+    let mut gate = SetpointGate::new(
+        run_id,
+        settings.initial_input,
+        settings.watchdog,
+        Instant::now(),
+    );
     let mut counters = BridgeCounters::default();
     let mut next_seq = 0u64;
     let mut watchdog = tokio::time::interval(Duration::from_millis(100));
@@ -198,9 +210,10 @@ pub async fn run_bridge(
                     };
                     let seq = next_seq;
                     next_seq += 1;
-                    match parse_measurement(&line, &jet, seq, super::unix_now_ns()) {
+                    match parse_measurement(&line, &jet, run_id, seq, super::unix_now_ns()) {
                         Ok(m) => {
                             publisher.put(encode(&m)).await.map_err(zerr)?;
+                            gate.published(seq);
                             counters.measurements += 1;
                         }
                         Err(e) => {
@@ -284,17 +297,19 @@ mod tests {
         let m = parse_measurement(
             r#"{"ts_c": 37.5, "tg_c": 55, "distance_mm": 4.0}"#,
             &jet,
+            3,
             7,
             99,
         )
         .unwrap();
         assert_eq!(
-            (m.seq, m.t_valid_ns, m.ts_c, m.jet.as_str()),
-            (7, 99, 37.5, "lab")
+            (m.run_id, m.seq, m.t_valid_ns, m.ts_c, m.jet.as_str()),
+            (3, 7, 99, 37.5, "lab")
         );
         let stamped = parse_measurement(
             r#"{"ts_c": 1, "tg_c": 2, "distance_mm": 3, "t_valid_ns": 5}"#,
             &jet,
+            3,
             0,
             99,
         )
@@ -309,7 +324,7 @@ mod tests {
             r#"{"ts_c": 37.5, "tg_c": 55, "distance_mm": 4, "power": 3}"#,
         ] {
             assert!(
-                parse_measurement(bad, &jet, 0, 0).is_err(),
+                parse_measurement(bad, &jet, 3, 0, 0).is_err(),
                 "{bad:?} accepted"
             );
         }
@@ -328,6 +343,20 @@ mod tests {
         assert_eq!(
             serde_json::to_string(&line).unwrap(),
             r#"{"answers_seq":3,"power_w":3.5,"flow_slm":2.0,"source":"watchdog"}"#
+        );
+        // Before the first measurement there is nothing to answer: the field is left out,
+        // never written as null.
+        let first = InputLine::new(
+            None,
+            Inputs {
+                power_w: 1.5,
+                flow_slm: 3.0,
+            },
+            InputSource::Shutdown,
+        );
+        assert_eq!(
+            serde_json::to_string(&first).unwrap(),
+            r#"{"power_w":1.5,"flow_slm":3.0,"source":"shutdown"}"#
         );
     }
 }

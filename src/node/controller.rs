@@ -2,10 +2,13 @@
 //! controller and publishes a setpoint answering each measurement, with one statistics record
 //! per step on the timing topic.
 //!
-//! The window is only ever fed valid, consecutive samples: a gap in the sequence, a stale
-//! measurement or a NaN / implausible value resets it (and is counted); duplicates and
-//! out-of-order samples are dropped. While the window fills (T_ini samples after a start or a
-//! reset) the node holds its last input, so that every pair in the window has a known input.
+//! The window is only ever fed valid, consecutive samples of one plant run: a gap in the
+//! sequence, a stale measurement or a NaN / implausible value resets it (and is counted);
+//! duplicates, out-of-order samples and samples of an earlier run are dropped. A measurement of
+//! a new run (a plant or bridge that restarted) starts the node afresh: a new window, the
+//! reference schedule from its start, the controller's online state forgotten. While the window
+//! fills (T_ini samples after a start or a reset) the node holds its last input, so that every
+//! pair in the window has a known input.
 
 use crate::control::{Controller, Objective, PastWindow, StepRequest, StepStatus};
 use crate::limits::{INPUT_BOUNDS, OUTPUT_BOUNDS};
@@ -13,7 +16,7 @@ use crate::plant::{Inputs, Outputs, SAMPLE_TIME_S};
 use crate::scenario;
 use appj_msgs::{
     alive_key, decode, encode, topic_key, ControllerStats, JetId, Measurement, ReferenceChange,
-    Setpoint, Topic, STATS_SCHEMA_VERSION,
+    RunId, Setpoint, Topic, STATS_SCHEMA_VERSION,
 };
 use hdrhistogram::Histogram;
 use std::collections::VecDeque;
@@ -131,8 +134,11 @@ pub struct ControllerCounters {
     pub stale: u64,
     /// NaN or implausible measurements.
     pub invalid: u64,
-    /// Duplicates and out-of-order samples dropped.
+    /// Duplicates, out-of-order samples and samples of an earlier plant run, dropped.
     pub dropped: u64,
+    /// Plant runs the node has followed: 1 after the first measurement, +1 for each restart of
+    /// the plant node or bridge.
+    pub plant_runs: u64,
     /// Payloads that did not decode.
     pub malformed: u64,
     /// Steps whose solve failed and used the fallback input.
@@ -172,10 +178,18 @@ fn plausible(m: &Measurement) -> bool {
         && within(m.distance_mm, DISTANCE_PLAUSIBLE_MM)
 }
 
+/// How many earlier plant runs the node remembers, to drop their late samples rather than take
+/// them for yet another restart.
+const RETIRED_RUNS_KEPT: usize = 8;
+
 /// The controller node's logic without the network.
 pub struct ControllerCore {
     settings: ControllerSettings,
     controller: Box<dyn Controller>,
+    /// The plant run being controlled.
+    run_id: Option<RunId>,
+    /// Earlier runs, newest last.
+    retired_runs: VecDeque<RunId>,
     /// Pairs `(u(j), y(j), d(j))`: input over interval j, output at its end, distance over it.
     window: VecDeque<(Inputs, Outputs, f64)>,
     last_seq: Option<u64>,
@@ -206,6 +220,8 @@ impl ControllerCore {
             hold: INPUT_BOUNDS.clamp(settings.hold_input),
             settings,
             controller,
+            run_id: None,
+            retired_runs: VecDeque::with_capacity(RETIRED_RUNS_KEPT),
             window: VecDeque::new(),
             last_seq: None,
             last_sent: None,
@@ -257,6 +273,23 @@ impl ControllerCore {
         self.counters.resets += 1;
     }
 
+    /// Follows the plant run `run_id` from now on: its sequence numbers start afresh, and so do
+    /// the window, the reference schedule and the controller's online state.
+    fn start_run(&mut self, run_id: RunId) {
+        if let Some(old) = self.run_id.replace(run_id) {
+            if self.retired_runs.len() == RETIRED_RUNS_KEPT {
+                self.retired_runs.pop_front();
+            }
+            self.retired_runs.push_back(old);
+            tracing::info!(old, new = run_id, "a new plant run: starting afresh");
+            self.reset();
+        }
+        self.counters.plant_runs += 1;
+        self.last_seq = None;
+        self.start_seq = None;
+        self.controller.reset();
+    }
+
     fn reply(&mut self, answers: u64, input: Inputs, status: &str) -> StepReply {
         let fallback = Inputs {
             power_w: INPUT_BOUNDS.power_w.min,
@@ -265,6 +298,9 @@ impl ControllerCore {
         let input = INPUT_BOUNDS.sanitize(input, fallback);
         let setpoint = Setpoint {
             seq: self.next_setpoint_seq,
+            run_id: self
+                .run_id
+                .expect("a reply answers a measurement of the current run"),
             answers_seq: answers,
             power_w: input.power_w,
             flow_slm: input.flow_slm,
@@ -295,6 +331,13 @@ impl ControllerCore {
         if m.jet != self.settings.jet.as_str() {
             self.counters.malformed += 1;
             return None;
+        }
+        if self.run_id != Some(m.run_id) {
+            if self.retired_runs.contains(&m.run_id) {
+                self.counters.dropped += 1;
+                return None;
+            }
+            self.start_run(m.run_id);
         }
         if self.last_seq.is_some_and(|last| m.seq <= last) {
             self.counters.dropped += 1;
@@ -381,6 +424,7 @@ impl ControllerCore {
         ControllerStats {
             version: STATS_SCHEMA_VERSION,
             jet: self.settings.jet.to_string(),
+            run_id: reply.setpoint.run_id,
             seq: reply.setpoint.answers_seq,
             latency_us: us,
             solve_us: reply.solve_time.as_micros() as u64,

@@ -40,9 +40,17 @@ impl Controller for Recorder {
 
 const NOW: u64 = 1_000_000_000_000;
 
+/// The plant run of [`m`]'s measurements.
+const RUN: u32 = 41;
+
 fn m(seq: u64, ts: f64) -> Vec<u8> {
+    m_of_run(RUN, seq, ts)
+}
+
+fn m_of_run(run_id: u32, seq: u64, ts: f64) -> Vec<u8> {
     encode(&Measurement {
         jet: "jet0".into(),
+        run_id,
         seq,
         t_valid_ns: NOW,
         ts_c: ts,
@@ -242,4 +250,57 @@ fn a_schedule_runs_on_model_time_from_the_first_valid_measurement() {
     }
     // Step at seq 103 (t = 1.5 s) predicts t = 2, 2.5, 3, 3.5 s.
     assert_eq!(tracked(&log), vec![37.0, 37.0, 39.0, 39.0]);
+}
+
+#[test]
+fn a_restarted_plant_is_followed_from_its_first_sample_and_the_old_run_is_dropped() {
+    let log = Arc::new(Mutex::new(Vec::new()));
+    let settings = ControllerSettings {
+        reference: "0:37,3:39".parse().unwrap(),
+        ..ControllerSettings::default()
+    };
+    let mut c = ControllerCore::new(settings, Box::new(Recorder(log.clone())));
+    for seq in 0..60 {
+        let r = c.on_payload(&m(seq, 35.0), NOW).unwrap();
+        assert_eq!(r.setpoint.run_id, RUN);
+    }
+    assert_eq!(c.counters().plant_runs, 1);
+    let solved = log.lock().unwrap().len();
+    // The plant restarts: its numbers begin again at 0, under a new run id.
+    const NEW: u32 = RUN + 1;
+    let statuses: Vec<String> = (0..5)
+        .map(|seq| {
+            let r = c.on_payload(&m_of_run(NEW, seq, 36.0), NOW).unwrap();
+            assert_eq!((r.setpoint.run_id, r.setpoint.answers_seq), (NEW, seq));
+            r.status
+        })
+        .collect();
+    // In charge again after T_ini + 1 samples of the new run (T_ini = 3 here).
+    assert_eq!(
+        statuses,
+        ["waiting", "waiting", "waiting", "converged", "converged"]
+    );
+    let log = log.lock().unwrap();
+    let first_new = &log[solved];
+    assert!(
+        first_new.past.y.iter().all(|y| y.ts_c == 36.0),
+        "the old run's samples reached the new window"
+    );
+    // The schedule starts again from the new run's first sample (t = 1.5 s at seq 3).
+    assert_eq!(
+        match &first_new.objective {
+            crate::control::Objective::Tracking { ts_ref_c } => ts_ref_c.clone(),
+            other => panic!("{other:?}"),
+        },
+        vec![37.0, 37.0, 39.0, 39.0]
+    );
+    drop(log);
+    // A late sample of the old run is dropped, not taken for a third run.
+    assert!(c.on_payload(&m(60, 35.0), NOW).is_none());
+    let r = c.on_payload(&m_of_run(NEW, 5, 36.0), NOW).unwrap();
+    assert_eq!(r.status, "converged");
+    let stats = c.record(&r, Duration::from_millis(1));
+    assert_eq!((stats.run_id, stats.seq), (NEW, 5));
+    let n = c.counters();
+    assert_eq!((n.plant_runs, n.dropped, n.gaps), (2, 1, 0));
 }

@@ -1,10 +1,11 @@
 //! The plant side's guard on setpoints, shared by the plant node and the hardware bridge: what
-//! reaches the jet is always a finite input inside the bounds, never older than one already
-//! applied, and the safe input once the controller has gone silent.
+//! reaches the jet is always a finite input inside the bounds, answering a measurement of this
+//! run that has been published and is not older than one already applied, and the safe input
+//! once the controller has gone silent.
 
 use crate::limits::INPUT_BOUNDS;
 use crate::plant::Inputs;
-use appj_msgs::{decode, Setpoint};
+use appj_msgs::{decode, RunId, Setpoint};
 use serde::Serialize;
 use std::time::{Duration, Instant};
 
@@ -33,6 +34,17 @@ pub enum SetpointOutcome {
     NonFinite,
     /// Refused: answers an older measurement than one already applied.
     Stale,
+    /// Refused: answers a measurement of another run (a setpoint meant for this plant before
+    /// it restarted, or for another plant on the same jet id).
+    OtherRun {
+        /// The run the setpoint answers.
+        found: RunId,
+    },
+    /// Refused: answers a measurement this run has not published (yet).
+    Unpublished {
+        /// The measurement it claims to answer.
+        answers_seq: u64,
+    },
     /// Refused: the bytes are not a setpoint.
     Malformed(String),
 }
@@ -50,6 +62,10 @@ pub struct SetpointCounters {
     pub malformed: u64,
     /// Setpoints answering an older measurement than one already applied (late or duplicate).
     pub stale: u64,
+    /// Setpoints answering a measurement of another plant run.
+    pub other_run: u64,
+    /// Setpoints answering a measurement not published yet.
+    pub unpublished: u64,
     /// Times the watchdog took the jet to the safe input.
     pub watchdog_trips: u64,
 }
@@ -57,6 +73,9 @@ pub struct SetpointCounters {
 /// Accepts or refuses setpoints and runs the watchdog.
 #[derive(Debug, Clone)]
 pub struct SetpointGate {
+    run_id: RunId,
+    /// The latest measurement published in this run.
+    last_published_seq: Option<u64>,
     commanded: Inputs,
     last_answered_seq: Option<u64>,
     last_valid: Instant,
@@ -66,10 +85,13 @@ pub struct SetpointGate {
 }
 
 impl SetpointGate {
-    /// A gate commanding `initial` (which must be within the bounds) whose watchdog expires
-    /// `watchdog` after the last valid setpoint, counting from `now`.
-    pub fn new(initial: Inputs, watchdog: Duration, now: Instant) -> Self {
+    /// A gate for the plant run `run_id`, commanding `initial` (which must be within the
+    /// bounds), whose watchdog expires `watchdog` after the last valid setpoint, counting from
+    /// `now`.
+    pub fn new(run_id: RunId, initial: Inputs, watchdog: Duration, now: Instant) -> Self {
         Self {
+            run_id,
+            last_published_seq: None,
             commanded: INPUT_BOUNDS.clamp(initial),
             last_answered_seq: None,
             last_valid: now,
@@ -77,6 +99,17 @@ impl SetpointGate {
             tripped: false,
             counters: SetpointCounters::default(),
         }
+    }
+
+    /// The run this gate accepts setpoints of.
+    pub fn run_id(&self) -> RunId {
+        self.run_id
+    }
+
+    /// Tells the gate that the measurement `seq` of its run has been published, so that
+    /// setpoints may answer it.
+    pub fn published(&mut self, seq: u64) {
+        self.last_published_seq = Some(self.last_published_seq.map_or(seq, |s| s.max(seq)));
     }
 
     /// Handles a payload received on the setpoint key at `now`; a refused one changes nothing
@@ -89,6 +122,19 @@ impl SetpointGate {
                 return SetpointOutcome::Malformed(e.to_string());
             }
         };
+        if sp.run_id != self.run_id {
+            self.counters.other_run += 1;
+            return SetpointOutcome::OtherRun { found: sp.run_id };
+        }
+        if self
+            .last_published_seq
+            .is_none_or(|last| sp.answers_seq > last)
+        {
+            self.counters.unpublished += 1;
+            return SetpointOutcome::Unpublished {
+                answers_seq: sp.answers_seq,
+            };
+        }
         if !(sp.power_w.is_finite() && sp.flow_slm.is_finite()) {
             self.counters.non_finite += 1;
             return SetpointOutcome::NonFinite;
@@ -158,6 +204,13 @@ pub fn log_outcome(outcome: &SetpointOutcome) {
         SetpointOutcome::Accepted { .. } => {}
         SetpointOutcome::NonFinite => tracing::warn!("setpoint with NaN or infinity refused"),
         SetpointOutcome::Stale => tracing::debug!("late or duplicate setpoint dropped"),
+        SetpointOutcome::OtherRun { found } => {
+            tracing::warn!(run_id = found, "setpoint for another plant run refused")
+        }
+        SetpointOutcome::Unpublished { answers_seq } => tracing::warn!(
+            answers_seq,
+            "setpoint answering a measurement not yet published refused"
+        ),
         SetpointOutcome::Malformed(e) => tracing::warn!(error = %e, "malformed setpoint refused"),
     }
 }

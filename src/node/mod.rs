@@ -12,6 +12,12 @@ pub mod plant;
 
 use std::time::{SystemTime, UNIX_EPOCH};
 
+/// A fresh plant run id, drawn from the operating system's entropy, for a plant node or bridge
+/// that starts (see [`appj_msgs::RunId`]).
+pub fn new_run_id() -> appj_msgs::RunId {
+    rand::random()
+}
+
 /// Nanoseconds since the Unix epoch now, for times of validity.
 pub fn unix_now_ns() -> u64 {
     SystemTime::now()

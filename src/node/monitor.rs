@@ -1,9 +1,9 @@
 //! `appj monitor`: subscribes to a jet's topics and prints one line per control step (the
-//! measurement joined with the setpoint and the statistics record that answer it, by sequence
-//! number), optionally recording the same rows as CSV.
+//! measurement joined with the setpoint and the statistics record that answer it, by plant run
+//! and sequence number), optionally recording the same rows as CSV.
 
 use crate::plant::SAMPLE_TIME_S;
-use appj_msgs::{decode, topic_key, ControllerStats, JetId, Measurement, Setpoint, Topic};
+use appj_msgs::{decode, topic_key, ControllerStats, JetId, Measurement, RunId, Setpoint, Topic};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::future::Future;
@@ -41,14 +41,15 @@ pub const HEADER: &str =
 
 /// The header of the CSV recording; `appj plot` reads these columns by name.
 pub const CSV_HEADER: &str =
-    "seq,t_s,t_wall_s,ts_c,tg_c,distance_mm,power_w,flow_slm,ts_ref_c,step_ms,solve_ms,iterations,status";
+    "run_id,seq,t_s,t_wall_s,ts_c,tg_c,distance_mm,power_w,flow_slm,ts_ref_c,step_ms,solve_ms,iterations,status";
 
 /// One control step as the monitor saw it: a measurement, and what answered it if anything did.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StepRow {
     /// The measurement.
     pub measurement: Measurement,
-    /// Model time, s: 0.5 s per sample from the first measurement seen.
+    /// Model time, s: 0.5 s per sample from the first measurement seen, continued across a
+    /// restart of the plant.
     pub t_s: f64,
     /// Wall time since the first measurement seen (from the times of validity), s.
     pub t_wall_s: f64,
@@ -94,7 +95,8 @@ impl StepRow {
         let st = self.stats.as_ref();
         let opt = |v: Option<String>| v.unwrap_or_default();
         format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            m.run_id,
             m.seq,
             self.t_s,
             format_args!("{:.6}", self.t_wall_s),
@@ -112,31 +114,61 @@ impl StepRow {
     }
 }
 
-/// Joins measurements, setpoints and statistics by sequence number.
+/// Answers that overtook their measurement, kept at most: enough for a few periods of a jet,
+/// bounded against a publisher whose measurements never come.
+const EARLY_ANSWERS_KEPT: usize = 64;
+
+/// Joins measurements, setpoints and statistics by plant run and sequence number.
 ///
 /// A row is complete when both its setpoint and its statistics record have arrived; a row is
 /// also released, incomplete, when the measurement after the next one arrives (the controller
-/// did not answer it within a period, or is not running). Answers that arrive before their
-/// measurement (they travel on other keys) wait for it.
+/// did not answer it within a period, or is not running), and every waiting row is released
+/// when a measurement of a new plant run arrives. Answers that arrive before their measurement
+/// (they travel on other keys) wait for it; answers to another run's measurements are dropped.
 #[derive(Debug, Default)]
 pub struct StepJoiner {
+    /// The run whose rows are being joined.
+    run_id: Option<RunId>,
     pending: BTreeMap<u64, StepRow>,
-    /// Answers that overtook their measurement (they travel on other keys), by its `seq`.
-    early: BTreeMap<u64, (Option<Setpoint>, Option<ControllerStats>)>,
-    /// Rows below this sequence number have been released: answers to them are late.
+    /// Answers that overtook their measurement (they travel on other keys), by its run and
+    /// `seq`.
+    early: BTreeMap<(RunId, u64), (Option<Setpoint>, Option<ControllerStats>)>,
+    /// Rows of the current run below this sequence number have been released: answers to them
+    /// are late.
     released_below: u64,
-    first: Option<(u64, u64)>,
+    /// Wall time of the first measurement seen, ns since the Unix epoch.
+    t0_ns: Option<u64>,
+    /// The current run's first sequence number and its model time, s.
+    run_start: (u64, f64),
+    /// Model time of the last row, s.
+    last_t_s: f64,
 }
 
 impl StepJoiner {
     /// Adds a measurement; returns the rows it completes or releases, oldest first.
     pub fn measurement(&mut self, m: Measurement) -> Vec<StepRow> {
-        let (seq0, t0) = *self.first.get_or_insert((m.seq, m.t_valid_ns));
+        let t0 = *self.t0_ns.get_or_insert(m.t_valid_ns);
         let seq = m.seq;
-        let mut out = self.release_before(seq.saturating_sub(1));
-        let (setpoint, stats) = self.early.remove(&seq).unwrap_or_default();
+        let mut out = Vec::new();
+        if self.run_id != Some(m.run_id) {
+            out = self.drain();
+            let t_start = if self.run_id.is_some() {
+                self.last_t_s + SAMPLE_TIME_S
+            } else {
+                0.0
+            };
+            self.run_id = Some(m.run_id);
+            self.run_start = (seq, t_start);
+            self.released_below = 0;
+            self.early.retain(|&(run, _), _| run == m.run_id);
+        }
+        out.extend(self.release_before(seq.saturating_sub(1)));
+        let (setpoint, stats) = self.early.remove(&(m.run_id, seq)).unwrap_or_default();
+        let (seq0, t_start) = self.run_start;
+        let t_s = t_start + seq.saturating_sub(seq0) as f64 * SAMPLE_TIME_S;
+        self.last_t_s = self.last_t_s.max(t_s);
         let row = StepRow {
-            t_s: seq.saturating_sub(seq0) as f64 * SAMPLE_TIME_S,
+            t_s,
             t_wall_s: m.t_valid_ns.saturating_sub(t0) as f64 * 1e-9,
             measurement: m,
             setpoint,
@@ -149,27 +181,34 @@ impl StepJoiner {
 
     /// Adds a setpoint; returns the row it completes (with any older rows), oldest first.
     pub fn setpoint(&mut self, s: Setpoint) -> Vec<StepRow> {
-        self.answer(s.answers_seq, |setpoint, _| *setpoint = Some(s))
+        self.answer(s.run_id, s.answers_seq, |setpoint, _| *setpoint = Some(s))
     }
 
     /// Adds a statistics record; returns the row it completes (with any older rows), oldest
     /// first.
     pub fn stats(&mut self, s: ControllerStats) -> Vec<StepRow> {
-        self.answer(s.seq, |_, stats| *stats = Some(s))
+        self.answer(s.run_id, s.seq, |_, stats| *stats = Some(s))
     }
 
-    /// Files an answer to measurement `seq` with its row, or with the early answers if the
-    /// measurement has not arrived yet; drops it if that row is already out.
+    /// Files an answer to measurement `seq` of run `run_id` with its row, or with the early
+    /// answers if the measurement has not arrived yet; drops it if that row is already out.
     fn answer(
         &mut self,
+        run_id: RunId,
         seq: u64,
         file: impl FnOnce(&mut Option<Setpoint>, &mut Option<ControllerStats>),
     ) -> Vec<StepRow> {
-        if let Some(row) = self.pending.get_mut(&seq) {
+        let current = self.run_id == Some(run_id);
+        if let Some(row) = self.pending.get_mut(&seq).filter(|_| current) {
             file(&mut row.setpoint, &mut row.stats);
-        } else if seq >= self.released_below {
-            let (setpoint, stats) = self.early.entry(seq).or_default();
+        } else if !current || seq >= self.released_below {
+            // Early: its measurement (perhaps the first of a new run) has not arrived yet.
+            if self.early.len() >= EARLY_ANSWERS_KEPT && !self.early.contains_key(&(run_id, seq)) {
+                self.early.pop_first();
+            }
+            let (setpoint, stats) = self.early.entry((run_id, seq)).or_default();
             file(setpoint, stats);
+            return Vec::new();
         } else {
             return Vec::new();
         }
@@ -184,7 +223,8 @@ impl StepJoiner {
     fn release_before(&mut self, seq: u64) -> Vec<StepRow> {
         self.released_below = self.released_below.max(seq);
         // Answers to measurements that never came are dropped with the rows of their time.
-        self.early = self.early.split_off(&self.released_below);
+        let (run, below) = (self.run_id, self.released_below);
+        self.early.retain(|&(r, s), _| Some(r) != run || s >= below);
         let later = self.pending.split_off(&seq);
         std::mem::replace(&mut self.pending, later)
             .into_values()
@@ -334,6 +374,7 @@ mod tests {
     fn m(seq: u64) -> Measurement {
         Measurement {
             jet: "j".into(),
+            run_id: RUN,
             seq,
             t_valid_ns: 1_000_000_000 + seq * 500_000_000,
             ts_c: 30.0 + seq as f64,
@@ -342,9 +383,12 @@ mod tests {
         }
     }
 
+    const RUN: RunId = 5;
+
     fn sp(seq: u64) -> Setpoint {
         Setpoint {
             seq: seq + 100,
+            run_id: RUN,
             answers_seq: seq,
             power_w: 3.0,
             flow_slm: 2.0,
@@ -355,6 +399,7 @@ mod tests {
         ControllerStats {
             version: appj_msgs::STATS_SCHEMA_VERSION,
             jet: "j".into(),
+            run_id: RUN,
             seq,
             latency_us: 1500,
             solve_us: 1200,
@@ -404,6 +449,46 @@ mod tests {
         j.setpoint(sp(4));
         j.measurement(m(6));
         assert!(j.early.is_empty(), "{:?}", j.early);
+    }
+
+    #[test]
+    fn a_new_plant_run_releases_the_old_rows_and_continues_model_time() {
+        let mut j = StepJoiner::default();
+        for seq in 0..3 {
+            j.measurement(m(seq));
+            j.setpoint(sp(seq));
+            assert_eq!(j.stats(st(seq)).len(), 1);
+        }
+        j.measurement(m(3));
+        // The restarted plant's first answer overtakes its measurement; the old run's last
+        // answer comes late.
+        let new_run = |mut x: Measurement| {
+            x.run_id = RUN + 1;
+            x
+        };
+        let mut early = sp(0);
+        early.run_id = RUN + 1;
+        assert!(j.setpoint(early).is_empty());
+        let out = j.measurement(new_run(m(0)));
+        assert_eq!(out.len(), 1, "the old run's waiting row is released");
+        assert_eq!(
+            (out[0].measurement.run_id, out[0].measurement.seq),
+            (RUN, 3)
+        );
+        assert!(
+            j.setpoint(sp(3)).is_empty(),
+            "a late answer of the old run was kept"
+        );
+        let mut stats = st(0);
+        stats.run_id = RUN + 1;
+        let row = j.stats(stats).pop().expect("the new run's row completes");
+        assert_eq!((row.measurement.run_id, row.measurement.seq), (RUN + 1, 0));
+        assert!(row.setpoint.is_some());
+        assert!((row.t_s - 2.0).abs() < 1e-12, "model time {}", row.t_s);
+        // An answer of the old run never completes a new row with the same number.
+        j.measurement(new_run(m(1)));
+        assert!(j.setpoint(sp(1)).is_empty() && j.stats(st(1)).is_empty());
+        assert!(j.drain()[0].setpoint.is_none());
     }
 
     #[test]
@@ -460,6 +545,9 @@ pub struct RecordingSummary {
 
 #[derive(Debug, serde::Deserialize)]
 struct RecordedRow {
+    /// Absent from recordings made before runs were numbered.
+    #[serde(default)]
+    run_id: Option<RunId>,
     seq: u64,
     ts_c: f64,
     ts_ref_c: Option<f64>,
@@ -493,7 +581,7 @@ pub fn summarize(path: &std::path::Path) -> anyhow::Result<RecordingSummary> {
     };
     let errors: Vec<f64> = rows
         .windows(2)
-        .filter(|w| w[1].seq == w[0].seq + 1 && solved(&w[0]))
+        .filter(|w| w[1].run_id == w[0].run_id && w[1].seq == w[0].seq + 1 && solved(&w[0]))
         .filter_map(|w| w[0].ts_ref_c.map(|r| w[1].ts_c - r))
         .collect();
     let rmse = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
@@ -517,19 +605,22 @@ mod summary_tests {
         let path = std::env::temp_dir().join(format!("appj-summary-{}.csv", std::process::id()));
         let body = [
             CSV_HEADER,
-            "0,0,0,30,50,4,3,3,38,1,0,0,waiting",
-            "1,0.5,0.5,37,50,4,3,3,38,2,1,3,converged",
-            "2,1,1,38.5,50,4,3,3,40,3,2,3,converged",
-            "3,1.5,1.5,39,50,4,,,,,,,",
+            "9,0,0,0,30,50,4,3,3,38,1,0,0,waiting",
+            "9,1,0.5,0.5,37,50,4,3,3,38,2,1,3,converged",
+            "9,2,1,1,38.5,50,4,3,3,40,3,2,3,converged",
+            "9,3,1.5,1.5,39,50,4,3,3,40,3,2,3,converged",
+            // A restarted plant: its sample 4 does not follow the old run's step 3.
+            "10,4,2,2,20,50,4,,,,,,,",
         ]
         .join("\n");
         std::fs::write(&path, body).unwrap();
         let s = summarize(&path).unwrap();
         std::fs::remove_file(&path).unwrap();
-        assert_eq!((s.rows, s.unanswered), (4, 1));
-        assert_eq!(s.statuses["converged"], 2);
+        assert_eq!((s.rows, s.unanswered), (5, 1));
+        assert_eq!(s.statuses["converged"], 3);
         assert_eq!((s.latency_p50_ms, s.latency_max_ms), (2.0, 3.0));
-        // Errors: Ts(2) − 38 = 0.5 and Ts(3) − 40 = −1 (the waiting step's sample is skipped).
+        // Errors: Ts(2) − 38 = 0.5 and Ts(3) − 40 = −1 (the waiting step's sample is skipped,
+        // and so is the first sample of the new run).
         assert!((s.rmse_measured_c - (1.25f64 / 2.0).sqrt()).abs() < 1e-12);
     }
 }

@@ -6,7 +6,7 @@ use super::gate::{log_outcome, SetpointCounters, SetpointGate, SetpointOutcome};
 use crate::limits::INPUT_BOUNDS;
 use crate::plant::{DistanceProfile, Inputs, MeasurementNoise, Plant, SAMPLE_TIME_S};
 use anyhow::Context;
-use appj_msgs::{alive_key, encode, topic_key, JetId, Measurement, Topic};
+use appj_msgs::{alive_key, encode, topic_key, JetId, Measurement, RunId, Topic};
 use serde::Serialize;
 use std::future::Future;
 use std::time::{Duration, Instant};
@@ -16,6 +16,9 @@ use std::time::{Duration, Instant};
 pub struct PlantSettings {
     /// The jet this node simulates.
     pub jet: JetId,
+    /// The run id its measurements carry; `None` (the normal case) draws a fresh one at start,
+    /// so that a restarted plant is told from the one before.
+    pub run_id: Option<RunId>,
     /// Wall-clock time between measurements. The model always advances by
     /// [`PlantSettings::sample_time_s`] per measurement, so a shorter period plays a scenario
     /// faster than real time.
@@ -47,6 +50,7 @@ impl Default for PlantSettings {
     fn default() -> Self {
         Self {
             jet: JetId::default(),
+            run_id: None,
             period: Duration::from_millis(500),
             sample_time_s: SAMPLE_TIME_S,
             distance: DistanceProfile::Constant(4.0),
@@ -101,8 +105,9 @@ impl PlantCore {
         let noise = MeasurementNoise::new(settings.noise_std_c, settings.noise_seed)
             .with_context(|| format!("noise deviation {} °C", settings.noise_std_c))?;
         let plant = Plant::at_steady_state(settings.initial_input, settings.distance.at(0.0))?;
+        let run_id = settings.run_id.unwrap_or_else(super::new_run_id);
         Ok(Self {
-            gate: SetpointGate::new(settings.initial_input, settings.watchdog, now),
+            gate: SetpointGate::new(run_id, settings.initial_input, settings.watchdog, now),
             applied: settings.initial_input,
             settings,
             plant,
@@ -135,14 +140,21 @@ impl PlantCore {
         let y = self.noise.measure(self.plant.outputs());
         let m = Measurement {
             jet: self.settings.jet.to_string(),
+            run_id: self.gate.run_id(),
             seq: self.next_seq,
             t_valid_ns,
             ts_c: y.ts_c,
             tg_c: y.tg_c,
             distance_mm: self.settings.distance.at(t_now),
         };
+        self.gate.published(m.seq);
         self.next_seq += 1;
         m
+    }
+
+    /// The run id of this plant's measurements.
+    pub fn run_id(&self) -> RunId {
+        self.gate.run_id()
     }
 
     /// The input applied over the last sample.
@@ -193,7 +205,7 @@ pub async fn run_plant(
         wait_for_controller(session, &jet, limit).await?;
     }
     let mut core = PlantCore::new(settings, Instant::now())?;
-    tracing::info!(%jet, period_ms = period.as_millis() as u64, "plant node running");
+    tracing::info!(%jet, run_id = core.run_id(), period_ms = period.as_millis() as u64, "plant node running");
 
     let mut ticker = tokio::time::interval(period);
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -322,9 +334,16 @@ mod tests {
     use crate::plant::steady_state;
     use appj_msgs::Setpoint;
 
+    const RUN: RunId = 7;
+
     fn setpoint(answers_seq: u64, p: f64, q: f64) -> Vec<u8> {
+        setpoint_of_run(RUN, answers_seq, p, q)
+    }
+
+    fn setpoint_of_run(run_id: RunId, answers_seq: u64, p: f64, q: f64) -> Vec<u8> {
         encode(&Setpoint {
             seq: answers_seq,
+            run_id,
             answers_seq,
             power_w: p,
             flow_slm: q,
@@ -334,6 +353,7 @@ mod tests {
     fn core(watchdog_s: u64) -> (PlantCore, Instant) {
         let t0 = Instant::now();
         let settings = PlantSettings {
+            run_id: Some(RUN),
             watchdog: Duration::from_secs(watchdog_s),
             ..PlantSettings::default()
         };
@@ -367,20 +387,33 @@ mod tests {
             }
         );
         assert_eq!(
-            c.on_setpoint(&setpoint(1, f64::NAN, 3.0), t0),
+            c.on_setpoint(&setpoint(0, f64::NAN, 3.0), t0),
             SetpointOutcome::NonFinite
         );
         assert_eq!(
-            c.on_setpoint(&setpoint(1, 3.0, f64::INFINITY), t0),
+            c.on_setpoint(&setpoint(0, 3.0, f64::INFINITY), t0),
             SetpointOutcome::NonFinite
         );
         assert!(matches!(
             c.on_setpoint(b"\x01\x02garbage", t0),
             SetpointOutcome::Malformed(_)
         ));
+        // Setpoints of an earlier run of this plant, or answering a measurement it has not
+        // published, are refused too.
+        assert_eq!(
+            c.on_setpoint(&setpoint_of_run(RUN + 1, 0, 4.0, 4.0), t0),
+            SetpointOutcome::OtherRun { found: RUN + 1 }
+        );
+        assert_eq!(
+            c.on_setpoint(&setpoint(1, 4.0, 4.0), t0),
+            SetpointOutcome::Unpublished { answers_seq: 1 }
+        );
         c.tick(t0 + Duration::from_millis(500), 0);
         assert_eq!(c.applied(), clamped, "refused setpoints changed the input");
         // A setpoint answering an older measurement than the applied one is dropped.
+        for k in 2..=5 {
+            c.tick(t0 + Duration::from_millis(500 * k), 0);
+        }
         c.on_setpoint(&setpoint(5, 4.0, 4.0), t0);
         assert_eq!(
             c.on_setpoint(&setpoint(4, 5.0, 5.0), t0),
@@ -391,6 +424,7 @@ mod tests {
             (n.accepted, n.clamped, n.non_finite, n.malformed, n.stale),
             (2, 1, 2, 1, 1)
         );
+        assert_eq!((n.other_run, n.unpublished), (1, 1));
     }
 
     #[test]
@@ -428,7 +462,7 @@ mod tests {
         );
         assert_eq!(c.counters().setpoints.watchdog_trips, 1);
         let t = t0 + Duration::from_millis(2000);
-        c.on_setpoint(&setpoint(3, 5.0, 2.0), t);
+        c.on_setpoint(&setpoint(2, 5.0, 2.0), t);
         c.tick(t + Duration::from_millis(100), 0);
         assert_eq!(c.applied().power_w, 5.0);
     }
