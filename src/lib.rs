@@ -13,12 +13,15 @@
 //! - [`pipeline`]: the workflows of the `appj` subcommands (gen-data, train, evaluate, study);
 //! - [`control`]: the predictive controllers; [`sysid`]: subspace identification for MPC;
 //! - [`experiment`]: the paper's experiments in lock-step simulation, their metrics and figures;
+//! - [`identify`]: learning a jet through its topics (open-loop excitation under a safety
+//!   supervisor, recorded sample by sample);
 //! - [`node`]: the Zenoh run loops of the plant, bridge, controller and monitor, kept here so
 //!   tests can run them in one process.
 
 pub mod control;
 pub mod data;
 pub mod experiment;
+pub mod identify;
 pub mod limits;
 pub mod nn;
 pub mod node;

@@ -50,6 +50,10 @@ enum Command {
     },
     /// Run an experiment of the paper in lock-step simulation and write its results.
     Experiment(ExperimentArgs),
+    /// Learn a jet through its topics: drive it with a random excitation under a safety
+    /// supervisor and record what it does (JSON lines, appended sample by sample; `appj train
+    /// --data` reads it).
+    Identify(IdentifyArgs),
     /// Time one control step of each controller over closed-loop runs and print a table.
     Bench(BenchStepArgs),
 }
@@ -94,6 +98,12 @@ struct ExperimentArgs {
     /// Neural DeePC's plain DNN model directory [default: ROOT/models/neural-dnn].
     #[arg(long, value_name = "DIR")]
     dnn_model: Option<PathBuf>,
+    /// A recording (or any time series) whose training part DeePC and MPC are built from,
+    /// instead of the simulator's regenerated training data.
+    #[arg(long, value_name = "FILE")]
+    data: Option<PathBuf>,
+    #[command(flatten)]
+    plant: PlantArg,
 }
 
 impl ExperimentArgs {
@@ -106,8 +116,144 @@ impl ExperimentArgs {
         if let Some(m) = &self.dnn_model {
             sources.neural_model = m.clone();
         }
+        if let Some(d) = &self.data {
+            sources.data = appj::experiment::suite::TrainingSource::Recorded(d.clone());
+        }
         sources
     }
+}
+
+/// Which jet to simulate.
+#[derive(Args, Clone)]
+struct PlantArg {
+    /// A plant variant (TOML, such as configs/plants/warm-lab.toml) to simulate instead of the
+    /// built-in model.
+    #[arg(long, value_name = "FILE")]
+    plant: Option<PathBuf>,
+}
+
+impl PlantArg {
+    fn model(&self) -> Result<appj::plant::PlantModel> {
+        Ok(match &self.plant {
+            Some(path) => appj::plant::PlantModel::load(path)?,
+            None => appj::plant::PlantModel::default(),
+        })
+    }
+}
+
+#[derive(Args)]
+struct IdentifyArgs {
+    #[command(flatten)]
+    node: NodeArgs,
+    /// Samples to record (0.5 s each: 2000 is about 17 minutes of jet time).
+    #[arg(long, default_value_t = 2000)]
+    samples: usize,
+    /// The recording to write (JSON lines; any earlier file there is replaced).
+    #[arg(long)]
+    out: PathBuf,
+    /// Seed of the excitation.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Shortest and longest hold of each random input, samples, as `MIN:MAX` [default: 1:20].
+    #[arg(long, value_parser = parse_hold)]
+    input_hold: Option<(usize, usize)>,
+    /// The power is lowered when the measured Ts, or the level it is heading for, comes within
+    /// this of its bound (42.5 °C), °C.
+    #[arg(long, default_value_t = appj::identify::SupervisorSettings::default().ts_margin_c)]
+    ts_margin: f64,
+    /// The power is lowered when the measured Tg comes within this of its bound (80 °C), °C.
+    #[arg(long, default_value_t = appj::identify::SupervisorSettings::default().tg_margin_c)]
+    tg_margin: f64,
+    /// How long to wait for the jet's plant node or bridge to be alive, s.
+    #[arg(long, default_value_t = 5.0)]
+    wait_for_plant: f64,
+}
+
+fn identify(a: IdentifyArgs) -> Result<()> {
+    use appj::data::TimeSeriesMeta;
+    use appj::identify::{run_identify, IdentifyCore, IdentifySettings, SupervisorSettings};
+    let settings = IdentifySettings {
+        jet: a.node.jet.clone(),
+        samples: a.samples,
+        seed: a.seed,
+        input_hold: a
+            .input_hold
+            .unwrap_or(IdentifySettings::default().input_hold),
+        supervisor: SupervisorSettings {
+            ts_margin_c: a.ts_margin,
+            tg_margin_c: a.tg_margin,
+            ..SupervisorSettings::default()
+        },
+    };
+    anyhow::ensure!(a.samples > 0, "--samples must be at least 1");
+    let wait = std::time::Duration::try_from_secs_f64(a.wait_for_plant)
+        .map_err(|_| anyhow::anyhow!("--wait-for-plant must be a number of seconds >= 0"))?;
+    let core = IdentifyCore::new(settings.clone(), appj::scenario::INITIAL_INPUT)
+        .map_err(anyhow::Error::msg)?;
+    let meta = TimeSeriesMeta {
+        sample_time_s: appj::plant::SAMPLE_TIME_S,
+        source: format!("appj identify on jet {}", a.node.jet),
+        generator: serde_json::json!({
+            "kind": "appj identify",
+            "settings": settings,
+            "started_unix_s": appj::node::unix_now_ns() / 1_000_000_000,
+            "input_distribution": "gen-data's: uniform levels in INPUT_BOUNDS held for uniform holds, then the safety supervisor",
+        }),
+    };
+    appj::node::runtime()?.block_on(async {
+        let session = a.node.net.open(Role::Connector).await?;
+        let outcome = async {
+            let pb = ProgressBar::new(a.samples as u64);
+            pb.set_style(
+                ProgressStyle::with_template(
+                    "identify [{elapsed_precise}] {bar:30} {pos}/{len} samples, {eta} left · {msg}",
+                )
+                .expect("valid template"),
+            );
+            let report = run_identify(
+                &session,
+                core,
+                &a.out,
+                &meta,
+                wait,
+                |p| {
+                    let c = p.counters;
+                    let msg = format!(
+                        "Ts {:.2} °C Tg {:.1} °C · power lowered {} · moves limited {} · gaps {}",
+                        p.ts_c, p.tg_c, c.lowered, c.limited, c.gaps
+                    );
+                    if pb.is_hidden() && c.recorded % 100 == 0 && c.recorded > 0 {
+                        eprintln!("{}/{} samples [{:.0} s] {msg}", c.recorded, p.target, p.elapsed.as_secs_f64());
+                    }
+                    pb.set_position(c.recorded);
+                    pb.set_message(msg);
+                },
+                appj::node::shutdown_signal(),
+            )
+            .await;
+            pb.finish_and_clear();
+            report
+        }
+        .await;
+        session.close().await.map_err(appj::node::zenoh_error)?;
+        let report = outcome?;
+        let c = report.counters;
+        eprintln!(
+            "{} {} samples to {} in {:.0} s: {} gaps, {} invalid measurements, power lowered {} times, {} heating moves limited; highest Ts {:.2} °C, Tg {:.1} °C",
+            if report.complete { "recorded" } else { "stopped after" },
+            c.recorded,
+            a.out.display(),
+            report.elapsed_s,
+            c.gaps,
+            c.invalid,
+            c.lowered,
+            c.limited,
+            report.max_ts_c,
+            report.max_tg_c
+        );
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        Ok(())
+    })
 }
 
 #[derive(Args)]
@@ -168,7 +314,8 @@ fn experiment(a: ExperimentArgs) -> Result<()> {
     let out = a
         .out
         .unwrap_or_else(|| PathBuf::from(format!("runs/experiment-{scenario_name}")));
-    let (traces, metrics) = run_scenario(a.scenario, &kinds, a.noise, &config, &sources)?;
+    let plant = a.plant.model()?;
+    let (traces, metrics) = run_scenario(a.scenario, &kinds, a.noise, &config, &sources, &plant)?;
     appj::experiment::report::write_all(&out, &traces, &metrics)?;
     println!("{}", appj::experiment::report::markdown_table(&metrics));
     eprintln!("results, traces and figures in {}", out.display());
@@ -259,6 +406,8 @@ struct GenDataArgs {
     out: PathBuf,
     #[command(flatten)]
     gen: DataGenArgs,
+    #[command(flatten)]
+    plant: PlantArg,
 }
 
 #[derive(Args)]
@@ -401,7 +550,11 @@ fn report(pb: &ProgressBar, r: &EpochReport) {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::GenData(a) => {
-            let ts = appj::data::generate(&a.gen.settings())?;
+            let settings = GenerateSettings {
+                plant: a.plant.model()?,
+                ..a.gen.settings()
+            };
+            let ts = appj::data::generate(&settings)?;
             ts.save(&a.out)?;
             eprintln!("wrote {} samples to {}", ts.len(), a.out.display());
         }
@@ -466,6 +619,7 @@ fn run(cli: Cli) -> Result<()> {
             println!("{}", serde_json::to_string_pretty(&summary)?);
         }
         Command::Experiment(a) => experiment(a)?,
+        Command::Identify(a) => identify(a)?,
         Command::Bench(a) => {
             use appj::experiment::suite::{bench_steps, ControllerKind, SuiteSources};
             let kinds = ControllerKind::parse_list(&a.controller).map_err(anyhow::Error::msg)?;

@@ -187,8 +187,14 @@ pub fn evaluate_model(dir: &Path, data: Option<&Path>) -> Result<Metrics, Pipeli
         Some(p) => TimeSeries::load(p)?,
         None => generate(&recorded_generator(&model)?)?,
     };
-    let dataset =
-        Dataset::from_timeseries(&ts, model.meta.architecture.horizons, model.meta.data.split)?;
+    // The model's own scalers: its weights work in them. (On its own data they are also the
+    // ones a fit would find; on another jet's recording a fit would find others.)
+    let dataset = Dataset::with_scalers(
+        &ts,
+        model.meta.architecture.horizons,
+        model.meta.data.split,
+        model.meta.scalers,
+    )?;
     Ok(train::evaluate(&model, &dataset))
 }
 

@@ -3,7 +3,7 @@
 
 use anyhow::Context;
 use appj::control::{ControlConfig, ObjectiveKind};
-use appj::experiment::suite::{build, training_data, ControllerKind, SuiteSources};
+use appj::experiment::suite::{build, training_data, ControllerKind, SuiteSources, TrainingSource};
 use appj::node::controller::{run_controller, ControllerCore, ControllerSettings, Reference};
 use appj::node::net::{NodeArgs, Role};
 use clap::{Parser, Subcommand};
@@ -38,6 +38,10 @@ struct RunArgs {
     /// The plain DNN model directory (Neural DeePC).
     #[arg(long, default_value = "models/neural-dnn")]
     dnn_model: PathBuf,
+    /// A recording of the jet (`appj identify`) or any time series: DeePC's Hankel matrices
+    /// and MPC's model come from its training part instead of the simulator's data.
+    #[arg(long, value_name = "FILE")]
+    data: Option<PathBuf>,
     /// Controller configuration (TOML); the built-in defaults if absent.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -76,7 +80,17 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
     let mut sources = SuiteSources::shipped(std::path::Path::new("."));
     sources.npv_model = args.model;
     sources.neural_model = args.dnn_model;
-    // DeePC and MPC are built from the training data, regenerated (deterministically) here.
+    if let Some(path) = args.data {
+        if matches!(kind, ControllerKind::Npv | ControllerKind::Neural) {
+            tracing::warn!(
+                "--data is for DeePC and MPC; {} uses its model only (train it on the recording with `appj train --data`)",
+                kind.name()
+            );
+        }
+        sources.data = TrainingSource::Recorded(path);
+    }
+    // DeePC and MPC are built from the training data: a recording, or the simulator's,
+    // regenerated (deterministically) here.
     let train = match kind {
         ControllerKind::Deepc | ControllerKind::Mpc => Some(training_data(&sources.data)?),
         ControllerKind::Npv | ControllerKind::Neural => None,

@@ -1,11 +1,12 @@
 //! `plant-node`: the simulated plasma jet on Zenoh, and the plant model's command-line tools.
 
 mod simulate;
+mod variants;
 
 use anyhow::Context;
 use appj::node::net::{NodeArgs, Role};
 use appj::node::plant::{run_plant, PlantSettings};
-use appj::plant::{steady_state, DistanceProfile, Inputs, MeasurementNoise};
+use appj::plant::{DistanceProfile, Inputs, MeasurementNoise, PlantModel};
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 use std::time::Duration;
@@ -27,6 +28,8 @@ enum Command {
     Bridge(BridgeArgs),
     /// Print the steady state for constant inputs as one JSON object.
     SteadyState {
+        #[command(flatten)]
+        plant: PlantArg,
         /// Power, W.
         #[arg(long)]
         power: f64,
@@ -37,9 +40,17 @@ enum Command {
         #[arg(long)]
         distance: f64,
     },
+    /// Compare plant variants with the built-in model: a markdown table of steady-state Ts at
+    /// a few operating points, and of the time Ts takes to 63 % of a power step.
+    Variants {
+        /// Plant files [default: every configs/plants/*.toml].
+        files: Vec<std::path::PathBuf>,
+    },
     /// Simulate CSV rows `power_w,flow_slm,distance_mm` (one per 0.5 s sample) from stdin and
     /// write `ts_c,tg_c` rows to stdout.
     Simulate {
+        #[command(flatten)]
+        plant: PlantArg,
         /// Standard deviation of Gaussian measurement noise, °C (none by default).
         #[arg(long, default_value_t = 0.0)]
         noise_std: f64,
@@ -49,10 +60,30 @@ enum Command {
     },
 }
 
+/// Which jet to simulate.
+#[derive(Debug, Clone, clap::Args)]
+struct PlantArg {
+    /// A plant variant (TOML, such as configs/plants/warm-lab.toml) instead of the built-in
+    /// model of shared/docs/plant-model.md.
+    #[arg(long, value_name = "FILE")]
+    plant: Option<std::path::PathBuf>,
+}
+
+impl PlantArg {
+    fn model(&self) -> anyhow::Result<PlantModel> {
+        Ok(match &self.plant {
+            Some(path) => PlantModel::load(path)?,
+            None => PlantModel::default(),
+        })
+    }
+}
+
 #[derive(Debug, clap::Args)]
 struct RunArgs {
     #[command(flatten)]
     node: NodeArgs,
+    #[command(flatten)]
+    plant: PlantArg,
     /// Wall-clock seconds between measurements (the model always advances 0.5 s per sample, so
     /// a shorter period plays the experiment faster).
     #[arg(long, default_value_t = 0.5)]
@@ -126,6 +157,7 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
     anyhow::ensure!(!period.is_zero(), "--period must be > 0");
     let settings = PlantSettings {
         jet: args.node.jet,
+        model: args.plant.model()?,
         period,
         distance: args.distance,
         noise_std_c: args.noise_std,
@@ -159,29 +191,37 @@ fn main() -> ExitCode {
         Command::Run(args) => appj::node::runtime().and_then(|rt| rt.block_on(run(args))),
         Command::Bridge(args) => appj::node::runtime().and_then(|rt| rt.block_on(bridge(args))),
         Command::SteadyState {
+            plant,
             power,
             flow,
             distance,
-        } => steady_state(
-            Inputs {
-                power_w: power,
-                flow_slm: flow,
-            },
-            distance,
-        )
-        .map_err(anyhow::Error::from)
-        .map(|y| {
-            let json = serde_json::json!({
-                "power_w": power, "flow_slm": flow, "distance_mm": distance,
-                "ts_c": y.ts_c, "tg_c": y.tg_c,
-            });
-            println!("{json}");
-        }),
-        Command::Simulate { noise_std, seed } => (|| {
+        } => plant
+            .model()
+            .and_then(|model| {
+                let u = Inputs {
+                    power_w: power,
+                    flow_slm: flow,
+                };
+                Ok(model.steady_state(u, distance)?)
+            })
+            .map(|y| {
+                let json = serde_json::json!({
+                    "power_w": power, "flow_slm": flow, "distance_mm": distance,
+                    "ts_c": y.ts_c, "tg_c": y.tg_c,
+                });
+                println!("{json}");
+            }),
+        Command::Variants { files } => variants::print_table(&files),
+        Command::Simulate {
+            plant,
+            noise_std,
+            seed,
+        } => (|| {
+            let model = plant.model()?;
             let noise = MeasurementNoise::new(noise_std, seed)
                 .with_context(|| format!("--noise-std must be finite and >= 0, got {noise_std}"))?;
             let rows = simulate::read_rows(std::io::stdin().lock())?;
-            simulate::simulate(&rows, noise, std::io::stdout().lock())
+            simulate::simulate(&model, &rows, noise, std::io::stdout().lock())
         })(),
     };
     match result {

@@ -2,7 +2,7 @@
 //! model from any language.
 
 use anyhow::{bail, Context};
-use appj::plant::{Inputs, MeasurementNoise, Plant, SAMPLE_TIME_S};
+use appj::plant::{Inputs, MeasurementNoise, Plant, PlantModel, SAMPLE_TIME_S};
 use std::io::{BufRead, Write};
 
 /// The header the input must start with.
@@ -70,12 +70,13 @@ pub fn read_rows(reader: impl BufRead) -> anyhow::Result<Vec<Row>> {
 /// Simulates `rows` from the steady state of the first row and writes one output row per input
 /// row: the plant output at the end of that sample.
 pub fn simulate(
+    model: &PlantModel,
     rows: &[Row],
     mut noise: MeasurementNoise,
     mut out: impl Write,
 ) -> anyhow::Result<()> {
     let first = rows.first().context("no rows")?;
-    let mut plant = Plant::at_steady_state(first.input, first.distance_mm)?;
+    let mut plant = Plant::new(model, first.input, first.distance_mm)?;
     writeln!(out, "{OUTPUT_HEADER}")?;
     for row in rows {
         let y = noise.measure(plant.advance(row.input, row.distance_mm, SAMPLE_TIME_S)?);

@@ -188,3 +188,85 @@ fn sigterm_stops_the_plant_daemon_cleanly() {
     let log = plant.stop_cleanly(Signal::SIGTERM);
     assert!(log.contains("plant node stopped"), "{log}");
 }
+
+/// The shipped variants read, each differs from the built-in model by at least 1 °C in Ts at
+/// some operating point of the table, and the built-in row is the model itself.
+#[test]
+fn variants_prints_every_shipped_plant_and_each_differs_by_a_degree() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_plant-node"))
+        .arg("variants")
+        .current_dir(root)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let rows: Vec<&str> = text.lines().skip(2).collect();
+    assert!(
+        rows[0].starts_with("| built-in model | 31.79 °C |"),
+        "{text}"
+    );
+    let variants: Vec<&&str> = rows
+        .iter()
+        .filter(|r| !r.contains("built-in") && !r.contains("| default |"))
+        .collect();
+    assert!(variants.len() >= 3, "{text}");
+    for row in variants {
+        let largest = row
+            .split('(')
+            .skip(1)
+            .filter_map(|s| s.split(')').next()?.parse::<f64>().ok())
+            .fold(0.0f64, |m, d| m.max(d.abs()));
+        assert!(
+            largest >= 1.0,
+            "within 1 °C of the built-in model everywhere: {row}"
+        );
+    }
+}
+
+#[test]
+fn steady_state_takes_a_plant_variant_and_refuses_a_bad_one() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap();
+    let warm = root.join("configs/plants/warm-lab.toml");
+    let args = |plant: &str| {
+        vec![
+            "steady-state".to_owned(),
+            "--plant".into(),
+            plant.into(),
+            "--power".into(),
+            "4".into(),
+            "--flow".into(),
+            "3".into(),
+            "--distance".into(),
+            "6".into(),
+        ]
+    };
+    let a: Vec<String> = args(warm.to_str().unwrap());
+    let out = plant_node(&a.iter().map(String::as_str).collect::<Vec<_>>(), "");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    // 4 K warmer ambient: about 4 °C above the check point's 37.40 °C.
+    let ts = json["ts_c"].as_f64().unwrap();
+    assert!(ts > 40.5 && ts < 42.5, "{json}");
+    let dir = std::env::temp_dir().join(format!("appj-plant-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, "k_s = -1.0\n").unwrap();
+    let a = args(bad.to_str().unwrap());
+    let out = plant_node(&a.iter().map(String::as_str).collect::<Vec<_>>(), "");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("k_s"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -11,6 +11,7 @@
 use super::sqp::Predictor;
 use super::{ControlError, PastWindow, NU, NY};
 use crate::control::config::DeepcSettings;
+use crate::data::TimeSeries;
 use nalgebra::DMatrix;
 
 /// DeePC's predictor, built from `L` recorded samples.
@@ -48,13 +49,46 @@ impl DeepcPredictor {
                 y.len()
             )));
         }
-        let depth = t_ini + n;
-        if l < depth {
+        let starts: Vec<usize> = (0..(l + 1).saturating_sub(t_ini + n)).collect();
+        Self::from_columns(u, y, &starts, t_ini, n, settings)
+    }
+
+    /// As [`DeepcPredictor::new`] for a series with gaps: the columns are the windows of its
+    /// first `settings.samples` samples that cross no break.
+    pub fn from_series(
+        data: &TimeSeries,
+        t_ini: usize,
+        n: usize,
+        settings: &DeepcSettings,
+    ) -> Result<Self, ControlError> {
+        let l = settings.samples;
+        if data.len() < l {
             return Err(ControlError::Setup(format!(
-                "{l} samples < T_ini + N = {depth}"
+                "DeePC needs {l} samples, the data have {}",
+                data.len()
             )));
         }
-        let k = l - depth + 1;
+        let starts = data.slice(0, l).window_starts(t_ini + n);
+        Self::from_columns(&data.u, &data.y, &starts, t_ini, n, settings)
+    }
+
+    /// Builds the Hankel columns starting at `starts` (each a window of T_ini + N samples).
+    fn from_columns(
+        u: &[[f64; NU]],
+        y: &[[f64; NY]],
+        starts: &[usize],
+        t_ini: usize,
+        n: usize,
+        settings: &DeepcSettings,
+    ) -> Result<Self, ControlError> {
+        let l = settings.samples;
+        let depth = t_ini + n;
+        if starts.is_empty() {
+            return Err(ControlError::Setup(format!(
+                "{l} samples hold no window of T_ini + N = {depth}"
+            )));
+        }
+        let k = starts.len();
         let rows_z = (NU + NY) * t_ini + NU * n + 1;
         if k < rows_z {
             return Err(ControlError::Setup(format!(
@@ -63,21 +97,21 @@ impl DeepcPredictor {
         }
         let mut z = DMatrix::zeros(rows_z, k);
         let mut y_f = DMatrix::zeros(NY * n, k);
-        for j in 0..k {
+        for (j, &s) in starts.iter().enumerate() {
             for i in 0..t_ini {
                 for c in 0..NU {
-                    z[(NU * i + c, j)] = u[j + i][c];
+                    z[(NU * i + c, j)] = u[s + i][c];
                 }
                 for c in 0..NY {
-                    z[(NU * t_ini + NY * i + c, j)] = y[j + i][c];
+                    z[(NU * t_ini + NY * i + c, j)] = y[s + i][c];
                 }
             }
             for i in 0..n {
                 for c in 0..NU {
-                    z[((NU + NY) * t_ini + NU * i + c, j)] = u[j + t_ini + i][c];
+                    z[((NU + NY) * t_ini + NU * i + c, j)] = u[s + t_ini + i][c];
                 }
                 for c in 0..NY {
-                    y_f[(NY * i + c, j)] = y[j + t_ini + i][c];
+                    y_f[(NY * i + c, j)] = y[s + t_ini + i][c];
                 }
             }
             z[(rows_z - 1, j)] = 1.0;

@@ -102,6 +102,57 @@ fn deepc_is_exact_on_lti_data() {
     assert!(DeepcPredictor::new(&u[..50], &y[..50], t_ini, n, &settings).is_err());
 }
 
+/// Two records joined end to end are no trajectory across the joint: DeePC built over the joint
+/// is no longer exact, and built with the joint marked as a break it is exact again.
+#[test]
+fn deepc_never_builds_a_column_across_a_gap() {
+    let model = lti();
+    let (mut u, mut y) = record(&model, 200, 1);
+    let (u2, y2) = record(&model, 200, 3);
+    u.extend(u2);
+    y.extend(y2);
+    let (fresh_u, fresh_y) = record(&model, 400, 5);
+    let (t_ini, n) = (5, 6);
+    let settings = DeepcSettings {
+        samples: 400,
+        ..DeepcSettings::default()
+    };
+    let series = crate::data::TimeSeries {
+        meta: crate::data::TimeSeriesMeta {
+            sample_time_s: 0.5,
+            source: "test".into(),
+            generator: serde_json::Value::Null,
+        },
+        u: u.clone(),
+        y: y.clone(),
+        d: vec![4.0; 400],
+        breaks: vec![200],
+    };
+    let start = 300;
+    let worst_error = |p: &mut DeepcPredictor| {
+        p.set_context(&window(&fresh_u, &fresh_y, start, t_ini), 4.0)
+            .unwrap();
+        let uf: Vec<f64> = (0..n).flat_map(|i| fresh_u[start + t_ini + i]).collect();
+        let mut pred = vec![0.0; 2 * n];
+        p.predict(&uf, &mut pred, None);
+        (0..2 * n)
+            .map(|r| (pred[r] - fresh_y[start + t_ini + r / 2][r % 2]).abs())
+            .fold(0.0, f64::max)
+    };
+    let mut joined = DeepcPredictor::new(&u, &y, t_ini, n, &settings).unwrap();
+    let mut split = DeepcPredictor::from_series(&series, t_ini, n, &settings).unwrap();
+    assert!(
+        worst_error(&mut split) < 1e-6,
+        "{}",
+        worst_error(&mut split)
+    );
+    assert!(
+        worst_error(&mut joined) > 1e-3,
+        "{}",
+        worst_error(&mut joined)
+    );
+}
+
 /// MPC identifies the system from its data and predicts a fresh trajectory after its filter has
 /// seen the past.
 #[test]

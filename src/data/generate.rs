@@ -10,7 +10,7 @@
 
 use super::{TimeSeries, TimeSeriesMeta};
 use crate::limits::{DISTANCE_RANGE_MM, INPUT_BOUNDS};
-use crate::plant::{Inputs, Plant, PlantError, SAMPLE_TIME_S};
+use crate::plant::{Inputs, Plant, PlantError, PlantModel, SAMPLE_TIME_S};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -26,6 +26,9 @@ pub struct GenerateSettings {
     pub input_hold: (usize, usize),
     /// Inclusive range of distance hold lengths, samples (default 10–100, i.e. 5–50 s).
     pub distance_hold: (usize, usize),
+    /// The simulated jet (the built-in model unless a plant variant is given).
+    #[serde(default, skip_serializing_if = "PlantModel::is_default")]
+    pub plant: PlantModel,
 }
 
 impl Default for GenerateSettings {
@@ -35,12 +38,14 @@ impl Default for GenerateSettings {
             seed: 42,
             input_hold: (1, 20),
             distance_hold: (10, 100),
+            plant: PlantModel::default(),
         }
     }
 }
 
 /// A piecewise-constant random signal: a uniform level held for a uniform number of samples.
-struct HeldUniform {
+#[derive(Debug, Clone)]
+pub(crate) struct HeldUniform {
     lo: f64,
     hi: f64,
     hold: (usize, usize),
@@ -49,7 +54,8 @@ struct HeldUniform {
 }
 
 impl HeldUniform {
-    fn new(lo: f64, hi: f64, hold: (usize, usize)) -> Self {
+    /// Levels uniform in `[lo, hi]`, each held for a uniform number of samples in `hold`.
+    pub(crate) fn new(lo: f64, hi: f64, hold: (usize, usize)) -> Self {
         Self {
             lo,
             hi,
@@ -59,7 +65,8 @@ impl HeldUniform {
         }
     }
 
-    fn next(&mut self, rng: &mut ChaCha8Rng) -> f64 {
+    /// The value of the next sample.
+    pub(crate) fn next(&mut self, rng: &mut ChaCha8Rng) -> f64 {
         if self.left == 0 {
             self.value = rng.random_range(self.lo..=self.hi);
             self.left = rng.random_range(self.hold.0..=self.hold.1);
@@ -101,7 +108,7 @@ pub fn generate(settings: &GenerateSettings) -> Result<TimeSeries, PlantError> {
         let di = dist.next(&mut rng);
         let p = match plant.as_mut() {
             Some(p) => p,
-            None => plant.insert(Plant::at_steady_state(ui, di)?),
+            None => plant.insert(Plant::new(&settings.plant, ui, di)?),
         };
         let yi = p.advance(ui, di, SAMPLE_TIME_S)?;
         u.push([ui.power_w, ui.flow_slm]);
@@ -111,7 +118,12 @@ pub fn generate(settings: &GenerateSettings) -> Result<TimeSeries, PlantError> {
     Ok(TimeSeries {
         meta: TimeSeriesMeta {
             sample_time_s: SAMPLE_TIME_S,
-            source: "simulation (appj::plant open-loop experiment, noise-free)".into(),
+            source: if settings.plant.is_default() {
+                "simulation (appj::plant open-loop experiment, noise-free)".into()
+            } else {
+                "simulation of a plant variant (appj::plant open-loop experiment, noise-free)"
+                    .into()
+            },
             generator: serde_json::json!({
                 "kind": "appj gen-data",
                 "settings": settings,
@@ -124,6 +136,7 @@ pub fn generate(settings: &GenerateSettings) -> Result<TimeSeries, PlantError> {
         u,
         y,
         d,
+        breaks: Vec::new(),
     })
 }
 

@@ -9,7 +9,8 @@
 //!   distance step is seen by the network only one sample late (see `docs/training.md`);
 //! - `Y_f = col(y(k), …, y(k+N−1))` (`2·N` rows), the targets.
 //!
-//! Columns are samples (`K = L − T_ini − N + 1` of them), as in the paper.
+//! Columns are samples (`K = L − T_ini − N + 1` of them, as in the paper, for a series
+//! without gaps); no column spans a break of the series.
 
 use super::{TimeSeries, TimeSeriesError};
 use nalgebra::DMatrix;
@@ -67,22 +68,23 @@ pub struct HankelData {
 }
 
 impl HankelData {
-    /// Builds all windows of `ts` (already scaled); fails if the series is shorter than one
-    /// window.
+    /// Builds all windows of `ts` (already scaled) that cross no break; fails if there is
+    /// none.
     pub fn build(ts: &TimeSeries, h: Horizons) -> Result<Self, TimeSeriesError> {
-        let l = ts.len();
-        if l < h.t_ini + h.n {
+        let starts = ts.window_starts(h.t_ini + h.n);
+        if starts.is_empty() {
             return Err(TimeSeriesError::Invalid(format!(
-                "{l} samples are fewer than one window of T_ini + N = {}",
+                "{} samples hold no unbroken window of T_ini + N = {}",
+                ts.len(),
                 h.t_ini + h.n
             )));
         }
-        let k_cols = l - h.t_ini - h.n + 1;
+        let k_cols = starts.len();
         let mut u_nn = DMatrix::zeros(h.input_dim(), k_cols);
         let mut p = DMatrix::zeros(h.context_dim(), k_cols);
         let mut y_f = DMatrix::zeros(h.output_dim(), k_cols);
-        for j in 0..k_cols {
-            let k = j + h.t_ini;
+        for (j, &start) in starts.iter().enumerate() {
+            let k = start + h.t_ini;
             let mut col = u_nn.column_mut(j);
             for i in 0..h.t_ini {
                 let s = k - h.t_ini + i;
@@ -147,6 +149,7 @@ mod tests {
                 .map(|k| [200.0 + k as f64, 300.0 + k as f64])
                 .collect(),
             d: (0..n).map(|k| 400.0 + k as f64).collect(),
+            breaks: vec![],
         };
         let h = Horizons::default();
         let hd = HankelData::build(&ts, h).unwrap();
@@ -166,5 +169,14 @@ mod tests {
         assert_eq!(hd.y_f[(0, j)], 208.0); // Ts(k)
         assert_eq!(hd.y_f[(19, j)], 317.0); // Tg(k+9)
         assert!(HankelData::build(&ts.slice(0, 14), h).is_err());
+        // With a gap before sample 20, only the windows of 0..20 remain: 20 − 15 + 1 = 6,
+        // the last ending at sample 19.
+        let gapped = TimeSeries {
+            breaks: vec![20],
+            ..ts
+        };
+        let hd = HankelData::build(&gapped, h).unwrap();
+        assert_eq!(hd.len(), 6);
+        assert_eq!(hd.y_f[(19, 5)], 319.0);
     }
 }

@@ -7,11 +7,13 @@
 
 pub mod generate;
 pub mod hankel;
+pub mod recording;
 pub mod scaler;
 pub mod timeseries;
 
 pub use generate::{generate, GenerateSettings};
 pub use hankel::{HankelData, Horizons};
+pub use recording::{RecordedSample, RecordingWriter};
 pub use scaler::{Scalers, SignalScaler, SCALED_RANGE};
 pub use timeseries::{TimeSeries, TimeSeriesError, TimeSeriesMeta};
 

@@ -100,6 +100,7 @@ impl Scalers {
                 .map(|y| [st.scale(y[0]), sg.scale(y[1])])
                 .collect(),
             d: ts.d.iter().map(|&d| self.d_mm.scale(d)).collect(),
+            breaks: ts.breaks.clone(),
         }
     }
 

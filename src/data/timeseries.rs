@@ -5,8 +5,15 @@
 //! output measured at the *end* of that interval, `t = (k+1)·δt`. So `y(k)` already responds to
 //! `u(k)`, and at control time `k·δt` the latest measurement is `y(k−1)`.
 //!
-//! File format: one JSON object `{"meta": TimeSeriesMeta, "u": [[P W, q slm], …],
-//! "y": [[Ts °C, Tg °C], …], "d": [d mm, …]}` (see `docs/model-format.md`).
+//! A series may have gaps (a measurement lost on the network, a plant that restarted): `breaks`
+//! lists the samples that do not follow the one before. Every window built from a series (a
+//! Hankel column, a training window, a DeePC column) lies between two breaks.
+//!
+//! Two file formats, both read by [`TimeSeries::load`] (see `docs/model-format.md`):
+//! - one JSON object `{"meta": TimeSeriesMeta, "u": [[P W, q slm], …], "y": [[Ts °C, Tg °C], …],
+//!   "d": [d mm, …], "breaks": [k, …]}` (`breaks` optional), as `appj gen-data` writes;
+//! - a recording in JSON lines, as `appj identify` writes it sample by sample (see
+//!   [`super::recording`]).
 
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -60,6 +67,10 @@ pub struct TimeSeries {
     pub y: Vec<[f64; 2]>,
     /// Tip-to-surface distance over each sample interval, mm.
     pub d: Vec<f64>,
+    /// Samples that do not follow the one before (a gap before them), increasing, each in
+    /// `1..len`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub breaks: Vec<usize>,
 }
 
 impl TimeSeries {
@@ -93,28 +104,82 @@ impl TimeSeries {
         if let Some(x) = finite.into_iter().find(|x| !x.is_finite()) {
             return Err(TimeSeriesError::Invalid(format!("non-finite value {x}")));
         }
+        let inside = self.breaks.iter().all(|&b| b >= 1 && b < self.len());
+        if !inside || self.breaks.windows(2).any(|w| w[0] >= w[1]) {
+            return Err(TimeSeriesError::Invalid(format!(
+                "breaks {:?} must increase and lie in 1..{}",
+                self.breaks,
+                self.len()
+            )));
+        }
         Ok(())
     }
 
-    /// Samples `start..end` as a new series with the same metadata.
+    /// Samples `start..end` as a new series with the same metadata (and the breaks inside).
     pub fn slice(&self, start: usize, end: usize) -> TimeSeries {
         TimeSeries {
             meta: self.meta.clone(),
             u: self.u[start..end].to_vec(),
             y: self.y[start..end].to_vec(),
             d: self.d[start..end].to_vec(),
+            breaks: self
+                .breaks
+                .iter()
+                .filter(|&&b| b > start && b < end)
+                .map(|&b| b - start)
+                .collect(),
         }
     }
 
-    /// Reads and validates a time series from a JSON file.
+    /// The runs of consecutive samples between breaks, in order.
+    pub fn segments(&self) -> Vec<std::ops::Range<usize>> {
+        let mut edges = vec![0];
+        edges.extend(&self.breaks);
+        edges.push(self.len());
+        edges
+            .windows(2)
+            .map(|w| w[0]..w[1])
+            .filter(|r| !r.is_empty())
+            .collect()
+    }
+
+    /// The first samples of every window of `depth` consecutive samples that crosses no break,
+    /// in order.
+    pub fn window_starts(&self, depth: usize) -> Vec<usize> {
+        self.segments()
+            .into_iter()
+            .flat_map(|r| {
+                let last = r.end.checked_sub(depth).map(|l| l + 1);
+                r.start..last.unwrap_or(r.start).max(r.start)
+            })
+            .collect()
+    }
+
+    /// The longest run of consecutive samples, as a series (for methods that need one
+    /// unbroken record, such as subspace identification).
+    pub fn longest_segment(&self) -> TimeSeries {
+        let r = self
+            .segments()
+            .into_iter()
+            .max_by_key(|r| r.len())
+            .unwrap_or(0..0);
+        self.slice(r.start, r.end)
+    }
+
+    /// Reads and validates a time series: a JSON document, or a recording in JSON lines (its
+    /// first line holds only `meta`).
     pub fn load(path: &Path) -> Result<Self, TimeSeriesError> {
         let p = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|error| TimeSeriesError::Io {
             path: p.clone(),
             error,
         })?;
-        let ts: TimeSeries = serde_json::from_str(&text)
-            .map_err(|error| TimeSeriesError::Parse { path: p, error })?;
+        let ts = if super::recording::is_recording(&text) {
+            super::recording::parse(&text, &p)?
+        } else {
+            serde_json::from_str(&text)
+                .map_err(|error| TimeSeriesError::Parse { path: p, error })?
+        };
         ts.validate()?;
         Ok(ts)
     }
@@ -149,6 +214,7 @@ mod tests {
             u: vec![[1.0, 2.0], [3.0, 4.0]],
             y: vec![[30.0, 40.0], [31.0, 41.0]],
             d: vec![4.0, 5.0],
+            breaks: vec![],
         }
     }
 
@@ -170,5 +236,29 @@ mod tests {
         let mut ts = tiny();
         ts.y[1][0] = f64::NAN;
         assert!(matches!(ts.validate(), Err(TimeSeriesError::Invalid(_))));
+        for breaks in [vec![0], vec![2], vec![1, 1]] {
+            let mut ts = tiny();
+            ts.breaks = breaks;
+            assert!(ts.validate().is_err(), "{:?} accepted", ts.breaks);
+        }
+    }
+
+    #[test]
+    fn windows_never_cross_a_break() {
+        let n = 20;
+        let ts = TimeSeries {
+            u: vec![[3.0, 3.0]; n],
+            y: vec![[30.0, 50.0]; n],
+            d: vec![4.0; n],
+            breaks: vec![6, 8, 15],
+            ..tiny()
+        };
+        assert_eq!(ts.segments(), vec![0..6, 6..8, 8..15, 15..20]);
+        // Windows of 4: three in 0..6, none in 6..8, four in 8..15, two in 15..20.
+        assert_eq!(ts.window_starts(4), vec![0, 1, 2, 8, 9, 10, 11, 15, 16]);
+        assert_eq!(ts.longest_segment().len(), 7);
+        let part = ts.slice(5, 16);
+        assert_eq!(part.breaks, vec![1, 3, 10]);
+        part.validate().unwrap();
     }
 }

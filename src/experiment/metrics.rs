@@ -171,6 +171,7 @@ mod tests {
                 steps: 4,
                 noise_std_c: 0.0,
                 noise_seed: 0,
+                plant: crate::plant::PlantModel::default(),
             },
             controller: "c",
             rows: vec![

@@ -7,7 +7,8 @@ pub mod suite;
 
 use crate::control::{Controller, Objective, PastWindow, StepRequest, StepStatus};
 use crate::plant::{
-    DistanceProfile, Inputs, MeasurementNoise, Outputs, Plant, ThermalDose, SAMPLE_TIME_S,
+    DistanceProfile, Inputs, MeasurementNoise, Outputs, Plant, PlantModel, ThermalDose,
+    SAMPLE_TIME_S,
 };
 use crate::scenario;
 use serde::Serialize;
@@ -53,6 +54,8 @@ pub struct RunSpec {
     pub noise_std_c: f64,
     /// Seed of the noise.
     pub noise_seed: u64,
+    /// The simulated jet (the built-in model unless a plant variant is given).
+    pub plant: PlantModel,
 }
 
 impl RunSpec {
@@ -89,6 +92,7 @@ impl RunSpec {
                         steps,
                         noise_std_c: noise(n),
                         noise_seed: seed,
+                        plant: PlantModel::default(),
                     })
                     .collect()
             }
@@ -101,6 +105,7 @@ impl RunSpec {
                     steps: steps_of(scenario::TRACKING_DURATION_S),
                     noise_std_c: 0.0,
                     noise_seed: seed,
+                    plant: PlantModel::default(),
                 })
                 .collect(),
         }
@@ -184,7 +189,7 @@ pub fn run_closed_loop(
     let n = controller.horizon();
     let u0 = scenario::INITIAL_INPUT;
     let d0 = spec.distance.at(0.0);
-    let mut plant = Plant::at_steady_state(u0, d0)?;
+    let mut plant = Plant::new(&spec.plant, u0, d0)?;
     let mut noise = MeasurementNoise::new(spec.noise_std_c, spec.noise_seed)
         .ok_or(RunError::Noise(spec.noise_std_c))?;
     let mut window = PastWindow {

@@ -1,6 +1,8 @@
 //! The four controllers of the paper, built the same way for the experiments, the benchmark and
-//! the daemon: NPV-DeePC and Neural DeePC from the shipped models, DeePC from the first L
-//! samples of the training data, MPC from a model identified on the whole training part.
+//! the daemon: NPV-DeePC and Neural DeePC from their models, DeePC from the first L samples of
+//! the training data, MPC from a model identified on the training part (its longest unbroken
+//! run, for a recording with gaps). The training data are the simulator's, regenerated from
+//! their seed, or a recording of a jet (`--data`).
 
 use crate::control::config::{ControlConfig, ObjectiveKind};
 use crate::control::deepc::DeepcPredictor;
@@ -10,6 +12,7 @@ use crate::control::sqp::SqpController;
 use crate::control::{ControlError, Controller};
 use crate::data::{generate, GenerateSettings, Split, TimeSeries};
 use crate::nn::Model;
+use crate::plant::PlantModel;
 use crate::sysid::SubspaceSettings;
 use std::path::{Path, PathBuf};
 
@@ -58,6 +61,22 @@ impl ControllerKind {
     }
 }
 
+/// The data DeePC's Hankel matrices and MPC's identification come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TrainingSource {
+    /// The simulator's open-loop experiment, regenerated from these settings.
+    Simulated(GenerateSettings),
+    /// A time series on disk: a recording of a jet (`appj identify`) or `appj gen-data` output.
+    Recorded(PathBuf),
+}
+
+impl Default for TrainingSource {
+    /// The shipped models' training data.
+    fn default() -> Self {
+        Self::Simulated(GenerateSettings::default())
+    }
+}
+
 /// Where the controllers' data and models come from.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SuiteSources {
@@ -65,8 +84,8 @@ pub struct SuiteSources {
     pub npv_model: PathBuf,
     /// The plain DNN model directory.
     pub neural_model: PathBuf,
-    /// The open-loop experiment whose training part feeds DeePC and the identification.
-    pub data: GenerateSettings,
+    /// The time series whose training part feeds DeePC and the identification.
+    pub data: TrainingSource,
 }
 
 impl SuiteSources {
@@ -75,14 +94,21 @@ impl SuiteSources {
         Self {
             npv_model: root.join("models/npv-c3"),
             neural_model: root.join("models/neural-dnn"),
-            data: GenerateSettings::default(),
+            data: TrainingSource::default(),
         }
     }
 }
 
-/// The training part (the first 64 %) of the open-loop experiment of `settings`.
-pub fn training_data(settings: &GenerateSettings) -> Result<TimeSeries, ControlError> {
-    let ts = generate(settings).map_err(|e| ControlError::Setup(format!("training data: {e}")))?;
+/// The training part (the first 64 %, the part a model trained on the same series learns
+/// from) of the series of `source`.
+pub fn training_data(source: &TrainingSource) -> Result<TimeSeries, ControlError> {
+    let ts = match source {
+        TrainingSource::Simulated(settings) => {
+            generate(settings).map_err(|e| ControlError::Setup(format!("training data: {e}")))?
+        }
+        TrainingSource::Recorded(path) => TimeSeries::load(path)
+            .map_err(|e| ControlError::Setup(format!("training data: {e}")))?,
+    };
     let end = (ts.len() as f64 * Split::default().train).round() as usize;
     Ok(ts.slice(0, end))
 }
@@ -117,12 +143,13 @@ pub fn build(
         }
         ControllerKind::Deepc => {
             let train = data()?;
-            let p = DeepcPredictor::new(&train.u, &train.y, t_ini, n, &config.deepc)?;
+            let p = DeepcPredictor::from_series(train, t_ini, n, &config.deepc)?;
             Box::new(SqpController::new(kind.name(), p, config, objective)?)
         }
         ControllerKind::Mpc => {
             let train = data()?;
-            let p = MpcPredictor::new(&train.u, &train.y, t_ini, n, &SubspaceSettings::default())?;
+            let run = train.longest_segment();
+            let p = MpcPredictor::new(&run.u, &run.y, t_ini, n, &SubspaceSettings::default())?;
             tracing::info!(
                 order = p.identified().order,
                 "MPC: identified LTI model (PO-MOESP)"
@@ -132,14 +159,15 @@ pub fn build(
     })
 }
 
-/// Runs every controller of `kinds` on every run of `scenario` and returns the traces and
-/// their indices, in that order.
+/// Runs every controller of `kinds` on every run of `scenario`, on the jet `plant`, and returns
+/// the traces and their indices, in that order.
 pub fn run_scenario(
     scenario: super::ScenarioKind,
     kinds: &[ControllerKind],
     noisy: bool,
     config: &ControlConfig,
     sources: &SuiteSources,
+    plant: &PlantModel,
 ) -> anyhow::Result<(Vec<super::RunTrace>, Vec<super::metrics::RunMetrics>)> {
     let objective = if scenario == super::ScenarioKind::Dose {
         ObjectiveKind::Dose
@@ -147,7 +175,10 @@ pub fn run_scenario(
         ObjectiveKind::Tracking
     };
     let train = training_data(&sources.data)?;
-    let specs = super::RunSpec::for_scenario(scenario, noisy, 7);
+    let mut specs = super::RunSpec::for_scenario(scenario, noisy, 7);
+    for spec in &mut specs {
+        spec.plant = *plant;
+    }
     let mut traces = Vec::new();
     let mut metrics = Vec::new();
     for &kind in kinds {

@@ -4,7 +4,7 @@
 
 use super::gate::{log_outcome, SetpointCounters, SetpointGate, SetpointOutcome};
 use crate::limits::INPUT_BOUNDS;
-use crate::plant::{DistanceProfile, Inputs, MeasurementNoise, Plant, SAMPLE_TIME_S};
+use crate::plant::{DistanceProfile, Inputs, MeasurementNoise, Plant, PlantModel, SAMPLE_TIME_S};
 use anyhow::Context;
 use appj_msgs::{alive_key, encode, topic_key, JetId, Measurement, RunId, Topic};
 use serde::Serialize;
@@ -16,6 +16,8 @@ use std::time::{Duration, Instant};
 pub struct PlantSettings {
     /// The jet this node simulates.
     pub jet: JetId,
+    /// Its model (the built-in one, or a plant variant).
+    pub model: PlantModel,
     /// The run id its measurements carry; `None` (the normal case) draws a fresh one at start,
     /// so that a restarted plant is told from the one before.
     pub run_id: Option<RunId>,
@@ -50,6 +52,7 @@ impl Default for PlantSettings {
     fn default() -> Self {
         Self {
             jet: JetId::default(),
+            model: PlantModel::default(),
             run_id: None,
             period: Duration::from_millis(500),
             sample_time_s: SAMPLE_TIME_S,
@@ -104,7 +107,11 @@ impl PlantCore {
         );
         let noise = MeasurementNoise::new(settings.noise_std_c, settings.noise_seed)
             .with_context(|| format!("noise deviation {} °C", settings.noise_std_c))?;
-        let plant = Plant::at_steady_state(settings.initial_input, settings.distance.at(0.0))?;
+        let plant = Plant::new(
+            &settings.model,
+            settings.initial_input,
+            settings.distance.at(0.0),
+        )?;
         let run_id = settings.run_id.unwrap_or_else(super::new_run_id);
         Ok(Self {
             gate: SetpointGate::new(run_id, settings.initial_input, settings.watchdog, now),

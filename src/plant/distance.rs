@@ -46,6 +46,28 @@ impl DistanceProfile {
         Ok(profile)
     }
 
+    /// A random profile like the open-loop experiment's (`appj gen-data`): levels uniform in
+    /// 2–7 mm, each held 5–50 s, over `duration_s` seconds (the last level holds after it),
+    /// drawn from `seed`. For identification runs of a simulated jet, which must see every
+    /// distance.
+    pub fn random(seed: u64, duration_s: f64) -> Self {
+        use rand::SeedableRng;
+        let gen = crate::data::GenerateSettings::default();
+        let range = crate::limits::DISTANCE_RANGE_MM;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut level =
+            crate::data::generate::HeldUniform::new(range.min, range.max, gen.distance_hold);
+        let samples = (duration_s / super::SAMPLE_TIME_S).ceil().max(1.0) as usize;
+        let mut steps: Vec<(f64, f64)> = Vec::new();
+        for k in 0..samples {
+            let d = level.next(&mut rng);
+            if steps.last().is_none_or(|&(_, last)| last != d) {
+                steps.push((k as f64 * super::SAMPLE_TIME_S, d));
+            }
+        }
+        Self::Piecewise(steps)
+    }
+
     /// Checks every distance is finite and positive and step times increase.
     pub fn validate(&self) -> Result<(), ProfileError> {
         let check = |d: f64| {
@@ -82,14 +104,22 @@ impl DistanceProfile {
 impl FromStr for DistanceProfile {
     type Err = ProfileError;
 
-    /// Reads `4.5` (constant), `0:4,15:2.5,30:5` (steps as `start_s:d_mm`), or the name of a
-    /// scenario whose profile to use (`tracking`, `dose`).
+    /// Reads `4.5` (constant), `0:4,15:2.5,30:5` (steps as `start_s:d_mm`), the name of a
+    /// scenario whose profile to use (`tracking`, `dose`), or `random:SEED` (see
+    /// [`DistanceProfile::random`], over 48 hours).
     fn from_str(text: &str) -> Result<Self, Self::Err> {
         let syntax = |reason: String| ProfileError::Syntax {
             text: text.to_owned(),
             reason,
         };
         let trimmed = text.trim();
+        if let Some(seed) = trimmed.strip_prefix("random:") {
+            let seed = seed
+                .trim()
+                .parse::<u64>()
+                .map_err(|_| syntax("`random:SEED` needs a whole number as its seed".into()))?;
+            return Ok(Self::random(seed, 48.0 * 3600.0));
+        }
         if let Some(profile) = crate::scenario::named_distance_profile(trimmed) {
             return Ok(profile);
         }
@@ -122,9 +152,25 @@ mod tests {
     }
 
     #[test]
+    fn a_random_profile_is_seeded_and_stays_in_the_operating_range() {
+        let a: DistanceProfile = "random:5".parse().unwrap();
+        let b = DistanceProfile::random(5, 48.0 * 3600.0);
+        assert_eq!(a, b);
+        assert_ne!(a, DistanceProfile::random(6, 48.0 * 3600.0));
+        a.validate().unwrap();
+        let DistanceProfile::Piecewise(steps) = &a else {
+            panic!("{a:?}")
+        };
+        assert!(steps.iter().all(|&(_, d)| (2.0..=7.0).contains(&d)));
+        // Holds of 5–50 s: a few thousand levels in two days.
+        assert!((3000..40_000).contains(&steps.len()), "{}", steps.len());
+        assert!(steps.windows(2).all(|w| w[1].0 - w[0].0 >= 5.0));
+    }
+
+    #[test]
     fn bad_profiles_are_refused() {
         for text in [
-            "", "abc", "0:4,0:5", "0:4,3:-1", "0:4,x:1", "-2", "nan", "0:4;5:2",
+            "", "abc", "0:4,0:5", "0:4,3:-1", "0:4,x:1", "-2", "nan", "0:4;5:2", "random:x",
         ] {
             assert!(
                 text.parse::<DistanceProfile>().is_err(),

@@ -10,13 +10,15 @@ mod dose;
 pub mod integrator;
 pub mod model;
 mod noise;
+mod variant;
 
 pub use distance::{DistanceProfile, ProfileError};
 pub use dose::{cem_increment_min, ThermalDose};
 pub use noise::MeasurementNoise;
+pub use variant::{PlantFileError, PlantModel};
 
 use integrator::{IntegrationStats, Tolerances};
-use model::{Coefficients, Constants};
+use model::Coefficients;
 use serde::{Deserialize, Serialize};
 
 /// The sample time of the paper and of every experiment, s.
@@ -72,34 +74,59 @@ fn validate(u: Inputs, d_mm: f64) -> Result<(), PlantError> {
     Ok(())
 }
 
-/// The steady-state outputs for inputs `u` held at distance `d_mm` (closed form).
+/// The steady-state outputs of the built-in model for inputs `u` held at distance `d_mm`
+/// (closed form).
 pub fn steady_state(u: Inputs, d_mm: f64) -> Result<Outputs, PlantError> {
-    validate(u, d_mm)?;
-    let c = Coefficients::new(&Constants::default(), u, d_mm);
-    Ok(model::outputs_of(c.equilibrium()))
+    PlantModel::default().steady_state(u, d_mm)
 }
+
+impl PlantModel {
+    /// The steady-state outputs of this model for inputs `u` held at distance `d_mm` (closed
+    /// form; an actuator lag does not change it).
+    pub fn steady_state(&self, u: Inputs, d_mm: f64) -> Result<Outputs, PlantError> {
+        validate(u, d_mm)?;
+        let c = Coefficients::new(&self.constants, u, d_mm);
+        Ok(model::outputs_of(c.equilibrium()))
+    }
+}
+
+/// Sub-steps per actuator time constant when the actuator lags: the delivered input is held at
+/// its exact mean over each sub-step, which follows the lag's exponential to a few per cent.
+const SUBSTEPS_PER_LAG: f64 = 8.0;
+
+/// The last sub-step of a lagging actuator, s: long against the gas temperature's millisecond
+/// relaxation, short against the lag.
+const LAST_SUBSTEP_S: f64 = 0.01;
 
 /// A simulated jet: the true (noise-free) state and the integrator settings.
 ///
-/// Inputs are held constant over each call of [`Plant::advance`], as a zero-order hold does.
+/// The commanded inputs are held constant over each call of [`Plant::advance`], as a
+/// zero-order hold does; without an actuator lag they are also what the jet receives.
 #[derive(Debug, Clone)]
 pub struct Plant {
-    constants: Constants,
+    model: PlantModel,
     tolerances: Tolerances,
     state_k: [f64; 2],
+    /// The inputs the actuators deliver now (equal to the last command without a lag).
+    delivered: Inputs,
     last_stats: IntegrationStats,
 }
 
 impl Plant {
-    /// A plant resting at the steady state of `u` at distance `d_mm`.
+    /// A plant of the built-in model resting at the steady state of `u` at distance `d_mm`.
     pub fn at_steady_state(u: Inputs, d_mm: f64) -> Result<Self, PlantError> {
+        Self::new(&PlantModel::default(), u, d_mm)
+    }
+
+    /// A plant of `model` resting at the steady state of `u` at distance `d_mm`.
+    pub fn new(model: &PlantModel, u: Inputs, d_mm: f64) -> Result<Self, PlantError> {
         validate(u, d_mm)?;
-        let constants = Constants::default();
-        let state_k = Coefficients::new(&constants, u, d_mm).equilibrium();
+        let state_k = Coefficients::new(&model.constants, u, d_mm).equilibrium();
         Ok(Self {
-            constants,
+            model: *model,
             tolerances: Tolerances::default(),
             state_k,
+            delivered: u,
             last_stats: IntegrationStats::default(),
         })
     }
@@ -117,11 +144,52 @@ impl Plant {
         if !(duration_s.is_finite() && duration_s > 0.0) {
             return Err(PlantError::InvalidDuration(duration_s));
         }
-        let c = Coefficients::new(&self.constants, u, d_mm);
-        let (x, stats) = integrator::integrate(&c, self.state_k, duration_s, &self.tolerances);
+        let lag = self.model.actuator_lag_s;
+        if lag == 0.0 {
+            let c = Coefficients::new(&self.model.constants, u, d_mm);
+            let (x, stats) = integrator::integrate(&c, self.state_k, duration_s, &self.tolerances);
+            self.state_k = x;
+            self.last_stats = stats;
+            self.delivered = u;
+            return Ok(self.outputs());
+        }
+        // First-order lag: delivered(t) = u + (delivered(0) − u) e^(−t/τ). Each sub-step holds
+        // the delivered input at its exact mean over the sub-step. The gas temperature follows
+        // the input within milliseconds, so the last sub-step is short: the Tg measured at the
+        // end of the sample is that of the input delivered then.
+        let tail = (duration_s / 10.0).min(LAST_SUBSTEP_S);
+        let body = ((SUBSTEPS_PER_LAG * (duration_s - tail) / lag).ceil() as usize).clamp(1, 64);
+        let steps = std::iter::repeat_n((duration_s - tail) / body as f64, body)
+            .chain(std::iter::once(tail));
+        let (mut x, mut stats) = (self.state_k, IntegrationStats::default());
+        let mut delivered = self.delivered;
+        for h in steps {
+            let decay = (-h / lag).exp();
+            let mean_factor = lag / h * (1.0 - decay);
+            let mean = Inputs {
+                power_w: u.power_w + (delivered.power_w - u.power_w) * mean_factor,
+                flow_slm: u.flow_slm + (delivered.flow_slm - u.flow_slm) * mean_factor,
+            };
+            let c = Coefficients::new(&self.model.constants, mean, d_mm);
+            let (x_new, s) = integrator::integrate(&c, x, h, &self.tolerances);
+            x = x_new;
+            stats.accepted += s.accepted;
+            stats.rejected += s.rejected;
+            delivered = Inputs {
+                power_w: u.power_w + (delivered.power_w - u.power_w) * decay,
+                flow_slm: u.flow_slm + (delivered.flow_slm - u.flow_slm) * decay,
+            };
+        }
         self.state_k = x;
         self.last_stats = stats;
+        self.delivered = delivered;
         Ok(self.outputs())
+    }
+
+    /// The inputs the actuators deliver at the end of the last step (the last command
+    /// without an actuator lag).
+    pub fn delivered(&self) -> Inputs {
+        self.delivered
     }
 
     /// The true (noise-free) outputs now.
@@ -210,7 +278,7 @@ mod tests {
     /// A step response over several samples against the fine-step RK4 reference.
     #[test]
     fn step_response_agrees_with_a_fine_step_reference() {
-        let consts = Constants::default();
+        let consts = model::Constants::default();
         let mut plant = Plant::at_steady_state(u(3.0, 3.0), 4.0).unwrap();
         let mut x_ref = model::state_of(plant.outputs());
         let schedule = [
@@ -227,6 +295,51 @@ mod tests {
             assert!((y.ts_c - y_ref.ts_c).abs() < 1e-3, "{y:?} vs {y_ref:?}");
             assert!((y.tg_c - y_ref.tg_c).abs() < 1e-3, "{y:?} vs {y_ref:?}");
         }
+    }
+
+    /// With an actuator lag the delivered input follows the command as e^(−t/τ), and the
+    /// outputs as the lag-free plant driven by that input (here a fine piecewise-constant
+    /// staircase of the exponential, integrated by the lag-free model).
+    #[test]
+    fn an_actuator_lag_delays_the_response_as_a_first_order_filter() {
+        let tau = 0.8;
+        let lagged = PlantModel {
+            actuator_lag_s: tau,
+            ..PlantModel::default()
+        };
+        let (from, to) = (u(3.0, 3.0), u(7.0, 2.0));
+        let mut slow = Plant::new(&lagged, from, 4.0).unwrap();
+        let mut reference = Plant::at_steady_state(from, 4.0).unwrap();
+        let mut instant = Plant::at_steady_state(from, 4.0).unwrap();
+        let fine = 200;
+        let mut t = 0.0;
+        for _ in 0..4 {
+            let y = slow.advance(to, 4.0, SAMPLE_TIME_S).unwrap();
+            let y_instant = instant.advance(to, 4.0, SAMPLE_TIME_S).unwrap();
+            let mut y_ref = reference.outputs();
+            for _ in 0..fine {
+                let dt = SAMPLE_TIME_S / fine as f64;
+                let w = (-(t + 0.5 * dt) / tau).exp();
+                let mid = u(
+                    to.power_w + (from.power_w - to.power_w) * w,
+                    to.flow_slm + (from.flow_slm - to.flow_slm) * w,
+                );
+                y_ref = reference.advance(mid, 4.0, dt).unwrap();
+                t += dt;
+            }
+            assert!(
+                (y.ts_c - y_ref.ts_c).abs() < 0.02 && (y.tg_c - y_ref.tg_c).abs() < 0.2,
+                "t = {t}: {y:?} vs {y_ref:?}"
+            );
+            assert!(y.ts_c < y_instant.ts_c - 0.05, "the lag does not slow Ts");
+        }
+        let w = (-t / tau).exp();
+        assert!((slow.delivered().power_w - (7.0 - 4.0 * w)).abs() < 1e-9);
+        // The steady state does not depend on the lag.
+        assert_eq!(
+            lagged.steady_state(to, 4.0).unwrap(),
+            steady_state(to, 4.0).unwrap()
+        );
     }
 
     #[test]

@@ -41,6 +41,11 @@ pub struct Constants {
     pub H_I: f64,
     /// Plasma length, m.
     pub L_p: f64,
+    /// Power-coupling efficiency at zero distance, η = eta_base + eta_gain · dsep / 4 mm
+    /// (dimensionless).
+    pub eta_base: f64,
+    /// Growth of the power-coupling efficiency per 4 mm of distance (dimensionless).
+    pub eta_gain: f64,
 }
 
 impl Default for Constants {
@@ -59,6 +64,8 @@ impl Default for Constants {
             e1: 0.9,
             H_I: 1.6,
             L_p: 0.01,
+            eta_base: 0.4,
+            eta_gain: 0.07,
         }
     }
 }
@@ -91,7 +98,7 @@ impl Coefficients {
     pub fn new(c: &Constants, u: Inputs, d_mm: f64) -> Self {
         let dsep = d_mm * 1e-3;
         let ac = std::f64::consts::PI * c.r * c.r;
-        let eta = 0.4 + 0.07 * dsep / 4e-3;
+        let eta = c.eta_base + c.eta_gain * dsep / 4e-3;
         let rho_in = c.P_atm * c.Mw / (c.R * c.T_inf);
         let v = u.flow_slm * (1.0 / 60.0) * 1e-3 * (c.T_inf / 273.0) / ac;
         let pow_density = eta * u.power_w / (ac * c.L_p);

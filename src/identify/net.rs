@@ -1,0 +1,163 @@
+//! The identification run on Zenoh: the jet's measurements in, setpoints out, the recording
+//! appended sample by sample.
+
+use super::core::{IdentifyCore, IdentifyCounters};
+use crate::data::{RecordingWriter, TimeSeriesMeta};
+use appj_msgs::{alive_key, decode, encode, topic_key, JetId, Measurement, Topic};
+use std::future::Future;
+use std::time::{Duration, Instant};
+
+/// How the run is going, after each measurement.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IdentifyProgress {
+    /// The counters so far.
+    pub counters: IdentifyCounters,
+    /// Samples asked for.
+    pub target: u64,
+    /// Wall time since the first measurement.
+    pub elapsed: Duration,
+    /// The newest measured Ts, °C.
+    pub ts_c: f64,
+    /// The newest measured Tg, °C.
+    pub tg_c: f64,
+}
+
+/// How the run ended.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct IdentifyReport {
+    /// The counters.
+    pub counters: IdentifyCounters,
+    /// Whether the requested samples were all recorded (else the run was stopped).
+    pub complete: bool,
+    /// Wall time from the first measurement to the end, s.
+    pub elapsed_s: f64,
+    /// The highest measured Ts and Tg, °C.
+    pub max_ts_c: f64,
+    /// See `max_ts_c`.
+    pub max_tg_c: f64,
+    /// Measurements that did not decode.
+    pub malformed: u64,
+}
+
+/// Whether a liveliness token `appj/{jet}/alive/{node}` is declared, asked with `timeout`.
+async fn alive(
+    session: &zenoh::Session,
+    jet: &JetId,
+    node: &str,
+    timeout: Duration,
+) -> anyhow::Result<bool> {
+    let replies = session
+        .liveliness()
+        .get(alive_key(jet, node))
+        .timeout(timeout)
+        .await
+        .map_err(crate::node::zenoh_error)?;
+    Ok(matches!(replies.recv_async().await, Ok(reply) if reply.result().is_ok()))
+}
+
+/// Runs the identification of `core`'s jet on `session`, recording to `out` (created with
+/// `meta` once the checks pass), until the requested samples are recorded or `shutdown`
+/// completes. Refuses to start, with an error that says why and no file written, when no plant
+/// node or bridge is alive on the jet within `wait`, or when a controller already drives it.
+/// While it runs it holds the jet's `controller` liveliness token (it is the jet's controller).
+/// At the end it leaves the jet at minimum power.
+pub async fn run_identify(
+    session: &zenoh::Session,
+    mut core: IdentifyCore,
+    out: &std::path::Path,
+    meta: &TimeSeriesMeta,
+    wait: Duration,
+    mut on_progress: impl FnMut(&IdentifyProgress),
+    shutdown: impl Future<Output = ()>,
+) -> anyhow::Result<IdentifyReport> {
+    let jet = core.settings().jet.clone();
+    let zerr = crate::node::zenoh_error;
+    if !alive(session, &jet, "plant", wait).await? {
+        anyhow::bail!(
+            "no plant node or bridge is alive on jet {jet} (no {} token within {:.1} s): start one first",
+            alive_key(&jet, "plant"),
+            wait.as_secs_f64()
+        );
+    }
+    if alive(session, &jet, "controller", Duration::from_millis(500)).await? {
+        anyhow::bail!(
+            "a controller is driving jet {jet} ({} is declared): stop it before identifying the jet",
+            alive_key(&jet, "controller")
+        );
+    }
+    let mut recording = RecordingWriter::create(out, meta)?;
+    let measurements = session
+        .declare_subscriber(topic_key(&jet, Topic::Measurement))
+        .await
+        .map_err(zerr)?;
+    let setpoints = session
+        .declare_publisher(topic_key(&jet, Topic::Setpoint))
+        .await
+        .map_err(zerr)?;
+    let token = session
+        .liveliness()
+        .declare_token(alive_key(&jet, "controller"))
+        .await
+        .map_err(zerr)?;
+    tracing::info!(%jet, samples = core.settings().samples, "identification running");
+    let mut started: Option<Instant> = None;
+    let (mut max_ts, mut max_tg) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
+    let mut malformed = 0u64;
+    tokio::pin!(shutdown);
+    let outcome: anyhow::Result<()> = async {
+        while !core.finished() {
+            tokio::select! {
+                _ = &mut shutdown => break,
+                sample = measurements.recv_async() => {
+                    let Ok(sample) = sample else { break };
+                    let m: Measurement = match decode(&sample.payload().to_bytes()) {
+                        Ok(m) => m,
+                        Err(e) => {
+                            malformed += 1;
+                            tracing::warn!(error = %e, "malformed measurement ignored");
+                            continue;
+                        }
+                    };
+                    let Some(step) = core.on_measurement(&m) else { continue };
+                    setpoints.put(encode(&step.setpoint)).await.map_err(zerr)?;
+                    if let Some(s) = &step.sample {
+                        recording.append(s)?;
+                    }
+                    let t0 = *started.get_or_insert_with(Instant::now);
+                    if m.ts_c.is_finite() && m.tg_c.is_finite() {
+                        max_ts = max_ts.max(m.ts_c);
+                        max_tg = max_tg.max(m.tg_c);
+                    }
+                    on_progress(&IdentifyProgress {
+                        counters: core.counters(),
+                        target: core.settings().samples as u64,
+                        elapsed: t0.elapsed(),
+                        ts_c: m.ts_c,
+                        tg_c: m.tg_c,
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+    .await;
+    // Whatever happened, leave the jet at the safe input and keep what was recorded.
+    if let Some(park) = core.parking_setpoint() {
+        if let Err(e) = setpoints.put(encode(&park)).await {
+            tracing::warn!(error = %e, "could not send the safe input at the end");
+        }
+    }
+    let finished = recording.finish();
+    token.undeclare().await.map_err(zerr)?;
+    outcome?;
+    finished?;
+    let counters = core.counters();
+    Ok(IdentifyReport {
+        counters,
+        complete: core.finished(),
+        elapsed_s: started.map_or(0.0, |t| t.elapsed().as_secs_f64()),
+        max_ts_c: max_ts,
+        max_tg_c: max_tg,
+        malformed,
+    })
+}

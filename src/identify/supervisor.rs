@@ -1,0 +1,202 @@
+//! The safety supervisor of an identification run: it sits between the excitation and the jet
+//! and needs nothing but the measurements.
+//!
+//! The surface temperature responds to a held input as a first-order lag, so two consecutive
+//! measurements tell where it is heading: `E = Ts(k) + c (Ts(k) − Ts(k−1))` is the steady state
+//! of the input in force (`c = ρ/(1 − ρ)`, ρ the per-sample decay; 1.6 covers time constants up
+//! to about 1.2 s). The gas temperature follows the input within milliseconds, so its
+//! measurement is already the steady state of the input in force.
+//!
+//! - **Lower the power** when the measured Ts or E is within `ts_margin_c` of the Ts bound, or
+//!   the measured Tg within `tg_margin_c` of the Tg bound: minimum power, the flow not lowered.
+//! - **Limit heating moves** (more power, less flow) otherwise, so that the next sample stays
+//!   below the bound less half the margin, with conservative sensitivities of the steady state
+//!   to the inputs (about 1.5 times the largest the simulator has where Ts ≤ 43 °C and
+//!   Tg ≤ 80 °C) and the fastest plausible decay. Cooling moves pass unchanged.
+
+use crate::limits::{INPUT_BOUNDS, OUTPUT_BOUNDS};
+use crate::plant::{Inputs, Outputs};
+use serde::{Deserialize, Serialize};
+
+/// How cautious the supervisor is.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SupervisorSettings {
+    /// The power is lowered when the measured Ts, or the level it is heading for, is within
+    /// this of the Ts bound (42.5 °C), °C.
+    pub ts_margin_c: f64,
+    /// The power is lowered when the measured Tg is within this of the Tg bound (80 °C), °C.
+    pub tg_margin_c: f64,
+    /// Sensitivity of the steady Ts to power assumed for a heating move, °C/W.
+    pub ts_per_w: f64,
+    /// Sensitivity of the steady Ts to less flow, °C/slm.
+    pub ts_per_slm: f64,
+    /// Sensitivity of Tg to power, °C/W.
+    pub tg_per_w: f64,
+    /// Sensitivity of Tg to less flow, °C/slm.
+    pub tg_per_slm: f64,
+    /// `c = ρ/(1 − ρ)` of the heading estimate.
+    pub heading_factor: f64,
+    /// The fastest per-sample decay ρ of Ts assumed for the next sample.
+    pub fastest_decay: f64,
+}
+
+impl Default for SupervisorSettings {
+    fn default() -> Self {
+        Self {
+            ts_margin_c: 0.5,
+            tg_margin_c: 5.0,
+            ts_per_w: 12.0,
+            ts_per_slm: 12.0,
+            tg_per_w: 40.0,
+            tg_per_slm: 85.0,
+            heading_factor: 1.6,
+            fastest_decay: 0.45,
+        }
+    }
+}
+
+impl SupervisorSettings {
+    /// Checks that every setting is a finite number in its range.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("ts_margin_c", self.ts_margin_c),
+            ("tg_margin_c", self.tg_margin_c),
+            ("ts_per_w", self.ts_per_w),
+            ("ts_per_slm", self.ts_per_slm),
+            ("tg_per_w", self.tg_per_w),
+            ("tg_per_slm", self.tg_per_slm),
+            ("heading_factor", self.heading_factor),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("supervisor {name} must be > 0, got {v}"));
+            }
+        }
+        let ts_span = OUTPUT_BOUNDS.ts_c.max - OUTPUT_BOUNDS.ts_c.min;
+        let tg_span = OUTPUT_BOUNDS.tg_c.max - OUTPUT_BOUNDS.tg_c.min;
+        if self.ts_margin_c >= ts_span || self.tg_margin_c >= tg_span {
+            return Err(format!(
+                "supervisor margins {} / {} °C leave no room below the bounds",
+                self.ts_margin_c, self.tg_margin_c
+            ));
+        }
+        if !(0.0..1.0).contains(&self.fastest_decay) {
+            return Err(format!(
+                "supervisor fastest_decay must be in [0, 1), got {}",
+                self.fastest_decay
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// What the supervisor did to an input.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Intervention {
+    /// Power lowered to the minimum: a temperature came within its margin.
+    Lowered {
+        /// The measured Ts, °C.
+        ts_c: f64,
+        /// Where Ts was heading, °C.
+        heading_c: f64,
+        /// The measured Tg, °C.
+        tg_c: f64,
+    },
+    /// A heating move shortened to this fraction, so that the next sample stays below the
+    /// bound.
+    Limited {
+        /// Fraction of the wished move applied, 0 … 1.
+        fraction: f64,
+    },
+}
+
+impl Intervention {
+    /// A one-line description for the recording.
+    pub fn describe(&self) -> String {
+        match self {
+            Self::Lowered {
+                ts_c,
+                heading_c,
+                tg_c,
+            } => format!(
+                "power lowered: Ts {ts_c:.2} °C heading for {heading_c:.2} °C, Tg {tg_c:.2} °C"
+            ),
+            Self::Limited { fraction } => {
+                format!("heating move limited to {:.0} %", fraction * 100.0)
+            }
+        }
+    }
+}
+
+/// The supervisor; it keeps no state of its own (the caller passes the last two measurements).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Supervisor {
+    settings: SupervisorSettings,
+}
+
+impl Supervisor {
+    /// A supervisor with `settings` (validated).
+    pub fn new(settings: SupervisorSettings) -> Result<Self, String> {
+        settings.validate()?;
+        Ok(Self { settings })
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &SupervisorSettings {
+        &self.settings
+    }
+
+    /// The input to send instead of `wish`, given the input in force `last`, the newest
+    /// measurement `y` and the one before it if it is consecutive; always within the input
+    /// bounds.
+    pub fn filter(
+        &self,
+        wish: Inputs,
+        last: Inputs,
+        y: Outputs,
+        y_before: Option<Outputs>,
+    ) -> (Inputs, Option<Intervention>) {
+        let s = &self.settings;
+        let wish = INPUT_BOUNDS.clamp(wish);
+        let last = INPUT_BOUNDS.clamp(last);
+        let (ts_max, tg_max) = (OUTPUT_BOUNDS.ts_c.max, OUTPUT_BOUNDS.tg_c.max);
+        let trend = y_before.map_or(0.0, |p| y.ts_c - p.ts_c);
+        let heading = y.ts_c + s.heading_factor * trend;
+        let ts_limit = ts_max - s.ts_margin_c;
+        if y.ts_c >= ts_limit || heading >= ts_limit || y.tg_c >= tg_max - s.tg_margin_c {
+            let lowered = Inputs {
+                power_w: INPUT_BOUNDS.power_w.min,
+                flow_slm: wish.flow_slm.max(last.flow_slm),
+            };
+            let why = Intervention::Lowered {
+                ts_c: y.ts_c,
+                heading_c: heading,
+                tg_c: y.tg_c,
+            };
+            return (lowered, Some(why));
+        }
+        // Heating parts of the wished move.
+        let more_power = (wish.power_w - last.power_w).max(0.0);
+        let less_flow = (last.flow_slm - wish.flow_slm).max(0.0);
+        // Next Ts ≈ ρ Ts + (1 − ρ) S, with S the steady state of the new input.
+        let rho = s.fastest_decay;
+        let ts_target = ts_max - 0.5 * s.ts_margin_c;
+        let s_max = (ts_target - rho * y.ts_c) / (1.0 - rho);
+        let ts_room = (s_max - heading).max(0.0);
+        let tg_room = (tg_max - 0.5 * s.tg_margin_c - y.tg_c).max(0.0);
+        let ts_rise = s.ts_per_w * more_power + s.ts_per_slm * less_flow;
+        let tg_rise = s.tg_per_w * more_power + s.tg_per_slm * less_flow;
+        let fraction = [(ts_room, ts_rise), (tg_room, tg_rise)]
+            .into_iter()
+            .filter(|&(_, rise)| rise > 0.0)
+            .map(|(room, rise)| (room / rise).min(1.0))
+            .fold(1.0, f64::min);
+        let apply = |w: f64, l: f64, heats: bool| if heats { l + fraction * (w - l) } else { w };
+        let sent = INPUT_BOUNDS.clamp(Inputs {
+            power_w: apply(wish.power_w, last.power_w, more_power > 0.0),
+            flow_slm: apply(wish.flow_slm, last.flow_slm, less_flow > 0.0),
+        });
+        let why = (fraction < 1.0).then_some(Intervention::Limited { fraction });
+        (sent, why)
+    }
+}

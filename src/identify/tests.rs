@@ -1,0 +1,252 @@
+//! The identification run in lock-step with the simulated jet: every shipped plant variant, with
+//! noise, kept safe by the supervisor; the recording holds what the jet did, with its gaps.
+
+use super::*;
+use crate::data::recording::RecordedSample;
+use crate::limits::INPUT_BOUNDS;
+use crate::plant::{DistanceProfile, Inputs, MeasurementNoise, Plant, PlantModel, SAMPLE_TIME_S};
+use appj_msgs::Measurement;
+
+const RUN: u32 = 9;
+
+/// What a lock-step identification did.
+struct Outcome {
+    samples: Vec<RecordedSample>,
+    true_ts_max: f64,
+    true_tg_max: f64,
+    counters: IdentifyCounters,
+    /// The true input applied over every interval (what the plant was given).
+    applied: Vec<Inputs>,
+}
+
+/// Runs `samples` measurements of an identification against `model`, with measurement noise
+/// σ = `noise` °C and the distance profile `distance`; `lose` drops those measurements.
+fn identify_lock_step(
+    model: &PlantModel,
+    samples: u64,
+    noise: f64,
+    distance: &DistanceProfile,
+    lose: &[u64],
+) -> Outcome {
+    identify_lock_step_with(
+        model,
+        samples,
+        noise,
+        distance,
+        lose,
+        SupervisorSettings::default(),
+        11,
+    )
+}
+
+fn identify_lock_step_with(
+    model: &PlantModel,
+    samples: u64,
+    noise: f64,
+    distance: &DistanceProfile,
+    lose: &[u64],
+    supervisor: SupervisorSettings,
+    noise_seed: u64,
+) -> Outcome {
+    let initial = crate::scenario::INITIAL_INPUT;
+    let settings = IdentifySettings {
+        samples: samples as usize,
+        seed: 4,
+        supervisor,
+        ..IdentifySettings::default()
+    };
+    let mut core = IdentifyCore::new(settings, initial).unwrap();
+    let mut plant = Plant::new(model, initial, distance.at(0.0)).unwrap();
+    let mut noise = MeasurementNoise::new(noise, noise_seed).unwrap();
+    let mut input = initial;
+    let mut out = Outcome {
+        samples: Vec::new(),
+        true_ts_max: f64::NEG_INFINITY,
+        true_tg_max: f64::NEG_INFINITY,
+        counters: IdentifyCounters::default(),
+        applied: Vec::new(),
+    };
+    for seq in 0..samples {
+        let t = seq as f64 * SAMPLE_TIME_S;
+        if seq > 0 {
+            let y = plant
+                .advance(input, distance.at(t - SAMPLE_TIME_S), SAMPLE_TIME_S)
+                .unwrap();
+            out.true_ts_max = out.true_ts_max.max(y.ts_c);
+            out.true_tg_max = out.true_tg_max.max(y.tg_c);
+            out.applied.push(input);
+        }
+        if lose.contains(&seq) {
+            continue;
+        }
+        let y = noise.measure(plant.outputs());
+        let m = Measurement {
+            jet: "jet0".into(),
+            run_id: RUN,
+            seq,
+            t_valid_ns: 0,
+            ts_c: y.ts_c,
+            tg_c: y.tg_c,
+            distance_mm: distance.at(t),
+        };
+        let step = core
+            .on_measurement(&m)
+            .expect("a new measurement is answered");
+        let sp = step.setpoint;
+        let u = Inputs {
+            power_w: sp.power_w,
+            flow_slm: sp.flow_slm,
+        };
+        assert!(INPUT_BOUNDS.contains(u), "setpoint out of bounds: {sp:?}");
+        assert_eq!((sp.run_id, sp.answers_seq), (RUN, seq));
+        input = u;
+        out.samples.extend(step.sample);
+    }
+    out.counters = core.counters();
+    out
+}
+
+fn variants() -> Vec<(String, PlantModel)> {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/plants");
+    let mut v = vec![("built-in".to_owned(), PlantModel::default())];
+    let mut files: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    files.sort();
+    for f in files {
+        let name = f.file_stem().unwrap().to_string_lossy().into_owned();
+        v.push((name, PlantModel::load(&f).unwrap()));
+    }
+    v
+}
+
+/// The target of the identification issue: on every shipped variant, with the paper's
+/// measurement noise, no setpoint leaves the input bounds and the true Ts stays ≤ 43 °C.
+#[test]
+fn identification_keeps_every_variant_safe() {
+    let distance = DistanceProfile::random(3, 1200.0);
+    for (name, model) in variants() {
+        let out = identify_lock_step(&model, 2000, 0.2, &distance, &[]);
+        assert!(
+            out.true_ts_max <= 43.0,
+            "{name}: true Ts reached {:.2} °C",
+            out.true_ts_max
+        );
+        assert_eq!(out.samples.len(), 1999, "{name}");
+        // The data still reach the top of the controller's operating region.
+        let hot = out.samples.iter().filter(|s| s.y[0] > 40.0).count();
+        assert!(hot >= 40, "{name}: only {hot} samples above 40 °C");
+        eprintln!(
+            "{name}: true Ts max {:.2} °C, Tg max {:.1} °C, {} lowered, {} limited, {hot} above 40 °C",
+            out.true_ts_max, out.true_tg_max, out.counters.lowered, out.counters.limited
+        );
+    }
+}
+
+/// Each recorded sample pairs the input applied over an interval with the output at its end,
+/// and a lost measurement is a gap: the recording reads back with a break there.
+#[test]
+fn the_recording_pairs_inputs_with_their_responses_and_keeps_gaps() {
+    let distance = DistanceProfile::Constant(4.0);
+    let out = identify_lock_step(&PlantModel::default(), 60, 0.0, &distance, &[20, 21, 40]);
+    // Measurements 20, 21 and 40 lost: samples 19→20, 20→21, 21→22, 39→40, 40→41 missing.
+    assert_eq!(out.samples.len(), 59 - 5);
+    assert_eq!(out.counters.gaps, 2);
+    for s in &out.samples {
+        let applied = out.applied[s.seq as usize];
+        assert_eq!(s.u, [applied.power_w, applied.flow_slm], "seq {}", s.seq);
+    }
+    let mut lines = String::from("{\"meta\":{\"sample_time_s\":0.5,\"source\":\"test\"}}\n");
+    for s in &out.samples {
+        lines += &serde_json::to_string(s).unwrap();
+        lines.push('\n');
+    }
+    let ts = crate::data::recording::parse(&lines, "test").unwrap();
+    // Samples of seq 0–18, then 22–38, then 41–58.
+    assert_eq!(ts.breaks, vec![19, 36]);
+    // And the recorded output is the plant's response to the recorded input.
+    let first = &out.samples[0];
+    let mut plant = Plant::at_steady_state(crate::scenario::INITIAL_INPUT, 4.0).unwrap();
+    let y = plant
+        .advance(
+            Inputs {
+                power_w: first.u[0],
+                flow_slm: first.u[1],
+            },
+            4.0,
+            SAMPLE_TIME_S,
+        )
+        .unwrap();
+    assert!((y.ts_c - first.y[0]).abs() < 1e-12 && (y.tg_c - first.y[1]).abs() < 1e-12);
+}
+
+#[test]
+fn a_bad_measurement_lowers_the_power_and_is_never_recorded() {
+    let mut core =
+        IdentifyCore::new(IdentifySettings::default(), crate::scenario::INITIAL_INPUT).unwrap();
+    let m = |seq: u64, ts: f64| Measurement {
+        jet: "jet0".into(),
+        run_id: RUN,
+        seq,
+        t_valid_ns: 0,
+        ts_c: ts,
+        tg_c: 50.0,
+        distance_mm: 4.0,
+    };
+    core.on_measurement(&m(0, 35.0)).unwrap();
+    let bad = core.on_measurement(&m(1, f64::NAN)).unwrap();
+    assert_eq!(bad.setpoint.power_w, INPUT_BOUNDS.power_w.min);
+    assert!(bad.sample.is_none());
+    // The sample after it has no valid predecessor: not recorded either.
+    assert!(core.on_measurement(&m(2, 35.0)).unwrap().sample.is_none());
+    assert!(core.on_measurement(&m(3, 35.0)).unwrap().sample.is_some());
+    // A duplicate changes nothing.
+    assert!(core.on_measurement(&m(3, 35.0)).is_none());
+    let c = core.counters();
+    assert_eq!((c.invalid, c.recorded, c.dropped), (1, 1, 1));
+}
+
+/// The supervisor against its rules: it lowers the power near a bound, shortens heating moves
+/// when the next sample would come too close, and leaves cooling moves alone.
+#[test]
+fn the_supervisor_lowers_limits_and_lets_cooling_pass() {
+    let s = Supervisor::new(SupervisorSettings::default()).unwrap();
+    let u = |p, q| Inputs {
+        power_w: p,
+        flow_slm: q,
+    };
+    let y = |ts, tg| crate::plant::Outputs { ts_c: ts, tg_c: tg };
+    // Near the Ts bound: minimum power, the flow not lowered.
+    let (sent, why) = s.filter(u(6.0, 2.0), u(5.0, 3.0), y(42.1, 60.0), None);
+    assert_eq!(sent, u(1.5, 3.0));
+    assert!(matches!(why, Some(Intervention::Lowered { .. })));
+    // Heading for the bound (rising 1 °C per sample, at 40.6 °C).
+    let (_, why) = s.filter(u(5.0, 3.0), u(5.0, 3.0), y(40.6, 60.0), Some(y(39.6, 59.0)));
+    assert!(matches!(why, Some(Intervention::Lowered { .. })));
+    // Tg within its margin.
+    let (sent, _) = s.filter(u(8.0, 1.0), u(5.0, 3.0), y(35.0, 76.0), None);
+    assert_eq!(sent.power_w, 1.5);
+    // Far from the bounds a small move passes, a large one is shortened.
+    let (sent, why) = s.filter(u(3.2, 3.0), u(3.0, 3.0), y(32.0, 45.0), None);
+    assert_eq!((sent, why), (u(3.2, 3.0), None));
+    let (sent, why) = s.filter(u(8.0, 1.0), u(3.0, 3.0), y(36.0, 50.0), None);
+    assert!(sent.power_w < 8.0 && sent.flow_slm > 1.0, "{sent:?}");
+    assert!(matches!(why, Some(Intervention::Limited { .. })));
+    // Cooling moves always pass.
+    let (sent, why) = s.filter(u(1.5, 6.0), u(7.0, 2.0), y(41.0, 70.0), None);
+    assert_eq!((sent, why), (u(1.5, 6.0), None));
+    for bad in [
+        SupervisorSettings {
+            ts_margin_c: -1.0,
+            ..SupervisorSettings::default()
+        },
+        SupervisorSettings {
+            fastest_decay: 1.0,
+            ..SupervisorSettings::default()
+        },
+    ] {
+        assert!(Supervisor::new(bad).is_err());
+    }
+}

@@ -1,0 +1,315 @@
+//! Plant variants: every constant of the model, the two coefficients of the η law and an
+//! optional first-order actuator lag, read from a TOML file, so that the controllers can be
+//! tried on jets that did not produce their training data (`configs/plants/`).
+//!
+//! A file names any subset of the keys of [`PlantModel`]'s table (the symbols of
+//! `shared/docs/plant-model.md`); the others keep the built-in values. An unknown key, a value
+//! that is not a number, and a non-physical value are refused with the key's name.
+
+use super::model::Constants;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The constants of one jet and its actuators. Serialised as the flat table of a plant file.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(into = "PlantTable", try_from = "PlantTable")]
+pub struct PlantModel {
+    /// The model's physical constants and the η law.
+    pub constants: Constants,
+    /// Time constant of a first-order lag between the commanded and the delivered inputs (both
+    /// P and q), s; 0 (the default) delivers the command at once, as plant-model.md allows.
+    pub actuator_lag_s: f64,
+}
+
+/// Why a plant file was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum PlantFileError {
+    /// The file could not be read.
+    #[error("plant file {path}: {error}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The underlying error.
+        error: std::io::Error,
+    },
+    /// Not TOML, an unknown key, or a value of the wrong type (the message names the key).
+    #[error("plant file {path}: {reason}")]
+    Syntax {
+        /// The file.
+        path: String,
+        /// What the TOML reader reported.
+        reason: String,
+    },
+    /// A value outside its physical range.
+    #[error("plant file {path}: {key} = {value} is not physical: {rule}")]
+    NonPhysical {
+        /// The file.
+        path: String,
+        /// The key.
+        key: &'static str,
+        /// The value given.
+        value: f64,
+        /// What the value must satisfy.
+        rule: &'static str,
+    },
+}
+
+/// The file's table: one key per constant, all optional.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+#[allow(non_snake_case)]
+struct PlantTable {
+    cp: f64,
+    Mw: f64,
+    rho_s: f64,
+    cp_s: f64,
+    k_s: f64,
+    d_s: f64,
+    r: f64,
+    T_inf: f64,
+    R: f64,
+    P_atm: f64,
+    e1: f64,
+    H_I: f64,
+    L_p: f64,
+    eta_base: f64,
+    eta_gain: f64,
+    actuator_lag_s: f64,
+}
+
+impl Default for PlantTable {
+    fn default() -> Self {
+        PlantModel::default().table()
+    }
+}
+
+impl From<PlantModel> for PlantTable {
+    fn from(m: PlantModel) -> Self {
+        m.table()
+    }
+}
+
+impl TryFrom<PlantTable> for PlantModel {
+    type Error = String;
+    fn try_from(t: PlantTable) -> Result<Self, String> {
+        let model = Self::from_table(&t);
+        model
+            .validate()
+            .map_err(|(key, value, rule)| format!("{key} = {value} is not physical: {rule}"))?;
+        Ok(model)
+    }
+}
+
+/// The distances the model is used at, mm (the operating region's 2–7 mm): η must stay a
+/// fraction over them.
+const DISTANCE_SPAN_MM: (f64, f64) = (2.0, 7.0);
+
+impl PlantModel {
+    /// Reads a plant file (see the module documentation).
+    pub fn load(path: &Path) -> Result<Self, PlantFileError> {
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|error| PlantFileError::Io {
+            path: origin.clone(),
+            error,
+        })?;
+        Self::from_toml(&text, &origin)
+    }
+
+    /// Reads the TOML text of a plant file; `origin` names it in errors.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, PlantFileError> {
+        let table: PlantTable = toml::from_str(text).map_err(|e| PlantFileError::Syntax {
+            path: origin.to_owned(),
+            reason: e.to_string(),
+        })?;
+        let model = Self::from_table(&table);
+        model
+            .validate()
+            .map_err(|(key, value, rule)| PlantFileError::NonPhysical {
+                path: origin.to_owned(),
+                key,
+                value,
+                rule,
+            })?;
+        Ok(model)
+    }
+
+    /// The model as the flat table of a plant file, for metadata and for writing one out.
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::to_value(self).expect("plain numbers serialise")
+    }
+
+    /// Whether this is the built-in model.
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+
+    fn table(&self) -> PlantTable {
+        let c = &self.constants;
+        PlantTable {
+            cp: c.cp,
+            Mw: c.Mw,
+            rho_s: c.rho_s,
+            cp_s: c.cp_s,
+            k_s: c.k_s,
+            d_s: c.d_s,
+            r: c.r,
+            T_inf: c.T_inf,
+            R: c.R,
+            P_atm: c.P_atm,
+            e1: c.e1,
+            H_I: c.H_I,
+            L_p: c.L_p,
+            eta_base: c.eta_base,
+            eta_gain: c.eta_gain,
+            actuator_lag_s: self.actuator_lag_s,
+        }
+    }
+
+    fn from_table(t: &PlantTable) -> Self {
+        Self {
+            constants: Constants {
+                cp: t.cp,
+                Mw: t.Mw,
+                rho_s: t.rho_s,
+                cp_s: t.cp_s,
+                k_s: t.k_s,
+                d_s: t.d_s,
+                r: t.r,
+                T_inf: t.T_inf,
+                R: t.R,
+                P_atm: t.P_atm,
+                e1: t.e1,
+                H_I: t.H_I,
+                L_p: t.L_p,
+                eta_base: t.eta_base,
+                eta_gain: t.eta_gain,
+            },
+            actuator_lag_s: t.actuator_lag_s,
+        }
+    }
+
+    /// Checks every value against its physical range; the error is (key, value, rule).
+    pub fn validate(&self) -> Result<(), (&'static str, f64, &'static str)> {
+        let c = &self.constants;
+        let positive = [
+            ("cp", c.cp),
+            ("Mw", c.Mw),
+            ("rho_s", c.rho_s),
+            ("cp_s", c.cp_s),
+            ("k_s", c.k_s),
+            ("d_s", c.d_s),
+            ("r", c.r),
+            ("R", c.R),
+            ("P_atm", c.P_atm),
+            ("H_I", c.H_I),
+            ("L_p", c.L_p),
+            ("eta_base", c.eta_base),
+        ];
+        for (key, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err((key, v, "must be a finite number > 0"));
+            }
+        }
+        // Ambient between −50 and 100 °C: a room, not a furnace or a cryostat.
+        if !(c.T_inf.is_finite() && (223.0..=373.0).contains(&c.T_inf)) {
+            return Err((
+                "T_inf",
+                c.T_inf,
+                "must be an ambient temperature, 223–373 K",
+            ));
+        }
+        if !(c.e1.is_finite() && c.e1 > 0.0 && c.e1 <= 1.0) {
+            return Err(("e1", c.e1, "must be in (0, 1]"));
+        }
+        if !(c.eta_gain.is_finite() && c.eta_gain >= 0.0) {
+            return Err(("eta_gain", c.eta_gain, "must be a finite number >= 0"));
+        }
+        let eta_far = c.eta_base + c.eta_gain * DISTANCE_SPAN_MM.1 / 4.0;
+        if eta_far > 1.0 {
+            return Err((
+                "eta_gain",
+                c.eta_gain,
+                "with eta_base, the efficiency at 7 mm must not exceed 1",
+            ));
+        }
+        let lag = self.actuator_lag_s;
+        if !(lag.is_finite() && (0.0..=60.0).contains(&lag)) {
+            return Err(("actuator_lag_s", lag, "must be in [0, 60] s"));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plant::{Inputs, Plant, SAMPLE_TIME_S};
+
+    fn shipped(name: &str) -> std::path::PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("configs/plants")
+            .join(name)
+    }
+
+    #[test]
+    fn the_defaults_file_is_the_built_in_model() {
+        let model = PlantModel::load(&shipped("default.toml")).unwrap();
+        assert_eq!(model, PlantModel::default());
+        // And it spells out every key: a file of the table written back reads the same.
+        let text = std::fs::read_to_string(shipped("default.toml")).unwrap();
+        for key in PlantModel::default().to_json().as_object().unwrap().keys() {
+            assert!(
+                text.lines().any(|l| l.starts_with(&format!("{key} "))),
+                "default.toml lacks {key}"
+            );
+        }
+        // A plant built from the file steps exactly as the built-in one.
+        let u = Inputs {
+            power_w: 5.0,
+            flow_slm: 2.0,
+        };
+        let mut a = Plant::at_steady_state(u, 4.0).unwrap();
+        let mut b = Plant::new(&model, u, 4.0).unwrap();
+        let step = Inputs {
+            power_w: 7.0,
+            flow_slm: 1.5,
+        };
+        assert_eq!(
+            a.advance(step, 5.0, SAMPLE_TIME_S).unwrap(),
+            b.advance(step, 5.0, SAMPLE_TIME_S).unwrap()
+        );
+    }
+
+    #[test]
+    fn unknown_keys_and_non_physical_values_are_refused_by_name() {
+        let cases = [
+            ("T_inf = 300.0\nbogus = 1.0\n", "bogus"),
+            ("k_s = -1.43\n", "k_s"),
+            ("d_s = 0.0\n", "d_s"),
+            ("e1 = 1.5\n", "e1"),
+            ("T_inf = 20.0\n", "T_inf"),
+            ("eta_base = 0.9\neta_gain = 0.2\n", "eta_gain"),
+            ("actuator_lag_s = -0.1\n", "actuator_lag_s"),
+            ("cp = \"hot\"\n", "cp"),
+            ("cp = nan\n", "cp"),
+            ("not toml [", "plant"),
+        ];
+        for (text, key) in cases {
+            let err = PlantModel::from_toml(text, "test plant")
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains(key), "{text:?}: {err}");
+        }
+        assert!(PlantModel::load(Path::new("no/such/plant.toml")).is_err());
+    }
+
+    #[test]
+    fn every_shipped_variant_reads() {
+        for entry in std::fs::read_dir(shipped("")).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                PlantModel::load(&path).unwrap_or_else(|e| panic!("{e}"));
+            }
+        }
+    }
+}
