@@ -50,6 +50,9 @@ enum Command {
     },
     /// Run an experiment of the paper in lock-step simulation and write its results.
     Experiment(ExperimentArgs),
+    /// For several NPV-DeePC models, every experiment against the baselines: a table with one
+    /// row per model and NPV-DeePC's rank in each column (markdown, and JSON with --json).
+    Robustness(RobustnessArgs),
     /// Learn a jet through its topics: drive it with a random excitation under a safety
     /// supervisor and record what it does (JSON lines, appended sample by sample; `appj train
     /// --data` reads it).
@@ -139,6 +142,60 @@ impl PlantArg {
             None => appj::plant::PlantModel::default(),
         })
     }
+}
+
+#[derive(Args)]
+struct RobustnessArgs {
+    /// NPV-DeePC's model directories [default: models/seeds/c3-seed1 … c3-seed5].
+    models: Vec<PathBuf>,
+    /// The baselines to rank against: a comma-separated list of neural, deepc, mpc.
+    #[arg(long, default_value = "neural,deepc,mpc")]
+    baselines: String,
+    /// Controller configuration (TOML) [default: configs/control.toml].
+    #[arg(long, default_value = "configs/control.toml")]
+    config: PathBuf,
+    /// A recording whose training part DeePC and MPC are built from.
+    #[arg(long, value_name = "FILE")]
+    data: Option<PathBuf>,
+    /// Also write the table as JSON to this file.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    #[command(flatten)]
+    plant: PlantArg,
+}
+
+fn robustness(a: RobustnessArgs) -> Result<()> {
+    use appj::experiment::suite::{ControllerKind, SuiteSources, TrainingSource};
+    let others = ControllerKind::parse_list(&a.baselines).map_err(anyhow::Error::msg)?;
+    anyhow::ensure!(
+        !others.contains(&ControllerKind::Npv),
+        "--baselines ranks NPV-DeePC against neural, deepc and mpc; npv is what the models are for"
+    );
+    let models = if a.models.is_empty() {
+        (1..=5)
+            .map(|s| PathBuf::from(format!("models/seeds/c3-seed{s}")))
+            .collect()
+    } else {
+        a.models.clone()
+    };
+    let config = appj::control::ControlConfig::load(&a.config)?;
+    let mut sources = SuiteSources::shipped(".".as_ref());
+    if let Some(d) = &a.data {
+        sources.data = TrainingSource::Recorded(d.clone());
+    }
+    let table = appj::experiment::robustness::robustness(
+        &models,
+        &others,
+        &config,
+        &sources,
+        &a.plant.model()?,
+    )?;
+    println!("{}", table.markdown());
+    if let Some(p) = &a.json {
+        std::fs::write(p, serde_json::to_string_pretty(&table)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
 }
 
 #[derive(Args)]
@@ -620,6 +677,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Experiment(a) => experiment(a)?,
         Command::Identify(a) => identify(a)?,
+        Command::Robustness(a) => robustness(a)?,
         Command::Bench(a) => {
             use appj::experiment::suite::{bench_steps, ControllerKind, SuiteSources};
             let kinds = ControllerKind::parse_list(&a.controller).map_err(anyhow::Error::msg)?;

@@ -59,6 +59,8 @@ pub struct Weights {
     /// Margin below the Ts upper bound (42.5 °C) that the controllers plan to, °C: the
     /// predictions are not exact and the bound is soft, so a margin keeps the true Ts below it.
     pub ts_backoff_c: f64,
+    /// Margin below the Tg upper bound (80 °C) that the controllers plan to, °C.
+    pub tg_backoff_c: f64,
 }
 
 impl Default for Weights {
@@ -72,6 +74,7 @@ impl Default for Weights {
             slack_quadratic: 1.0e4,
             slack_linear: 1.0e3,
             ts_backoff_c: 0.5,
+            tg_backoff_c: 0.0,
         }
     }
 }
@@ -150,22 +153,34 @@ impl Default for SqpSettings {
 
 /// Offset-free prediction for the predictors that lack it (NPV-DeePC, Neural DeePC, DeePC; MPC's
 /// Kalman filter already estimates an output disturbance): a constant output disturbance `b`
-/// is added to every predicted output and updated each step from the one-step prediction error,
-/// `b ← b + gain · (y_measured − ŷ − b)`, where `ŷ` is the predictor's output for the newest
-/// sample from the previous step. Without it a model bias (the HyperDNN under-predicts Ts by
-/// 0.4 °C at 7 mm and 1.4 slm) is a steady tracking offset. Off by default: it lowers every
-/// controller's error in the distance sweep, DeePC's the most, and costs the dose experiment
-/// part of its Ts margin (docs/results.md).
+/// is added to every predicted output. It starts, at the first step after a start or a reset,
+/// as the model's error at the steady state of the held input, and is updated each step from
+/// the one-step prediction error, `b ← b + g · (y_measured − ŷ − b)`, where `ŷ` is the
+/// predictor's output for the newest sample from the previous step. Without it a model bias (the HyperDNN under-predicts Ts by 0.4 °C at 7 mm and
+/// 1.4 slm) is a steady tracking offset, and one trained network tracks very differently from
+/// another (docs/results.md).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DisturbanceSettings {
-    /// Filter gain of the disturbance estimate per sample, 0 … 1 (0: off, 1: the last error).
+    /// Filter gain of the estimate per sample, 0 … 1 (0: off, 1: the last error).
     pub gain: f64,
+    /// Extra back-off below the Ts bound per °C of the recent RMS one-step error that the
+    /// estimate does not explain (°C/°C): right after a change the model is least accurate,
+    /// and a controller that plans to its bound (the dose experiment) needs the margin most.
+    pub error_backoff: f64,
+    /// Whether DeePC gets the estimate too. Off by default: the paper's DeePC has none, and
+    /// the neural controllers' estimate is a part of this project's NPV-DeePC, not of the
+    /// baseline (docs/results.md compares both).
+    pub deepc: bool,
 }
 
 impl Default for DisturbanceSettings {
     fn default() -> Self {
-        Self { gain: 0.0 }
+        Self {
+            gain: 0.0,
+            error_backoff: 0.0,
+            deepc: false,
+        }
     }
 }
 
@@ -185,6 +200,8 @@ pub struct ControlConfig {
     pub sqp: SqpSettings,
     /// Offset-free prediction.
     pub disturbance: DisturbanceSettings,
+    /// Online adaptation of the neural predictors' output layer.
+    pub adaptation: super::adaptive::AdaptationSettings,
 }
 
 impl ControlConfig {
@@ -222,6 +239,7 @@ impl ControlConfig {
             ("weights.slack_quadratic", w.slack_quadratic),
             ("weights.slack_linear", w.slack_linear),
             ("weights.ts_backoff_c", w.ts_backoff_c),
+            ("weights.tg_backoff_c", w.tg_backoff_c),
             ("neural.lambda_g", self.neural.lambda_g),
             ("neural.lambda_s", self.neural.lambda_s),
             ("deepc.lambda_g", self.deepc.lambda_g),
@@ -229,6 +247,7 @@ impl ControlConfig {
             ("sqp.max_time_ms", self.sqp.max_time_ms),
             ("sqp.tol_step", self.sqp.tol_step),
             ("sqp.tol_cost", self.sqp.tol_cost),
+            ("disturbance.error_backoff", self.disturbance.error_backoff),
         ];
         for (name, x) in nonneg {
             if !(x.is_finite() && x >= 0.0) {
@@ -249,6 +268,9 @@ impl ControlConfig {
                 "disturbance.gain must be in [0, 1], got {g}"
             )));
         }
+        self.adaptation
+            .validate()
+            .map_err(ControlError::BadConfig)?;
         if self.sqp.max_iterations == 0 {
             return Err(ControlError::BadConfig(
                 "sqp.max_iterations must be >= 1".into(),

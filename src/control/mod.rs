@@ -14,6 +14,7 @@
 // would hide the formulas.
 #![allow(clippy::needless_range_loop)]
 
+pub mod adaptive;
 pub mod config;
 pub mod deepc;
 pub mod mpc;
@@ -110,6 +111,10 @@ pub struct StepRequest {
     pub last_input: Inputs,
     /// The distance over the coming interval, mm: the newest measurement carries it.
     pub distance_mm: f64,
+    /// Whether this window is the previous step's shifted by one sample (false at a start and
+    /// at the first step after a gap or a reset): what a controller learns from the stream of
+    /// samples must not join two windows that do not follow each other.
+    pub continues: bool,
 }
 
 /// How a control step ended.

@@ -78,6 +78,8 @@ pub struct CostWeights {
     /// The Ts upper bound the controllers plan with, °C: Table I's 42.5 °C less a back-off for
     /// the model's error (the bound is soft, so only a margin keeps the true Ts below it).
     pub ts_max_c: f64,
+    /// The Tg upper bound the controllers plan with, °C: Table I's 80 °C less a back-off.
+    pub tg_max_c: f64,
 }
 
 /// The objective's data for one QP.
@@ -290,6 +292,15 @@ impl PredictiveQp {
         &self.weights
     }
 
+    /// Moves the Ts upper bound the QP plans with (°C) from the next solve on.
+    pub fn set_ts_max(&mut self, ts_max_c: f64) {
+        self.weights.ts_max_c = ts_max_c;
+        let ub_y = 6 * self.n;
+        for i in 0..self.n {
+            self.b_abs[ub_y + NY * i] = ts_max_c;
+        }
+    }
+
     /// Entries of A and b that never change: bounds and slack structure.
     fn fill_constant_parts(&mut self) {
         let n = self.n;
@@ -305,7 +316,7 @@ impl PredictiveQp {
             let (ymin, ymax) = if k % NY == 0 {
                 (OUTPUT_BOUNDS.ts_c.min, self.weights.ts_max_c)
             } else {
-                (OUTPUT_BOUNDS.tg_c.min, OUTPUT_BOUNDS.tg_c.max)
+                (OUTPUT_BOUNDS.tg_c.min, self.weights.tg_max_c)
             };
             A[(k, iy + k)] = 1.0;
             A[(ub_u + k, k)] = 1.0;

@@ -38,6 +38,9 @@ pub trait Predictor: Send {
     fn is_offset_free(&self) -> bool {
         false
     }
+    /// Takes in the step's past window before [`Predictor::set_context`], for a predictor that
+    /// learns online; `continues` says whether it is the last step's window shifted by one.
+    fn observe(&mut self, _past: &PastWindow, _continues: bool) {}
     /// Forgets online state (a state estimate) before a new run.
     fn reset(&mut self) {}
 }
@@ -61,6 +64,9 @@ pub struct SqpController<P: Predictor> {
     /// The predictor's output (without the bias and the extra variables) for the sample the
     /// next measurement will be, from the last step, °C.
     expected: Option<[f64; NY]>,
+    /// Exponentially weighted mean square of the Ts one-step error the disturbance estimate did
+    /// not explain, °C², for the error back-off.
+    innovation_ms: f64,
     fallbacks: u64,
     // Work buffers, allocated once.
     u: Vec<f64>,
@@ -142,7 +148,11 @@ fn true_cost(
         max: weights.ts_max_c,
     };
     for i in 0..n {
-        for (k, b) in [(NY * i, ts_bound), (NY * i + 1, OUTPUT_BOUNDS.tg_c)] {
+        let tg_bound = crate::limits::Interval {
+            min: OUTPUT_BOUNDS.tg_c.min,
+            max: weights.tg_max_c,
+        };
+        for (k, b) in [(NY * i, ts_bound), (NY * i + 1, tg_bound)] {
             let s = (y[k] - b.max).max(b.min - y[k]).max(0.0);
             cost += weights.slack_quadratic * s * s + weights.slack_linear * s;
         }
@@ -179,6 +189,7 @@ impl<P: Predictor> SqpController<P> {
             slack_quadratic: w.slack_quadratic,
             slack_linear: w.slack_linear,
             ts_max_c: OUTPUT_BOUNDS.ts_c.max - w.ts_backoff_c,
+            tg_max_c: OUTPUT_BOUNDS.tg_c.max - w.tg_backoff_c,
         };
         let (extra_cost, extra_map) = (predictor.extra_cost(), predictor.extra_map());
         let qp = PredictiveQp::new(
@@ -200,6 +211,7 @@ impl<P: Predictor> SqpController<P> {
             extra_map,
             plan: None,
             bias: [0.0; NY],
+            innovation_ms: 0.0,
             expected: None,
             fallbacks: 0,
             u: vec![0.0; NU * n],
@@ -317,6 +329,10 @@ impl<P: Predictor> SqpController<P> {
     }
 }
 
+/// Weight of the newest sample in the mean square of the one-step error (a memory of about
+/// ten samples, the length of a transient after a step of the distance or the reference).
+const INNOVATION_RATE: f64 = 0.1;
+
 /// The plan `u` made safe to apply: non-finite entries become the lowest input, then all are
 /// clamped into the bounds.
 fn clamp_plan(u: &[f64]) -> Vec<f64> {
@@ -370,6 +386,7 @@ impl<P: Predictor> Controller for SqpController<P> {
     fn reset(&mut self) {
         self.plan = None;
         self.bias = [0.0; NY];
+        self.innovation_ms = 0.0;
         self.expected = None;
         self.predictor.reset();
     }
@@ -385,18 +402,54 @@ impl<P: Predictor> Controller for SqpController<P> {
         if !request.distance_mm.is_finite() {
             return Err(ControlError::BadWindow("distance is not finite".into()));
         }
+        self.predictor.observe(&request.past, request.continues);
         self.predictor
             .set_context(&request.past, request.distance_mm)?;
         let gain = self.config.disturbance.gain;
+        let n = self.qp.horizon();
+        if !request.continues {
+            // The newest sample does not follow the last step's window: its expectation
+            // says nothing about it.
+            self.expected = None;
+        }
         if gain > 0.0 && !self.predictor.is_offset_free() {
-            if let (Some(expected), Some(y)) = (self.expected, request.past.y.last()) {
-                for (i, measured) in [y.ts_c, y.tg_c].into_iter().enumerate() {
-                    self.bias[i] += gain * (measured - expected[i] - self.bias[i]);
+            if let Some(y) = request.past.y.last() {
+                let measured = [y.ts_c, y.tg_c];
+                match self.expected {
+                    Some(expected) => {
+                        let innovation = measured[0] - expected[0] - self.bias[0];
+                        self.innovation_ms +=
+                            INNOVATION_RATE * (innovation * innovation - self.innovation_ms);
+                        for i in 0..NY {
+                            self.bias[i] += gain * (measured[i] - expected[i] - self.bias[i]);
+                        }
+                    }
+                    // The first step after a start or a reset: the window was filled under a
+                    // held input, so the jet is near the steady state of that input, and the
+                    // model's error there is the first estimate.
+                    None => {
+                        for i in 0..n {
+                            self.u_trial[NU * i] = last.power_w;
+                            self.u_trial[NU * i + 1] = last.flow_slm;
+                        }
+                        self.predictor.predict(&self.u_trial, &mut self.f, None);
+                        for i in 0..NY {
+                            self.bias[i] = measured[i] - self.f[i];
+                        }
+                    }
                 }
             }
         }
         self.expected = None;
-        let n = self.qp.horizon();
+        let error_backoff = self.config.disturbance.error_backoff;
+        if gain > 0.0 && error_backoff > 0.0 {
+            let planned = self.config.weights.ts_backoff_c;
+            let ts_max =
+                OUTPUT_BOUNDS.ts_c.max - planned - error_backoff * self.innovation_ms.sqrt();
+            let ts_max = ts_max.max(OUTPUT_BOUNDS.ts_c.min + 1.0);
+            self.weights.ts_max_c = ts_max;
+            self.qp.set_ts_max(ts_max);
+        }
         let sqp = self.config.sqp.clone();
         let deadline = started + Duration::from_secs_f64(sqp.max_time_ms / 1000.0);
         let u_last = [last.power_w, last.flow_slm];

@@ -111,6 +111,7 @@ fn request(n: usize, refs: impl Fn(usize) -> f64) -> StepRequest {
             flow_slm: 3.0,
         },
         distance_mm: 4.0,
+        continues: false,
     }
 }
 
@@ -427,6 +428,7 @@ fn disturbance_estimate_is_the_one_step_error_and_shifts_the_prediction() {
         tg_c: y[1] - 0.3,
     });
     next.last_input = first.input;
+    next.continues = true;
     let second = ctl.step(&next).unwrap();
     model.set_context(&next.past, next.distance_mm).unwrap();
     model.predict(ctl.plan().unwrap(), &mut y, None);
@@ -455,6 +457,7 @@ fn small_qp() -> (super::qp::PredictiveQp, Vec<f64>, DMatrix<f64>, Vec<f64>) {
         slack_quadratic: 1e3,
         slack_linear: 1e2,
         ts_max_c: 42.0,
+        tg_max_c: 80.0,
     };
     let qp = PredictiveQp::new(
         n,

@@ -46,6 +46,9 @@ pub struct RunMetrics {
     pub violations: usize,
     /// Largest bound violation, °C (0 if none).
     pub worst_violation_c: f64,
+    /// The longest run of consecutive samples with the *measured* Ts above its bound (what
+    /// the controller saw and had to correct).
+    pub measured_ts_over_run: usize,
     /// Fallback inputs used.
     pub fallbacks: u64,
     /// Final dose, CEM43 min (dose experiment).
@@ -74,7 +77,14 @@ pub fn metrics(trace: &RunTrace) -> RunMetrics {
     let (mut ise, mut ise_meas, mut ju) = (0.0, 0.0, 0.0);
     let (mut ts_max, mut tg_max) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
     let (mut violations, mut worst) = (0, 0.0f64);
+    let (mut over_run, mut over_longest) = (0usize, 0usize);
     for r in rows {
+        if r.ts_meas_c > OUTPUT_BOUNDS.ts_c.max {
+            over_run += 1;
+            over_longest = over_longest.max(over_run);
+        } else {
+            over_run = 0;
+        }
         if tracking {
             ise += (r.ts_c - r.ts_ref_c).powi(2);
             ise_meas += (r.ts_meas_c - r.ts_ref_c).powi(2);
@@ -130,6 +140,7 @@ pub fn metrics(trace: &RunTrace) -> RunMetrics {
         tg_max_c: tg_max,
         violations,
         worst_violation_c: worst,
+        measured_ts_over_run: over_longest,
         fallbacks: trace.fallbacks,
         cem_final,
         cem_overshoot,
@@ -189,6 +200,7 @@ mod tests {
         assert_eq!(m.violations, 1);
         assert!((m.worst_violation_c - 1.0).abs() < 1e-12);
         assert_eq!(m.ts_max_c, 43.5);
+        assert_eq!(m.measured_ts_over_run, 1);
         assert_eq!(m.step_ms_max, 4.0);
         assert_eq!(quantile(&[5.0, 1.0, 3.0, 2.0, 4.0], 0.99), 5.0);
         assert_eq!(quantile(&[5.0, 1.0, 3.0, 2.0, 4.0], 0.5), 3.0);

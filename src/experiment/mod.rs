@@ -3,6 +3,7 @@
 
 pub mod metrics;
 pub mod report;
+pub mod robustness;
 pub mod suite;
 
 use crate::control::{Controller, Objective, PastWindow, StepRequest, StepStatus};
@@ -241,6 +242,7 @@ pub fn run_closed_loop(
             objective,
             last_input: last,
             distance_mm: d,
+            continues: k > 0,
         };
         let outcome = controller.step(&request)?;
         debug_assert!(crate::limits::INPUT_BOUNDS.contains(outcome.input));

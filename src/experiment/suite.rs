@@ -133,18 +133,22 @@ pub fn build(
     Ok(match kind {
         ControllerKind::Npv => {
             let model = load(&sources.npv_model)?;
-            let p = NeuralPredictor::new(&model, t_ini, n, &config.neural)?;
+            let p = NeuralPredictor::new(&model, t_ini, n, &config.neural, &config.adaptation)?;
             Box::new(SqpController::new(kind.name(), p, config, objective)?)
         }
         ControllerKind::Neural => {
             let model = load(&sources.neural_model)?;
-            let p = NeuralPredictor::new(&model, t_ini, n, &config.neural)?;
+            let p = NeuralPredictor::new(&model, t_ini, n, &config.neural, &config.adaptation)?;
             Box::new(SqpController::new(kind.name(), p, config, objective)?)
         }
         ControllerKind::Deepc => {
             let train = data()?;
             let p = DeepcPredictor::from_series(train, t_ini, n, &config.deepc)?;
-            Box::new(SqpController::new(kind.name(), p, config, objective)?)
+            let mut own = config.clone();
+            if !config.disturbance.deepc {
+                own.disturbance.gain = 0.0;
+            }
+            Box::new(SqpController::new(kind.name(), p, &own, objective)?)
         }
         ControllerKind::Mpc => {
             let train = data()?;

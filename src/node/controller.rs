@@ -197,6 +197,9 @@ pub struct ControllerCore {
     last_sent: Option<(Inputs, f64)>,
     hold: Inputs,
     start_seq: Option<u64>,
+    /// The measurement the last solved step answered (the window of the next step continues
+    /// it only if it is the next sample).
+    last_solved_seq: Option<u64>,
     /// A live reference change, which replaces the settings' schedule from its arrival on.
     live_reference: Option<f64>,
     next_setpoint_seq: u64,
@@ -226,6 +229,7 @@ impl ControllerCore {
             last_seq: None,
             last_sent: None,
             start_seq: None,
+            last_solved_seq: None,
             live_reference: None,
             next_setpoint_seq: 0,
             counters: ControllerCounters::default(),
@@ -287,6 +291,7 @@ impl ControllerCore {
         self.counters.plant_runs += 1;
         self.last_seq = None;
         self.start_seq = None;
+        self.last_solved_seq = None;
         self.controller.reset();
     }
 
@@ -393,7 +398,9 @@ impl ControllerCore {
             objective: Objective::Tracking { ts_ref_c },
             last_input: self.hold,
             distance_mm: m.distance_mm,
+            continues: self.last_solved_seq.is_some_and(|s| s + 1 == m.seq),
         };
+        self.last_solved_seq = Some(m.seq);
         let reply = match self.controller.step(&request) {
             Ok(out) => {
                 if out.status == StepStatus::Fallback {
