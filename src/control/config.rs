@@ -74,7 +74,7 @@ impl Default for Weights {
             slack_quadratic: 1.0e4,
             slack_linear: 1.0e3,
             ts_backoff_c: 0.5,
-            tg_backoff_c: 0.0,
+            tg_backoff_c: 0.5,
         }
     }
 }
@@ -151,14 +151,17 @@ impl Default for SqpSettings {
     }
 }
 
-/// Offset-free prediction for the predictors that lack it (NPV-DeePC, Neural DeePC, DeePC; MPC's
-/// Kalman filter already estimates an output disturbance): a constant output disturbance `b`
-/// is added to every predicted output. It starts, at the first step after a start or a reset,
-/// as the model's error at the steady state of the held input, and is updated each step from
-/// the one-step prediction error, `b ← b + g · (y_measured − ŷ − b)`, where `ŷ` is the
-/// predictor's output for the newest sample from the previous step. Without it a model bias (the HyperDNN under-predicts Ts by 0.4 °C at 7 mm and
-/// 1.4 slm) is a steady tracking offset, and one trained network tracks very differently from
-/// another (docs/results.md).
+/// Offset-free prediction for the neural controllers (NPV-DeePC and Neural DeePC; DeePC only
+/// if asked, MPC's Kalman filter has its own): a constant output disturbance `b` is added to
+/// every predicted output. At the first step after a start or a gap it is the model's error at
+/// the steady state of the held input (the window was filled under it); then it follows the
+/// one-step prediction error, `b ← b + g · (y_measured − ŷ − b)`, where `ŷ` is the
+/// predictor's output for the newest sample from the previous step. It removes the steady bias
+/// of the network where the loop settles, which is what made one trained network track well
+/// and another of the same recipe badly, and what a jet other than the simulator shifts most
+/// (docs/results.md, "Robustness"). Because the corrected model is accurate on average, the
+/// controller then plans right to its Ts bound, and the error it makes after a change is what
+/// the `error_backoff` covers.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DisturbanceSettings {
@@ -177,8 +180,8 @@ pub struct DisturbanceSettings {
 impl Default for DisturbanceSettings {
     fn default() -> Self {
         Self {
-            gain: 0.0,
-            error_backoff: 0.0,
+            gain: 0.075,
+            error_backoff: 2.0,
             deepc: false,
         }
     }
@@ -200,8 +203,6 @@ pub struct ControlConfig {
     pub sqp: SqpSettings,
     /// Offset-free prediction.
     pub disturbance: DisturbanceSettings,
-    /// Online adaptation of the neural predictors' output layer.
-    pub adaptation: super::adaptive::AdaptationSettings,
 }
 
 impl ControlConfig {
@@ -268,9 +269,6 @@ impl ControlConfig {
                 "disturbance.gain must be in [0, 1], got {g}"
             )));
         }
-        self.adaptation
-            .validate()
-            .map_err(ControlError::BadConfig)?;
         if self.sqp.max_iterations == 0 {
             return Err(ControlError::BadConfig(
                 "sqp.max_iterations must be >= 1".into(),

@@ -14,7 +14,6 @@
 // would hide the formulas.
 #![allow(clippy::needless_range_loop)]
 
-pub mod adaptive;
 pub mod config;
 pub mod deepc;
 pub mod mpc;

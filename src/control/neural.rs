@@ -11,7 +11,6 @@
 //! trained for N = 10) holds the last planned input over the remaining steps and uses the first
 //! N predicted outputs.
 
-use super::adaptive::{AdaptationCounters, AdaptationSettings, OutputLayerRls};
 use super::config::NeuralSettings;
 use super::sqp::Predictor;
 use super::{ControlError, PastWindow, NU, NY};
@@ -33,21 +32,15 @@ pub struct NeuralPredictor {
     jac_model: DMatrix<f64>,
     cost: DMatrix<f64>,
     map: DMatrix<f64>,
-    /// The online output layer, if enabled.
-    adaptation: Option<OutputLayerRls>,
-    /// The offline output layer θ_LS, to return to at a reset.
-    theta_ls: DMatrix<f64>,
 }
 
 impl NeuralPredictor {
-    /// An adapter for `model` with controller horizon `n` (≤ the model's), its output layer
-    /// adapted online if `adaptation` is enabled.
+    /// An adapter for `model` with controller horizon `n` (≤ the model's).
     pub fn new(
         model: &Model,
         t_ini: usize,
         n: usize,
         settings: &NeuralSettings,
-        adaptation: &AdaptationSettings,
     ) -> Result<Self, ControlError> {
         let net = model.predictor();
         let arch = net.architecture().clone();
@@ -68,17 +61,7 @@ impl NeuralPredictor {
         for r in 0..NY * n {
             map[(r, r)] = 1.0 / gains[r % NY].gain();
         }
-        let online = if adaptation.enabled {
-            Some(
-                OutputLayerRls::new(&net, t_ini, adaptation.clone())
-                    .map_err(ControlError::BadConfig)?,
-            )
-        } else {
-            None
-        };
         Ok(Self {
-            adaptation: online,
-            theta_ls: net.theta().clone(),
             hyper: arch.has_hyper(),
             t_ini,
             n,
@@ -97,11 +80,6 @@ impl NeuralPredictor {
     /// The network.
     pub fn network(&self) -> &Network {
         &self.net
-    }
-
-    /// What the online output layer did (`None` when it is off).
-    pub fn adaptation(&self) -> Option<AdaptationCounters> {
-        self.adaptation.as_ref().map(OutputLayerRls::counters)
     }
 }
 
@@ -169,21 +147,6 @@ impl Predictor for NeuralPredictor {
 
     fn is_linear(&self) -> bool {
         false
-    }
-
-    fn observe(&mut self, past: &PastWindow, continues: bool) {
-        if let Some(online) = &mut self.adaptation {
-            if online.observe(past, continues) {
-                self.net.set_theta(online.theta());
-            }
-        }
-    }
-
-    fn reset(&mut self) {
-        if let Some(online) = &mut self.adaptation {
-            online.reset();
-            self.net.set_theta(&self.theta_ls);
-        }
     }
 
     fn extra_cost(&self) -> DMatrix<f64> {

@@ -197,14 +197,7 @@ fn neural_adapter_jacobian_matches_finite_differences() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/npv-c3");
     let model = crate::nn::Model::load(&dir).unwrap();
     for n in [10, 5] {
-        let mut p = NeuralPredictor::new(
-            &model,
-            5,
-            n,
-            &NeuralSettings::default(),
-            &crate::control::adaptive::AdaptationSettings::default(),
-        )
-        .unwrap();
+        let mut p = NeuralPredictor::new(&model, 5, n, &NeuralSettings::default()).unwrap();
         let past = PastWindow {
             u: (0..5)
                 .map(|i| Inputs {

@@ -38,9 +38,6 @@ pub trait Predictor: Send {
     fn is_offset_free(&self) -> bool {
         false
     }
-    /// Takes in the step's past window before [`Predictor::set_context`], for a predictor that
-    /// learns online; `continues` says whether it is the last step's window shifted by one.
-    fn observe(&mut self, _past: &PastWindow, _continues: bool) {}
     /// Forgets online state (a state estimate) before a new run.
     fn reset(&mut self) {}
 }
@@ -402,7 +399,6 @@ impl<P: Predictor> Controller for SqpController<P> {
         if !request.distance_mm.is_finite() {
             return Err(ControlError::BadWindow("distance is not finite".into()));
         }
-        self.predictor.observe(&request.past, request.continues);
         self.predictor
             .set_context(&request.past, request.distance_mm)?;
         let gain = self.config.disturbance.gain;

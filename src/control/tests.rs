@@ -548,3 +548,100 @@ fn a_passed_deadline_stops_the_qp_and_the_step_falls_back() {
     assert_eq!(out.status, StepStatus::Fallback);
     assert!(crate::limits::INPUT_BOUNDS.contains(out.input));
 }
+
+/// At the first step after a start (or a gap) the disturbance estimate is the model's error at
+/// the steady state of the held input: what the model predicts for holding it, against the
+/// newest measurement. A window that does not continue the last step's restarts it.
+#[test]
+fn the_first_step_starts_the_disturbance_from_the_held_input() {
+    let n = 4;
+    let mut cfg = config(n);
+    cfg.disturbance.gain = 0.5;
+    let toy = Toy::new(n, true);
+    let mut ctl = SqpController::new("toy", toy.clone(), &cfg, ObjectiveKind::Tracking).unwrap();
+    let mut req = request(n, |_| 34.0);
+    req.past.y[4] = Outputs {
+        ts_c: 35.0,
+        tg_c: 50.0,
+    };
+    // Holding (4 W, 3 slm) the toy predicts its base, the mean past Ts (33.4 °C), and Tg
+    // 10 °C above it: the estimate starts at (+1.6, +6.6) °C.
+    let expected_bias = [35.0 - 33.4, 50.0 - 43.4];
+    let check = |ctl: &SqpController<Toy>, out: &StepOutcome, req: &StepRequest| {
+        let mut model = toy.clone();
+        model.set_context(&req.past, req.distance_mm).unwrap();
+        let mut y = vec![0.0; 2 * n];
+        model.predict(ctl.plan().unwrap(), &mut y, None);
+        let w = ctl.extra();
+        for (i, p) in out.predicted_y.iter().enumerate() {
+            let ts = y[2 * i] + w[2 * i] + expected_bias[0];
+            let tg = y[2 * i + 1] + w[2 * i + 1] + expected_bias[1];
+            assert!((p.ts_c - ts).abs() < 1e-9, "Ts[{i}] {} vs {ts}", p.ts_c);
+            assert!((p.tg_c - tg).abs() < 1e-9, "Tg[{i}] {} vs {tg}", p.tg_c);
+        }
+    };
+    let first = ctl.step(&req).unwrap();
+    check(&ctl, &first, &req);
+    // The same window again, not continuing the first: the estimate starts over, the same.
+    let again = ctl.step(&req).unwrap();
+    check(&ctl, &again, &req);
+}
+
+/// After a one-step error the estimate did not expect, the controller plans further below the
+/// Ts bound (the error back-off), and back at the bound once the errors have died away.
+#[test]
+fn an_unexplained_error_backs_the_plan_off_the_ts_bound() {
+    let n = 4;
+    let mut cfg = config(n);
+    cfg.disturbance.gain = 0.5;
+    cfg.disturbance.error_backoff = 2.0;
+    cfg.weights.ts_backoff_c = 0.5;
+    let mut ctl =
+        SqpController::new("toy", Toy::new(n, true), &cfg, ObjectiveKind::Tracking).unwrap();
+    // A reference above the bound: the plan sits at the bound it plans with.
+    let mut req = request(n, |_| 45.0);
+    let highest = |out: &StepOutcome| {
+        out.predicted_y
+            .iter()
+            .map(|y| y.ts_c)
+            .fold(f64::NEG_INFINITY, f64::max)
+    };
+    let first = ctl.step(&req).unwrap();
+    assert!((highest(&first) - 42.0).abs() < 0.05, "{}", highest(&first));
+    // The next measurement is 2 °C above the prediction, more above what the model alone
+    // expected: the unexplained error is at least 2 °C, its mean square at least 0.1·2², so
+    // the plan backs off by at least 2·√0.4 = 1.26 °C more. Without the error back-off it
+    // stays at the bound.
+    let expected = first.predicted_y[0];
+    req.past.u.remove(0);
+    req.past.u.push(first.input);
+    req.past.y.remove(0);
+    req.past.y.push(Outputs {
+        ts_c: expected.ts_c + 2.0,
+        tg_c: expected.tg_c,
+    });
+    req.last_input = first.input;
+    req.continues = true;
+    let mut plain_cfg = cfg.clone();
+    plain_cfg.disturbance.error_backoff = 0.0;
+    let mut plain = SqpController::new(
+        "toy",
+        Toy::new(n, true),
+        &plain_cfg,
+        ObjectiveKind::Tracking,
+    )
+    .unwrap();
+    plain.step(&request(n, |_| 45.0)).unwrap();
+    let second = ctl.step(&req).unwrap();
+    let plain_second = plain.step(&req).unwrap();
+    assert!(
+        (highest(&plain_second) - 42.0).abs() < 0.05,
+        "{}",
+        highest(&plain_second)
+    );
+    assert!(
+        highest(&second) < 42.0 - 1.2 && highest(&second) > 36.0,
+        "{}",
+        highest(&second)
+    );
+}

@@ -133,12 +133,12 @@ pub fn build(
     Ok(match kind {
         ControllerKind::Npv => {
             let model = load(&sources.npv_model)?;
-            let p = NeuralPredictor::new(&model, t_ini, n, &config.neural, &config.adaptation)?;
+            let p = NeuralPredictor::new(&model, t_ini, n, &config.neural)?;
             Box::new(SqpController::new(kind.name(), p, config, objective)?)
         }
         ControllerKind::Neural => {
             let model = load(&sources.neural_model)?;
-            let p = NeuralPredictor::new(&model, t_ini, n, &config.neural, &config.adaptation)?;
+            let p = NeuralPredictor::new(&model, t_ini, n, &config.neural)?;
             Box::new(SqpController::new(kind.name(), p, config, objective)?)
         }
         ControllerKind::Deepc => {

@@ -121,12 +121,6 @@ impl Predictor {
         &self.theta
     }
 
-    /// Replaces the output matrix `θ` (same shape; an online estimate of it, say) without
-    /// allocating. Takes effect from the next evaluation.
-    pub fn set_theta(&mut self, theta: &DMatrix<f64>) {
-        self.theta.copy_from(theta);
-    }
-
     /// Evaluates the hypernetwork once for the context `p` (scaled past distances,
     /// `T_ini` values, oldest first) and fixes the generated layer `W_l(p), b_l(p)`. A no-op for
     /// a plain DNN. Call it once per control step, before [`Self::evaluate`].

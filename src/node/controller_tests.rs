@@ -161,9 +161,15 @@ fn faults_reset_the_window_and_never_reach_the_solver() {
         statuses,
         ["waiting", "waiting", "waiting", "converged", "converged"]
     );
-    for s in log.lock().unwrap().iter() {
+    let log = log.lock().unwrap();
+    for s in log.iter() {
         assert!(s.past.y.iter().all(|y| y.ts_c == 35.0));
     }
+    // The first solve after the refill does not continue the window before the faults; the
+    // next one continues it.
+    let continues: Vec<bool> = log.iter().map(|r| r.continues).collect();
+    assert_eq!(&continues[continues.len() - 2..], [false, true]);
+    assert!(!continues[0] && continues[1], "{continues:?}");
 }
 
 #[test]
