@@ -530,6 +530,11 @@ struct TrainArgs {
     /// are kept.
     #[arg(long, value_name = "MODEL_DIR")]
     init_from: Option<PathBuf>,
+    /// With --init-from: keep the model's network as it is and refit only its least-squares
+    /// output layer (θ_LS and M) on the data, in seconds. On a recording of another jet this
+    /// is the robust choice (docs/results.md, "A jet the models never saw").
+    #[arg(long, requires = "init_from")]
+    refit: bool,
     #[command(flatten)]
     gen: DataGenArgs,
     #[command(flatten)]
@@ -617,9 +622,13 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Train(a) => {
             let ts = pipeline::load_or_generate(a.data.as_deref(), &a.gen.settings())?;
+            let mut settings = a.training.settings();
+            if a.refit {
+                settings.epochs = 0;
+            }
             let req = TrainRequest {
                 arch: a.config.architecture(Horizons::default(), !a.no_hyper),
-                settings: a.training.settings(),
+                settings,
                 split: Split::default(),
                 init_from: a.init_from.clone(),
             };

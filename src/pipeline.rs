@@ -427,6 +427,39 @@ mod tests {
         assert_ne!(refit, model.meta.scalers);
         let (on_other, _) = train_model(&other_ts, &tune, &raised, &mut |_| {}).unwrap();
         assert_eq!(on_other.meta.scalers, model.meta.scalers);
+        // A refit (no epochs) keeps the network and gives the least-squares output layer of
+        // its features on the new data: the normal equations, solved by Cholesky, agree with
+        // the stored θ_LS (an SVD solve).
+        let refit_req = TrainRequest {
+            settings: TrainSettings {
+                epochs: 0,
+                ..tune.settings.clone()
+            },
+            ..tune.clone()
+        };
+        let (refitted, _) = train_model(&other_ts, &refit_req, &stop, &mut |_| {}).unwrap();
+        assert_eq!(refitted.weights.fixed, model.weights.fixed);
+        assert_eq!(refitted.weights.hyper, model.weights.hyper);
+        let data = Dataset::with_scalers(
+            &other_ts,
+            Horizons::default(),
+            Split::default(),
+            model.meta.scalers,
+        )
+        .unwrap();
+        let (phi, _) = refitted.predictor().predict_batch(&data.train);
+        let x = crate::nn::lifted::with_ones_row(&phi);
+        let normal = (&x * x.transpose()).cholesky().unwrap();
+        let theta = normal.solve(&(&x * data.train.y_f.transpose())).transpose();
+        let theta_ls = refitted.theta_ls();
+        assert!(
+            (&theta - &theta_ls).abs().max() < 1e-6 * (1.0 + theta_ls.abs().max()),
+            "θ_LS differs from the normal equations' solution"
+        );
+        assert!(
+            (&theta_ls - model.theta_ls()).abs().max() > 1e-6,
+            "not refitted"
+        );
         let other = TrainRequest {
             arch: Preset::C2.architecture(Horizons::default(), true),
             ..tune
@@ -445,7 +478,20 @@ mod tests {
     #[test]
     fn shipped_models_reproduce_their_stored_metrics() {
         let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
-        for name in ["npv-c3", "npv-c3-kappa3", "neural-dnn"] {
+        let seeds = (1..=5).map(|s| format!("seeds/c3-seed{s}"));
+        let names: Vec<String> = ["npv-c3", "npv-c3-kappa3", "neural-dnn"]
+            .into_iter()
+            .map(str::to_owned)
+            .chain(seeds)
+            .collect();
+        // Seed 1 of the robustness models is the default recipe's default seed: the shipped
+        // NPV-DeePC model itself (retraining it reproduces it bit for bit).
+        for file in ["weights.safetensors", "model.json"] {
+            let read = |dir: &str| std::fs::read(root.join(dir).join(file)).unwrap();
+            assert!(read("npv-c3") == read("seeds/c3-seed1"), "{file} differs");
+        }
+        for name in &names {
+            let name = name.as_str();
             let dir = root.join(name);
             let stored = Model::load(&dir).unwrap().meta.metrics;
             let fresh = serde_json::to_value(evaluate_model(&dir, None).unwrap()).unwrap();

@@ -4,6 +4,7 @@ mod access_control;
 mod bridge;
 mod closed_loop;
 mod faults;
+mod identify;
 mod monitor;
 mod plant_node;
 mod support;

@@ -39,7 +39,7 @@ pub struct IdentifyReport {
     pub malformed: u64,
 }
 
-/// Whether a liveliness token `appj/{jet}/alive/{node}` is declared, asked with `timeout`.
+/// Whether a liveliness token `appj/{jet}/alive/{node}` is declared now, asked with `timeout`.
 async fn alive(
     session: &zenoh::Session,
     jet: &JetId,
@@ -53,6 +53,26 @@ async fn alive(
         .await
         .map_err(crate::node::zenoh_error)?;
     Ok(matches!(replies.recv_async().await, Ok(reply) if reply.result().is_ok()))
+}
+
+/// Whether the token `appj/{jet}/alive/{node}` is declared within `wait` (now, or later).
+async fn comes_alive(
+    session: &zenoh::Session,
+    jet: &JetId,
+    node: &str,
+    wait: Duration,
+) -> anyhow::Result<bool> {
+    let tokens = session
+        .liveliness()
+        .declare_subscriber(alive_key(jet, node))
+        .history(true)
+        .await
+        .map_err(crate::node::zenoh_error)?;
+    let seen = tokio::time::timeout(wait, tokens.recv_async())
+        .await
+        .is_ok_and(|s| s.is_ok_and(|s| s.kind() == zenoh::sample::SampleKind::Put));
+    tokens.undeclare().await.map_err(crate::node::zenoh_error)?;
+    Ok(seen)
 }
 
 /// Runs the identification of `core`'s jet on `session`, recording to `out` (created with
@@ -72,7 +92,7 @@ pub async fn run_identify(
 ) -> anyhow::Result<IdentifyReport> {
     let jet = core.settings().jet.clone();
     let zerr = crate::node::zenoh_error;
-    if !alive(session, &jet, "plant", wait).await? {
+    if !comes_alive(session, &jet, "plant", wait).await? {
         anyhow::bail!(
             "no plant node or bridge is alive on jet {jet} (no {} token within {:.1} s): start one first",
             alive_key(&jet, "plant"),

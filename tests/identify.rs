@@ -1,0 +1,253 @@
+//! A jet the models have never seen, learnt through its topics: a plant node running a shipped
+//! variant (`configs/plants/warm-lab.toml`), `appj identify`'s run loop recording it over Zenoh,
+//! a short fine-tune of the shipped HyperDNN on that recording, and the controller node
+//! closing the loop on the same jet with the fine-tuned model.
+
+use crate::support::{linked_sessions, spawn_plant, subscriber_to};
+use appj::control::{ControlConfig, ObjectiveKind};
+use appj::data::{Horizons, Split, TimeSeries, TimeSeriesMeta};
+use appj::experiment::suite::{build, ControllerKind, SuiteSources};
+use appj::identify::{run_identify, IdentifyCore, IdentifySettings};
+use appj::nn::Preset;
+use appj::node::controller::{run_controller, ControllerCore, ControllerSettings, Reference};
+use appj::node::plant::PlantSettings;
+use appj::pipeline::{train_model, TrainRequest};
+use appj::plant::{DistanceProfile, PlantModel};
+use appj::train::TrainSettings;
+use appj_msgs::{decode, JetId, Measurement, Topic};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("appj-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn meta() -> TimeSeriesMeta {
+    TimeSeriesMeta {
+        sample_time_s: 0.5,
+        source: "test".into(),
+        generator: serde_json::Value::Null,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn identify_fine_tune_and_control_a_variant_over_zenoh() {
+    let (plant_side, client) = linked_sessions().await;
+    let jet = JetId::new("variant").unwrap();
+    let dir = temp_dir("identify-e2e");
+    let model = PlantModel::load(&root().join("configs/plants/warm-lab.toml")).unwrap();
+    let settings = PlantSettings {
+        jet: jet.clone(),
+        model,
+        period: Duration::from_millis(15),
+        distance: DistanceProfile::random(3, 3600.0),
+        watchdog: Duration::from_secs(5),
+        ..PlantSettings::default()
+    };
+    let (plant, stop_plant) = spawn_plant(&plant_side, settings);
+    // 1. Identify: 400 samples through the topics.
+    let core = IdentifyCore::new(
+        IdentifySettings {
+            jet: jet.clone(),
+            samples: 400,
+            ..IdentifySettings::default()
+        },
+        appj::scenario::INITIAL_INPUT,
+    )
+    .unwrap();
+    let recording = dir.join("rec.jsonl");
+    let report = run_identify(
+        &client,
+        core,
+        &recording,
+        &meta(),
+        Duration::from_secs(5),
+        |_| {},
+        std::future::pending(),
+    )
+    .await
+    .unwrap();
+    assert!(
+        report.complete && report.counters.recorded == 400,
+        "{report:?}"
+    );
+    let ts = TimeSeries::load(&recording).unwrap();
+    assert_eq!(ts.len(), 400);
+    // 2. A short fine-tune of the shipped HyperDNN on it.
+    let request = TrainRequest {
+        arch: Preset::C3.architecture(Horizons::default(), true),
+        settings: TrainSettings {
+            epochs: 20,
+            ..TrainSettings::default()
+        },
+        split: Split::default(),
+        init_from: Some(root().join("models/npv-c3")),
+    };
+    let (tuned, _) = train_model(&ts, &request, &AtomicBool::new(false), &mut |_| {}).unwrap();
+    let tuned_dir = dir.join("tuned");
+    tuned.save(&tuned_dir).unwrap();
+    // 3. The controller node on the fine-tuned model closes the loop on the same jet.
+    let mut sources = SuiteSources::shipped(root());
+    sources.npv_model = tuned_dir;
+    let controller = build(
+        ControllerKind::Npv,
+        ObjectiveKind::Tracking,
+        &ControlConfig::default(),
+        &sources,
+        None,
+    )
+    .unwrap();
+    let core = ControllerCore::new(
+        ControllerSettings {
+            jet: jet.clone(),
+            period: Duration::from_millis(15),
+            max_age: Duration::from_secs(1),
+            reference: Reference::Constant(39.0),
+            ..ControllerSettings::default()
+        },
+        controller,
+    );
+    let measurements = subscriber_to(&client, &jet, Topic::Measurement).await;
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let c = client.clone();
+    let node = tokio::spawn(async move {
+        run_controller(&c, core, async {
+            let _ = stopped.await;
+        })
+        .await
+    });
+    let mut ts_c = Vec::new();
+    while ts_c.len() < 160 {
+        let s = tokio::time::timeout(Duration::from_secs(10), measurements.recv_async())
+            .await
+            .expect("the plant keeps publishing")
+            .unwrap();
+        ts_c.push(decode::<Measurement>(&s.payload().to_bytes()).unwrap().ts_c);
+    }
+    stop.send(()).unwrap();
+    let counters = node.await.unwrap().unwrap();
+    stop_plant.send(()).unwrap();
+    let at_plant = plant.await.unwrap().unwrap().setpoints;
+    // Every setpoint of the identification and of the controller reached the jet as sent:
+    // none had to be clamped into the input bounds, none was refused.
+    assert!(at_plant.accepted > 400 + 160, "{at_plant:?}");
+    assert_eq!(
+        (at_plant.clamped, at_plant.non_finite, at_plant.other_run),
+        (0, 0, 0),
+        "{at_plant:?}"
+    );
+    let tail = &ts_c[120..];
+    let worst = tail.iter().map(|t| (t - 39.0).abs()).fold(0.0, f64::max);
+    assert!(worst < 0.3, "Ts off the reference by {worst} °C: {tail:?}");
+    assert_eq!(counters.fallbacks, 0, "{counters:?}");
+    std::fs::remove_dir_all(&dir).unwrap();
+    plant_side.close().await.unwrap();
+    client.close().await.unwrap();
+}
+
+/// No plant on the jet: a clear error, and no recording file left behind. A controller
+/// already driving the jet: refused likewise.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn identify_refuses_a_jet_without_a_plant_or_with_a_controller() {
+    let (a, b) = linked_sessions().await;
+    let dir = temp_dir("identify-refuse");
+    let out = dir.join("rec.jsonl");
+    let jet = JetId::new("nobody").unwrap();
+    let core = || {
+        IdentifyCore::new(
+            IdentifySettings {
+                jet: jet.clone(),
+                samples: 10,
+                ..IdentifySettings::default()
+            },
+            appj::scenario::INITIAL_INPUT,
+        )
+        .unwrap()
+    };
+    let wait = Duration::from_millis(500);
+    let err = run_identify(
+        &b,
+        core(),
+        &out,
+        &meta(),
+        wait,
+        |_| {},
+        std::future::pending(),
+    )
+    .await
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("no plant node or bridge is alive on jet nobody"),
+        "{err}"
+    );
+    assert!(!out.exists(), "a refused run left a file");
+    let plant = a
+        .liveliness()
+        .declare_token(appj_msgs::alive_key(&jet, "plant"))
+        .await
+        .unwrap();
+    let controller = a
+        .liveliness()
+        .declare_token(appj_msgs::alive_key(&jet, "controller"))
+        .await
+        .unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let err = run_identify(
+        &b,
+        core(),
+        &out,
+        &meta(),
+        wait,
+        |_| {},
+        std::future::pending(),
+    )
+    .await
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("a controller is driving jet nobody"), "{err}");
+    assert!(!out.exists());
+    plant.undeclare().await.unwrap();
+    controller.undeclare().await.unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    a.close().await.unwrap();
+    b.close().await.unwrap();
+}
+
+/// `appj identify` as a user runs it against nothing: it says why it cannot start, fails, and
+/// writes no recording.
+#[test]
+fn the_identify_command_refuses_a_jet_with_no_plant_clearly() {
+    let dir = temp_dir("identify-cli");
+    let out = dir.join("rec.jsonl");
+    let ep = crate::support::endpoint(crate::support::free_port());
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_appj"))
+        .args([
+            "identify",
+            "--jet",
+            "absent",
+            "--connect",
+            &ep,
+            "--samples",
+            "10",
+        ])
+        .args(["--wait-for-plant", "0.5", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success(), "{err}");
+    assert!(
+        err.contains("no plant node or bridge is alive on jet absent"),
+        "{err}"
+    );
+    assert!(!out.exists());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
