@@ -5,7 +5,7 @@
 #
 #   launch-scripts/run.sh [--period S] [--duration S] [--distance PROFILE] [--noise STD]
 #                         [--controller npv|neural|deepc|mpc] [--reference REF]
-#                         [--jet ID] [--secure] [--out DIR]
+#                         [--jet ID] [--secure] [--release] [--memory FILE] [--out DIR]
 #
 # --period    wall-clock seconds per 0.5 s sample (default 0.5; 0.05 plays 10x faster)
 # --duration  model seconds to run (default 120); 0 runs until Ctrl-C
@@ -16,6 +16,8 @@
 # --jet       jet id (default jet0)
 # --secure    run the secured loop: the plant node is a router enforcing the access-control
 #             rules of configs/zenoh/secure-router.json5, the others authenticate as its clients
+# --release   build and run the release binaries (optimised; the first build takes longer)
+# --memory    sample each process's resident memory every 5 s into FILE (CSV, Linux /proc)
 # --out       directory for logs and the recording (default runs/<timestamp>)
 #
 # The output directory gets plant.log, controller.log, monitor.log, the monitor's table
@@ -32,6 +34,8 @@ out=""
 controller=npv
 reference=tracking
 secure=0
+profile=debug
+memory=""
 while [ $# -gt 0 ]; do
   case "$1" in
     --period) period="$2"; shift 2 ;;
@@ -43,7 +47,9 @@ while [ $# -gt 0 ]; do
     --reference) reference="$2"; shift 2 ;;
     --out) out="$2"; shift 2 ;;
     --secure) secure=1; shift ;;
-    -h|--help) sed -n '2,23p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --release) profile=release; shift ;;
+    --memory) memory="$2"; shift 2 ;;
+    -h|--help) sed -n '2,25p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run.sh: unknown option $1 (try --help)" >&2; exit 2 ;;
   esac
 done
@@ -54,9 +60,13 @@ out="${out:-runs/$(date -u +%Y%m%dT%H%M%SZ)}"
 mkdir -p "$out"
 
 echo "run.sh: building (the first build takes several minutes)..." >&2
-cargo build --workspace --bins --quiet
+if [ "$profile" = release ]; then
+  cargo build --workspace --bins --quiet --release
+else
+  cargo build --workspace --bins --quiet
+fi
 target_dir="$(cargo metadata --format-version 1 --no-deps | sed -n 's/.*"target_directory":"\([^"]*\)".*/\1/p')"
-bin="$target_dir/debug"
+bin="$target_dir/$profile"
 
 samples_args=()
 count_args=()
@@ -107,6 +117,19 @@ sleep 1
   2>"$out/controller.log" &
 controller_pid=$!
 pids+=($controller_pid)
+
+# Resident memory of the three processes, every 5 s, until the plant finishes.
+rss_kib() { sed -n 's/^VmRSS:[[:space:]]*\([0-9]*\) kB/\1/p' "/proc/$1/status" 2>/dev/null || echo 0; }
+if [ -n "$memory" ]; then
+  echo "t_s,plant_kib,controller_kib,monitor_kib" > "$memory"
+  (
+    start=$(date +%s)
+    while kill -0 "$plant_pid" 2>/dev/null; do
+      echo "$(( $(date +%s) - start )),$(rss_kib "$plant_pid"),$(rss_kib "$controller_pid"),$(rss_kib "${pids[1]}")" >> "$memory"
+      sleep 5
+    done
+  ) &
+fi
 
 status=0
 wait "$plant_pid" || status=$?

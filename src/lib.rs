@@ -13,14 +13,17 @@
 //! - [`pipeline`]: the workflows of the `appj` subcommands (gen-data, train, evaluate, study);
 //! - [`control`]: the predictive controllers; [`sysid`]: subspace identification for MPC;
 //! - [`experiment`]: the paper's experiments in lock-step simulation, their metrics and figures;
+//! - [`fuzz`]: structure-aware fuzzing of every decoder (`appj fuzz`);
 //! - [`identify`]: learning a jet through its topics (open-loop excitation under a safety
 //!   supervisor, recorded sample by sample);
+//! - [`soak`]: the report of a long run of the separate processes (`launch-scripts/soak.sh`);
 //! - [`node`]: the Zenoh run loops of the plant, bridge, controller and monitor, kept here so
 //!   tests can run them in one process.
 
 pub mod control;
 pub mod data;
 pub mod experiment;
+pub mod fuzz;
 pub mod identify;
 pub mod limits;
 pub mod nn;
@@ -31,5 +34,6 @@ pub mod plot;
 pub mod records;
 pub mod scenario;
 pub mod schedule;
+pub mod soak;
 pub mod sysid;
 pub mod train;

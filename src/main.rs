@@ -53,6 +53,29 @@ enum Command {
     /// For several NPV-DeePC models, every experiment against the baselines: a table with one
     /// row per model and NPV-DeePC's rank in each column (markdown, and JSON with --json).
     Robustness(RobustnessArgs),
+    /// The report of a soak (`launch-scripts/soak.sh`): memory of each node, latency per tenth,
+    /// statuses, fallbacks, deadline misses and the verdict; fails if a target is not met.
+    SoakReport {
+        /// The nodes' resident memory samples (CSV: t_s, plant_kib, controller_kib, monitor_kib).
+        #[arg(long)]
+        rss: PathBuf,
+        /// The monitor's recording of the run.
+        #[arg(long)]
+        recording: PathBuf,
+    },
+    /// Fuzz every decoder with mutated valid inputs and print a table (panics, invalid inputs
+    /// accepted); fails if any decoder panicked or accepted an invalid input.
+    Fuzz {
+        /// Cases per binary decoder (measurement, setpoint, reference change).
+        #[arg(long, default_value_t = 1_000_000)]
+        cases: u64,
+        /// Cases per text decoder (JSON lines and records; a tenth for the TOML files).
+        #[arg(long, default_value_t = 100_000)]
+        text_cases: u64,
+        /// Seed of the mutations.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// Learn a jet through its topics: drive it with a random excitation under a safety
     /// supervisor and record what it does (JSON lines, appended sample by sample; `appj train
     /// --data` reads it).
@@ -687,6 +710,33 @@ fn run(cli: Cli) -> Result<()> {
         Command::Experiment(a) => experiment(a)?,
         Command::Identify(a) => identify(a)?,
         Command::Robustness(a) => robustness(a)?,
+        Command::SoakReport { rss, recording } => {
+            let report = appj::soak::report(&appj::soak::read_rss(&rss)?, &recording)?;
+            println!("{}", report.markdown());
+            anyhow::ensure!(report.verdict().passed(), "the soak missed a target");
+        }
+        Command::Fuzz {
+            cases,
+            text_cases,
+            seed,
+        } => {
+            let started = std::time::Instant::now();
+            let reports = appj::fuzz::fuzz(cases, text_cases, seed);
+            println!("{}", appj::fuzz::markdown(&reports));
+            eprintln!("{:.0} s", started.elapsed().as_secs_f64());
+            let failed: Vec<_> = reports
+                .iter()
+                .filter(|r| r.panics > 0 || r.invalid_accepted > 0)
+                .collect();
+            for r in &failed {
+                eprintln!(
+                    "{}: first failing input {}",
+                    r.decoder,
+                    r.first_failure.as_deref().unwrap_or("?")
+                );
+            }
+            anyhow::ensure!(failed.is_empty(), "{} decoders failed", failed.len());
+        }
         Command::Bench(a) => {
             use appj::experiment::suite::{bench_steps, ControllerKind, SuiteSources};
             let kinds = ControllerKind::parse_list(&a.controller).map_err(anyhow::Error::msg)?;

@@ -1,6 +1,7 @@
 //! Faults over Zenoh, with the real NPV-DeePC controller node in the loop: the test plays the
-//! plant with a [`PlantCore`] so that it can stop publishing, send garbage, a NaN measurement
-//! and a stray out-of-bounds setpoint at chosen samples; a second test stops the controller
+//! plant with a [`PlantCore`] so that it can stop publishing, send garbage, a NaN or an
+//! implausible measurement, a stray out-of-bounds setpoint and a clock that jumps back an hour
+//! at chosen samples; a second test stops the controller
 //! under a running plant node. Every time, the loop must resume and no setpoint outside the
 //! input bounds may appear.
 
@@ -70,6 +71,8 @@ enum Fault {
     Garbage,
     /// A measurement with Ts = NaN.
     NanTs,
+    /// A measurement with an implausible Tg (a sensor fault, not a temperature).
+    ImplausibleTg,
 }
 
 fn fault_at(k: u64) -> Fault {
@@ -77,9 +80,14 @@ fn fault_at(k: u64) -> Fault {
         30..=35 => Fault::Silent,
         50 => Fault::Garbage,
         65 => Fault::NanTs,
+        72 => Fault::ImplausibleTg,
         _ => Fault::None,
     }
 }
+
+/// From this sample on the plant's clock is an hour behind (a clock that jumps back).
+const CLOCK_JUMP_AT: u64 = 90;
+const HOUR_NS: u64 = 3_600_000_000_000;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_controller_survives_plant_faults_and_resumes_tracking() {
@@ -107,13 +115,22 @@ async fn the_controller_survives_plant_faults_and_resumes_tracking() {
     for k in 0..110u64 {
         // Model time advances 0.5 s per sample, whatever the wall clock does.
         let now = t0 + Duration::from_millis(500 * k);
-        let mut m = plant.tick(now, unix_now_ns());
+        let clock = if k >= CLOCK_JUMP_AT {
+            unix_now_ns() - HOUR_NS
+        } else {
+            unix_now_ns()
+        };
+        let mut m = plant.tick(now, clock);
         ts.push(plant.plant().outputs().ts_c);
         let payload = match fault_at(k) {
             Fault::Silent => continue,
             Fault::Garbage => b"\x01\x01not a measurement".to_vec(),
             Fault::NanTs => {
                 m.ts_c = f64::NAN;
+                encode(&m)
+            }
+            Fault::ImplausibleTg => {
+                m.tg_c = 1e6;
                 encode(&m)
             }
             Fault::None => encode(&m),
@@ -160,11 +177,17 @@ async fn the_controller_survives_plant_faults_and_resumes_tracking() {
     assert!(ours.iter().all(in_bounds), "the controller left the bounds");
     assert_eq!(plant.counters().setpoints.clamped, 1);
     assert_eq!(counters.malformed, 1);
-    assert_eq!(counters.invalid, 1);
+    assert_eq!(counters.invalid, 2);
     // The silent samples and the garbage one are gaps in the sequence.
     assert_eq!(counters.gaps, 2);
-    assert_eq!(counters.resets, 3);
+    assert_eq!(counters.resets, 4);
     assert_eq!(counters.fallbacks, 0);
+    // The clock jump is counted and taken for what it is, not for stale samples.
+    assert_eq!(
+        (counters.clock_jumps, counters.stale),
+        (1, 0),
+        "{counters:?}"
+    );
     let records: Vec<ControllerStats> = stats
         .drain()
         .map(|s| ControllerStats::from_json(&s.payload().to_bytes()).unwrap())
@@ -177,11 +200,12 @@ async fn the_controller_survives_plant_faults_and_resumes_tracking() {
             .unwrap_or("missing")
     };
     // After each fault the window refills (T_ini = 5 pairs) before the solver runs again.
-    for resumed in [36u64, 51, 66] {
+    for resumed in [36u64, 51, 66, 73] {
         assert_eq!(status(resumed), "waiting", "seq {resumed}");
         assert_eq!(status(resumed + 5), "converged", "seq {resumed} + 5");
     }
-    assert_eq!(status(65), "invalid");
+    assert_eq!((status(65), status(72)), ("invalid", "invalid"));
+    assert_eq!(status(CLOCK_JUMP_AT), "converged");
     // And tracking resumes: the last 20 samples sit on the reference.
     let worst = ts[90..]
         .iter()
@@ -298,4 +322,163 @@ async fn two_jets_on_one_network_do_not_interfere() {
         assert_eq!(counters.references_applied, 1, "{name}");
     }
     s.close().await.unwrap();
+}
+
+/// A controller whose solver fails: every other step it refuses, every other it answers with a
+/// NaN power. The node answers every measurement anyway, inside the bounds, with the held
+/// input, and counts each fallback; the jet never sees the watchdog.
+struct FailingSolver(u64);
+
+impl appj::control::Controller for FailingSolver {
+    fn name(&self) -> &'static str {
+        "failing"
+    }
+    fn t_ini(&self) -> usize {
+        5
+    }
+    fn horizon(&self) -> usize {
+        10
+    }
+    fn step(
+        &mut self,
+        _request: &appj::control::StepRequest,
+    ) -> Result<appj::control::StepOutcome, appj::control::ControlError> {
+        self.0 += 1;
+        if self.0 % 2 == 0 {
+            return Err(appj::control::ControlError::Setup(
+                "injected failure".into(),
+            ));
+        }
+        Ok(appj::control::StepOutcome {
+            input: Inputs {
+                power_w: f64::NAN,
+                flow_slm: 3.0,
+            },
+            planned_u: vec![],
+            predicted_y: vec![],
+            status: appj::control::StepStatus::Converged,
+            iterations: 1,
+            solve_time: Duration::ZERO,
+            fallbacks: 0,
+        })
+    }
+    fn reset(&mut self) {}
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_failing_solver_falls_back_inside_the_bounds_at_every_step() {
+    let (plant_side, controller_side) = linked_sessions().await;
+    let jet = JetId::new("failing").unwrap();
+    let settings = ControllerSettings {
+        jet: jet.clone(),
+        period: Duration::from_millis(40),
+        ..ControllerSettings::default()
+    };
+    let (stop, ctl) = start_controller(
+        &controller_side,
+        ControllerCore::new(settings, Box::new(FailingSolver(0))),
+    );
+    let setpoints = subscriber_to(&plant_side, &jet, Topic::Setpoint).await;
+    let plant_settings = PlantSettings {
+        jet: jet.clone(),
+        period: Duration::from_millis(40),
+        watchdog: Duration::from_millis(500),
+        max_samples: Some(40),
+        wait_for_controller: Some(Duration::from_secs(10)),
+        ..PlantSettings::default()
+    };
+    let (plant, _) = spawn_plant(&plant_side, plant_settings);
+    let counters_plant = tokio::time::timeout(Duration::from_secs(30), plant)
+        .await
+        .expect("the plant finishes")
+        .unwrap()
+        .unwrap();
+    stop.send(()).unwrap();
+    let counters = ctl.await.unwrap().unwrap();
+    let sps: Vec<Setpoint> = setpoints
+        .drain()
+        .map(|s| decode(&s.payload().to_bytes()).unwrap())
+        .collect();
+    assert!(sps.len() >= 39, "{} setpoints", sps.len());
+    assert!(sps.iter().all(in_bounds), "a setpoint left the bounds");
+    // From the sixth sample on every step went to the failing solver: all fallbacks.
+    assert_eq!(counters.fallbacks, counters.accepted - 5, "{counters:?}");
+    assert_eq!(counters_plant.setpoints.watchdog_trips, 0);
+    assert_eq!(counters_plant.setpoints.non_finite, 0);
+    plant_side.close().await.unwrap();
+    controller_side.close().await.unwrap();
+}
+
+/// Messages of another schema version, older (1, without the run id) or newer, on the
+/// measurement and the setpoint topics: refused and counted, never answered, never applied.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn other_schema_versions_are_refused_on_both_topics() {
+    let (plant_side, controller_side) = linked_sessions().await;
+    let jet = JetId::new("versions").unwrap();
+    let (stop, ctl) = start_controller(&controller_side, npv_core(&jet, Duration::from_secs(1)));
+    let measurements = publisher_to(&plant_side, &jet, Topic::Measurement).await;
+    let answers = subscriber_to(&plant_side, &jet, Topic::Setpoint).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let m = Measurement {
+        jet: jet.to_string(),
+        run_id: 1,
+        seq: 0,
+        t_valid_ns: unix_now_ns(),
+        ts_c: 35.0,
+        tg_c: 50.0,
+        distance_mm: 4.0,
+    };
+    for version in [1u8, 3] {
+        let mut bytes = encode(&m);
+        bytes[0] = version;
+        measurements.put(bytes).await.unwrap();
+    }
+    // A setpoint of version 1 at a plant node: refused, the input unchanged.
+    let t0 = Instant::now();
+    let mut plant = PlantCore::new(
+        PlantSettings {
+            jet: jet.clone(),
+            run_id: Some(1),
+            ..PlantSettings::default()
+        },
+        t0,
+    )
+    .unwrap();
+    plant.tick(t0, 0);
+    let mut sp = encode(&Setpoint {
+        seq: 0,
+        run_id: 1,
+        answers_seq: 0,
+        power_w: 8.0,
+        flow_slm: 3.0,
+    });
+    sp[0] = 1;
+    assert!(matches!(
+        plant.on_setpoint(&sp, t0),
+        appj::node::gate::SetpointOutcome::Malformed(ref e) if e.contains("schema version 1")
+    ));
+    plant.tick(t0 + Duration::from_millis(500), 0);
+    assert_eq!(plant.applied(), appj::scenario::INITIAL_INPUT);
+    // Give the controller time to see both, then a valid one is still answered.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    measurements.put(encode(&m)).await.unwrap();
+    let answer = tokio::time::timeout(Duration::from_secs(5), answers.recv_async())
+        .await
+        .expect("the valid measurement is answered")
+        .unwrap();
+    let answer: Setpoint = decode(&answer.payload().to_bytes()).unwrap();
+    assert_eq!((answer.run_id, answer.answers_seq), (1, 0));
+    stop.send(()).unwrap();
+    let counters = ctl.await.unwrap().unwrap();
+    assert_eq!(
+        (counters.malformed, counters.accepted),
+        (2, 1),
+        "{counters:?}"
+    );
+    assert!(
+        answers.drain().next().is_none(),
+        "a refused version was answered"
+    );
+    plant_side.close().await.unwrap();
+    controller_side.close().await.unwrap();
 }

@@ -20,3 +20,49 @@ fn ctrl_c_stops_the_controller_daemon_cleanly() {
     let log = controller.stop_cleanly(Signal::SIGINT);
     assert!(log.contains("controller node stopped"), "{log}");
 }
+
+/// What a model directory that cannot serve does to the daemon at start: it exits with an
+/// error that names the problem, before it joins the network.
+#[test]
+fn a_missing_corrupt_or_mismatched_model_stops_the_daemon_at_start() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+    let dir = std::env::temp_dir().join(format!("appj-bad-models-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // Corrupt: the shipped model with its weights cut in half.
+    let corrupt = dir.join("corrupt");
+    std::fs::create_dir_all(&corrupt).unwrap();
+    let shipped = root.join("models/npv-c3");
+    std::fs::copy(shipped.join("model.json"), corrupt.join("model.json")).unwrap();
+    let weights = std::fs::read(shipped.join("weights.safetensors")).unwrap();
+    std::fs::write(
+        corrupt.join("weights.safetensors"),
+        &weights[..weights.len() / 2],
+    )
+    .unwrap();
+    // Mismatched: a configuration asking for a past horizon the model was not trained for.
+    let config = dir.join("t_ini4.toml");
+    std::fs::write(&config, "[horizons]\nt_ini = 4\n").unwrap();
+    let missing = dir.join("no-such-model");
+    let cases: [(Vec<&str>, &str); 3] = [
+        (vec!["--model", missing.to_str().unwrap()], "no-such-model"),
+        (vec!["--model", corrupt.to_str().unwrap()], "corrupt"),
+        (
+            vec!["--config", config.to_str().unwrap()],
+            "cannot serve T_ini 4",
+        ),
+    ];
+    for (extra, want) in cases {
+        let ep = endpoint(free_port());
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_controller-node"))
+            .args(["run", "--jet", "badmodel", "--connect", &ep])
+            .args(&extra)
+            .current_dir(root)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{extra:?} started:\n{err}");
+        assert!(err.contains(want), "{extra:?}: {err}");
+        assert!(!err.contains("controller node running"), "{err}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -210,8 +210,13 @@ impl ControlConfig {
     pub fn load(path: &Path) -> Result<Self, ControlError> {
         let text = std::fs::read_to_string(path)
             .map_err(|e| ControlError::BadConfig(format!("{}: {e}", path.display())))?;
-        let config: Self = toml::from_str(&text)
-            .map_err(|e| ControlError::BadConfig(format!("{}: {e}", path.display())))?;
+        Self::from_toml(&text, &path.display().to_string())
+    }
+
+    /// Reads the TOML text of a configuration file; `origin` names it in errors.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ControlError> {
+        let config: Self =
+            toml::from_str(text).map_err(|e| ControlError::BadConfig(format!("{origin}: {e}")))?;
         config.validate()?;
         Ok(config)
     }

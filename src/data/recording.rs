@@ -49,8 +49,9 @@ pub fn is_recording(text: &str) -> bool {
         .is_some_and(|l| serde_json::from_str::<Header>(l).is_ok())
 }
 
-/// Parses a recording; `origin` names it in errors.
-pub fn parse(text: &str, origin: &str) -> Result<TimeSeries, TimeSeriesError> {
+/// Parses a recording; `origin` names it in errors. Also returns the number of a last line
+/// that was dropped because a write cut it short.
+pub fn parse(text: &str, origin: &str) -> Result<(TimeSeries, Option<usize>), TimeSeriesError> {
     let mut lines = text.split_inclusive('\n').enumerate();
     let (_, first) = lines
         .next()
@@ -67,6 +68,7 @@ pub fn parse(text: &str, origin: &str) -> Result<TimeSeries, TimeSeriesError> {
         breaks: Vec::new(),
     };
     let mut last: Option<(Option<u32>, u64)> = None;
+    let mut dropped = None;
     for (i, line) in lines {
         let complete = line.ends_with('\n');
         if line.trim().is_empty() {
@@ -75,10 +77,7 @@ pub fn parse(text: &str, origin: &str) -> Result<TimeSeries, TimeSeriesError> {
         let sample: RecordedSample = match serde_json::from_str(line) {
             Ok(s) => s,
             Err(_) if !complete => {
-                tracing::warn!(
-                    line = i + 1,
-                    "{origin}: last line cut short (an interrupted write): dropped"
-                );
+                dropped = Some(i + 1);
                 break;
             }
             Err(e) => {
@@ -106,7 +105,7 @@ pub fn parse(text: &str, origin: &str) -> Result<TimeSeries, TimeSeriesError> {
         ts.y.push(sample.y);
         ts.d.push(sample.d);
     }
-    Ok(ts)
+    Ok((ts, dropped))
 }
 
 /// Writes a recording line by line, flushing each, so that what is on disk is always a valid
@@ -221,8 +220,8 @@ mod tests {
         let line = |s: &RecordedSample| serde_json::to_string(s).unwrap();
         let (a, b) = (line(&sample(1, 0)), line(&sample(1, 1)));
         let cut = format!("{head}\n{a}\n{}", &b[..b.len() / 2]);
-        let ts = parse(&cut, "cut").unwrap();
-        assert_eq!(ts.len(), 1);
+        let (ts, dropped) = parse(&cut, "cut").unwrap();
+        assert_eq!((ts.len(), dropped), (1, Some(3)));
         let broken = format!("{head}\n{}\n{b}\n", &a[..a.len() / 2]);
         let err = parse(&broken, "broken").unwrap_err().to_string();
         assert!(err.contains("line 2"), "{err}");

@@ -175,7 +175,14 @@ impl TimeSeries {
             error,
         })?;
         let ts = if super::recording::is_recording(&text) {
-            super::recording::parse(&text, &p)?
+            let (ts, dropped) = super::recording::parse(&text, &p)?;
+            if let Some(line) = dropped {
+                tracing::warn!(
+                    line,
+                    "{p}: last line cut short (an interrupted write): dropped"
+                );
+            }
+            ts
         } else {
             serde_json::from_str(&text)
                 .map_err(|error| TimeSeriesError::Parse { path: p, error })?

@@ -163,7 +163,7 @@ fn the_recording_pairs_inputs_with_their_responses_and_keeps_gaps() {
         lines += &serde_json::to_string(s).unwrap();
         lines.push('\n');
     }
-    let ts = crate::data::recording::parse(&lines, "test").unwrap();
+    let (ts, _) = crate::data::recording::parse(&lines, "test").unwrap();
     // Samples of seq 0–18, then 22–38, then 41–58.
     assert_eq!(ts.breaks, vec![19, 36]);
     // And the recorded output is the plant's response to the recorded input.

@@ -101,7 +101,8 @@ pub struct ControllerSettings {
     /// The period of the measurements: a step that does not publish within it is a deadline
     /// miss.
     pub period: Duration,
-    /// A measurement older than this when it arrives is stale.
+    /// A measurement delivered later than this (beyond the fastest recent delivery, so that
+    /// the publisher's clock need not agree with ours) is stale.
     pub max_age: Duration,
     /// The Ts reference until a live change.
     pub reference: Reference,
@@ -132,6 +133,8 @@ pub struct ControllerCounters {
     pub gaps: u64,
     /// Stale measurements.
     pub stale: u64,
+    /// Jumps of the publisher's clock (its time of validity moved unlike its arrival).
+    pub clock_jumps: u64,
     /// NaN or implausible measurements.
     pub invalid: u64,
     /// Duplicates, out-of-order samples and samples of an earlier plant run, dropped.
@@ -188,6 +191,8 @@ pub struct ControllerCore {
     controller: Box<dyn Controller>,
     /// The plant run being controlled.
     run_id: Option<RunId>,
+    /// The age of the plant's samples on our clock.
+    sample_age: super::clock::SampleAge,
     /// Earlier runs, newest last.
     retired_runs: VecDeque<RunId>,
     /// Pairs `(u(j), y(j), d(j))`: input over interval j, output at its end, distance over it.
@@ -224,6 +229,7 @@ impl ControllerCore {
             settings,
             controller,
             run_id: None,
+            sample_age: super::clock::SampleAge::default(),
             retired_runs: VecDeque::with_capacity(RETIRED_RUNS_KEPT),
             window: VecDeque::new(),
             last_seq: None,
@@ -292,6 +298,7 @@ impl ControllerCore {
         self.last_seq = None;
         self.start_seq = None;
         self.last_solved_seq = None;
+        self.sample_age.reset();
         self.controller.reset();
     }
 
@@ -359,8 +366,17 @@ impl ControllerCore {
             self.reset();
             return Some(self.reply(m.seq, self.hold, "invalid"));
         }
-        let age = Duration::from_nanos(now_ns.saturating_sub(m.t_valid_ns));
-        if age > self.settings.max_age {
+        let age = self
+            .sample_age
+            .observe(m.t_valid_ns, now_ns, consecutive, self.settings.max_age);
+        if age.clock_jumped {
+            self.counters.clock_jumps += 1;
+            tracing::warn!(
+                seq = m.seq,
+                "the plant's clock jumped: its sample ages start over"
+            );
+        }
+        if age.age > self.settings.max_age {
             self.counters.stale += 1;
             self.reset();
             return Some(self.reply(m.seq, self.hold, "stale"));
@@ -402,6 +418,13 @@ impl ControllerCore {
         };
         self.last_solved_seq = Some(m.seq);
         let reply = match self.controller.step(&request) {
+            Ok(out) if !INPUT_BOUNDS.contains(out.input) => {
+                // A controller must not answer outside the bounds; if one does, its answer is
+                // not used.
+                tracing::warn!(input = ?out.input, "controller answered outside the input bounds: holding the input");
+                self.counters.fallbacks += 1;
+                self.reply(m.seq, self.hold, "fallback")
+            }
             Ok(out) => {
                 if out.status == StepStatus::Fallback {
                     self.counters.fallbacks += 1;

@@ -310,3 +310,52 @@ fn a_restarted_plant_is_followed_from_its_first_sample_and_the_old_run_is_droppe
     let n = c.counters();
     assert_eq!((n.plant_runs, n.dropped, n.gaps), (2, 1, 0));
 }
+
+fn m_at(seq: u64, t_valid_ns: u64) -> Vec<u8> {
+    encode(&Measurement {
+        jet: "jet0".into(),
+        run_id: RUN,
+        seq,
+        t_valid_ns,
+        ts_c: 35.0,
+        tg_c: 50.0,
+        distance_mm: 4.0,
+    })
+}
+
+/// The plant's clock is an hour behind ours, then jumps forward by a day and back by two
+/// hours, while the samples keep arriving every 0.5 s: none is taken for stale, each jump is
+/// counted, and the loop keeps solving. A sample that is really late is still stale.
+#[test]
+fn clock_offsets_and_jumps_of_the_plant_are_not_staleness() {
+    let (mut c, log) = core();
+    const PERIOD: u64 = 500_000_000;
+    const HOUR: u64 = 3_600_000_000_000;
+    // Our clock reads NOW (1000 s after the epoch) plus a week; the plant's an hour behind.
+    const OURS: u64 = NOW + 7 * 24 * HOUR;
+    let mut plant_clock = OURS - HOUR;
+    let mut statuses = Vec::new();
+    for seq in 0..30u64 {
+        match seq {
+            10 => plant_clock += 24 * HOUR,
+            20 => plant_clock -= 2 * HOUR,
+            _ => {}
+        }
+        let arrival = OURS + seq * PERIOD;
+        let r = c.on_payload(&m_at(seq, plant_clock), arrival).unwrap();
+        statuses.push(r.status);
+        plant_clock += PERIOD;
+    }
+    assert!(
+        statuses[3..].iter().all(|s| s == "converged"),
+        "{statuses:?}"
+    );
+    let n = c.counters();
+    assert_eq!((n.stale, n.clock_jumps, n.resets), (0, 2, 0), "{n:?}");
+    // A sample held up 3 s on the way (the clocks as they now are).
+    let late = c
+        .on_payload(&m_at(30, plant_clock), OURS + 30 * PERIOD + 3_000_000_000)
+        .unwrap();
+    assert_eq!(late.status, "stale");
+    assert!(log.lock().unwrap().len() >= 27);
+}

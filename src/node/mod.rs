@@ -4,6 +4,7 @@
 //! network, with injected time) and an async loop that wires the core to Zenoh topics.
 
 pub mod bridge;
+pub mod clock;
 pub mod controller;
 pub mod gate;
 pub mod monitor;

@@ -41,7 +41,7 @@ pub const HEADER: &str =
 
 /// The header of the CSV recording; `appj plot` reads these columns by name.
 pub const CSV_HEADER: &str =
-    "run_id,seq,t_s,t_wall_s,ts_c,tg_c,distance_mm,power_w,flow_slm,ts_ref_c,step_ms,solve_ms,iterations,status";
+    "run_id,seq,t_s,t_wall_s,ts_c,tg_c,distance_mm,power_w,flow_slm,ts_ref_c,step_ms,solve_ms,iterations,fallbacks,deadline_misses,status";
 
 /// One control step as the monitor saw it: a measurement, and what answered it if anything did.
 #[derive(Debug, Clone, PartialEq)]
@@ -95,7 +95,7 @@ impl StepRow {
         let st = self.stats.as_ref();
         let opt = |v: Option<String>| v.unwrap_or_default();
         format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             m.run_id,
             m.seq,
             self.t_s,
@@ -109,6 +109,8 @@ impl StepRow {
             opt(st.map(|s| (s.latency_us as f64 / 1e3).to_string())),
             opt(st.map(|s| (s.solve_us as f64 / 1e3).to_string())),
             opt(st.map(|s| s.iterations.to_string())),
+            opt(st.map(|s| s.fallbacks.to_string())),
+            opt(st.map(|s| s.deadline_misses.to_string())),
             opt(st.map(|s| s.status.clone())),
         )
     }
@@ -509,7 +511,7 @@ mod tests {
             );
         }
         assert!(
-            full.csv_line().ends_with(",39,1.5,1.2,3,converged"),
+            full.csv_line().ends_with(",39,1.5,1.2,3,0,0,converged"),
             "{}",
             full.csv_line()
         );
@@ -605,12 +607,12 @@ mod summary_tests {
         let path = std::env::temp_dir().join(format!("appj-summary-{}.csv", std::process::id()));
         let body = [
             CSV_HEADER,
-            "9,0,0,0,30,50,4,3,3,38,1,0,0,waiting",
-            "9,1,0.5,0.5,37,50,4,3,3,38,2,1,3,converged",
-            "9,2,1,1,38.5,50,4,3,3,40,3,2,3,converged",
-            "9,3,1.5,1.5,39,50,4,3,3,40,3,2,3,converged",
+            "9,0,0,0,30,50,4,3,3,38,1,0,0,0,0,waiting",
+            "9,1,0.5,0.5,37,50,4,3,3,38,2,1,3,0,0,converged",
+            "9,2,1,1,38.5,50,4,3,3,40,3,2,3,0,0,converged",
+            "9,3,1.5,1.5,39,50,4,3,3,40,3,2,3,0,0,converged",
             // A restarted plant: its sample 4 does not follow the old run's step 3.
-            "10,4,2,2,20,50,4,,,,,,,",
+            "10,4,2,2,20,50,4,,,,,,,,,",
         ]
         .join("\n");
         std::fs::write(&path, body).unwrap();
