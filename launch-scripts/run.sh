@@ -5,7 +5,8 @@
 #
 #   launch-scripts/run.sh [--period S] [--duration S] [--distance PROFILE] [--noise STD]
 #                         [--controller npv|neural|deepc|mpc] [--reference REF]
-#                         [--jet ID] [--secure] [--release] [--memory FILE] [--out DIR]
+#                         [--jet ID] [--endpoint EP] [--secure] [--release] [--memory FILE]
+#                         [--out DIR]
 #
 # --period    wall-clock seconds per 0.5 s sample (default 0.5; 0.05 plays 10x faster)
 # --duration  model seconds to run (default 120); 0 runs until Ctrl-C
@@ -14,6 +15,7 @@
 # --controller  which controller (default npv)
 # --reference Ts reference: tracking, a constant °C, or steps `t:°C,...` (default tracking)
 # --jet       jet id (default jet0)
+# --endpoint  where the plant node listens and the others connect (default tcp/127.0.0.1:7447)
 # --secure    run the secured loop: the plant node is a router enforcing the access-control
 #             rules of configs/zenoh/secure-router.json5, the others authenticate as its clients
 # --release   build and run the release binaries (optimised; the first build takes longer)
@@ -36,6 +38,7 @@ reference=tracking
 secure=0
 profile=debug
 memory=""
+endpoint=tcp/127.0.0.1:7447
 while [ $# -gt 0 ]; do
   case "$1" in
     --period) period="$2"; shift 2 ;;
@@ -49,7 +52,8 @@ while [ $# -gt 0 ]; do
     --secure) secure=1; shift ;;
     --release) profile=release; shift ;;
     --memory) memory="$2"; shift 2 ;;
-    -h|--help) sed -n '2,25p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --endpoint) endpoint="$2"; shift 2 ;;
+    -h|--help) sed -n '2,27p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run.sh: unknown option $1 (try --help)" >&2; exit 2 ;;
   esac
 done
@@ -76,14 +80,14 @@ if [ "$duration" != "0" ]; then
   count_args=(--count "$samples")
 fi
 
-plant_net=()
-client_net=()
-controller_net=()
+plant_net=(--listen "$endpoint")
+client_net=(--connect "$endpoint")
+controller_net=(--connect "$endpoint")
 if [ "$secure" = 1 ]; then
-  plant_net=(--zenoh-config configs/zenoh/secure-router.json5)
-  client_net=(--zenoh-config configs/zenoh/secure-client.json5
+  plant_net+=(--zenoh-config configs/zenoh/secure-router.json5)
+  client_net+=(--zenoh-config configs/zenoh/secure-client.json5
     --zenoh-user monitor --zenoh-password-file configs/zenoh/users.txt)
-  controller_net=(--zenoh-config configs/zenoh/secure-client.json5
+  controller_net+=(--zenoh-config configs/zenoh/secure-client.json5
     --zenoh-user controller --zenoh-password-file configs/zenoh/users.txt)
 fi
 

@@ -38,7 +38,9 @@ duration=$(awk -v n="$steps" 'BEGIN { printf "%g", (n - 1) * 0.5 }')
 reference=$(awk -v d="$duration" 'BEGIN { split("37 39.5 38 40.5", r, " ");
   for (t = 0; t <= d; t += 30) printf "%s%d:%s", (t ? "," : ""), t, r[(t / 30) % 4 + 1] }')
 # The monitor's table is not needed for hours: keep it off the terminal.
-launch-scripts/run.sh --period "$period" --duration "$duration" "${release[@]}" \
+# An endpoint of its own, so that nothing else on this machine joins its network.
+port=$(( 20000 + RANDOM % 20000 ))
+launch-scripts/run.sh --period "$period" --duration "$duration" "${release[@]}" --endpoint "tcp/127.0.0.1:$port" \
   --reference "$reference" --distance random:1 --memory "$out/rss.csv" --out "$out" > /dev/null
 profile=debug
 [ ${#release[@]} -gt 0 ] && profile=release

@@ -419,6 +419,16 @@ mod tests {
         );
         assert!((s.metrics.test_mse - stored.test_mse).abs() < 1e-9 * (1.0 + stored.test_mse));
         assert!(tuned.meta.training["init_from"]["metrics"].is_object());
+        // A fine-tune that runs its epochs moves the weights from the start model's, keeps
+        // its scalers and records where it started.
+        let (ran, s) = train_model(&ts, &tune, &stop, &mut |_| {}).unwrap();
+        assert_eq!(s.epochs_run, 2);
+        assert_ne!(ran.weights.hyper, model.weights.hyper);
+        assert_eq!(ran.meta.scalers, model.meta.scalers);
+        assert_eq!(
+            ran.meta.training["init_from"]["model"],
+            serde_json::json!(dir.display().to_string())
+        );
         // On other data the start model's scaling is kept, not refitted.
         let other_ts = load_or_generate(None, &GenerateSettings { seed: 6, ..gen }).unwrap();
         let refit = Dataset::from_timeseries(&other_ts, Horizons::default(), Split::default())

@@ -1,8 +1,13 @@
 //! The shipped secured configuration (the plant node a router with
 //! configs/zenoh/secure-router.json5, everyone else its clients with secure-client.json5 and the
-//! credentials of configs/zenoh/users.txt): only the controller may drive the
-//! setpoint key and only the plant the measurement key; other authenticated users may watch,
-//! and a peer without credentials cannot connect at all.
+//! credentials of configs/zenoh/users.txt): only the controller may drive the setpoint and
+//! statistics keys, only the operator the reference key, and only the plant the measurement
+//! key; other authenticated users may watch, and a peer without credentials or with a wrong
+//! password cannot connect at all.
+//!
+//! No fixed waits: a publication is known to have passed (or been refused at) the router once
+//! a liveliness query from the same session has been answered, since both travel the same
+//! link in order; and a subscriber is known to be in place once a probe reaches it.
 
 use crate::support::{endpoint, free_port, subscriber_to};
 use appj::node::net::{NetArgs, Role};
@@ -38,30 +43,85 @@ async fn open(args: NetArgs, role: Role) -> zenoh::Session {
     zenoh::open(args.to_config(role).unwrap()).await.unwrap()
 }
 
-/// Payloads received on `key` by `sub` within a short wait.
-async fn received(
-    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-) -> Vec<Vec<u8>> {
-    tokio::time::sleep(Duration::from_millis(400)).await;
+type Sub = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// Waits until everything `session` has sent so far has been through the router: a liveliness
+/// query goes out on the same link after it and its answer comes back through the router.
+async fn flushed(session: &zenoh::Session) {
+    let replies = session
+        .liveliness()
+        .get("appj/**")
+        .timeout(Duration::from_secs(5))
+        .await
+        .unwrap();
+    while replies.recv_async().await.is_ok() {}
+}
+
+/// Publishes a probe from `from` on `topic` until `sub` sees one: the route is in place.
+async fn route_ready(from: &zenoh::Session, jet: &JetId, topic: Topic, sub: &Sub) {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
+    loop {
+        from.put(topic_key(jet, topic), b"probe".to_vec())
+            .await
+            .unwrap();
+        if tokio::time::timeout(Duration::from_millis(100), sub.recv_async())
+            .await
+            .is_ok()
+        {
+            break;
+        }
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "no route for {topic:?}"
+        );
+    }
+    // Probes still on their way land before the next flush; drop them.
+    flushed(from).await;
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    while sub.try_recv().ok().flatten().is_some() {}
+}
+
+/// What `sub` received, once `senders` have flushed their publications through the router.
+async fn received(sub: &Sub, senders: &[&zenoh::Session]) -> Vec<Vec<u8>> {
+    for s in senders {
+        flushed(s).await;
+    }
+    // The router has forwarded what it accepted before it answered; let delivery finish.
+    tokio::time::sleep(Duration::from_millis(50)).await;
     sub.drain()
         .map(|s| s.payload().to_bytes().into_owned())
+        .filter(|p| p != b"probe")
         .collect()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn only_the_controller_drives_setpoints_and_only_the_plant_measurements() {
+async fn each_key_is_published_only_by_its_role() {
     let ep = endpoint(free_port());
     let jet = JetId::new("guarded").unwrap();
     let plant = open(router_args(&ep), Role::Listener).await;
     let controller = open(client_args("controller", &ep), Role::Connector).await;
+    let operator = open(client_args("operator", &ep), Role::Connector).await;
     let stray = open(client_args("monitor", &ep), Role::Connector).await;
     let watcher = open(client_args("monitor", &ep), Role::Connector).await;
-    tokio::time::sleep(Duration::from_millis(500)).await;
 
     let setpoints_at_plant = subscriber_to(&plant, &jet, Topic::Setpoint).await;
+    // Deliveries within one session do not pass the router: every check below subscribes on a
+    // session other than the publishers it checks.
+    let references_at_watcher = subscriber_to(&watcher, &jet, Topic::Reference).await;
+    let stats_at_watcher = subscriber_to(&watcher, &jet, Topic::Stats).await;
     let measurements_at_controller = subscriber_to(&controller, &jet, Topic::Measurement).await;
     let measurements_at_watcher = subscriber_to(&watcher, &jet, Topic::Measurement).await;
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    route_ready(&controller, &jet, Topic::Setpoint, &setpoints_at_plant).await;
+    route_ready(&operator, &jet, Topic::Reference, &references_at_watcher).await;
+    route_ready(&controller, &jet, Topic::Stats, &stats_at_watcher).await;
+    route_ready(
+        &plant,
+        &jet,
+        Topic::Measurement,
+        &measurements_at_controller,
+    )
+    .await;
+    while measurements_at_watcher.try_recv().ok().flatten().is_some() {}
 
     let put = |s: &zenoh::Session, topic: Topic, payload: &'static [u8]| {
         let s = s.clone();
@@ -70,47 +130,70 @@ async fn only_the_controller_drives_setpoints_and_only_the_plant_measurements() 
     };
     put(&controller, Topic::Setpoint, b"from the controller").await;
     put(&stray, Topic::Setpoint, b"from a stray").await;
+    put(&operator, Topic::Setpoint, b"from the operator").await;
+    put(&operator, Topic::Reference, b"reference from the operator").await;
+    put(
+        &controller,
+        Topic::Reference,
+        b"reference from the controller",
+    )
+    .await;
+    put(&stray, Topic::Reference, b"reference from a stray").await;
+    put(&controller, Topic::Stats, b"stats from the controller").await;
+    put(&operator, Topic::Stats, b"stats from the operator").await;
     put(&plant, Topic::Measurement, b"from the plant").await;
     put(&stray, Topic::Measurement, b"forged").await;
+    put(&operator, Topic::Measurement, b"forged by the operator").await;
 
+    let all: [&zenoh::Session; 4] = [&controller, &operator, &stray, &plant];
     assert_eq!(
-        received(&setpoints_at_plant).await,
+        received(&setpoints_at_plant, &all).await,
         [b"from the controller".to_vec()]
     );
     assert_eq!(
-        received(&measurements_at_controller).await,
+        received(&references_at_watcher, &all).await,
+        [b"reference from the operator".to_vec()]
+    );
+    assert_eq!(
+        received(&stats_at_watcher, &all).await,
+        [b"stats from the controller".to_vec()]
+    );
+    assert_eq!(
+        received(&measurements_at_controller, &all).await,
         [b"from the plant".to_vec()]
     );
     // Watching is allowed.
     assert_eq!(
-        received(&measurements_at_watcher).await,
+        received(&measurements_at_watcher, &all).await,
         [b"from the plant".to_vec()]
     );
 
-    // Without credentials (or with a wrong password) a client gets no session at all.
-    let mut anonymous = client_args("monitor", &ep)
-        .to_config(Role::Connector)
-        .unwrap();
-    anonymous
-        .insert_json5("transport/auth/usrpwd", "{}")
-        .unwrap();
-    anonymous
-        .insert_json5("connect/timeout_ms", "1000")
-        .unwrap();
-    assert!(
-        zenoh::open(anonymous).await.is_err(),
-        "anonymous client connected"
-    );
-    let mut wrong = client_args("controller", &ep)
-        .to_config(Role::Connector)
-        .unwrap();
-    wrong
-        .insert_json5("transport/auth/usrpwd/password", "\"guess\"")
-        .unwrap();
-    wrong.insert_json5("connect/timeout_ms", "1000").unwrap();
-    assert!(zenoh::open(wrong).await.is_err(), "wrong password accepted");
+    // Without credentials, or with a wrong password, a client gets no session at all: the
+    // router closes the link during the authentication, so the connection fails.
+    for (what, key, value) in [
+        ("no credentials", "transport/auth/usrpwd", "{}"),
+        (
+            "a wrong password",
+            "transport/auth/usrpwd/password",
+            "\"guess\"",
+        ),
+    ] {
+        let mut config = client_args("controller", &ep)
+            .to_config(Role::Connector)
+            .unwrap();
+        config.insert_json5(key, value).unwrap();
+        config.insert_json5("connect/timeout_ms", "1000").unwrap();
+        let err = match zenoh::open(config).await {
+            Ok(_) => panic!("a client with {what} connected"),
+            Err(e) => e.to_string(),
+        };
+        assert!(
+            err.contains(&ep) || err.to_lowercase().contains("connect"),
+            "{what}: {err}"
+        );
+    }
 
-    for s in [watcher, stray, controller, plant] {
+    for s in [watcher, stray, operator, controller, plant] {
         s.close().await.unwrap();
     }
 }

@@ -118,3 +118,70 @@ async fn a_failing_or_missing_program_is_a_clear_error() {
     );
     s.close().await.unwrap();
 }
+
+/// No controller answers: after the watchdog time the bridge writes the safe input to the
+/// program (`"source":"watchdog"`), and when the bridge stops it writes the safe input once
+/// more (`"source":"shutdown"`) before it closes the program's stdin. Both carry the latest
+/// measurement's number as an integer.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_bridge_writes_the_watchdog_and_shutdown_lines() {
+    let s = session(None, None).await;
+    let jet = JetId::new("unattended").unwrap();
+    let dir = std::env::temp_dir().join(format!("appj-bridge-lines-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let received = dir.join("stdin.jsonl");
+    // The program copies its stdin to a file (fd 3: a background job's own stdin is /dev/null)
+    // and prints a measurement every 20 ms.
+    let script = r#"exec 3<&0; cat <&3 > "$1" & i=0; while [ $i -lt 500 ]; do echo '{"ts_c": 35, "tg_c": 50, "distance_mm": 4}'; i=$((i+1)); sleep 0.02; done"#;
+    let settings = BridgeSettings {
+        jet: jet.clone(),
+        command: vec![
+            "sh".into(),
+            "-c".into(),
+            script.into(),
+            "sh".into(),
+            received.display().to_string(),
+        ],
+        watchdog: Duration::from_millis(300),
+        exit_grace: Duration::from_millis(500),
+        ..BridgeSettings::default()
+    };
+    let measurements = subscriber_to(&s, &jet, Topic::Measurement).await;
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let bridge = tokio::spawn({
+        let s = s.clone();
+        async move {
+            run_bridge(&s, settings, async {
+                let _ = stopped.await;
+            })
+            .await
+        }
+    });
+    // Let it run well past the watchdog time, then stop it.
+    for _ in 0..40 {
+        next_payload(&measurements, Duration::from_secs(10)).await;
+    }
+    stop.send(()).unwrap();
+    // The program never exits by itself: it is killed after the grace time, or ends on a
+    // broken pipe once the bridge stops reading; either is the bridge's normal stop here.
+    let _ = tokio::time::timeout(Duration::from_secs(10), bridge)
+        .await
+        .expect("the bridge stops")
+        .unwrap();
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&received)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    std::fs::remove_dir_all(&dir).unwrap();
+    let sources: Vec<&str> = lines
+        .iter()
+        .map(|l| l["source"].as_str().unwrap())
+        .collect();
+    assert_eq!(sources, ["watchdog", "shutdown"], "{lines:?}");
+    for l in &lines {
+        assert_eq!(l["power_w"], 1.5, "{l}");
+        assert!(l["answers_seq"].is_u64(), "{l}");
+    }
+    s.close().await.unwrap();
+}

@@ -1,7 +1,7 @@
 //! Both nodes in one process over Zenoh: NPV-DeePC on the shipped HyperDNN closes the loop
 //! around the simulated jet.
 
-use crate::support::{linked_sessions, npv_controller, spawn_plant, subscriber_to};
+use crate::support::{linked_sessions, npv_controller, spawn_plant, subscriber_to, wait_for_token};
 use appj::limits::INPUT_BOUNDS;
 use appj::node::controller::{run_controller, ControllerCore, ControllerSettings, Reference};
 use appj::node::plant::PlantSettings;
@@ -36,7 +36,7 @@ async fn npv_deepc_tracks_a_reference_change_between_two_sessions() {
             .await
         }
     });
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    wait_for_token(&plant_side, &jet, "controller", Duration::from_secs(10)).await;
     let samples = 70;
     let settings = PlantSettings {
         jet: jet.clone(),
@@ -50,7 +50,8 @@ async fn npv_deepc_tracks_a_reference_change_between_two_sessions() {
         .expect("plant finishes")
         .unwrap()
         .unwrap();
-    tokio::time::sleep(Duration::from_millis(200)).await;
+    // The plant stays a period after its last sample for the answer to reach it (run_plant),
+    // so the controller has answered every sample by now.
     stop_tx.send(()).unwrap();
     let ctl_counters = ctl.await.unwrap().unwrap();
 

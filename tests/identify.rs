@@ -171,19 +171,21 @@ async fn identify_refuses_a_jet_without_a_plant_or_with_a_controller() {
         )
         .unwrap()
     };
-    let wait = Duration::from_millis(500);
-    let err = run_identify(
-        &b,
-        core(),
-        &out,
-        &meta(),
-        wait,
-        |_| {},
-        std::future::pending(),
-    )
-    .await
-    .unwrap_err()
-    .to_string();
+    let refusal = || async {
+        run_identify(
+            &b,
+            core(),
+            &out,
+            &meta(),
+            Duration::from_millis(500),
+            |_| {},
+            std::future::pending(),
+        )
+        .await
+        .unwrap_err()
+        .to_string()
+    };
+    let err = refusal().await;
     assert!(
         err.contains("no plant node or bridge is alive on jet nobody"),
         "{err}"
@@ -199,19 +201,8 @@ async fn identify_refuses_a_jet_without_a_plant_or_with_a_controller() {
         .declare_token(appj_msgs::alive_key(&jet, "controller"))
         .await
         .unwrap();
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let err = run_identify(
-        &b,
-        core(),
-        &out,
-        &meta(),
-        wait,
-        |_| {},
-        std::future::pending(),
-    )
-    .await
-    .unwrap_err()
-    .to_string();
+    crate::support::wait_for_token(&b, &jet, "controller", Duration::from_secs(10)).await;
+    let err = refusal().await;
     assert!(err.contains("a controller is driving jet nobody"), "{err}");
     assert!(!out.exists());
     plant.undeclare().await.unwrap();

@@ -145,3 +145,65 @@ async fn ctrl_c_stops_the_monitor_binary_with_its_recording_whole() {
         .collect();
     assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1), "{seqs:?}");
 }
+
+/// `appj plot` draws a recording as an SVG and `appj summary` prints its figures as JSON, as
+/// the commands a user runs on `runs/<timestamp>/recording.csv`.
+#[test]
+fn plot_and_summary_read_a_recording() {
+    let dir = std::env::temp_dir().join(format!("appj-plot-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let csv = dir.join("recording.csv");
+    let mut text = String::from(CSV_HEADER);
+    for k in 0..40 {
+        let status = if k < 5 { "waiting" } else { "converged" };
+        let ts = 32.0 + 0.15 * k as f64;
+        text += &format!(
+            "\n7,{k},{},{},{ts},55,4,4,3,38,1.5,1.2,3,0,0,{status}",
+            0.5 * k as f64,
+            0.05 * k as f64
+        );
+    }
+    std::fs::write(&csv, text).unwrap();
+    let appj = env!("CARGO_BIN_EXE_appj");
+    let svg = dir.join("figure.svg");
+    let out = std::process::Command::new(appj)
+        .arg("plot")
+        .arg(&csv)
+        .arg("--out")
+        .arg(&svg)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let drawn = std::fs::read_to_string(&svg).unwrap();
+    assert!(
+        drawn.contains("<svg") && drawn.contains("polyline"),
+        "not a figure"
+    );
+    let out = std::process::Command::new(appj)
+        .arg("summary")
+        .arg(&csv)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["rows"], 40);
+    assert_eq!(summary["statuses"]["converged"], 35);
+    assert_eq!(summary["latency_p99_ms"], 1.5);
+    // A file that is not a recording: an error that names it, and no output.
+    let out = std::process::Command::new(appj)
+        .arg("summary")
+        .arg(dir.join("missing.csv"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("missing.csv"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

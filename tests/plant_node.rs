@@ -182,3 +182,70 @@ async fn jets_with_different_ids_do_not_interfere() {
     );
     s.close().await.unwrap();
 }
+
+/// `--wait-for-controller`: the plant publishes nothing until the jet's controller token is
+/// declared, then starts at sequence number 0. `--wait-for-subscriber`: likewise for a
+/// subscriber to the measurements. A wait that runs out starts the plant anyway.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_plant_waits_for_its_controller_or_subscriber_before_the_first_sample() {
+    let (plant_side, client) = linked_sessions().await;
+    let jet = JetId::new("waiting").unwrap();
+    let measurements = subscriber_to(&client, &jet, Topic::Measurement).await;
+    let settings = PlantSettings {
+        wait_for_controller: Some(Duration::from_secs(20)),
+        max_samples: Some(5),
+        ..fast_settings("waiting")
+    };
+    let (node, _) = spawn_plant(&plant_side, settings);
+    // A subscriber is there, but no controller: nothing comes.
+    let early = tokio::time::timeout(Duration::from_millis(600), measurements.recv_async()).await;
+    assert!(early.is_err(), "the plant did not wait for the controller");
+    let token = client
+        .liveliness()
+        .declare_token(alive_key(&jet, "controller"))
+        .await
+        .unwrap();
+    let first: Measurement =
+        decode(&next_payload(&measurements, Duration::from_secs(5)).await).unwrap();
+    assert_eq!(first.seq, 0);
+    tokio::time::timeout(Duration::from_secs(10), node)
+        .await
+        .unwrap()
+        .unwrap()
+        .unwrap();
+    token.undeclare().await.unwrap();
+
+    // Waiting for a subscriber: the plant starts when one declares itself.
+    let other = JetId::new("watched-first").unwrap();
+    let settings = PlantSettings {
+        wait_for_subscriber: Some(Duration::from_secs(20)),
+        max_samples: Some(3),
+        ..fast_settings("watched-first")
+    };
+    let (node, _) = spawn_plant(&plant_side, settings);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let late = subscriber_to(&client, &other, Topic::Measurement).await;
+    let first: Measurement = decode(&next_payload(&late, Duration::from_secs(5)).await).unwrap();
+    assert_eq!(first.seq, 0, "the plant did not wait for the subscriber");
+    tokio::time::timeout(Duration::from_secs(10), node)
+        .await
+        .unwrap()
+        .unwrap()
+        .unwrap();
+
+    // A wait that runs out: the plant starts anyway.
+    let settings = PlantSettings {
+        wait_for_controller: Some(Duration::from_millis(200)),
+        max_samples: Some(3),
+        ..fast_settings("nobody-comes")
+    };
+    let (node, _) = spawn_plant(&plant_side, settings);
+    let counters = tokio::time::timeout(Duration::from_secs(10), node)
+        .await
+        .expect("the plant starts without its controller")
+        .unwrap()
+        .unwrap();
+    assert_eq!(counters.measurements, 3);
+    plant_side.close().await.unwrap();
+    client.close().await.unwrap();
+}

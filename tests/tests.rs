@@ -3,6 +3,7 @@
 mod access_control;
 mod bridge;
 mod closed_loop;
+mod experiments;
 mod faults;
 mod identify;
 mod monitor;

@@ -11,8 +11,9 @@ use std::time::Duration;
 /// is waiting for measurements.
 #[test]
 fn ctrl_c_stops_the_controller_daemon_cleanly() {
-    let ep = endpoint(free_port());
-    let args = ["run", "--jet", "interrupted", "--listen", &ep];
+    // Its own endpoints only: the default connect endpoint may be another loop's (a soak).
+    let (ep, nobody) = (endpoint(free_port()), endpoint(free_port()));
+    let args = ["run", "--jet", "interrupted", "--listen", &ep, "--connect", &nobody];
     // The workspace root, where the default model paths (`models/…`) resolve.
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
     let mut controller = Daemon::start(env!("CARGO_BIN_EXE_controller-node"), &args, root);
@@ -65,4 +66,48 @@ fn a_missing_corrupt_or_mismatched_model_stops_the_daemon_at_start() {
         assert!(!err.contains("controller node running"), "{err}");
     }
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// `--controller neural|deepc|mpc`: each daemon builds its controller (DeePC and MPC from the
+/// regenerated training data), runs, declares the jet's `controller` liveliness token (what the
+/// plant's `--wait-for-controller` waits for), and stops cleanly.
+#[test]
+fn every_controller_kind_starts_declares_its_token_and_stops() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    for kind in ["neural", "deepc", "mpc"] {
+        let (ep, nobody) = (endpoint(free_port()), endpoint(free_port()));
+        let jet = format!("cli-{kind}");
+        let args = [
+            "run", "--jet", &jet, "--controller", kind, "--listen", &ep, "--connect", &nobody,
+        ];
+        let mut controller = Daemon::start(env!("CARGO_BIN_EXE_controller-node"), &args, root);
+        controller.expect_log("controller node running", Duration::from_secs(120));
+        let key = format!("appj/{jet}/alive/controller");
+        let found = rt.block_on(async {
+            let mut config =
+                appj::node::net::loopback_config(&[], std::slice::from_ref(&ep)).unwrap();
+            config.insert_json5("listen/endpoints", "[]").unwrap();
+            let session = zenoh::open(config).await.unwrap();
+            let tokens = session
+                .liveliness()
+                .declare_subscriber(key.as_str())
+                .history(true)
+                .await
+                .unwrap();
+            let token = tokio::time::timeout(Duration::from_secs(10), tokens.recv_async()).await;
+            let found = token
+                .ok()
+                .and_then(|t| t.ok())
+                .map(|t| t.key_expr().to_string());
+            session.close().await.unwrap();
+            found
+        });
+        assert_eq!(found.as_deref(), Some(key.as_str()), "{kind}");
+        let log = controller.stop_cleanly(Signal::SIGINT);
+        assert!(log.contains(&format!("controller=\"{kind}\"")), "{log}");
+    }
 }

@@ -146,6 +146,7 @@ fn keys_come_from_one_place() {
     );
     assert_eq!(topic_key(&jet, Topic::Setpoint), "appj/lab-3/setpoint");
     assert_eq!(topic_key(&jet, Topic::Stats), "appj/lab-3/stats");
+    assert_eq!(topic_key(&jet, Topic::Reference), "appj/lab-3/reference");
     assert_eq!(alive_key(&jet, "plant"), "appj/lab-3/alive/plant");
     assert_eq!(JetId::default().as_str(), "jet0");
     for bad in ["", "a/b", "a*", "x y", &"j".repeat(65)] {

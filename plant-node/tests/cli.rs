@@ -270,3 +270,38 @@ fn steady_state_takes_a_plant_variant_and_refuses_a_bad_one() {
     assert!(!out.status.success() && err.contains("k_s"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// "Output row k is the plant output at the end of input row k": a power step in input row 4
+/// shows in output row 4 (the sample over which it was held), not a row later, and matches a
+/// one-sample simulation of the library from the steady state.
+#[test]
+fn simulate_aligns_each_output_row_with_its_input_row() {
+    let csv = "power_w,flow_slm,distance_mm\n3,3,4\n3,3,4\n3,3,4\n3,3,4\n7,3,4\n7,3,4\n";
+    let out = plant_node(&["simulate"], csv);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let ts: Vec<f64> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    let u = |p| appj::plant::Inputs {
+        power_w: p,
+        flow_slm: 3.0,
+    };
+    let mut plant = appj::plant::Plant::at_steady_state(u(3.0), 4.0).unwrap();
+    let after_one = plant.advance(u(7.0), 4.0, 0.5).unwrap().ts_c;
+    assert!(
+        (ts[3] - ts[0]).abs() < 1e-9,
+        "rows 0–3 hold the steady state: {ts:?}"
+    );
+    assert!(
+        (ts[4] - after_one).abs() < 1e-9,
+        "row 4 is the response to row 4: {ts:?}"
+    );
+    assert!(ts[5] > ts[4], "{ts:?}");
+}

@@ -363,28 +363,28 @@ fn bad_requests_are_errors_and_leave_the_plan_alone() {
 
 /// Whenever the shipped SQP tolerances report convergence, the plan is within `tol_step` of
 /// the tightly converged solution: the convergence test's distance estimate is not optimistic.
-/// The second reference is the KKT test's (P at its bound, Gauss–Newton contracting by only
-/// ≈ 0.7 per iteration), where a test on the relative cost decrease alone stopped 0.03 W short.
+/// The first reference must converge. The second is the KKT test's (P at its bound,
+/// Gauss–Newton contracting by only ≈ 0.7 per iteration), where a test on the relative cost
+/// decrease alone stopped 0.03 W short and claimed convergence; it may instead end at the
+/// iteration cap, reported as such.
 #[test]
 fn shipped_tolerances_stop_within_tol_step_of_the_solution() {
     let n = 5;
     let mut shipped = config(n);
     shipped.sqp = ControlConfig::default().sqp;
-    let mut converged = 0;
-    for req in [
+    for (k, req) in [
         request(n, |i| 34.0 + 0.5 * i as f64),
         request(n, |i| if i < 2 { 34.0 } else { 39.0 }),
-    ] {
+    ]
+    .into_iter()
+    .enumerate()
+    {
         let toy = || Toy::new(n, false);
         let mut tight =
             SqpController::new("toy", toy(), &config(n), ObjectiveKind::Tracking).unwrap();
         tight.step(&req).unwrap();
         let mut ctl = SqpController::new("toy", toy(), &shipped, ObjectiveKind::Tracking).unwrap();
         let out = ctl.step(&req).unwrap();
-        if out.status != StepStatus::Converged {
-            continue;
-        }
-        converged += 1;
         let err = ctl
             .plan()
             .unwrap()
@@ -392,13 +392,18 @@ fn shipped_tolerances_stop_within_tol_step_of_the_solution() {
             .zip(tight.plan().unwrap())
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, f64::max);
-        assert!(
-            err < shipped.sqp.tol_step,
-            "converged {err} W from the solution after {} iterations",
-            out.iterations
-        );
+        match out.status {
+            StepStatus::Converged => assert!(
+                err < shipped.sqp.tol_step,
+                "reference {k}: converged {err} W from the solution after {} iterations",
+                out.iterations
+            ),
+            // The slowly contracting case may use up the iterations; then it says so, and its
+            // iterate is still close.
+            StepStatus::MaxIterations if k == 1 => assert!(err < 0.05, "reference {k}: {err} W"),
+            other => panic!("reference {k}: {other:?} after {} iterations", out.iterations),
+        }
     }
-    assert!(converged > 0, "the reachable reference must converge");
 }
 
 /// With a disturbance gain of 1 the estimate is the last one-step prediction error, and it

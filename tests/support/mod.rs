@@ -102,3 +102,25 @@ pub async fn publisher_to(
         .await
         .expect("declare a publisher")
 }
+
+/// Waits until the liveliness token `appj/{jet}/alive/{node}` is seen by `session`: a node
+/// declares its token after its subscribers, so they are in place too. Fails the test after
+/// `timeout`.
+pub async fn wait_for_token(
+    session: &zenoh::Session,
+    jet: &appj_msgs::JetId,
+    node: &str,
+    timeout: Duration,
+) {
+    let tokens = session
+        .liveliness()
+        .declare_subscriber(appj_msgs::alive_key(jet, node))
+        .history(true)
+        .await
+        .expect("declare a liveliness subscriber");
+    tokio::time::timeout(timeout, tokens.recv_async())
+        .await
+        .unwrap_or_else(|_| panic!("no {node} token for {jet} within {timeout:?}"))
+        .expect("liveliness subscriber closed");
+    tokens.undeclare().await.expect("undeclare");
+}

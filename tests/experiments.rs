@@ -1,0 +1,100 @@
+//! The README's headline results, guarded: the `tracking` experiment with every controller
+//! (noise-free and noisy), the distance sweep at 4 mm and the dose, in lock-step simulation
+//! with the shipped models and configuration. A change that makes NPV-DeePC lose its ranking
+//! or worsens its figures beyond the margin fails here (README "Status", docs/results.md).
+
+use appj::control::ControlConfig;
+use appj::experiment::metrics::RunMetrics;
+use appj::experiment::suite::{run_scenario, ControllerKind, SuiteSources};
+use appj::experiment::{run_closed_loop, RunSpec, ScenarioKind};
+use appj::plant::PlantModel;
+use std::path::Path;
+
+/// How much worse than the README's figures a result may be before this fails, °C: the
+/// figures move by less than a thousandth with the machine (the runs are deterministic).
+const MARGIN_C: f64 = 0.005;
+
+fn shipped() -> (ControlConfig, SuiteSources) {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let config = ControlConfig::load(&root.join("configs/control.toml")).unwrap();
+    (config, SuiteSources::shipped(root))
+}
+
+fn rmse(metrics: &[RunMetrics], controller: &str, variant: &str) -> f64 {
+    metrics
+        .iter()
+        .find(|m| m.controller == controller && m.variant == variant)
+        .unwrap_or_else(|| panic!("no {controller} {variant} run"))
+        .rmse_c
+}
+
+#[test]
+fn npv_deepc_tracks_best_at_the_readme_figures() {
+    let (config, sources) = shipped();
+    let (_, metrics) = run_scenario(
+        ScenarioKind::Tracking,
+        &ControllerKind::ALL,
+        true,
+        &config,
+        &sources,
+        &PlantModel::default(),
+    )
+    .unwrap();
+    // README: "NPV-DeePC tracks best (0.082 / 0.106 °C noise-free / noisy)".
+    for (variant, figure) in [("noise-free", 0.082), ("noisy", 0.106)] {
+        let npv = rmse(&metrics, "npv", variant);
+        assert!(
+            npv <= figure + MARGIN_C,
+            "{variant}: {npv:.4} °C > {figure}"
+        );
+        for other in ["neural", "deepc", "mpc"] {
+            let theirs = rmse(&metrics, other, variant);
+            assert!(
+                npv < theirs,
+                "{variant}: npv {npv:.4} not better than {other} {theirs:.4}"
+            );
+        }
+    }
+    let npv: Vec<&RunMetrics> = metrics.iter().filter(|m| m.controller == "npv").collect();
+    assert!(
+        npv.iter().all(|m| m.violations == 0 && m.fallbacks == 0),
+        "{npv:?}"
+    );
+}
+
+#[test]
+fn npv_deepc_is_best_at_4mm_and_delivers_the_dose_within_its_bounds() {
+    let (config, sources) = shipped();
+    let train = appj::experiment::suite::training_data(&sources.data).unwrap();
+    let sweep = RunSpec::for_scenario(ScenarioKind::DistanceSweep, false, 7);
+    let at_4mm = sweep.iter().find(|s| s.variant == "d=4mm").unwrap();
+    let result = |kind: ControllerKind, spec: &RunSpec, objective| {
+        let mut c =
+            appj::experiment::suite::build(kind, objective, &config, &sources, Some(&train))
+                .unwrap();
+        appj::experiment::metrics::metrics(&run_closed_loop(c.as_mut(), spec).unwrap())
+    };
+    let tracking = appj::control::ObjectiveKind::Tracking;
+    let npv = result(ControllerKind::Npv, at_4mm, tracking).rmse_c;
+    let deepc = result(ControllerKind::Deepc, at_4mm, tracking).rmse_c;
+    // docs/results.md: 0.030 against DeePC's 0.035 °C at 4 mm.
+    assert!(
+        npv <= 0.030 + MARGIN_C && npv < deepc,
+        "npv {npv:.4}, deepc {deepc:.4}"
+    );
+    // README: "meets the dose target with Ts ≤ 42.22 °C" (within 2 % of 0.25 min, Ts ≤ 42.5).
+    for spec in RunSpec::for_scenario(ScenarioKind::Dose, true, 7) {
+        let m = result(
+            ControllerKind::Npv,
+            &spec,
+            appj::control::ObjectiveKind::Dose,
+        );
+        let cem = m.cem_final.unwrap();
+        assert!(
+            (cem - 0.25).abs() <= 0.02 * 0.25,
+            "{}: CEM {cem:.4}",
+            spec.variant
+        );
+        assert!(m.ts_max_c <= 42.5, "{}: Ts {:.2}", spec.variant, m.ts_max_c);
+    }
+}
