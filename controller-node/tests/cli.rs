@@ -13,7 +13,15 @@ use std::time::Duration;
 fn ctrl_c_stops_the_controller_daemon_cleanly() {
     // Its own endpoints only: the default connect endpoint may be another loop's (a soak).
     let (ep, nobody) = (endpoint(free_port()), endpoint(free_port()));
-    let args = ["run", "--jet", "interrupted", "--listen", &ep, "--connect", &nobody];
+    let args = [
+        "run",
+        "--jet",
+        "interrupted",
+        "--listen",
+        &ep,
+        "--connect",
+        &nobody,
+    ];
     // The workspace root, where the default model paths (`models/…`) resolve.
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
     let mut controller = Daemon::start(env!("CARGO_BIN_EXE_controller-node"), &args, root);
@@ -82,7 +90,15 @@ fn every_controller_kind_starts_declares_its_token_and_stops() {
         let (ep, nobody) = (endpoint(free_port()), endpoint(free_port()));
         let jet = format!("cli-{kind}");
         let args = [
-            "run", "--jet", &jet, "--controller", kind, "--listen", &ep, "--connect", &nobody,
+            "run",
+            "--jet",
+            &jet,
+            "--controller",
+            kind,
+            "--listen",
+            &ep,
+            "--connect",
+            &nobody,
         ];
         let mut controller = Daemon::start(env!("CARGO_BIN_EXE_controller-node"), &args, root);
         controller.expect_log("controller node running", Duration::from_secs(120));

@@ -401,7 +401,10 @@ fn shipped_tolerances_stop_within_tol_step_of_the_solution() {
             // The slowly contracting case may use up the iterations; then it says so, and its
             // iterate is still close.
             StepStatus::MaxIterations if k == 1 => assert!(err < 0.05, "reference {k}: {err} W"),
-            other => panic!("reference {k}: {other:?} after {} iterations", out.iterations),
+            other => panic!(
+                "reference {k}: {other:?} after {} iterations",
+                out.iterations
+            ),
         }
     }
 }
