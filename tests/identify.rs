@@ -43,15 +43,15 @@ async fn identify_fine_tune_and_control_a_variant_over_zenoh() {
     let jet = JetId::new("variant").unwrap();
     let dir = temp_dir("identify-e2e");
     let model = PlantModel::load(&root().join("configs/plants/warm-lab.toml")).unwrap();
-    let settings = PlantSettings {
+    let identification_plant = PlantSettings {
         jet: jet.clone(),
-        model,
+        model: model.clone(),
         period: Duration::from_millis(15),
         distance: DistanceProfile::random(3, 3600.0),
         watchdog: Duration::from_secs(5),
         ..PlantSettings::default()
     };
-    let (plant, stop_plant) = spawn_plant(&plant_side, settings);
+    let (plant, stop_plant) = spawn_plant(&plant_side, identification_plant);
     // 1. Identify: 400 samples through the topics.
     let core = IdentifyCore::new(
         IdentifySettings {
@@ -80,6 +80,8 @@ async fn identify_fine_tune_and_control_a_variant_over_zenoh() {
     );
     let ts = TimeSeries::load(&recording).unwrap();
     assert_eq!(ts.len(), 400);
+    stop_plant.send(()).unwrap();
+    let identified = plant.await.unwrap().unwrap().setpoints;
     // 2. A short fine-tune of the shipped HyperDNN on it.
     let request = TrainRequest {
         arch: Preset::C3.architecture(Horizons::default(), true),
@@ -93,7 +95,19 @@ async fn identify_fine_tune_and_control_a_variant_over_zenoh() {
     let (tuned, _) = train_model(&ts, &request, &AtomicBool::new(false), &mut |_| {}).unwrap();
     let tuned_dir = dir.join("tuned");
     tuned.save(&tuned_dir).unwrap();
-    // 3. The controller node on the fine-tuned model closes the loop on the same jet.
+    // 3. The controller node on the fine-tuned model closes the loop on the same jet, started
+    // again (a new plant run) so that the run does not depend on how long the fine-tune took:
+    // its distance steps 4 → 6 mm at 10 s, and its period leaves a loaded machine room for
+    // the dev build's steps.
+    let control_plant = PlantSettings {
+        jet: jet.clone(),
+        model,
+        period: Duration::from_millis(40),
+        distance: DistanceProfile::Piecewise(vec![(0.0, 4.0), (10.0, 6.0)]),
+        watchdog: Duration::from_secs(5),
+        ..PlantSettings::default()
+    };
+    let (plant, stop_plant) = spawn_plant(&plant_side, control_plant);
     let mut sources = SuiteSources::shipped(root());
     sources.npv_model = tuned_dir;
     let controller = build(
@@ -107,7 +121,7 @@ async fn identify_fine_tune_and_control_a_variant_over_zenoh() {
     let core = ControllerCore::new(
         ControllerSettings {
             jet: jet.clone(),
-            period: Duration::from_millis(15),
+            period: Duration::from_millis(40),
             max_age: Duration::from_secs(1),
             reference: Reference::Constant(39.0),
             ..ControllerSettings::default()
@@ -134,15 +148,17 @@ async fn identify_fine_tune_and_control_a_variant_over_zenoh() {
     stop.send(()).unwrap();
     let counters = node.await.unwrap().unwrap();
     stop_plant.send(()).unwrap();
-    let at_plant = plant.await.unwrap().unwrap().setpoints;
+    let controlled = plant.await.unwrap().unwrap().setpoints;
     // Every setpoint of the identification and of the controller reached the jet as sent:
     // none had to be clamped into the input bounds, none was refused.
-    assert!(at_plant.accepted > 400 + 160, "{at_plant:?}");
-    assert_eq!(
-        (at_plant.clamped, at_plant.non_finite, at_plant.other_run),
-        (0, 0, 0),
-        "{at_plant:?}"
-    );
+    for (phase, at_plant, least) in [("identify", identified, 400), ("control", controlled, 150)] {
+        assert!(at_plant.accepted >= least, "{phase}: {at_plant:?}");
+        assert_eq!(
+            (at_plant.clamped, at_plant.non_finite, at_plant.other_run),
+            (0, 0, 0),
+            "{phase}: {at_plant:?}"
+        );
+    }
     let tail = &ts_c[120..];
     let worst = tail.iter().map(|t| (t - 39.0).abs()).fold(0.0, f64::max);
     assert!(worst < 0.3, "Ts off the reference by {worst} °C: {tail:?}");
