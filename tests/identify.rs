@@ -45,7 +45,7 @@ async fn identify_fine_tune_and_control_a_variant_over_zenoh() {
     let model = PlantModel::load(&root().join("configs/plants/warm-lab.toml")).unwrap();
     let identification_plant = PlantSettings {
         jet: jet.clone(),
-        model: model.clone(),
+        model,
         period: Duration::from_millis(15),
         distance: DistanceProfile::random(3, 3600.0),
         watchdog: Duration::from_secs(5),

@@ -138,6 +138,12 @@ pub struct SqpSettings {
     /// (a stall at the QP's accuracy). Not a test on its own: where Gauss–Newton contracts
     /// slowly the cost stops falling long before the inputs stop moving.
     pub tol_cost: f64,
+    /// When the full step raises the true cost, solve the QP once more with the prediction's
+    /// curvature over that step added (a second-order correction) before shortening it. Off,
+    /// the iterations approach an active soft output bound at half the distance each; on, the
+    /// iteration tail at reference steps shrinks but the closed loop of some models moves
+    /// (`docs/results.md`, "Step time"), so it is off by default.
+    pub second_order_correction: bool,
 }
 
 impl Default for SqpSettings {
@@ -147,6 +153,7 @@ impl Default for SqpSettings {
             max_time_ms: 100.0,
             tol_step: 1e-3,
             tol_cost: 1e-6,
+            second_order_correction: false,
         }
     }
 }

@@ -71,6 +71,8 @@ pub struct SqpController<P: Predictor> {
     f: Vec<f64>,
     jac: DMatrix<f64>,
     y_trial: Vec<f64>,
+    /// The linearisation of a second-order correction (2N), °C.
+    f_soc: Vec<f64>,
     u_trial: Vec<f64>,
     w_trial: Vec<f64>,
     sensitivity: Vec<f64>,
@@ -216,6 +218,7 @@ impl<P: Predictor> SqpController<P> {
             f: vec![0.0; NY * n],
             jac: DMatrix::zeros(NY * n, NU * n),
             y_trial: vec![0.0; NY * n],
+            f_soc: vec![0.0; NY * n],
             u_trial: vec![0.0; NU * n],
             w_trial: vec![0.0; n_w],
             sensitivity: vec![0.0; n],
@@ -579,6 +582,45 @@ impl<P: Predictor> Controller for SqpController<P> {
                 if trial <= cost {
                     accepted = Some(trial);
                     break;
+                }
+                if alpha == 1.0 && sqp.second_order_correction {
+                    // The full step raised the true cost. Where a soft output bound is active
+                    // the usual cause is the prediction's curvature over the step, which
+                    // carries the true outputs past the bound that the QP's linear ones just
+                    // touch; halving the step then only approaches the bound at half the
+                    // distance per iteration. A second-order correction (Nocedal & Wright,
+                    // §18.3) adds that curvature, the true outputs at the full step minus the
+                    // QP's, to the linearisation and solves the QP once more.
+                    for r in 0..self.f.len() {
+                        self.f_soc[r] = self.f[r] + (self.y_trial[r] - solution.y[r]);
+                    }
+                    let corrected = QpData {
+                        f: &self.f_soc,
+                        ..data
+                    };
+                    if let Ok(soc) = self.qp.solve(&corrected, deadline) {
+                        self.u_trial.copy_from_slice(&soc.u);
+                        self.w_trial.copy_from_slice(&soc.w);
+                        predict_full(
+                            &mut self.predictor,
+                            &self.u_trial,
+                            &self.w_trial,
+                            &mut self.y_trial,
+                        );
+                        let trial = true_cost(
+                            weights,
+                            &request.objective,
+                            u_last,
+                            &self.u_trial,
+                            &self.y_trial,
+                            &self.w_trial,
+                            c,
+                        );
+                        if trial <= cost {
+                            accepted = Some(trial);
+                            break;
+                        }
+                    }
                 }
                 alpha *= 0.5;
             }

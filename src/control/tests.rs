@@ -15,6 +15,9 @@ struct Toy {
     linear: bool,
     lambda: f64,
     poison: bool,
+    /// Drive convex in P (`1.5 (e^{0.4 (P − 4)} − 1)`) in place of the tanh: heating towards
+    /// a bound, the linearisation undershoots the true outputs.
+    convex: bool,
 }
 
 impl Toy {
@@ -26,12 +29,16 @@ impl Toy {
             linear,
             lambda: 50.0,
             poison: false,
+            convex: false,
         }
     }
 
     fn drive(&self, p: f64, q: f64) -> (f64, f64, f64) {
         if self.linear {
             (1.2 * (p - 4.0) + 0.4 * (q - 3.0), 1.2, 0.4)
+        } else if self.convex {
+            let e = (0.4 * (p - 4.0)).exp();
+            (1.5 * (e - 1.0) - 0.6 * (q - 3.0), 0.6 * e, -0.6)
         } else {
             let t = (0.5 * (p - 4.0)).tanh();
             (3.0 * t - 0.6 * (q - 3.0), 1.5 * (1.0 - t * t), -0.6)
@@ -128,7 +135,15 @@ fn config(n: usize) -> ControlConfig {
 
 #[test]
 fn toy_jacobian_matches_finite_differences() {
-    let mut toy = Toy::new(4, false);
+    for convex in [false, true] {
+        toy_jacobian_matches_finite_differences_for(Toy {
+            convex,
+            ..Toy::new(4, false)
+        });
+    }
+}
+
+fn toy_jacobian_matches_finite_differences_for(mut toy: Toy) {
     let u: Vec<f64> = (0..8).map(|k| 2.0 + 0.37 * k as f64).collect();
     let mut y = vec![0.0; 8];
     let mut jac = DMatrix::zeros(8, 8);
@@ -652,4 +667,46 @@ fn an_unexplained_error_backs_the_plan_off_the_ts_bound() {
         "{}",
         highest(&second)
     );
+}
+
+/// A reference above the Ts bound at the end of the horizon (a reference step entering the
+/// preview) makes the soft Ts bound active where the prediction curves. Without the
+/// second-order correction every full step overshoots the bound and is halved; with it the
+/// SQP converges in fewer iterations, to the same point.
+#[test]
+fn the_second_order_correction_reaches_the_same_point_in_fewer_iterations() {
+    let n = 5;
+    let req = request(n, |i| if i < 3 { 36.0 } else { 45.0 });
+    let solve = |correction: bool| {
+        let mut c = config(n);
+        c.sqp.second_order_correction = correction;
+        let toy = Toy {
+            convex: true,
+            ..Toy::new(n, false)
+        };
+        let mut ctl = SqpController::new("toy", toy, &c, ObjectiveKind::Tracking).unwrap();
+        let out = ctl.step(&req).unwrap();
+        assert_eq!(out.status, StepStatus::Converged, "{correction}: {out:?}");
+        (out.iterations, ctl.plan().unwrap().to_vec(), out)
+    };
+    let (halved, plan_halved, _) = solve(false);
+    let (corrected, plan_corrected, out) = solve(true);
+    let gap = plan_halved
+        .iter()
+        .zip(&plan_corrected)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(gap < 1e-6, "the two converge {gap} W apart");
+    assert!(
+        corrected < halved,
+        "{corrected} iterations with the correction, {halved} without"
+    );
+    // The bound is what the test is about: the planned Ts reaches it.
+    let ts_max = crate::limits::OUTPUT_BOUNDS.ts_c.max - config(n).weights.ts_backoff_c;
+    let top = out
+        .predicted_y
+        .iter()
+        .map(|y| y.ts_c)
+        .fold(f64::MIN, f64::max);
+    assert!((top - ts_max).abs() < 0.05, "planned Ts peaks at {top} °C");
 }
