@@ -486,16 +486,12 @@ impl<P: Predictor> Controller for SqpController<P> {
                 }
             }
         };
-        predict_full(&mut self.predictor, &self.u, &self.w, &mut self.y_trial);
-        let mut cost = true_cost(
-            weights,
-            &request.objective,
-            u_last,
-            &self.u,
-            &self.y_trial,
-            &self.w,
-            c,
-        );
+        // The true cost of (u, w), its outputs left in `y`.
+        let evaluate = |pred: &mut P, u: &[f64], w: &[f64], y: &mut [f64]| {
+            predict_full(pred, u, w, y);
+            true_cost(weights, &request.objective, u_last, u, y, w, c)
+        };
+        let mut cost = evaluate(&mut self.predictor, &self.u, &self.w, &mut self.y_trial);
         // The last step not shortened by the line search, for the convergence test.
         let mut previous_step: Option<f64> = None;
         while iterations < sqp.max_iterations {
@@ -564,20 +560,11 @@ impl<P: Predictor> Controller for SqpController<P> {
                 for k in 0..self.w.len() {
                     self.w_trial[k] = self.w[k] + alpha * (solution.w[k] - self.w[k]);
                 }
-                predict_full(
+                let trial = evaluate(
                     &mut self.predictor,
                     &self.u_trial,
                     &self.w_trial,
                     &mut self.y_trial,
-                );
-                let trial = true_cost(
-                    weights,
-                    &request.objective,
-                    u_last,
-                    &self.u_trial,
-                    &self.y_trial,
-                    &self.w_trial,
-                    c,
                 );
                 if trial <= cost {
                     accepted = Some(trial);
@@ -601,20 +588,11 @@ impl<P: Predictor> Controller for SqpController<P> {
                     if let Ok(soc) = self.qp.solve(&corrected, deadline) {
                         self.u_trial.copy_from_slice(&soc.u);
                         self.w_trial.copy_from_slice(&soc.w);
-                        predict_full(
+                        let trial = evaluate(
                             &mut self.predictor,
                             &self.u_trial,
                             &self.w_trial,
                             &mut self.y_trial,
-                        );
-                        let trial = true_cost(
-                            weights,
-                            &request.objective,
-                            u_last,
-                            &self.u_trial,
-                            &self.y_trial,
-                            &self.w_trial,
-                            c,
                         );
                         if trial <= cost {
                             accepted = Some(trial);
