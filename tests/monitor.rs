@@ -164,15 +164,19 @@ fn plot_and_summary_read_a_recording() {
         );
     }
     std::fs::write(&csv, text).unwrap();
-    let appj = env!("CARGO_BIN_EXE_appj");
+    let run = |args: &[&std::ffi::OsStr]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_appj"))
+            .args(args)
+            .output()
+            .unwrap()
+    };
     let svg = dir.join("figure.svg");
-    let out = std::process::Command::new(appj)
-        .arg("plot")
-        .arg(&csv)
-        .arg("--out")
-        .arg(&svg)
-        .output()
-        .unwrap();
+    let out = run(&[
+        std::ffi::OsStr::new("plot"),
+        csv.as_ref(),
+        "--out".as_ref(),
+        svg.as_ref(),
+    ]);
     assert!(
         out.status.success(),
         "{}",
@@ -183,11 +187,7 @@ fn plot_and_summary_read_a_recording() {
         drawn.contains("<svg") && drawn.contains("polyline"),
         "not a figure"
     );
-    let out = std::process::Command::new(appj)
-        .arg("summary")
-        .arg(&csv)
-        .output()
-        .unwrap();
+    let out = run(&["summary".as_ref(), csv.as_ref()]);
     assert!(
         out.status.success(),
         "{}",
@@ -198,11 +198,7 @@ fn plot_and_summary_read_a_recording() {
     assert_eq!(summary["statuses"]["converged"], 35);
     assert_eq!(summary["latency_p99_ms"], 1.5);
     // A file that is not a recording: an error that names it, and no output.
-    let out = std::process::Command::new(appj)
-        .arg("summary")
-        .arg(dir.join("missing.csv"))
-        .output()
-        .unwrap();
+    let out = run(&["summary".as_ref(), dir.join("missing.csv").as_ref()]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("missing.csv"));
     std::fs::remove_dir_all(&dir).unwrap();

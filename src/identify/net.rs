@@ -3,7 +3,7 @@
 
 use super::core::{IdentifyCore, IdentifyCounters};
 use crate::data::{RecordingWriter, TimeSeriesMeta};
-use appj_msgs::{alive_key, decode, encode, topic_key, JetId, Measurement, Topic};
+use appj_msgs::{alive_key, decode, encode, JetId, Measurement};
 use std::future::Future;
 use std::time::{Duration, Instant};
 
@@ -106,19 +106,8 @@ pub async fn run_identify(
         );
     }
     let mut recording = RecordingWriter::create(out, meta)?;
-    let measurements = session
-        .declare_subscriber(topic_key(&jet, Topic::Measurement))
-        .await
-        .map_err(zerr)?;
-    let setpoints = session
-        .declare_publisher(topic_key(&jet, Topic::Setpoint))
-        .await
-        .map_err(zerr)?;
-    let token = session
-        .liveliness()
-        .declare_token(alive_key(&jet, "controller"))
-        .await
-        .map_err(zerr)?;
+    let (measurements, setpoints) = crate::node::declare_driver(session, &jet).await?;
+    let token = crate::node::declare_alive(session, &jet, "controller").await?;
     tracing::info!(%jet, samples = core.settings().samples, "identification running");
     let mut started: Option<Instant> = None;
     let (mut max_ts, mut max_tg) = (f64::NEG_INFINITY, f64::NEG_INFINITY);

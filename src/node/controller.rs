@@ -15,8 +15,8 @@ use crate::limits::{INPUT_BOUNDS, OUTPUT_BOUNDS};
 use crate::plant::{Inputs, Outputs, SAMPLE_TIME_S};
 use crate::scenario;
 use appj_msgs::{
-    alive_key, decode, encode, topic_key, ControllerStats, JetId, Measurement, ReferenceChange,
-    RunId, Setpoint, Topic, STATS_SCHEMA_VERSION,
+    decode, encode, topic_key, ControllerStats, JetId, Measurement, ReferenceChange, RunId,
+    Setpoint, Topic, STATS_SCHEMA_VERSION,
 };
 use hdrhistogram::Histogram;
 use std::collections::VecDeque;
@@ -485,14 +485,7 @@ pub async fn run_controller(
 ) -> anyhow::Result<ControllerCounters> {
     let jet = core.settings.jet.clone();
     let zerr = super::zenoh_error;
-    let measurements = session
-        .declare_subscriber(topic_key(&jet, Topic::Measurement))
-        .await
-        .map_err(zerr)?;
-    let setpoints = session
-        .declare_publisher(topic_key(&jet, Topic::Setpoint))
-        .await
-        .map_err(zerr)?;
+    let (measurements, setpoints) = super::declare_driver(session, &jet).await?;
     let stats = session
         .declare_publisher(topic_key(&jet, Topic::Stats))
         .await
@@ -501,11 +494,7 @@ pub async fn run_controller(
         .declare_subscriber(topic_key(&jet, Topic::Reference))
         .await
         .map_err(zerr)?;
-    let token = session
-        .liveliness()
-        .declare_token(alive_key(&jet, "controller"))
-        .await
-        .map_err(zerr)?;
+    let token = super::declare_alive(session, &jet, "controller").await?;
     tracing::info!(%jet, controller = core.controller.name(), "controller node running");
     tokio::pin!(shutdown);
     loop {

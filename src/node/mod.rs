@@ -32,6 +32,42 @@ pub fn zenoh_error(e: zenoh::Error) -> anyhow::Error {
     anyhow::anyhow!("{e}")
 }
 
+/// Declares the jet's `role` liveliness token (`appj/{jet}/alive/{role}`), which tells the
+/// other nodes that a plant, or something driving the jet, is there while it is held.
+pub async fn declare_alive(
+    session: &zenoh::Session,
+    jet: &appj_msgs::JetId,
+    role: &str,
+) -> anyhow::Result<zenoh::liveliness::LivelinessToken> {
+    session
+        .liveliness()
+        .declare_token(appj_msgs::alive_key(jet, role))
+        .await
+        .map_err(zenoh_error)
+}
+
+/// The jet's measurements in and its setpoints out: what a node that drives a jet (the
+/// controller node, `appj identify`) declares before it announces itself with the jet's
+/// `controller` token.
+pub async fn declare_driver(
+    session: &zenoh::Session,
+    jet: &appj_msgs::JetId,
+) -> anyhow::Result<(
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    zenoh::pubsub::Publisher<'static>,
+)> {
+    use appj_msgs::{topic_key, Topic};
+    let measurements = session
+        .declare_subscriber(topic_key(jet, Topic::Measurement))
+        .await
+        .map_err(zenoh_error)?;
+    let setpoints = session
+        .declare_publisher(topic_key(jet, Topic::Setpoint))
+        .await
+        .map_err(zenoh_error)?;
+    Ok((measurements, setpoints))
+}
+
 /// The multi-threaded tokio runtime every node runs on (Zenoh panics on the current-thread
 /// runtime).
 pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {

@@ -275,11 +275,7 @@ impl PlantSide<'_> {
             .declare_subscriber(topic_key(jet, Topic::Setpoint))
             .await
             .map_err(zerr)?;
-        let token = session
-            .liveliness()
-            .declare_token(alive_key(jet, "plant"))
-            .await
-            .map_err(zerr)?;
+        let token = super::declare_alive(session, jet, "plant").await?;
         Ok(Self {
             publisher,
             setpoints,
