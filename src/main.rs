@@ -89,7 +89,8 @@ struct BenchStepArgs {
     /// `npv`, `neural`, `deepc`, `mpc`, a comma-separated list, or `all`.
     #[arg(long, default_value = "all")]
     controller: String,
-    /// Timed closed-loop runs of the `tracking` scenario (240 steps each) per controller.
+    /// Timed closed-loop runs (240 steps each) per controller, of the `tracking` scenario and of
+    /// the same with step references.
     #[arg(long, default_value_t = 3)]
     runs: usize,
     /// Controller configuration (TOML; default `configs/control.toml`).
@@ -747,12 +748,13 @@ fn run(cli: Cli) -> Result<()> {
                 &config,
                 &SuiteSources::shipped(".".as_ref()),
             )?;
-            println!("| controller | steps | mean ms | p50 ms | p90 ms | p99 ms | max ms | SQP iterations | not converged |");
-            println!("|---|---|---|---|---|---|---|---|---|");
+            println!("| controller | run | steps | mean ms | p50 ms | p90 ms | p99 ms | max ms | SQP iterations | most iterations | not converged |");
+            println!("|---|---|---|---|---|---|---|---|---|---|---|");
             for r in &rows {
                 println!(
-                    "| {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {} |",
+                    "| {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {} |",
                     r.controller,
+                    r.run,
                     r.steps,
                     r.mean_ms,
                     r.p50_ms,
@@ -760,6 +762,7 @@ fn run(cli: Cli) -> Result<()> {
                     r.p99_ms,
                     r.max_ms,
                     r.iterations_mean,
+                    r.iterations_max,
                     r.not_converged
                 );
             }

@@ -1,6 +1,7 @@
 //! The experiments of `shared/docs/scenarios.md`, made exact: durations, distance profiles,
 //! references and the initial input. Times are s from the start of control.
 
+use crate::limits::OUTPUT_BOUNDS;
 use crate::plant::{DistanceProfile, Inputs};
 
 /// The input every experiment starts from: the plant rests at its steady state and it is applied
@@ -77,6 +78,77 @@ pub fn named_distance_profile(name: &str) -> Option<DistanceProfile> {
         "tracking" => Some(tracking_distance()),
         "dose" => Some(dose_distance()),
         _ => None,
+    }
+}
+
+/// A Ts reference over time: what the controller node follows until a live change arrives on
+/// `appj/{jet}/reference`, and what an experiment run tracks. Times are model time from the
+/// start of control, s.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Reference {
+    /// A constant Ts reference, °C.
+    Constant(f64),
+    /// Steps `(start_s, ts_c)`: each value holds until the next start.
+    Steps(Vec<(f64, f64)>),
+    /// The `tracking` experiment's reference.
+    Tracking,
+}
+
+/// References the node accepts, °C: the soft Ts bounds of Table I, since a reference outside
+/// them asks the controller to violate a constraint.
+pub const REFERENCE_RANGE_C: crate::limits::Interval = OUTPUT_BOUNDS.ts_c;
+
+impl Reference {
+    /// The Ts reference at model time `t_s`, °C.
+    pub fn at(&self, t_s: f64) -> f64 {
+        match self {
+            Self::Constant(r) => *r,
+            Self::Steps(steps) => crate::schedule::value_at(steps, t_s),
+            Self::Tracking => tracking_reference_c(t_s),
+        }
+    }
+}
+
+/// Checks that a reference value is one the node may track.
+pub fn check_reference_c(ts_c: f64) -> Result<f64, String> {
+    if REFERENCE_RANGE_C.contains(ts_c) {
+        Ok(ts_c)
+    } else {
+        Err(format!(
+            "reference {ts_c} °C is outside {}–{} °C (the Ts bounds)",
+            REFERENCE_RANGE_C.min, REFERENCE_RANGE_C.max
+        ))
+    }
+}
+
+impl std::str::FromStr for Reference {
+    type Err = String;
+    /// Reads `tracking`, a constant such as `39.5`, or steps `start_s:ts_c,…` such as
+    /// `0:37,30:40`.
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let s = s.trim();
+        if s == "tracking" {
+            return Ok(Self::Tracking);
+        }
+        let context = |e: String| {
+            format!(
+                "reference {s:?}: {e} (expected `tracking`, a number in °C or `start_s:ts_c,…`)"
+            )
+        };
+        if s.contains(':') {
+            let steps = crate::schedule::parse_steps(s).map_err(context)?;
+            if !crate::schedule::times_increase(&steps) {
+                return Err(context("step times must be finite and increasing".into()));
+            }
+            for &(_, r) in &steps {
+                check_reference_c(r).map_err(context)?;
+            }
+            return Ok(Self::Steps(steps));
+        }
+        let r = s
+            .parse::<f64>()
+            .map_err(|_| context(format!("{s:?} is not a number")))?;
+        check_reference_c(r).map(Self::Constant).map_err(context)
     }
 }
 

@@ -249,3 +249,60 @@ fn neural_adapter_jacobian_matches_finite_differences() {
         );
     }
 }
+
+/// The adapter's weighted Hessian (physical units, the held tail of N = 5 folded in) against
+/// central differences of `cᵀJ`, on the shipped model.
+#[test]
+fn neural_adapter_weighted_hessian_matches_finite_differences() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/npv-c3");
+    let model = crate::nn::Model::load(&dir).unwrap();
+    for n in [10, 5] {
+        let mut p = NeuralPredictor::new(&model, 5, n, &NeuralSettings::default()).unwrap();
+        let past = PastWindow {
+            u: vec![
+                Inputs {
+                    power_w: 3.5,
+                    flow_slm: 3.0
+                };
+                5
+            ],
+            y: vec![
+                Outputs {
+                    ts_c: 37.0,
+                    tg_c: 55.0
+                };
+                5
+            ],
+            d: vec![4.0; 5],
+        };
+        p.set_context(&past, 4.0).unwrap();
+        let u: Vec<f64> = (0..2 * n)
+            .map(|k| if k % 2 == 0 { 3.0 + 0.3 * k as f64 } else { 2.0 })
+            .collect();
+        let c: Vec<f64> = (0..2 * n).map(|r| (r as f64 * 0.7).sin()).collect();
+        let mut y = vec![0.0; 2 * n];
+        let mut jac = DMatrix::zeros(2 * n, 2 * n);
+        p.predict(&u, &mut y, Some(&mut jac));
+        let mut hess = DMatrix::zeros(2 * n, 2 * n);
+        assert!(p.weighted_hessian(&c, &mut hess));
+        let cv = DVector::from_column_slice(&c);
+        let h = 1e-5;
+        let mut err: f64 = 0.0;
+        for k in 0..2 * n {
+            let (mut up, mut um) = (u.clone(), u.clone());
+            up[k] += h;
+            um[k] -= h;
+            p.predict(&up, &mut y, Some(&mut jac));
+            let gp = jac.tr_mul(&cv);
+            p.predict(&um, &mut y, Some(&mut jac));
+            let gm = jac.tr_mul(&cv);
+            err = err.max(((gp - gm) / (2.0 * h) - hess.column(k)).abs().max());
+        }
+        let scale = hess.abs().max();
+        assert!(scale > 1e-3, "N={n}: a Hessian of zeros");
+        assert!(
+            err < 1e-5 * (1.0 + scale),
+            "N={n}: max error {err}, largest entry {scale}"
+        );
+    }
+}

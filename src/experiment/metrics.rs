@@ -179,6 +179,7 @@ mod tests {
                 scenario: ScenarioKind::Tracking,
                 variant: "x".into(),
                 distance: DistanceProfile::Constant(4.0),
+                reference: crate::scenario::Reference::Tracking,
                 steps: 4,
                 noise_std_c: 0.0,
                 noise_seed: 0,

@@ -11,7 +11,7 @@ use crate::plant::{
     DistanceProfile, Inputs, MeasurementNoise, Outputs, Plant, PlantModel, ThermalDose,
     SAMPLE_TIME_S,
 };
-use crate::scenario;
+use crate::scenario::{self, Reference};
 use serde::Serialize;
 
 /// The experiments of `shared/docs/scenarios.md`.
@@ -49,6 +49,8 @@ pub struct RunSpec {
     pub variant: String,
     /// Distance over time.
     pub distance: DistanceProfile,
+    /// The Ts reference over time (unused by the dose objective).
+    pub reference: Reference,
     /// Control steps (0.5 s each).
     pub steps: usize,
     /// Measurement noise σ, °C (0 for none).
@@ -90,6 +92,7 @@ impl RunSpec {
                         scenario,
                         variant,
                         distance: distance.clone(),
+                        reference: Reference::Tracking,
                         steps,
                         noise_std_c: noise(n),
                         noise_seed: seed,
@@ -103,6 +106,7 @@ impl RunSpec {
                     scenario,
                     variant: format!("d={d}mm"),
                     distance: DistanceProfile::Constant(d),
+                    reference: Reference::Tracking,
                     steps: steps_of(scenario::TRACKING_DURATION_S),
                     noise_std_c: 0.0,
                     noise_seed: seed,
@@ -232,7 +236,7 @@ pub fn run_closed_loop(
         } else {
             Objective::Tracking {
                 ts_ref_c: (1..=n)
-                    .map(|i| scenario::tracking_reference_c(t + i as f64 * SAMPLE_TIME_S))
+                    .map(|i| spec.reference.at(t + i as f64 * SAMPLE_TIME_S))
                     .collect(),
             }
         };
@@ -265,7 +269,7 @@ pub fn run_closed_loop(
             ts_ref_c: if spec.is_dose() {
                 f64::NAN
             } else {
-                scenario::tracking_reference_c(t_end)
+                spec.reference.at(t_end)
             },
             cem_min: true_dose.cem_min(),
             step_ms: outcome.solve_time.as_secs_f64() * 1e3,

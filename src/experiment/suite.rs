@@ -204,11 +204,18 @@ pub fn run_scenario(
     Ok((traces, metrics))
 }
 
-/// The distribution of one controller's step time over a closed-loop run.
+/// The step-reference run of the benchmark: the `tracking` run's distance with the reference
+/// jumping 2 and 3 °C. Its steps are where the SQP iterates most (the reference enters the
+/// 10-sample preview and the soft Ts bound becomes active), so they make the latency tail.
+pub const BENCH_STEP_REFERENCE: &str = "0:38,25:40,50:37,75:41,100:38";
+
+/// The distribution of one controller's step time over closed-loop runs.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct StepTimes {
     /// Controller name.
     pub controller: &'static str,
+    /// The run timed: `tracking` or `steps` ([`BENCH_STEP_REFERENCE`]).
+    pub run: &'static str,
     /// Steps timed.
     pub steps: usize,
     /// Mean, ms.
@@ -223,12 +230,15 @@ pub struct StepTimes {
     pub max_ms: f64,
     /// Mean SQP iterations.
     pub iterations_mean: f64,
+    /// Most SQP iterations in one step.
+    pub iterations_max: u32,
     /// Steps that did not converge (iteration or time cap, fallback).
     pub not_converged: usize,
 }
 
-/// Times every control step of `runs` noise-free `tracking` runs per controller, after one
-/// warm-up run that is not counted.
+/// Times every control step of `runs` noise-free runs per controller and per run kind (the
+/// `tracking` scenario, and the same with [`BENCH_STEP_REFERENCE`]), after one warm-up run
+/// that is not counted.
 pub fn bench_steps(
     kinds: &[ControllerKind],
     runs: usize,
@@ -237,32 +247,45 @@ pub fn bench_steps(
 ) -> anyhow::Result<Vec<StepTimes>> {
     use super::metrics::quantile;
     let train = training_data(&sources.data)?;
-    let spec = super::RunSpec::for_scenario(super::ScenarioKind::Tracking, false, 7).remove(0);
+    let tracking = super::RunSpec::for_scenario(super::ScenarioKind::Tracking, false, 7).remove(0);
+    let steps = super::RunSpec {
+        variant: "steps".into(),
+        reference: BENCH_STEP_REFERENCE
+            .parse()
+            .map_err(anyhow::Error::msg)?,
+        ..tracking.clone()
+    };
     let mut table = Vec::new();
     for &kind in kinds {
         let mut controller = build(kind, ObjectiveKind::Tracking, config, sources, Some(&train))?;
-        super::run_closed_loop(controller.as_mut(), &spec)?;
-        let mut times = Vec::new();
-        let (mut iterations, mut not_converged) = (0u64, 0);
-        for _ in 0..runs.max(1) {
-            let trace = super::run_closed_loop(controller.as_mut(), &spec)?;
-            for r in &trace.rows {
-                times.push(r.step_ms);
-                iterations += u64::from(r.iterations);
-                not_converged += usize::from(r.status != crate::control::StepStatus::Converged);
+        for (run, spec) in [("tracking", &tracking), ("steps", &steps)] {
+            super::run_closed_loop(controller.as_mut(), spec)?;
+            let mut times = Vec::new();
+            let (mut iterations, mut iterations_max, mut not_converged) = (0u64, 0, 0);
+            for _ in 0..runs.max(1) {
+                let trace = super::run_closed_loop(controller.as_mut(), spec)?;
+                for r in &trace.rows {
+                    times.push(r.step_ms);
+                    iterations += u64::from(r.iterations);
+                    iterations_max = iterations_max.max(r.iterations);
+                    not_converged +=
+                        usize::from(r.status != crate::control::StepStatus::Converged);
+                }
             }
+            table.push(StepTimes {
+                controller: kind.name(),
+                run,
+                steps: times.len(),
+                mean_ms: times.iter().sum::<f64>() / times.len() as f64,
+                p50_ms: quantile(&times, 0.5),
+                p90_ms: quantile(&times, 0.9),
+                p99_ms: quantile(&times, 0.99),
+                max_ms: quantile(&times, 1.0),
+                iterations_mean: iterations as f64 / times.len() as f64,
+                iterations_max,
+                not_converged,
+            });
         }
-        table.push(StepTimes {
-            controller: kind.name(),
-            steps: times.len(),
-            mean_ms: times.iter().sum::<f64>() / times.len() as f64,
-            p50_ms: quantile(&times, 0.5),
-            p90_ms: quantile(&times, 0.9),
-            p99_ms: quantile(&times, 0.99),
-            max_ms: quantile(&times, 1.0),
-            iterations_mean: iterations as f64 / times.len() as f64,
-            not_converged,
-        });
     }
     Ok(table)
 }
