@@ -144,11 +144,6 @@ pub struct SqpSettings {
     /// iteration tail at reference steps shrinks but the closed loop of some models moves
     /// (`docs/results.md`, "Step time"), so it is off by default.
     pub second_order_correction: bool,
-    /// Add the prediction's curvature, weighted by the QP's multipliers of the prediction, to
-    /// the QP (the exact Hessian of the Lagrangian, made positive semidefinite) in place of
-    /// Gauss–Newton's. Gauss–Newton contracts only linearly where the tracking errors are large
-    /// (at reference steps), the exact Hessian quadratically near the solution.
-    pub exact_hessian: bool,
 }
 
 impl Default for SqpSettings {
@@ -159,7 +154,6 @@ impl Default for SqpSettings {
             tol_step: 1e-3,
             tol_cost: 1e-6,
             second_order_correction: false,
-            exact_hessian: false,
         }
     }
 }

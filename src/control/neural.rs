@@ -30,10 +30,6 @@ pub struct NeuralPredictor {
     d_buf: Vec<f64>,
     y_model: Vec<f64>,
     jac_model: DMatrix<f64>,
-    /// The curvature weights per scaled network output, and the Hessian over the network's
-    /// future inputs, for [`Predictor::weighted_hessian`].
-    weights_model: Vec<f64>,
-    hess_model: DMatrix<f64>,
     cost: DMatrix<f64>,
     map: DMatrix<f64>,
 }
@@ -75,8 +71,6 @@ impl NeuralPredictor {
             d_buf: vec![0.0; h.context_dim()],
             y_model: vec![0.0; out],
             jac_model: DMatrix::zeros(out, NU * h.n),
-            weights_model: vec![0.0; out],
-            hess_model: DMatrix::zeros(NU * h.n, NU * h.n),
             cost,
             map,
             net,
@@ -153,29 +147,6 @@ impl Predictor for NeuralPredictor {
 
     fn is_linear(&self) -> bool {
         false
-    }
-
-    fn weighted_hessian(&mut self, weights: &[f64], hessian: &mut DMatrix<f64>) -> bool {
-        let ys = self.net.scalers().outputs();
-        let us = self.net.scalers().inputs();
-        // A physical output is the scaled one divided by its gain (plus an offset).
-        self.weights_model.fill(0.0);
-        for (r, &c) in weights.iter().enumerate() {
-            self.weights_model[r] = c / ys[r % NY].gain();
-        }
-        self.net
-            .weighted_output_hessian_into(&self.weights_model, &mut self.hess_model);
-        hessian.fill(0.0);
-        // Scaled input = gain × physical input + offset; the held tail acts through the last
-        // planned input, as in `predict`.
-        let column = |j: usize| NU * (j / NU).min(self.n - 1) + j % NU;
-        for b in 0..NU * self.n_model {
-            for a in 0..NU * self.n_model {
-                hessian[(column(a), column(b))] +=
-                    self.hess_model[(a, b)] * us[a % NU].gain() * us[b % NU].gain();
-            }
-        }
-        true
     }
 
     fn extra_cost(&self) -> DMatrix<f64> {

@@ -112,10 +112,6 @@ pub struct QpData<'a> {
     pub objective: QpObjective<'a>,
     /// The input applied over the last interval, `[P, q]`.
     pub u_last: [f64; NU],
-    /// Curvature added to the inputs' block of the cost (2N × 2N, symmetric PSD, per
-    /// (W|slm)²): the part of the Lagrangian's Hessian that the linearised prediction leaves
-    /// out. Only for a QP built with room for it (`curvature` in [`PredictiveQp::new`]).
-    pub curvature: Option<&'a DMatrix<f64>>,
 }
 
 /// The solution of one QP.
@@ -127,9 +123,6 @@ pub struct QpSolution {
     pub y: Vec<f64>,
     /// Extra variables (n_w).
     pub w: Vec<f64>,
-    /// Multipliers of the prediction rows `y − J u − E w = …` (2N, per output, 1/°C in the
-    /// cost's units; Clarabel's sign: `P x + q + Aᵀz = 0`).
-    pub multipliers: Vec<f64>,
     /// Interior-point iterations.
     pub iterations: u32,
 }
@@ -138,8 +131,6 @@ pub struct QpSolution {
 pub struct PredictiveQp {
     n: usize,
     n_w: usize,
-    /// Whether the inputs' block of `P` is stored dense, for [`QpData::curvature`].
-    curvature: bool,
     weights: CostWeights,
     /// `wᵀ C w`, the cost of the extra variables.
     C: DMatrix<f64>,
@@ -178,14 +169,13 @@ impl std::fmt::Debug for PredictiveQp {
 impl PredictiveQp {
     /// A QP for horizon `n` with extra variables of cost `C` (n_w × n_w, symmetric PSD) entering
     /// the prediction through `E` (2N × n_w); `dose` makes room for the dose objective's dense
-    /// Ts block, which a tracking QP does not need, and `curvature` for a dense inputs' block.
+    /// Ts block, which a tracking QP does not need.
     pub fn new(
         n: usize,
         weights: CostWeights,
         C: DMatrix<f64>,
         E: DMatrix<f64>,
         dose: bool,
-        curvature: bool,
     ) -> Result<Self, ControlError> {
         let n_w = C.nrows();
         if weights.ts.len() != n || C.ncols() != n_w || E.nrows() != NY * n || E.ncols() != n_w {
@@ -207,7 +197,7 @@ impl PredictiveQp {
         for j in 0..nx {
             for i in 0..=j {
                 let keep = if j < iy {
-                    curvature || i == j || (j >= NU && i == j - NU)
+                    i == j || (j >= NU && i == j - NU)
                 } else if j < iw {
                     let (yi, yj) = (i.wrapping_sub(iy), j - iy);
                     i >= iy && (yi == yj || (dose && yi % NY == 0 && yj % NY == 0))
@@ -260,7 +250,6 @@ impl PredictiveQp {
         let mut qp = Self {
             n,
             n_w,
-            curvature,
             weights,
             C,
             E,
@@ -372,14 +361,6 @@ impl PredictiveQp {
         for c in 0..NU {
             self.q[c] -= 2.0 * w.r[c] * data.u_last[c];
         }
-        if let Some(h) = data.curvature {
-            // The cost is ½ xᵀPx: the curvature enters as it is.
-            for j in 0..iy {
-                for i in 0..=j {
-                    P[(i, j)] += h[(i, j)];
-                }
-            }
-        }
         match data.objective {
             QpObjective::Tracking(r) => {
                 for i in 0..n {
@@ -479,9 +460,6 @@ impl PredictiveQp {
             || data.u0.len() != n2
             || data.w0.len() != self.n_w
             || data.J.shape() != (n2, n2)
-            || data
-                .curvature
-                .is_some_and(|h| !self.curvature || h.shape() != (n2, n2))
         {
             return Err(QpError::WrongShape);
         }
@@ -534,7 +512,6 @@ impl PredictiveQp {
             u: x(0..iy),
             y: x(iy..iw),
             w: x(iw..is),
-            multipliers: sol.z[..n2].to_vec(),
             iterations: sol.iterations,
         })
     }

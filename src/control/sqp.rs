@@ -29,13 +29,6 @@ pub trait Predictor: Send {
     fn predict(&mut self, u: &[f64], y: &mut [f64], jacobian: Option<&mut DMatrix<f64>>);
     /// Whether `f` is affine in `u` (one QP then solves a tracking step exactly).
     fn is_linear(&self) -> bool;
-    /// Writes the Hessian `∇²_u (cᵀ f(u))` (2N × 2N, °C per (W|slm)², for weights `c` per
-    /// output in 1/°C) at the inputs of the last [`Predictor::predict`] with a Jacobian, and
-    /// says whether it did. It is the curvature that the Gauss–Newton model of the SQP leaves
-    /// out; a predictor that cannot give it (or has none) returns false.
-    fn weighted_hessian(&mut self, _weights: &[f64], _hessian: &mut DMatrix<f64>) -> bool {
-        false
-    }
     /// The cost `wᵀ C w` of the extra variables (n_w × n_w).
     fn extra_cost(&self) -> DMatrix<f64>;
     /// How the extra variables enter the prediction, `E` (2N × n_w).
@@ -83,14 +76,6 @@ pub struct SqpController<P: Predictor> {
     u_trial: Vec<f64>,
     w_trial: Vec<f64>,
     sensitivity: Vec<f64>,
-    /// Whether the QP carries the prediction's curvature (`[sqp] exact_hessian`).
-    exact_hessian: bool,
-    /// The multipliers of the prediction rows of the last QP (2N), and whether they belong to
-    /// the last step, for the curvature.
-    multipliers: Vec<f64>,
-    have_multipliers: bool,
-    curvature_weights: Vec<f64>,
-    hessian: DMatrix<f64>,
 }
 
 impl<P: Predictor> std::fmt::Debug for SqpController<P> {
@@ -206,14 +191,12 @@ impl<P: Predictor> SqpController<P> {
             tg_max_c: OUTPUT_BOUNDS.tg_c.max - w.tg_backoff_c,
         };
         let (extra_cost, extra_map) = (predictor.extra_cost(), predictor.extra_map());
-        let exact_hessian = config.sqp.exact_hessian && !predictor.is_linear();
         let qp = PredictiveQp::new(
             n,
             weights.clone(),
             extra_cost.clone(),
             extra_map.clone(),
             kind == ObjectiveKind::Dose,
-            exact_hessian,
         )?;
         let n_w = qp.extra_cost().nrows();
         Ok(Self {
@@ -239,11 +222,6 @@ impl<P: Predictor> SqpController<P> {
             u_trial: vec![0.0; NU * n],
             w_trial: vec![0.0; n_w],
             sensitivity: vec![0.0; n],
-            exact_hessian,
-            multipliers: vec![0.0; NY * n],
-            have_multipliers: false,
-            curvature_weights: vec![0.0; NY * n],
-            hessian: DMatrix::zeros(NU * n, NU * n),
         })
     }
 
@@ -351,23 +329,6 @@ impl<P: Predictor> SqpController<P> {
     }
 }
 
-/// Replaces the symmetric `h` by its positive semidefinite part (negative eigenvalues set to
-/// zero), so that the QP stays convex; false if `h` is not finite.
-fn positive_part(h: &mut DMatrix<f64>) -> bool {
-    if h.iter().any(|v| !v.is_finite()) {
-        return false;
-    }
-    let eigen = nalgebra::SymmetricEigen::new(h.clone());
-    h.fill(0.0);
-    for (k, &lambda) in eigen.eigenvalues.iter().enumerate() {
-        if lambda > 0.0 {
-            let v = eigen.eigenvectors.column(k);
-            h.ger(lambda, &v, &v, 1.0);
-        }
-    }
-    true
-}
-
 /// Weight of the newest sample in the mean square of the one-step error (a memory of about
 /// ten samples, the length of a transient after a step of the distance or the reference).
 const INNOVATION_RATE: f64 = 0.1;
@@ -424,7 +385,6 @@ impl<P: Predictor> Controller for SqpController<P> {
 
     fn reset(&mut self) {
         self.plan = None;
-        self.have_multipliers = false;
         self.bias = [0.0; NY];
         self.innovation_ms = 0.0;
         self.expected = None;
@@ -509,14 +469,6 @@ impl<P: Predictor> Controller for SqpController<P> {
         let warm = clamp_plan(&self.u);
         self.u.copy_from_slice(&warm);
         self.w.fill(0.0);
-        if self.plan.is_some() && self.have_multipliers {
-            // The last step's multipliers, shifted with the plan.
-            let tail = NY * (n - 1);
-            self.multipliers.copy_within(NY.., 0);
-            self.multipliers.copy_within(tail - NY..tail, tail);
-        } else {
-            self.have_multipliers = false;
-        }
 
         let weights = &self.weights;
         let c = &self.extra_cost;
@@ -569,16 +521,6 @@ impl<P: Predictor> Controller for SqpController<P> {
                     }
                 }
             };
-            // The Lagrangian's curvature at the current iterate, with the latest multipliers:
-            // `−Σ z_r ∇²f_r` for the QP's rows `y − J u − E w = …` (Clarabel's sign).
-            let curvature = self.exact_hessian && self.have_multipliers && {
-                for (c, z) in self.curvature_weights.iter_mut().zip(&self.multipliers) {
-                    *c = -z;
-                }
-                self.predictor
-                    .weighted_hessian(&self.curvature_weights, &mut self.hessian)
-                    && positive_part(&mut self.hessian)
-            };
             let data = QpData {
                 f: &self.f,
                 J: &self.jac,
@@ -586,7 +528,6 @@ impl<P: Predictor> Controller for SqpController<P> {
                 w0: &self.w,
                 objective,
                 u_last,
-                curvature: curvature.then_some(&self.hessian),
             };
             let solution = match self.qp.solve(&data, deadline) {
                 Ok(s) => s,
@@ -603,8 +544,6 @@ impl<P: Predictor> Controller for SqpController<P> {
                     break;
                 }
             };
-            self.multipliers.copy_from_slice(&solution.multipliers);
-            self.have_multipliers = true;
             if single_qp {
                 self.u.copy_from_slice(&solution.u);
                 self.w.copy_from_slice(&solution.w);

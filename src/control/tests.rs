@@ -488,7 +488,6 @@ fn small_qp() -> (super::qp::PredictiveQp, Vec<f64>, DMatrix<f64>, Vec<f64>) {
         DMatrix::zeros(0, 0),
         DMatrix::zeros(2 * n, 0),
         false,
-        false,
     )
     .unwrap();
     let f0 = vec![35.0, 50.0, 35.0, 50.0];
@@ -522,7 +521,6 @@ fn a_solver_reused_for_100k_solves_still_meets_its_deadline() {
             w0: &[],
             objective: QpObjective::Tracking(&refs),
             u_last: [3.0, 3.0],
-            curvature: None,
         };
         match qp.solve(&data, Instant::now() + DEADLINE) {
             Ok(s) => assert!(s.u.iter().all(|u| u.is_finite())),
@@ -557,7 +555,6 @@ fn a_passed_deadline_stops_the_qp_and_the_step_falls_back() {
         w0: &[],
         objective: QpObjective::Tracking(&refs),
         u_last: [3.0, 3.0],
-        curvature: None,
     };
     let err = qp.solve(&data, Instant::now()).unwrap_err();
     assert!(matches!(err, QpError::Deadline { .. }), "{err:?}");

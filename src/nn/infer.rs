@@ -41,11 +41,6 @@ pub struct Predictor {
     dy: DMatrix<f64>,
     jac_cols: usize,
     context_set: bool,
-    /// `∂s/∂z_i` of the weighted output `s = cᵀŷ`, per hidden layer, for the Hessian.
-    adjoint: Vec<DVector<f64>>,
-    /// `∂a_i/∂u` of one layer's pre-activation, and its rows scaled, for the Hessian.
-    pre_jac: DMatrix<f64>,
-    pre_jac_scaled: DMatrix<f64>,
 }
 
 /// `out = tanh(W x + b)` without allocating.
@@ -93,7 +88,6 @@ impl Predictor {
             .iter()
             .map(|&n| DMatrix::zeros(n, h.input_dim()))
             .collect();
-        let widest = arch.main_hidden.iter().copied().max().unwrap_or(0);
         Self {
             hyper_out: DVector::zeros(arch.hyper_output_dim()),
             w_gen: DMatrix::zeros(arch.n_l(), arch.generated_input()),
@@ -105,13 +99,6 @@ impl Predictor {
             jac,
             jac_cols: 0,
             context_set: !arch.has_hyper(),
-            adjoint: arch
-                .main_hidden
-                .iter()
-                .map(|&n| DVector::zeros(n))
-                .collect(),
-            pre_jac: DMatrix::zeros(widest, h.input_dim()),
-            pre_jac_scaled: DMatrix::zeros(widest, h.input_dim()),
             arch: arch.clone(),
             weights,
             theta,
@@ -244,60 +231,6 @@ impl Predictor {
             self.theta.columns(0, n_l),
             self.jac[n_hidden - 1].columns(0, nc),
         );
-    }
-
-    /// The Hessian of the weighted output `s(u) = cᵀŷ(u)` with respect to the columns of the
-    /// last [`Self::evaluate_with_jacobian`], into `out` (`columns × columns`, scaled units;
-    /// `c` has `n_y N` entries, per scaled output).
-    ///
-    /// With `a_i = W_i z_{i−1} + b_i` and `z_i = tanh(a_i)`, the layers are affine between the
-    /// activations, so all second derivatives come from `tanh'' = −2 z (1 − z²)`:
-    /// `∇²s = Σ_i A_iᵀ diag(∂s/∂z_i ⊙ tanh''(a_i)) A_i` with `A_i = ∂a_i/∂u = W_i J_{i−1}` and
-    /// the adjoints `∂s/∂z_i` by back-propagation from `θᵀc`. This is the curvature the SQP's
-    /// Gauss–Newton model leaves out, weighted by the multipliers of the prediction.
-    pub fn weighted_output_hessian_into(&mut self, c: &[f64], out: &mut DMatrix<f64>) {
-        let h = self.arch.horizons;
-        let nc = self.jac_cols;
-        assert_eq!(c.len(), h.output_dim(), "weights length");
-        assert_eq!(out.shape(), (nc, nc), "Hessian shape");
-        let c0 = h.input_dim() - nc;
-        let n_hidden = self.arch.main_hidden.len();
-        let n_l = self.arch.n_l();
-        self.adjoint[n_hidden - 1].gemv_tr(
-            1.0,
-            &self.theta.columns(0, n_l),
-            &DVectorView::from(c),
-            0.0,
-        );
-        out.fill(0.0);
-        for i in (0..n_hidden).rev() {
-            let w = if i < self.arch.n_fixed() {
-                &self.weights.fixed[i].w
-            } else {
-                &self.w_gen
-            };
-            let rows = w.nrows();
-            let mut a = self.pre_jac.view_mut((0, 0), (rows, nc));
-            if i == 0 {
-                a.copy_from(&w.columns(c0, nc));
-            } else {
-                mat_mul_into(&mut a, w.as_view(), self.jac[i - 1].columns(0, nc));
-            }
-            let mut scaled = self.pre_jac_scaled.view_mut((0, 0), (rows, nc));
-            scaled.copy_from(&a);
-            let (lower, upper) = self.adjoint.split_at_mut(i);
-            let g = &mut upper[0];
-            for (r, zr) in self.z[i].iter().enumerate() {
-                let slope = 1.0 - zr * zr;
-                scaled.row_mut(r).scale_mut(-2.0 * zr * slope * g[r]);
-                // From here on g holds ∂s/∂a_i, which back-propagates through W_i.
-                g[r] *= slope;
-            }
-            out.gemm_tr(1.0, &a, &scaled, 1.0);
-            if let Some(below) = lower.last_mut() {
-                below.gemv_tr(1.0, w, g, 0.0);
-            }
-        }
     }
 
     /// The neural features `φ_HL` of the last evaluation, `n_l`.
@@ -468,59 +401,6 @@ mod tests {
                     "{:?} {wrt:?}: max error {err}",
                     arch.main_hidden
                 );
-            }
-        }
-    }
-
-    /// The weighted Hessian against central differences of the Jacobian, for every preset
-    /// and both Jacobian column sets.
-    #[test]
-    fn weighted_output_hessian_matches_finite_differences_of_the_jacobian() {
-        let h = Horizons::default();
-        let archs = [
-            Preset::C1.architecture(h, true),
-            Preset::C3.architecture(h, true),
-            Preset::C4.architecture(h, true),
-            Preset::C3.architecture(h, false),
-        ];
-        let mut rng = ChaCha8Rng::seed_from_u64(21);
-        for arch in &archs {
-            let mut pred = random_predictor(arch, 8);
-            let (x, p) = random_column(h, &mut rng);
-            let c: Vec<f64> = (0..h.output_dim())
-                .map(|_| rng.random_range(-1.0..1.0))
-                .collect();
-            pred.set_context(&p);
-            for wrt in [JacobianWrt::Future, JacobianWrt::Full] {
-                pred.evaluate_with_jacobian(&x, wrt);
-                let nc = pred.output_jacobian().ncols();
-                let mut hess = DMatrix::zeros(nc, nc);
-                pred.weighted_output_hessian_into(&c, &mut hess);
-                let c0 = h.input_dim() - nc;
-                let cv = DVector::from_column_slice(&c);
-                let gradient = |pred: &mut Predictor, xp: &[f64]| {
-                    pred.evaluate_with_jacobian(xp, wrt);
-                    pred.output_jacobian().tr_mul(&cv)
-                };
-                let eps = 1e-6;
-                let mut err: f64 = 0.0;
-                for k in 0..nc {
-                    let mut xp = x.clone();
-                    xp[c0 + k] += eps;
-                    let gp = gradient(&mut pred, &xp);
-                    xp[c0 + k] -= 2.0 * eps;
-                    let gm = gradient(&mut pred, &xp);
-                    let fd = (gp - gm) / (2.0 * eps);
-                    err = err.max((fd - hess.column(k)).abs().max());
-                }
-                let scale = hess.abs().max();
-                assert!(scale > 1e-3, "{:?}: a Hessian of zeros", arch.main_hidden);
-                assert!(
-                    err < 1e-6 * (1.0 + scale),
-                    "{:?} {wrt:?}: max error {err} (largest entry {scale})",
-                    arch.main_hidden
-                );
-                assert!((&hess - hess.transpose()).abs().max() < 1e-12 * (1.0 + scale));
             }
         }
     }
