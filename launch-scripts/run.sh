@@ -6,7 +6,7 @@
 #   launch-scripts/run.sh [--period S] [--duration S] [--distance PROFILE] [--noise STD]
 #                         [--controller npv|neural|deepc|mpc] [--reference REF]
 #                         [--jet ID] [--endpoint EP] [--secure] [--release] [--memory FILE]
-#                         [--out DIR]
+#                         [--controller-nice N] [--out DIR]
 #
 # --period    wall-clock seconds per 0.5 s sample (default 0.5; 0.05 plays 10x faster)
 # --duration  model seconds to run (default 120); 0 runs until Ctrl-C
@@ -20,6 +20,8 @@
 #             rules of configs/zenoh/secure-router.json5, the others authenticate as its clients
 # --release   build and run the release binaries (optimised; the first build takes longer)
 # --memory    sample each process's resident memory every 5 s into FILE (CSV, Linux /proc)
+# --controller-nice  run the controller node at this nice value (default 0; a negative value,
+#             a higher priority as a control computer would give it, needs root)
 # --out       directory for logs and the recording (default runs/<timestamp>)
 #
 # The output directory gets plant.log, controller.log, monitor.log, the monitor's table
@@ -38,6 +40,7 @@ reference=tracking
 secure=0
 profile=debug
 memory=""
+controller_nice=0
 endpoint=tcp/127.0.0.1:7447
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -52,8 +55,9 @@ while [ $# -gt 0 ]; do
     --secure) secure=1; shift ;;
     --release) profile=release; shift ;;
     --memory) memory="$2"; shift 2 ;;
+    --controller-nice) controller_nice="$2"; shift 2 ;;
     --endpoint) endpoint="$2"; shift 2 ;;
-    -h|--help) sed -n '2,27p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,29p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run.sh: unknown option $1 (try --help)" >&2; exit 2 ;;
   esac
 done
@@ -116,7 +120,8 @@ pids+=($plant_pid)
 pids+=($!)
 # Let the monitor connect before the controller (whose liveliness starts the plant).
 sleep 1
-"$bin/controller-node" run --jet "$jet" --controller "$controller" --reference "$reference" \
+nice -n "$controller_nice" \
+  "$bin/controller-node" run --jet "$jet" --controller "$controller" --reference "$reference" \
   --period "$period" --config configs/control.toml "${controller_net[@]}" \
   2>"$out/controller.log" &
 controller_pid=$!

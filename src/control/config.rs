@@ -144,6 +144,10 @@ pub struct SqpSettings {
     /// iteration tail at reference steps shrinks but the closed loop of some models moves
     /// (`docs/results.md`, "Step time"), so it is off by default.
     pub second_order_correction: bool,
+    /// Where two successive full steps point the same way and shrink by θ, try the point the
+    /// iterates converge to, `θ/(1 − θ)` steps ahead (Aitken's extrapolation), and keep it if
+    /// it lowers the true cost. Gauss–Newton contracts only linearly at reference steps.
+    pub extrapolate: bool,
 }
 
 impl Default for SqpSettings {
@@ -154,6 +158,7 @@ impl Default for SqpSettings {
             tol_step: 1e-3,
             tol_cost: 1e-6,
             second_order_correction: false,
+            extrapolate: true,
         }
     }
 }

@@ -76,6 +76,12 @@ pub struct SqpController<P: Predictor> {
     u_trial: Vec<f64>,
     w_trial: Vec<f64>,
     sensitivity: Vec<f64>,
+    /// The last accepted step of the inputs and of the extra variables, and the full step
+    /// before it, for the extrapolation.
+    du: Vec<f64>,
+    dw: Vec<f64>,
+    du_previous: Vec<f64>,
+    y_jump: Vec<f64>,
 }
 
 impl<P: Predictor> std::fmt::Debug for SqpController<P> {
@@ -222,6 +228,10 @@ impl<P: Predictor> SqpController<P> {
             u_trial: vec![0.0; NU * n],
             w_trial: vec![0.0; n_w],
             sensitivity: vec![0.0; n],
+            du: vec![0.0; NU * n],
+            dw: vec![0.0; n_w],
+            du_previous: vec![0.0; NU * n],
+            y_jump: vec![0.0; NY * n],
         })
     }
 
@@ -327,6 +337,21 @@ impl<P: Predictor> SqpController<P> {
             fallbacks: self.fallbacks,
         }
     }
+}
+
+/// The contraction θ of two successive steps along one line (|cosine| ≥ 0.95, so that one
+/// mode dominates the error), `θ = Δ_kᵀΔ_{k−1} / ‖Δ_{k−1}‖²`, if |θ| ≤ 0.9. A negative θ is an
+/// iteration that overshoots and alternates about the solution (Gauss–Newton at reference
+/// steps, θ ≈ −0.7); a positive one creeps towards it. Beyond 0.9 the jump, θ/(1 − θ) steps,
+/// rests on a ratio too uncertain to trust.
+fn dominant_contraction(step: &[f64], previous: &[f64]) -> Option<f64> {
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+    let (cross, prev2, step2) = (dot(step, previous), dot(previous, previous), dot(step, step));
+    if prev2 <= 0.0 || step2 <= 0.0 || cross.abs() < 0.95 * (prev2 * step2).sqrt() {
+        return None;
+    }
+    let theta = cross / prev2;
+    (theta.abs() <= 0.9).then_some(theta)
 }
 
 /// Weight of the newest sample in the mean square of the one-step error (a memory of about
@@ -494,6 +519,12 @@ impl<P: Predictor> Controller for SqpController<P> {
         let mut cost = evaluate(&mut self.predictor, &self.u, &self.w, &mut self.y_trial);
         // The last step not shortened by the line search, for the convergence test.
         let mut previous_step: Option<f64> = None;
+        // Whether `du_previous` holds the last full step, for the extrapolation.
+        let mut have_previous_delta = false;
+        let mut jumped_before = false;
+        // The largest |θ| an extrapolation of this step was made on.
+        let mut slowest_jump = 0.0f64;
+        let mut extrapolations = 0u32;
         while iterations < sqp.max_iterations {
             iterations += 1;
             self.predictor
@@ -625,6 +656,13 @@ impl<P: Predictor> Controller for SqpController<P> {
                 .map(|(a, b)| (a - b).abs())
                 .fold(0.0, f64::max);
             let decrease = (cost - new_cost) / cost.abs().max(1e-12);
+            let full_step = alpha == 1.0;
+            for k in 0..self.u.len() {
+                self.du[k] = self.u_trial[k] - self.u[k];
+            }
+            for k in 0..self.w.len() {
+                self.dw[k] = self.w_trial[k] - self.w[k];
+            }
             self.u.copy_from_slice(&self.u_trial);
             self.w.copy_from_slice(&self.w_trial);
             cost = new_cost;
@@ -633,14 +671,19 @@ impl<P: Predictor> Controller for SqpController<P> {
             // per iteration it is at most ‖Δ_k‖ θ/(1 − θ). After the first full step there is no
             // θ yet and the step itself is used (the estimate for θ = ½); a step the line search
             // shortened says nothing about the distance left.
-            let full_step = alpha == 1.0;
             let remaining = match previous_step {
                 _ if !full_step => f64::INFINITY,
                 Some(p) if step < p => {
-                    let theta = step / p;
+                    // After an extrapolation the first ratios mislead (the jump removed the
+                    // slow mode, not the error in it that the next steps show): the
+                    // contraction that called for the jump stays a lower bound.
+                    let theta = (step / p).max(slowest_jump);
                     step * theta / (1.0 - theta)
                 }
                 Some(_) => f64::INFINITY,
+                // After an extrapolation the error need not shrink like the step did: the
+                // next two full steps must measure the contraction again.
+                None if jumped_before => f64::INFINITY,
                 None => step,
             };
             previous_step = full_step.then_some(step);
@@ -649,6 +692,54 @@ impl<P: Predictor> Controller for SqpController<P> {
             if remaining < sqp.tol_step || (step < sqp.tol_step && decrease < sqp.tol_cost) {
                 status = StepStatus::Converged;
                 break;
+            }
+            // Gauss–Newton contracts linearly where the tracking errors are large (at
+            // reference steps, by 0.6–0.7 per iteration), nearly along one direction: then the
+            // limit of the iterates is about `u + Δ θ/(1 − θ)` (Aitken's extrapolation), tried
+            // and kept if it lowers the true cost. The iterates still end on a QP step, so the
+            // convergence test and the point it accepts are the method's.
+            let mut jumped = false;
+            if sqp.extrapolate && full_step && have_previous_delta {
+                if let Some(theta) = dominant_contraction(&self.du, &self.du_previous) {
+                    let factor = theta / (1.0 - theta);
+                    for k in 0..self.u.len() {
+                        let b = if k % NU == 0 {
+                            INPUT_BOUNDS.power_w
+                        } else {
+                            INPUT_BOUNDS.flow_slm
+                        };
+                        self.u_trial[k] = (self.u[k] + factor * self.du[k]).clamp(b.min, b.max);
+                    }
+                    for k in 0..self.w.len() {
+                        self.w_trial[k] = self.w[k] + factor * self.dw[k];
+                    }
+                    // Its own output buffer: `y_trial` keeps the outputs at the iterate, where
+                    // the dose is linearised next.
+                    let trial = evaluate(
+                        &mut self.predictor,
+                        &self.u_trial,
+                        &self.w_trial,
+                        &mut self.y_jump,
+                    );
+                    if trial < cost {
+                        self.u.copy_from_slice(&self.u_trial);
+                        self.w.copy_from_slice(&self.w_trial);
+                        self.y_trial.copy_from_slice(&self.y_jump);
+                        cost = trial;
+                        jumped = true;
+                        slowest_jump = slowest_jump.max(theta.abs());
+                        extrapolations += 1;
+                    }
+                }
+            }
+            jumped_before |= jumped;
+            if jumped {
+                // The jump breaks the sequence the contraction is read from.
+                previous_step = None;
+                have_previous_delta = false;
+            } else {
+                self.du_previous.copy_from_slice(&self.du);
+                have_previous_delta = full_step;
             }
             if Instant::now() >= deadline {
                 status = StepStatus::MaxTime;
@@ -672,6 +763,7 @@ impl<P: Predictor> Controller for SqpController<P> {
         tracing::trace!(
             controller = self.name,
             iterations,
+            extrapolations,
             ms = started.elapsed().as_secs_f64() * 1e3,
             ?status,
             "SQP step"

@@ -710,3 +710,33 @@ fn the_second_order_correction_reaches_the_same_point_in_fewer_iterations() {
         .fold(f64::MIN, f64::max);
     assert!((top - ts_max).abs() < 0.05, "planned Ts peaks at {top} °C");
 }
+
+/// Where Gauss–Newton contracts slowly along one direction (the input at its bound, ≈ 0.7
+/// per iteration, the case of the KKT test), the extrapolation reaches the point the plain
+/// iteration converges to in fewer iterations.
+#[test]
+fn the_extrapolation_reaches_the_same_point_in_fewer_iterations() {
+    let n = 5;
+    let req = request(n, |i| if i < 2 { 34.0 } else { 39.0 });
+    let solve = |extrapolate: bool| {
+        let mut c = config(n);
+        c.sqp.extrapolate = extrapolate;
+        let mut ctl =
+            SqpController::new("toy", Toy::new(n, false), &c, ObjectiveKind::Tracking).unwrap();
+        let out = ctl.step(&req).unwrap();
+        assert_eq!(out.status, StepStatus::Converged, "{extrapolate}: {out:?}");
+        (out.iterations, ctl.plan().unwrap().to_vec())
+    };
+    let (plain, plan_plain) = solve(false);
+    let (extrapolated, plan_extrapolated) = solve(true);
+    let gap = plan_plain
+        .iter()
+        .zip(&plan_extrapolated)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(gap < 1e-5, "the two converge {gap} W apart");
+    assert!(
+        extrapolated < plain,
+        "{extrapolated} iterations with the extrapolation, {plain} without"
+    );
+}
