@@ -131,21 +131,6 @@ pub struct QpSolution {
 pub struct PredictiveQp {
     n: usize,
     n_w: usize,
-    /// Whether the extra variables are eliminated (the condensed layout, see [`Self::new`]):
-    /// then `x = [u | y | s]` and there are no equality rows.
-    condensed: bool,
-    /// Rows of the prediction equality (2N, or 0 when condensed).
-    n_eq: usize,
-    /// `D C D` with `D = E⁻¹` (condensed only): the cost of the extra variables written on
-    /// `y − f − J Δu`.
-    C_tilde: DMatrix<f64>,
-    /// `D = E⁻¹`'s diagonal (condensed only).
-    E_inv: Vec<f64>,
-    /// The condensed cost of the extra variables, `2 KᵀCK` on `[u | y]`: kept apart from
-    /// `dense_P` because its linear term is not `P x⁰` (see [`Self::centre`]).
-    dense_Pw: DMatrix<f64>,
-    /// `Jᵀ C̃`, scratch for the condensed cost.
-    JtC: DMatrix<f64>,
     weights: CostWeights,
     /// `wᵀ C w`, the cost of the extra variables.
     C: DMatrix<f64>,
@@ -185,11 +170,6 @@ impl PredictiveQp {
     /// A QP for horizon `n` with extra variables of cost `C` (n_w × n_w, symmetric PSD) entering
     /// the prediction through `E` (2N × n_w); `dose` makes room for the dose objective's dense
     /// Ts block, which a tracking QP does not need.
-    ///
-    /// Where `E` is square and diagonal (the neural predictors at their own horizon) the extra
-    /// variables are eliminated, `w = E⁻¹ (y − f − J Δu)`: their cost becomes a dense block on
-    /// `[u | y]` and the 2N equality rows and 2N variables go. The problem and its solution are
-    /// the same (`condensed_and_sparse_layouts_give_the_same_solution`).
     pub fn new(
         n: usize,
         weights: CostWeights,
@@ -208,24 +188,15 @@ impl PredictiveQp {
                 E.ncols()
             )));
         }
-        let condensed = n_w == NY * n
-            && (0..n_w).all(|r| {
-                E[(r, r)] != 0.0 && (0..n_w).all(|c| c == r || E[(r, c)] == 0.0)
-            });
-        let n_wx = if condensed { 0 } else { n_w };
-        let n_eq = if condensed { 0 } else { 2 * n };
-        let nx = 6 * n + n_wx;
-        let rows = n_eq + 10 * n;
-        let (iu, iy, iw, is) = (0, 2 * n, 4 * n, 4 * n + n_wx);
+        let nx = 6 * n + n_w;
+        let rows = 12 * n;
+        let (iu, iy, iw, is) = (0, 2 * n, 4 * n, 4 * n + n_w);
         // The pattern of P (upper triangle): Δu couplings, the Ts block (dense: the dose term),
         // Tg diagonal, the extra block, slack diagonal.
         let mut P_entries = Vec::new();
         for j in 0..nx {
             for i in 0..=j {
-                let keep = if condensed && j < iw {
-                    // The eliminated cost couples every input and output.
-                    true
-                } else if j < iy {
+                let keep = if j < iy {
                     i == j || (j >= NU && i == j - NU)
                 } else if j < iw {
                     let (yi, yj) = (i.wrapping_sub(iy), j - iy);
@@ -243,20 +214,18 @@ impl PredictiveQp {
         // The pattern of A, column by column.
         let mut A_entries = Vec::new();
         let eq = 0;
-        let (ub_u, lb_u, ub_y, lb_y, s_nn) = row_offsets(n_eq, n);
+        let (ub_u, lb_u, ub_y, lb_y, s_nn) = (2 * n, 4 * n, 6 * n, 8 * n, 10 * n);
         for c in 0..nx {
             if c < iy {
                 let k = c - iu;
-                for r in 0..n_eq {
+                for r in 0..2 * n {
                     A_entries.push((eq + r, c));
                 }
                 A_entries.push((ub_u + k, c));
                 A_entries.push((lb_u + k, c));
             } else if c < iw {
                 let k = c - iy;
-                if n_eq > 0 {
-                    A_entries.push((eq + k, c));
-                }
+                A_entries.push((eq + k, c));
                 A_entries.push((ub_y + k, c));
                 A_entries.push((lb_y + k, c));
             } else if c < is {
@@ -274,28 +243,13 @@ impl PredictiveQp {
         }
         let P = csc_from_entries(nx, nx, &P_entries);
         let A = csc_from_entries(rows, nx, &A_entries);
-        let mut cones = Vec::new();
-        if n_eq > 0 {
-            cones.push(SupportedConeT::ZeroConeT(n_eq));
-        }
-        cones.push(SupportedConeT::NonnegativeConeT(10 * n));
-        let (C_tilde, E_inv) = if condensed {
-            let e_inv: Vec<f64> = (0..n_w).map(|r| 1.0 / E[(r, r)]).collect();
-            let ct = DMatrix::from_fn(n_w, n_w, |i, j| e_inv[i] * C[(i, j)] * e_inv[j]);
-            (ct, e_inv)
-        } else {
-            (DMatrix::zeros(0, 0), Vec::new())
-        };
-        let pw = if condensed { iw } else { 0 };
+        let cones = vec![
+            SupportedConeT::ZeroConeT(2 * n),
+            SupportedConeT::NonnegativeConeT(10 * n),
+        ];
         let mut qp = Self {
             n,
             n_w,
-            condensed,
-            n_eq,
-            C_tilde,
-            E_inv,
-            dense_Pw: DMatrix::zeros(pw, pw),
-            JtC: DMatrix::zeros(if condensed { 2 * n } else { 0 }, if condensed { 2 * n } else { 0 }),
             weights,
             C,
             E,
@@ -341,7 +295,7 @@ impl PredictiveQp {
     /// Moves the Ts upper bound the QP plans with (°C) from the next solve on.
     pub fn set_ts_max(&mut self, ts_max_c: f64) {
         self.weights.ts_max_c = ts_max_c;
-        let (_, _, ub_y, _, _) = row_offsets(self.n_eq, self.n);
+        let ub_y = 6 * self.n;
         for i in 0..self.n {
             self.b_abs[ub_y + NY * i] = ts_max_c;
         }
@@ -350,8 +304,8 @@ impl PredictiveQp {
     /// Entries of A and b that never change: bounds and slack structure.
     fn fill_constant_parts(&mut self) {
         let n = self.n;
-        let (iy, iw, is) = self.columns();
-        let (ub_u, lb_u, ub_y, lb_y, s_nn) = row_offsets(self.n_eq, n);
+        let (iy, iw, is) = (2 * n, 4 * n, 4 * n + self.n_w);
+        let (ub_u, lb_u, ub_y, lb_y, s_nn) = (2 * n, 4 * n, 6 * n, 8 * n, 10 * n);
         let A = &mut self.dense_A;
         for k in 0..2 * n {
             let (umin, umax) = if k % NU == 0 {
@@ -364,9 +318,7 @@ impl PredictiveQp {
             } else {
                 (OUTPUT_BOUNDS.tg_c.min, self.weights.tg_max_c)
             };
-            if self.n_eq > 0 {
-                A[(k, iy + k)] = 1.0;
-            }
+            A[(k, iy + k)] = 1.0;
             A[(ub_u + k, k)] = 1.0;
             self.b_abs[ub_u + k] = umax;
             A[(lb_u + k, k)] = -1.0;
@@ -379,26 +331,17 @@ impl PredictiveQp {
             self.b_abs[lb_y + k] = -ymin;
             A[(s_nn + k, is + k)] = -1.0;
         }
-        if !self.condensed {
-            for r in 0..2 * n {
-                for c in 0..self.n_w {
-                    A[(r, iw + c)] = -self.E[(r, c)];
-                }
+        for r in 0..2 * n {
+            for c in 0..self.n_w {
+                A[(r, iw + c)] = -self.E[(r, c)];
             }
         }
-    }
-
-    /// The first columns of `y`, `w` and `s` in `x`.
-    fn columns(&self) -> (usize, usize, usize) {
-        let n = self.n;
-        let n_wx = if self.condensed { 0 } else { self.n_w };
-        (2 * n, 4 * n, 4 * n + n_wx)
     }
 
     /// Writes P, q, A, b for `data`.
     fn assemble(&mut self, data: &QpData<'_>) {
         let n = self.n;
-        let (iy, iw, is) = self.columns();
+        let (iy, iw, is) = (2 * n, 4 * n, 4 * n + self.n_w);
         let P = &mut self.dense_P;
         P.fill(0.0);
         self.q.fill(0.0);
@@ -439,54 +382,28 @@ impl PredictiveQp {
                 }
             }
         }
-        if !self.condensed {
-            for j in 0..self.n_w {
-                for i in 0..=j {
-                    P[(iw + i, iw + j)] += 2.0 * self.C[(i, j)];
-                }
+        for j in 0..self.n_w {
+            for i in 0..=j {
+                P[(iw + i, iw + j)] += 2.0 * self.C[(i, j)];
             }
         }
         for k in 0..2 * n {
             P[(is + k, is + k)] += 2.0 * w.slack_quadratic;
             self.q[is + k] = w.slack_linear;
         }
-        if self.condensed {
-            // w − w⁰ = K (x − x⁰) with K = D [−J  I]: the cost wᵀCw is 2 KᵀCK on [u | y],
-            // K ᵀC K = [JᵀC̃J  −JᵀC̃; −C̃J  C̃] with C̃ = D C D.
-            let n2 = 2 * n;
-            self.JtC.gemm_tr(1.0, data.J, &self.C_tilde, 0.0);
-            let Pw = &mut self.dense_Pw;
-            for j in 0..n2 {
-                for i in 0..=j {
-                    let mut v = 0.0;
-                    for k in 0..n2 {
-                        v += self.JtC[(i, k)] * data.J[(k, j)];
-                    }
-                    Pw[(i, j)] = 2.0 * v;
-                    Pw[(iy + i, iy + j)] = 2.0 * self.C_tilde[(i, j)];
-                }
-                for i in 0..n2 {
-                    Pw[(i, iy + j)] = -2.0 * self.JtC[(i, j)];
-                }
+        // Prediction: y − J u − E w = f − J u⁰.
+        for r in 0..2 * n {
+            let mut rhs = data.f[r];
+            for c in 0..2 * n {
+                let j = data.J[(r, c)];
+                self.dense_A[(r, c)] = -j;
+                rhs -= j * data.u0[c];
             }
-        } else {
-            // Prediction: y − J u − E w = f − J u⁰.
-            for r in 0..2 * n {
-                let mut rhs = data.f[r];
-                for c in 0..2 * n {
-                    let j = data.J[(r, c)];
-                    self.dense_A[(r, c)] = -j;
-                    rhs -= j * data.u0[c];
-                }
-                self.b_abs[r] = rhs;
-            }
+            self.b_abs[r] = rhs;
         }
         self.centre(data);
         for (v, &(i, j)) in self.P.nzval.iter_mut().zip(&self.P_entries) {
             *v = self.dense_P[(i, j)];
-            if self.condensed && j < iw {
-                *v += self.dense_Pw[(i, j)];
-            }
         }
         for (v, &(i, j)) in self.A.nzval.iter_mut().zip(&self.A_entries) {
             *v = self.dense_A[(i, j)];
@@ -499,13 +416,9 @@ impl PredictiveQp {
     /// a number of the size of the true cost, so Clarabel's gap tolerances are tolerances on the
     /// cost itself; uncentred, the objective is of the order of −Σ q_i r_i² (about −10⁵) and its
     /// relative gap of 10⁻⁸ would allow an absolute error of 10⁻³ in the cost.
-    ///
-    /// Condensed, the cost of the extra variables is `(w⁰ + K δx)ᵀ C (w⁰ + K δx)` in the centred
-    /// variables, whose linear term is `2 KᵀC w⁰` whatever `x⁰`: it is added here, and its
-    /// quadratic part (`dense_Pw`) takes no part in `P x⁰`.
     fn centre(&mut self, data: &QpData<'_>) {
         let n = self.n;
-        let (iy, iw, is) = self.columns();
+        let (iy, iw, is) = (2 * n, 4 * n, 4 * n + self.n_w);
         self.x0[..iy].copy_from_slice(data.u0);
         for r in 0..2 * n {
             let mut y = data.f[r];
@@ -514,24 +427,8 @@ impl PredictiveQp {
             }
             self.x0[iy + r] = y;
         }
-        if !self.condensed {
-            self.x0[iw..is].copy_from_slice(data.w0);
-        }
+        self.x0[iw..is].copy_from_slice(data.w0);
         self.x0[is..].fill(0.0);
-        if self.condensed {
-            // 2 KᵀC w⁰ = 2 [−J I]ᵀ D C w⁰.
-            for r in 0..2 * n {
-                let mut v = 0.0;
-                for c in 0..self.n_w {
-                    v += self.C[(r, c)] * data.w0[c];
-                }
-                let v = 2.0 * self.E_inv[r] * v;
-                self.q[iy + r] += v;
-                for k in 0..2 * n {
-                    self.q[k] -= data.J[(r, k)] * v;
-                }
-            }
-        }
         // P is stored as its upper triangle.
         for &(i, j) in &self.P_entries {
             let v = self.dense_P[(i, j)];
@@ -592,7 +489,6 @@ impl PredictiveQp {
                 self.solver = Some(solver);
             }
         }
-        let (iy, iw, is) = self.columns();
         let solver = self.solver.as_mut().expect("built above");
         solver.solve();
         let sol = &solver.solution;
@@ -608,27 +504,14 @@ impl PredictiveQp {
         if sol.x.iter().any(|v| !v.is_finite()) {
             return Err(QpError::NotFinite);
         }
+        let (iy, iw, is) = (n2, 2 * n2, 2 * n2 + self.n_w);
         let x = |range: std::ops::Range<usize>| -> Vec<f64> {
             range.map(|k| self.x0[k] + sol.x[k]).collect()
-        };
-        let w = if self.condensed {
-            // w = w⁰ + D (δy − J δu).
-            (0..self.n_w)
-                .map(|r| {
-                    let mut v = sol.x[iy + r];
-                    for k in 0..n2 {
-                        v -= data.J[(r, k)] * sol.x[k];
-                    }
-                    data.w0[r] + self.E_inv[r] * v
-                })
-                .collect()
-        } else {
-            x(iw..is)
         };
         Ok(QpSolution {
             u: x(0..iy),
             y: x(iy..iw),
-            w,
+            w: x(iw..is),
             iterations: sol.iterations,
         })
     }
@@ -655,12 +538,6 @@ fn settings() -> DefaultSettings<f64> {
         .iterative_refinement_enable(false)
         .build()
         .expect("valid Clarabel settings")
-}
-
-/// The first rows of the inequality blocks after `n_eq` equality rows: input upper and lower
-/// bounds, output upper and lower bounds (with their slack), slack non-negativity.
-fn row_offsets(n_eq: usize, n: usize) -> (usize, usize, usize, usize, usize) {
-    (n_eq, n_eq + 2 * n, n_eq + 4 * n, n_eq + 6 * n, n_eq + 8 * n)
 }
 
 /// A CSC matrix with the given structural entries (sorted by column, then row), values zero.
