@@ -129,6 +129,10 @@ struct ExperimentArgs {
     /// instead of the simulator's regenerated training data.
     #[arg(long, value_name = "FILE")]
     data: Option<PathBuf>,
+    /// Track this Ts reference instead of the scenario's (`tracking` and `distance-sweep`):
+    /// a constant °C or steps `start_s:ts_c,…` such as `0:38,25:40.5,55:37`.
+    #[arg(long, value_name = "REF")]
+    reference: Option<appj::scenario::Reference>,
     #[command(flatten)]
     plant: PlantArg,
 }
@@ -379,7 +383,7 @@ fn plot(a: PlotArgs) -> Result<()> {
 
 fn experiment(a: ExperimentArgs) -> Result<()> {
     use appj::control::ControlConfig;
-    use appj::experiment::suite::{run_scenario, ControllerKind};
+    use appj::experiment::suite::{run_specs, ControllerKind};
     let kinds = ControllerKind::parse_list(&a.controller).map_err(anyhow::Error::msg)?;
     let default_config = a.root.join("configs/control.toml");
     let config = match &a.config {
@@ -396,7 +400,18 @@ fn experiment(a: ExperimentArgs) -> Result<()> {
         .out
         .unwrap_or_else(|| PathBuf::from(format!("runs/experiment-{scenario_name}")));
     let plant = a.plant.model()?;
-    let (traces, metrics) = run_scenario(a.scenario, &kinds, a.noise, &config, &sources, &plant)?;
+    let mut specs = appj::experiment::RunSpec::for_scenario(a.scenario, a.noise, 7);
+    for spec in &mut specs {
+        spec.plant = plant;
+        if let Some(reference) = &a.reference {
+            anyhow::ensure!(
+                !spec.is_dose(),
+                "--reference: the dose experiment tracks a dose, not a Ts reference"
+            );
+            spec.reference = reference.clone();
+        }
+    }
+    let (traces, metrics) = run_specs(&specs, &kinds, &config, &sources)?;
     appj::experiment::report::write_all(&out, &traces, &metrics)?;
     println!("{}", appj::experiment::report::markdown_table(&metrics));
     eprintln!("results, traces and figures in {}", out.display());

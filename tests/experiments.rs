@@ -77,12 +77,12 @@ fn npv_deepc_is_best_at_4mm_and_delivers_the_dose_within_its_bounds() {
     let tracking = appj::control::ObjectiveKind::Tracking;
     let npv = result(ControllerKind::Npv, at_4mm, tracking).rmse_c;
     let deepc = result(ControllerKind::Deepc, at_4mm, tracking).rmse_c;
-    // docs/results.md: 0.030 against DeePC's 0.035 °C at 4 mm.
+    // docs/results.md: 0.027 against DeePC's 0.028 °C at 4 mm.
     assert!(
-        npv <= 0.030 + MARGIN_C && npv < deepc,
+        npv <= 0.027 + MARGIN_C && npv < deepc,
         "npv {npv:.4}, deepc {deepc:.4}"
     );
-    // README: "meets the dose target with Ts ≤ 42.22 °C" (within 2 % of 0.25 min, Ts ≤ 42.5).
+    // README: "meets the dose target with Ts ≤ 42.20 °C" (within 2 % of 0.25 min, Ts ≤ 42.5).
     for spec in RunSpec::for_scenario(ScenarioKind::Dose, true, 7) {
         let m = result(
             ControllerKind::Npv,
@@ -97,4 +97,29 @@ fn npv_deepc_is_best_at_4mm_and_delivers_the_dose_within_its_bounds() {
         );
         assert!(m.ts_max_c <= 42.5, "{}: Ts {:.2}", spec.variant, m.ts_max_c);
     }
+}
+
+/// With step references the plan lowers the flow before a downward step, where Tg is least
+/// well predicted: the Tg back-off keeps the true Tg under its bound there (docs/results.md,
+/// "Tg at reference steps"; with the back-off of 0.5 °C it reached 81.2 °C).
+#[test]
+fn npv_deepc_keeps_tg_under_its_bound_at_reference_steps() {
+    let (config, sources) = shipped();
+    let tracking = RunSpec::for_scenario(ScenarioKind::Tracking, false, 7).remove(0);
+    let steps = RunSpec {
+        variant: "steps".into(),
+        reference: "0:38,25:40.5,55:37,85:40.5,115:37".parse().unwrap(),
+        ..tracking
+    };
+    let (_, metrics) =
+        appj::experiment::suite::run_specs(&[steps], &[ControllerKind::Npv], &config, &sources)
+            .unwrap();
+    let m = &metrics[0];
+    assert!(
+        m.tg_max_c < 80.0 && m.violations == 0 && m.fallbacks == 0,
+        "Tg max {:.2} °C, {} violations, {} fallbacks",
+        m.tg_max_c,
+        m.violations,
+        m.fallbacks
+    );
 }

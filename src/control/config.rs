@@ -59,7 +59,10 @@ pub struct Weights {
     /// Margin below the Ts upper bound (42.5 °C) that the controllers plan to, °C: the
     /// predictions are not exact and the bound is soft, so a margin keeps the true Ts below it.
     pub ts_backoff_c: f64,
-    /// Margin below the Tg upper bound (80 °C) that the controllers plan to, °C.
+    /// Margin below the Tg upper bound (80 °C) that the controllers plan to, °C. Tg is
+    /// bounded, not tracked, and least well predicted where the plan lowers the flow ahead of
+    /// a downward reference step: with 0.5 °C the true Tg reached 81–82 °C there
+    /// (`docs/results.md`, "Tg at reference steps"), with 2 °C it stays below 80 °C.
     pub tg_backoff_c: f64,
 }
 
@@ -74,7 +77,7 @@ impl Default for Weights {
             slack_quadratic: 1.0e4,
             slack_linear: 1.0e3,
             ts_backoff_c: 0.5,
-            tg_backoff_c: 0.5,
+            tg_backoff_c: 2.0,
         }
     }
 }

@@ -346,7 +346,11 @@ impl<P: Predictor> SqpController<P> {
 /// rests on a ratio too uncertain to trust.
 fn dominant_contraction(step: &[f64], previous: &[f64]) -> Option<f64> {
     let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
-    let (cross, prev2, step2) = (dot(step, previous), dot(previous, previous), dot(step, step));
+    let (cross, prev2, step2) = (
+        dot(step, previous),
+        dot(previous, previous),
+        dot(step, step),
+    );
     if prev2 <= 0.0 || step2 <= 0.0 || cross.abs() < 0.95 * (prev2 * step2).sqrt() {
         return None;
     }

@@ -173,21 +173,37 @@ pub fn run_scenario(
     sources: &SuiteSources,
     plant: &PlantModel,
 ) -> anyhow::Result<(Vec<super::RunTrace>, Vec<super::metrics::RunMetrics>)> {
-    let objective = if scenario == super::ScenarioKind::Dose {
+    let mut specs = super::RunSpec::for_scenario(scenario, noisy, 7);
+    for spec in &mut specs {
+        spec.plant = *plant;
+    }
+    run_specs(&specs, kinds, config, sources)
+}
+
+/// Runs every controller of `kinds` on every run of `specs` (all tracking or all dose), and
+/// returns the traces and their indices, in that order.
+pub fn run_specs(
+    specs: &[super::RunSpec],
+    kinds: &[ControllerKind],
+    config: &ControlConfig,
+    sources: &SuiteSources,
+) -> anyhow::Result<(Vec<super::RunTrace>, Vec<super::metrics::RunMetrics>)> {
+    let dose = specs.first().is_some_and(super::RunSpec::is_dose);
+    anyhow::ensure!(
+        specs.iter().all(|s| s.is_dose() == dose),
+        "runs of the dose objective and of tracking cannot share controllers"
+    );
+    let objective = if dose {
         ObjectiveKind::Dose
     } else {
         ObjectiveKind::Tracking
     };
     let train = training_data(&sources.data)?;
-    let mut specs = super::RunSpec::for_scenario(scenario, noisy, 7);
-    for spec in &mut specs {
-        spec.plant = *plant;
-    }
     let mut traces = Vec::new();
     let mut metrics = Vec::new();
     for &kind in kinds {
         let mut controller = build(kind, objective, config, sources, Some(&train))?;
-        for spec in &specs {
+        for spec in specs {
             let trace = super::run_closed_loop(controller.as_mut(), spec)?;
             let m = super::metrics::metrics(&trace);
             tracing::info!(
@@ -250,9 +266,7 @@ pub fn bench_steps(
     let tracking = super::RunSpec::for_scenario(super::ScenarioKind::Tracking, false, 7).remove(0);
     let steps = super::RunSpec {
         variant: "steps".into(),
-        reference: BENCH_STEP_REFERENCE
-            .parse()
-            .map_err(anyhow::Error::msg)?,
+        reference: BENCH_STEP_REFERENCE.parse().map_err(anyhow::Error::msg)?,
         ..tracking.clone()
     };
     let mut table = Vec::new();
@@ -268,8 +282,7 @@ pub fn bench_steps(
                     times.push(r.step_ms);
                     iterations += u64::from(r.iterations);
                     iterations_max = iterations_max.max(r.iterations);
-                    not_converged +=
-                        usize::from(r.status != crate::control::StepStatus::Converged);
+                    not_converged += usize::from(r.status != crate::control::StepStatus::Converged);
                 }
             }
             table.push(StepTimes {
