@@ -139,8 +139,8 @@ struct ExperimentArgs {
 
 impl ExperimentArgs {
     /// The shipped models under `--root`, each replaced by its option if given.
-    fn sources(&self) -> appj::experiment::suite::SuiteSources {
-        let mut sources = appj::experiment::suite::SuiteSources::shipped(&self.root);
+    fn sources(&self) -> appj::control::factory::ControllerSources {
+        let mut sources = appj::control::factory::ControllerSources::shipped(&self.root);
         if let Some(m) = &self.model {
             sources.npv_model = m.clone();
         }
@@ -148,7 +148,7 @@ impl ExperimentArgs {
             sources.neural_model = m.clone();
         }
         if let Some(d) = &self.data {
-            sources.data = appj::experiment::suite::TrainingSource::Recorded(d.clone());
+            sources.data = appj::control::factory::TrainingSource::Recorded(d.clone());
         }
         sources
     }
@@ -193,7 +193,7 @@ struct RobustnessArgs {
 }
 
 fn robustness(a: RobustnessArgs) -> Result<()> {
-    use appj::experiment::suite::{ControllerKind, SuiteSources, TrainingSource};
+    use appj::control::factory::{ControllerKind, ControllerSources, TrainingSource};
     let others = ControllerKind::parse_list(&a.baselines).map_err(anyhow::Error::msg)?;
     anyhow::ensure!(
         !others.contains(&ControllerKind::Npv),
@@ -207,7 +207,7 @@ fn robustness(a: RobustnessArgs) -> Result<()> {
         a.models.clone()
     };
     let config = appj::control::ControlConfig::load(&a.config)?;
-    let mut sources = SuiteSources::shipped(".".as_ref());
+    let mut sources = ControllerSources::shipped(".".as_ref());
     if let Some(d) = &a.data {
         sources.data = TrainingSource::Recorded(d.clone());
     }
@@ -382,8 +382,9 @@ fn plot(a: PlotArgs) -> Result<()> {
 }
 
 fn experiment(a: ExperimentArgs) -> Result<()> {
+    use appj::control::factory::ControllerKind;
     use appj::control::ControlConfig;
-    use appj::experiment::suite::{run_specs, ControllerKind};
+    use appj::experiment::suite::run_specs;
     let kinds = ControllerKind::parse_list(&a.controller).map_err(anyhow::Error::msg)?;
     let default_config = a.root.join("configs/control.toml");
     let config = match &a.config {
@@ -754,14 +755,15 @@ fn run(cli: Cli) -> Result<()> {
             anyhow::ensure!(failed.is_empty(), "{} decoders failed", failed.len());
         }
         Command::Bench(a) => {
-            use appj::experiment::suite::{bench_steps, ControllerKind, SuiteSources};
+            use appj::control::factory::{ControllerKind, ControllerSources};
+            use appj::experiment::suite::bench_steps;
             let kinds = ControllerKind::parse_list(&a.controller).map_err(anyhow::Error::msg)?;
             let config = appj::control::ControlConfig::load(&a.config)?;
             let rows = bench_steps(
                 &kinds,
                 a.runs,
                 &config,
-                &SuiteSources::shipped(".".as_ref()),
+                &ControllerSources::shipped(".".as_ref()),
             )?;
             println!("| controller | run | steps | mean ms | p50 ms | p90 ms | p99 ms | max ms | SQP iterations | most iterations | not converged |");
             println!("|---|---|---|---|---|---|---|---|---|---|---|");

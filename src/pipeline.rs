@@ -207,7 +207,7 @@ pub struct Timing {
     pub min_us: f64,
 }
 
-/// Timings of the hot-path calls of a [`crate::nn::Predictor`].
+/// Timings of the hot-path calls of a [`crate::nn::Network`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PredictorTimings {
     /// `set_context` (the hypernetwork), once per control step.
@@ -241,7 +241,7 @@ fn time_it(reps: usize, mut f: impl FnMut(usize)) -> Timing {
 
 /// Times the predictor of `model` on `reps` pseudo-random columns (deterministic).
 pub fn bench_predictor(model: &Model, reps: usize) -> PredictorTimings {
-    let mut pred = model.predictor();
+    let mut pred = model.network();
     let h = model.meta.architecture.horizons;
     let cols: Vec<(Vec<f64>, Vec<f64>)> = (0..64)
         .map(|j| {
@@ -457,7 +457,7 @@ mod tests {
             model.meta.scalers,
         )
         .unwrap();
-        let (phi, _) = refitted.predictor().predict_batch(&data.train);
+        let (phi, _) = refitted.network().predict_batch(&data.train);
         let x = crate::nn::lifted::with_ones_row(&phi);
         let normal = (&x * x.transpose()).cholesky().unwrap();
         let theta = normal.solve(&(&x * data.train.y_f.transpose())).transpose();

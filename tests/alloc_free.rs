@@ -3,7 +3,7 @@
 //! binary so no other test runs (and allocates) in the same process.
 
 use appj::data::{Horizons, Scalers, SignalScaler};
-use appj::nn::{JacobianWrt, Predictor, Preset, Weights};
+use appj::nn::{JacobianWrt, Network, Preset, Weights};
 use nalgebra::DMatrix;
 use rand::SeedableRng;
 use stats_alloc::{Region, StatsAlloc, INSTRUMENTED_SYSTEM};
@@ -31,7 +31,7 @@ fn hot_path_does_not_allocate() {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
             let w = Weights::init(&arch, &mut rng);
             let theta = w.trained_theta();
-            let mut pred = Predictor::new(&arch, w, theta, scalers);
+            let mut pred = Network::new(&arch, w, theta, scalers);
             let x = vec![0.3; h.input_dim()];
             let p = vec![-0.5; h.context_dim()];
             let mut buf = vec![0.0; h.context_dim()];

@@ -3,9 +3,10 @@
 //! with the shipped models and configuration. A change that makes NPV-DeePC lose its ranking
 //! or worsens its figures beyond the margin fails here (README "Status", docs/results.md).
 
+use appj::control::factory::{ControllerKind, ControllerSources};
 use appj::control::ControlConfig;
 use appj::experiment::metrics::RunMetrics;
-use appj::experiment::suite::{run_scenario, ControllerKind, SuiteSources};
+use appj::experiment::suite::run_scenario;
 use appj::experiment::{run_closed_loop, RunSpec, ScenarioKind};
 use appj::plant::PlantModel;
 use std::path::Path;
@@ -14,10 +15,10 @@ use std::path::Path;
 /// figures move by less than a thousandth with the machine (the runs are deterministic).
 const MARGIN_C: f64 = 0.005;
 
-fn shipped() -> (ControlConfig, SuiteSources) {
+fn shipped() -> (ControlConfig, ControllerSources) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let config = ControlConfig::load(&root.join("configs/control.toml")).unwrap();
-    (config, SuiteSources::shipped(root))
+    (config, ControllerSources::shipped(root))
 }
 
 fn rmse(metrics: &[RunMetrics], controller: &str, variant: &str) -> f64 {
@@ -65,13 +66,12 @@ fn npv_deepc_tracks_best_at_the_readme_figures() {
 #[test]
 fn npv_deepc_is_best_at_4mm_and_delivers_the_dose_within_its_bounds() {
     let (config, sources) = shipped();
-    let train = appj::experiment::suite::training_data(&sources.data).unwrap();
+    let train = appj::control::factory::training_data(&sources.data).unwrap();
     let sweep = RunSpec::for_scenario(ScenarioKind::DistanceSweep, false, 7);
     let at_4mm = sweep.iter().find(|s| s.variant == "d=4mm").unwrap();
     let result = |kind: ControllerKind, spec: &RunSpec, objective| {
-        let mut c =
-            appj::experiment::suite::build(kind, objective, &config, &sources, Some(&train))
-                .unwrap();
+        let mut c = appj::control::factory::build(kind, objective, &config, &sources, Some(&train))
+            .unwrap();
         appj::experiment::metrics::metrics(&run_closed_loop(c.as_mut(), spec).unwrap())
     };
     let tracking = appj::control::ObjectiveKind::Tracking;

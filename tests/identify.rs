@@ -4,9 +4,9 @@
 //! closing the loop on the same jet with the fine-tuned model.
 
 use crate::support::{linked_sessions, spawn_plant, subscriber_to};
+use appj::control::factory::{build, ControllerKind, ControllerSources};
 use appj::control::{ControlConfig, ObjectiveKind};
 use appj::data::{Horizons, Split, TimeSeries, TimeSeriesMeta};
-use appj::experiment::suite::{build, ControllerKind, SuiteSources};
 use appj::identify::{run_identify, IdentifyCore, IdentifySettings};
 use appj::nn::Preset;
 use appj::node::controller::{run_controller, ControllerCore, ControllerSettings, Reference};
@@ -108,7 +108,7 @@ async fn identify_fine_tune_and_control_a_variant_over_zenoh() {
         ..PlantSettings::default()
     };
     let (plant, stop_plant) = spawn_plant(&plant_side, control_plant);
-    let mut sources = SuiteSources::shipped(root());
+    let mut sources = ControllerSources::shipped(root());
     sources.npv_model = tuned_dir;
     let controller = build(
         ControllerKind::Npv,

@@ -2,8 +2,10 @@
 //! and calls [`appj::node::controller::run_controller`].
 
 use anyhow::Context;
+use appj::control::factory::{
+    build, training_data, ControllerKind, ControllerSources, TrainingSource,
+};
 use appj::control::{ControlConfig, ObjectiveKind};
-use appj::experiment::suite::{build, training_data, ControllerKind, SuiteSources, TrainingSource};
 use appj::node::controller::{run_controller, ControllerCore, ControllerSettings, Reference};
 use appj::node::net::{NodeArgs, Role};
 use clap::{Parser, Subcommand};
@@ -29,9 +31,9 @@ enum Command {
 struct RunArgs {
     #[command(flatten)]
     node: NodeArgs,
-    /// `npv` (default), `neural`, `deepc` or `mpc`.
-    #[arg(long, default_value = "npv")]
-    controller: String,
+    /// Which controller.
+    #[arg(long, value_enum, default_value_t = ControllerKind::Npv)]
+    controller: ControllerKind,
     /// The HyperDNN model directory (NPV-DeePC).
     #[arg(long, default_value = "models/npv-c3")]
     model: PathBuf,
@@ -56,10 +58,7 @@ struct RunArgs {
 }
 
 async fn run(args: RunArgs) -> anyhow::Result<()> {
-    let kind = match ControllerKind::parse_list(&args.controller).map_err(anyhow::Error::msg)?[..] {
-        [k] => k,
-        _ => anyhow::bail!("--controller takes one of npv, neural, deepc, mpc"),
-    };
+    let kind = args.controller;
     let mut config = match &args.config {
         Some(p) => ControlConfig::load(p)?,
         None => ControlConfig::default(),
@@ -77,7 +76,7 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
         );
         config.sqp.max_time_ms = half_period_ms;
     }
-    let mut sources = SuiteSources::shipped(std::path::Path::new("."));
+    let mut sources = ControllerSources::shipped(std::path::Path::new("."));
     sources.npv_model = args.model;
     sources.neural_model = args.dnn_model;
     if let Some(path) = args.data {

@@ -8,8 +8,8 @@
 #[path = "../../tests/support/process.rs"]
 mod process;
 
+use appj::control::factory::{build, ControllerKind, ControllerSources};
 use appj::control::{ControlConfig, ObjectiveKind};
-use appj::experiment::suite::{build, ControllerKind, SuiteSources};
 use appj::limits::INPUT_BOUNDS;
 use appj::node::controller::{run_controller, ControllerCore, ControllerSettings, Reference};
 use appj::node::net::loopback_config;
@@ -73,7 +73,7 @@ async fn a_restarted_plant_process_is_controlled_again() {
         ControllerKind::Npv,
         ObjectiveKind::Tracking,
         &ControlConfig::default(),
-        &SuiteSources::shipped(root()),
+        &ControllerSources::shipped(root()),
         None,
     )
     .unwrap();

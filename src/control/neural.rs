@@ -14,7 +14,7 @@
 use super::config::NeuralSettings;
 use super::sqp::Predictor;
 use super::{ControlError, PastWindow, NU, NY};
-use crate::nn::{JacobianWrt, Model, Predictor as Network};
+use crate::nn::{JacobianWrt, Model, Network};
 use nalgebra::DMatrix;
 
 /// The HyperDNN (or plain DNN) and its buffers, allocated once.
@@ -42,7 +42,7 @@ impl NeuralPredictor {
         n: usize,
         settings: &NeuralSettings,
     ) -> Result<Self, ControlError> {
-        let net = model.predictor();
+        let net = model.network();
         let arch = net.architecture().clone();
         let h = arch.horizons;
         if h.t_ini != t_ini || n == 0 || n > h.n {

@@ -3,8 +3,9 @@
 //! once, with its rank in each column.
 
 use super::metrics::RunMetrics;
-use super::suite::{run_scenario, ControllerKind, SuiteSources};
+use super::suite::run_scenario;
 use super::ScenarioKind;
+use crate::control::factory::{ControllerKind, ControllerSources};
 use crate::control::ControlConfig;
 use crate::plant::PlantModel;
 use crate::scenario::DOSE_TARGET_CEM_MIN;
@@ -54,10 +55,10 @@ pub fn robustness(
     models: &[PathBuf],
     others: &[ControllerKind],
     config: &ControlConfig,
-    sources: &SuiteSources,
+    sources: &ControllerSources,
     plant: &PlantModel,
 ) -> anyhow::Result<RobustnessTable> {
-    let run = |kinds: &[ControllerKind], sources: &SuiteSources| -> anyhow::Result<_> {
+    let run = |kinds: &[ControllerKind], sources: &ControllerSources| -> anyhow::Result<_> {
         let (_, tracking) =
             run_scenario(ScenarioKind::Tracking, kinds, true, config, sources, plant)?;
         let (_, sweep) = run_scenario(

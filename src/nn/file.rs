@@ -2,7 +2,7 @@
 //! `model.json` (architecture, scalers, provenance, metrics and the controller's precomputed
 //! `θ_o^LS` and `M`). Layout: `docs/model-format.md`.
 
-use super::{Architecture, Dense, Predictor, Weights};
+use super::{Architecture, Dense, Network, Weights};
 use crate::data::{Scalers, Split, TimeSeriesMeta};
 use nalgebra::{DMatrix, DVector};
 use safetensors::{tensor::TensorView, Dtype, SafeTensors};
@@ -168,9 +168,9 @@ impl Model {
             .expect("validated on load")
     }
 
-    /// A predictor with the least-squares output layer `θ_o^LS` (what the controller uses).
-    pub fn predictor(&self) -> Predictor {
-        Predictor::new(
+    /// The network with the least-squares output layer `θ_o^LS` (what the controller uses).
+    pub fn network(&self) -> Network {
+        Network::new(
             &self.meta.architecture,
             self.weights.clone(),
             self.theta_ls(),

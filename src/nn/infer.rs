@@ -3,11 +3,11 @@
 //!
 //! Everything here works in **scaled units** (min-max to `[−3, 3]`, see
 //! [`crate::data::Scalers`]): `u_NN`, `p`, `φ`, `ŷ` and the Jacobians `∂φ/∂u`, `∂ŷ/∂u` (scaled
-//! output per scaled input). [`Predictor::output_jacobian_physical_into`] converts `∂ŷ/∂u` to
+//! output per scaled input). [`Network::output_jacobian_physical_into`] converts `∂ŷ/∂u` to
 //! physical units (°C per W or per slm, and °C per °C for the `y_ini` columns).
 //!
-//! All memory is allocated in [`Predictor::new`]; [`Predictor::set_context`],
-//! [`Predictor::evaluate`] and [`Predictor::evaluate_with_jacobian`] write into that workspace.
+//! All memory is allocated in [`Network::new`]; [`Network::set_context`],
+//! [`Network::evaluate`] and [`Network::evaluate_with_jacobian`] write into that workspace.
 
 use super::{Architecture, Weights};
 use crate::data::{HankelData, Scalers};
@@ -24,7 +24,7 @@ pub enum JacobianWrt {
 
 /// A HyperDNN (or plain DNN) with an output matrix `θ` and its workspace.
 #[derive(Debug, Clone)]
-pub struct Predictor {
+pub struct Network {
     arch: Architecture,
     weights: Weights,
     /// `θ = [W b]`, `n_y N × (n_l + 1)`.
@@ -58,8 +58,8 @@ fn mat_mul_into(out: &mut DMatrixViewMut<f64>, a: DMatrixView<f64>, b: DMatrixVi
     }
 }
 
-impl Predictor {
-    /// A predictor for `weights` of `arch` with output matrix `theta` (`θ_o^LS` for the
+impl Network {
+    /// A network for `weights` of `arch` with output matrix `theta` (`θ_o^LS` for the
     /// controller, or [`Weights::trained_theta`] to reproduce the training-time network).
     ///
     /// Panics if the shapes do not match the architecture (a loaded [`super::Model`] has been
@@ -340,7 +340,7 @@ mod tests {
         }
     }
 
-    fn random_predictor(arch: &Architecture, seed: u64) -> Predictor {
+    fn random_network(arch: &Architecture, seed: u64) -> Network {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut w = Weights::init(arch, &mut rng);
         // Make the hypernetwork's effect large so its errors would show.
@@ -350,7 +350,7 @@ mod tests {
         let theta = DMatrix::from_fn(arch.horizons.output_dim(), arch.n_l() + 1, |_, _| {
             rng.random_range(-1.0..1.0)
         });
-        Predictor::new(arch, w, theta, scalers())
+        Network::new(arch, w, theta, scalers())
     }
 
     fn random_column(h: Horizons, rng: &mut ChaCha8Rng) -> (Vec<f64>, Vec<f64>) {
@@ -374,7 +374,7 @@ mod tests {
         ];
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         for arch in &archs {
-            let mut pred = random_predictor(arch, 5);
+            let mut pred = random_network(arch, 5);
             let (x, p) = random_column(h, &mut rng);
             pred.set_context(&p);
             for wrt in [JacobianWrt::Future, JacobianWrt::Full] {
@@ -409,7 +409,7 @@ mod tests {
     fn physical_jacobian_matches_finite_differences_in_physical_units() {
         let h = Horizons::default();
         let arch = Preset::C3.architecture(h, true);
-        let mut pred = random_predictor(&arch, 6);
+        let mut pred = random_network(&arch, 6);
         let mut rng = ChaCha8Rng::seed_from_u64(12);
         let (x, p) = random_column(h, &mut rng);
         let s = scalers();
@@ -430,7 +430,7 @@ mod tests {
             .enumerate()
             .map(|(j, &v)| scaler_of(j).unscale(v))
             .collect();
-        let eval_phys = |pred: &mut Predictor, xp: &[f64]| {
+        let eval_phys = |pred: &mut Network, xp: &[f64]| {
             let sc: Vec<f64> = xp
                 .iter()
                 .enumerate()
@@ -466,7 +466,7 @@ mod tests {
         let (x, p) = random_column(h, &mut rng);
         let p2: Vec<f64> = p.iter().map(|v| -v).collect();
         for (hyper, should_differ) in [(true, true), (false, false)] {
-            let mut pred = random_predictor(&Preset::C3.architecture(h, hyper), 7);
+            let mut pred = random_network(&Preset::C3.architecture(h, hyper), 7);
             pred.set_context(&p);
             pred.evaluate(&x);
             let a = pred.y_hat().clone();

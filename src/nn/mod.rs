@@ -2,8 +2,8 @@
 //! architecture, weights, the model directory, least-squares refinement and allocation-free
 //! inference with Jacobians for the controller.
 //!
-//! The controller's entry point: [`Model::load`] then [`Model::predictor`]; per control step
-//! [`Predictor::set_context`] once, then [`Predictor::evaluate_with_jacobian`] per SQP iterate.
+//! The controller's entry point: [`Model::load`] then [`Model::network`]; per control step
+//! [`Network::set_context`] once, then [`Network::evaluate_with_jacobian`] per SQP iterate.
 //! `θ_o^LS` and `M` are [`Model::theta_ls`] and [`Model::m`].
 
 mod arch;
@@ -17,5 +17,5 @@ pub use file::{
     matrix_to_rows, DataProvenance, Model, ModelError, ModelMeta, FORMAT_VERSION, META_FILE,
     WEIGHTS_FILE,
 };
-pub use infer::{JacobianWrt, Predictor};
+pub use infer::{JacobianWrt, Network};
 pub use weights::{Dense, Weights};

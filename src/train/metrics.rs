@@ -58,7 +58,7 @@ pub fn bfr_percent(truth: &[f64], pred: &[f64]) -> f64 {
 /// Prediction metrics on `data` (scaled) with `model`'s `θ_o^LS`: `(mse °C², mse scaled,
 /// [BFR Ts, BFR Tg] %)`.
 pub fn prediction_metrics(model: &Model, data: &HankelData) -> (f64, f64, [f64; 2]) {
-    let mut pred = model.predictor();
+    let mut pred = model.network();
     let (_, y_hat) = pred.predict_batch(data);
     let scalers = model.meta.scalers;
     let mse_scaled = (&y_hat - &data.y_f).map(|e| e * e).mean();
@@ -85,7 +85,7 @@ pub fn prediction_metrics(model: &Model, data: &HankelData) -> (f64, f64, [f64; 
 
 /// All metrics of `model` on `dataset` (computed afresh).
 pub fn evaluate(model: &Model, dataset: &Dataset) -> Metrics {
-    let mut pred = model.predictor();
+    let mut pred = model.network();
     let (phi, _) = pred.predict_batch(&dataset.train);
     let sv = lifted::normalized_singular_values(&phi);
     let (smax, smin) = (sv[0], sv[sv.len() - 1]);

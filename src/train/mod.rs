@@ -18,7 +18,7 @@ pub use net::{CandleNet, VarLayer};
 
 use crate::data::{Dataset, HankelData};
 use crate::nn::{
-    lifted, matrix_to_rows, Architecture, DataProvenance, Model, ModelMeta, Predictor, Weights,
+    lifted, matrix_to_rows, Architecture, DataProvenance, Model, ModelMeta, Network, Weights,
     FORMAT_VERSION,
 };
 use candle_core::{DType, Device, Tensor};
@@ -374,7 +374,7 @@ pub fn finish(
     provenance: DataProvenance,
     training: serde_json::Value,
 ) -> Result<(Model, Metrics), TrainError> {
-    let mut pred = Predictor::new(arch, weights.clone(), weights.trained_theta(), data.scalers);
+    let mut pred = Network::new(arch, weights.clone(), weights.trained_theta(), data.scalers);
     let (phi, _) = pred.predict_batch(&data.train);
     let theta = lifted::least_squares_theta(&phi, &data.train.y_f)?;
     let m = lifted::kernel_map(&phi, &data.train.y_f)?;

@@ -1,5 +1,5 @@
 //! The HyperDNN as a candle graph (f32, CPU), for training. Same parameters and forward pass as
-//! [`crate::nn::Predictor`], batch-major: inputs are `B × dim` tensors.
+//! [`crate::nn::Network`], batch-major: inputs are `B × dim` tensors.
 
 use crate::nn::{Architecture, Dense, Weights};
 use candle_core::{DType, Device, Result, Tensor, Var};

@@ -43,7 +43,7 @@ fn candle_forward_equals_nalgebra_inference() {
         let net = CandleNet::from_weights(&arch, &w, &Device::Cpu).unwrap();
         let (x, p, _) = hankel_tensors(&data.train, &Device::Cpu).unwrap();
         let (phi_c, y_c) = net.forward(&x, &p).unwrap();
-        let mut pred = Predictor::new(&arch, w.clone(), w.trained_theta(), data.scalers);
+        let mut pred = Network::new(&arch, w.clone(), w.trained_theta(), data.scalers);
         let (phi_n, y_n) = pred.predict_batch(&data.train);
         let phi_c = to_rows_f64(&phi_c).unwrap().transpose();
         let y_c = to_rows_f64(&y_c).unwrap().transpose();
@@ -115,18 +115,18 @@ fn short_training_reduces_the_loss_and_is_reproducible() {
         serde_json::Value::Null,
     )
     .unwrap();
-    let mut trained = Predictor::new(
+    let mut trained = Network::new(
         &arch,
         a.weights.clone(),
         a.weights.trained_theta(),
         data.scalers,
     );
-    let mse = |p: &mut Predictor| {
+    let mse = |p: &mut Network| {
         (p.predict_batch(&data.train).1 - &data.train.y_f)
             .map(|e| e * e)
             .mean()
     };
-    assert!(mse(&mut model.predictor()) <= mse(&mut trained) + 1e-12);
+    assert!(mse(&mut model.network()) <= mse(&mut trained) + 1e-12);
     assert!(metrics.kappa >= 1.0 && metrics.sigma_min > 0.0);
     assert!(metrics.test_bfr_percent > 0.0 && metrics.test_bfr_percent <= 100.0);
 }

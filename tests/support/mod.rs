@@ -67,13 +67,13 @@ pub async fn next_payload(
 
 /// NPV-DeePC on the shipped HyperDNN with the built-in configuration, for the tracking objective.
 pub fn npv_controller() -> Box<dyn appj::control::Controller> {
-    use appj::experiment::suite::{build, ControllerKind, SuiteSources};
+    use appj::control::factory::{build, ControllerKind, ControllerSources};
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     build(
         ControllerKind::Npv,
         appj::control::ObjectiveKind::Tracking,
         &appj::control::ControlConfig::default(),
-        &SuiteSources::shipped(root),
+        &ControllerSources::shipped(root),
         None,
     )
     .expect("the shipped NPV-DeePC builds")
