@@ -1,6 +1,10 @@
-//! The predictor's hot path (set_context, evaluate, evaluate_with_jacobian and the physical
-//! Jacobian) allocates nothing: a counting global allocator proves it. Kept in its own test
-//! binary so no other test runs (and allocates) in the same process.
+//! The hot paths allocate nothing after warm-up: the network's (set_context, evaluate,
+//! evaluate_with_jacobian and the physical Jacobian) and a whole NPV-DeePC control step on the
+//! shipped model and configuration (SQP, QP assembly, line search, extrapolation), except for
+//! the one allocation Clarabel 0.11 makes inside each solve (its timer tree: resetting the
+//! `solve` timer drops the child timers, which the next solve inserts again, 404 bytes). A
+//! counting global allocator proves it. Kept in its own test binary with a single test, so no other test runs
+//! (and allocates) in the same process.
 
 use appj::data::{Horizons, Scalers, SignalScaler};
 use appj::nn::{JacobianWrt, Network, Preset, Weights};
@@ -14,8 +18,113 @@ use std::alloc::System;
 #[global_allocator]
 static GLOBAL: &StatsAlloc<System> = &INSTRUMENTED_SYSTEM;
 
+/// The fewest allocations of five measurements of `f`: the allocator counts the whole process,
+/// so a stray allocation by the test harness's own thread can land in a region, but a
+/// deterministic hot path that allocated would do so in every repetition.
+fn quietest(mut f: impl FnMut()) -> usize {
+    (0..5)
+        .map(|_| {
+            let region = Region::new(GLOBAL);
+            f();
+            let st = region.change();
+            st.allocations + st.reallocations
+        })
+        .min()
+        .expect("five regions")
+}
+
 #[test]
-fn hot_path_does_not_allocate() {
+fn hot_paths_do_not_allocate() {
+    network_hot_path();
+    control_step();
+}
+
+/// Steps of NPV-DeePC through reference changes (several SQP iterations, extrapolations) after
+/// warm-up steps that allocate the plan.
+fn control_step() {
+    use appj::control::factory::{build, ControllerKind, ControllerSources};
+    use appj::control::{
+        ControlConfig, Objective, ObjectiveKind, PastWindow, StepRequest, StepStatus,
+    };
+    use appj::plant::{Inputs, Outputs};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let config = ControlConfig::load(&root.join("configs/control.toml")).unwrap();
+    let sources = ControllerSources::shipped(root);
+    let mut controller = build(
+        ControllerKind::Npv,
+        ObjectiveKind::Tracking,
+        &config,
+        &sources,
+        None,
+    )
+    .unwrap();
+    let request = |ts_ref_c: f64| StepRequest {
+        past: PastWindow {
+            u: vec![
+                Inputs {
+                    power_w: 3.0,
+                    flow_slm: 3.0
+                };
+                5
+            ],
+            y: vec![
+                Outputs {
+                    ts_c: 36.0,
+                    tg_c: 55.0
+                };
+                5
+            ],
+            d: vec![4.0; 5],
+        },
+        objective: Objective::Tracking {
+            ts_ref_c: vec![ts_ref_c; 10],
+        },
+        last_input: Inputs {
+            power_w: 3.0,
+            flow_slm: 3.0,
+        },
+        distance_mm: 4.0,
+        continues: true,
+    };
+    // The requests are built before the regions: they are the caller's.
+    let requests: Vec<StepRequest> = [37.0, 40.5, 38.0, 41.0, 36.5]
+        .into_iter()
+        .map(request)
+        .collect();
+    for r in &requests {
+        controller.step(r).unwrap();
+    }
+    // One QP per SQP iteration: the second-order correction, which would add some, is off.
+    assert!(!config.sqp.second_order_correction);
+    // Allocations beyond Clarabel's one per QP, the fewest of five repetitions (the harness's
+    // thread may allocate in one; the controller's state, and so its iteration count, moves on
+    // between repetitions).
+    let mut qp_solves = 0;
+    let excess = (0..5)
+        .map(|_| {
+            let region = Region::new(GLOBAL);
+            let mut solves = 0;
+            for r in &requests {
+                let out = controller.step(r).unwrap();
+                assert_ne!(out.status, StepStatus::Fallback);
+                solves += out.iterations as usize;
+            }
+            let st = region.change();
+            qp_solves = solves;
+            (st.allocations + st.reallocations) as i64 - solves as i64
+        })
+        .min()
+        .expect("five repetitions");
+    assert!(
+        excess <= 0,
+        "{excess} allocations in {} NPV-DeePC steps beyond Clarabel's one per QP",
+        requests.len()
+    );
+    // Reference changes of 3–4 °C: the steps iterate, so the SQP loop itself was measured.
+    assert!(qp_solves > 2 * requests.len(), "{qp_solves} SQP iterations");
+}
+
+fn network_hot_path() {
     let h = Horizons::default();
     let s = |min, max| SignalScaler { min, max };
     let scalers = Scalers {
@@ -39,27 +148,18 @@ fn hot_path_does_not_allocate() {
             let mut y = vec![0.0; h.output_dim()];
             let mut jf = DMatrix::zeros(h.output_dim(), 2 * h.n);
             let mut jall = DMatrix::zeros(h.output_dim(), h.input_dim());
-            // The allocator counts the whole process, so a stray allocation by the test
-            // harness's own thread can land in a region. The hot path is deterministic: if it
-            // allocated, every repetition would, so the quietest of five regions is its count.
-            let n = (0..5)
-                .map(|_| {
-                    let region = Region::new(GLOBAL);
-                    for _ in 0..3 {
-                        pred.set_context(&p);
-                        pred.set_context_physical(&d_mm, &mut buf);
-                        pred.evaluate(&x);
-                        pred.y_hat_physical_into(&mut y);
-                        pred.evaluate_with_jacobian(&x, JacobianWrt::Future);
-                        pred.output_jacobian_physical_into(&mut jf);
-                        pred.evaluate_with_jacobian(&x, JacobianWrt::Full);
-                        pred.output_jacobian_physical_into(&mut jall);
-                    }
-                    let st = region.change();
-                    st.allocations + st.reallocations
-                })
-                .min()
-                .expect("five regions");
+            let n = quietest(|| {
+                for _ in 0..3 {
+                    pred.set_context(&p);
+                    pred.set_context_physical(&d_mm, &mut buf);
+                    pred.evaluate(&x);
+                    pred.y_hat_physical_into(&mut y);
+                    pred.evaluate_with_jacobian(&x, JacobianWrt::Future);
+                    pred.output_jacobian_physical_into(&mut jf);
+                    pred.evaluate_with_jacobian(&x, JacobianWrt::Full);
+                    pred.output_jacobian_physical_into(&mut jall);
+                }
+            });
             assert_eq!(
                 n, 0,
                 "{preset:?} hyper={hyper}: {n} allocations in the hot path"

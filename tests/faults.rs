@@ -357,8 +357,6 @@ impl appj::control::Controller for FailingSolver {
                 power_w: f64::NAN,
                 flow_slm: 3.0,
             },
-            planned_u: vec![],
-            predicted_y: vec![],
             status: appj::control::StepStatus::Converged,
             iterations: 1,
             solve_time: Duration::ZERO,

@@ -146,12 +146,10 @@ impl StepStatus {
 /// The answer of one control step.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StepOutcome {
-    /// The input to apply now; always within the input bounds and finite.
+    /// The input to apply now; always within the input bounds and finite. (The whole plan
+    /// and its predicted outputs stay with the controller, `SqpController::plan` and
+    /// `SqpController::predicted_outputs`, so that a step allocates nothing.)
     pub input: Inputs,
-    /// The planned inputs over the horizon (the first is `input`).
-    pub planned_u: Vec<Inputs>,
-    /// The predicted outputs over the horizon.
-    pub predicted_y: Vec<Outputs>,
     /// How the step ended.
     pub status: StepStatus,
     /// Solver (SQP) iterations.

@@ -114,7 +114,7 @@ pub struct QpData<'a> {
     pub u_last: [f64; NU],
 }
 
-/// The solution of one QP.
+/// The solution of one QP, written by [`PredictiveQp::solve`] into vectors allocated once.
 #[derive(Debug, Clone, PartialEq)]
 pub struct QpSolution {
     /// Inputs (2N).
@@ -151,6 +151,7 @@ pub struct PredictiveQp {
     A_entries: Vec<(usize, usize)>,
     cones: Vec<SupportedConeT<f64>>,
     solver: Option<DefaultSolver<f64>>,
+    solution: QpSolution,
     /// The current solve's deadline, ns after `epoch`, read by the solver's termination
     /// callback at every interior-point iteration.
     deadline_ns: Arc<AtomicU64>,
@@ -265,6 +266,12 @@ impl PredictiveQp {
             A_entries,
             cones,
             solver: None,
+            solution: QpSolution {
+                u: vec![0.0; 2 * n],
+                y: vec![0.0; 2 * n],
+                w: vec![0.0; n_w],
+                iterations: 0,
+            },
             deadline_ns: Arc::new(AtomicU64::new(u64::MAX)),
             epoch: Instant::now(),
         };
@@ -453,8 +460,9 @@ impl PredictiveQp {
 
     /// Solves the QP for `data`, giving up at `deadline` (checked at every interior-point
     /// iteration, on the monotonic clock). The solver is built at the first call and updated in
-    /// place afterwards.
-    pub fn solve(&mut self, data: &QpData<'_>, deadline: Instant) -> Result<QpSolution, QpError> {
+    /// place afterwards; the solution is the QP's own, overwritten by the next solve, so a
+    /// solve allocates nothing after the first.
+    pub fn solve(&mut self, data: &QpData<'_>, deadline: Instant) -> Result<&QpSolution, QpError> {
         let n2 = 2 * self.n;
         if data.f.len() != n2
             || data.u0.len() != n2
@@ -504,16 +512,17 @@ impl PredictiveQp {
         if sol.x.iter().any(|v| !v.is_finite()) {
             return Err(QpError::NotFinite);
         }
-        let (iy, iw, is) = (n2, 2 * n2, 2 * n2 + self.n_w);
-        let x = |range: std::ops::Range<usize>| -> Vec<f64> {
-            range.map(|k| self.x0[k] + sol.x[k]).collect()
-        };
-        Ok(QpSolution {
-            u: x(0..iy),
-            y: x(iy..iw),
-            w: x(iw..is),
-            iterations: sol.iterations,
-        })
+        let (iy, iw) = (n2, 2 * n2);
+        let out = &mut self.solution;
+        for k in 0..n2 {
+            out.u[k] = self.x0[k] + sol.x[k];
+            out.y[k] = self.x0[iy + k] + sol.x[iy + k];
+        }
+        for k in 0..self.n_w {
+            out.w[k] = self.x0[iw + k] + sol.x[iw + k];
+        }
+        out.iterations = sol.iterations;
+        Ok(&self.solution)
     }
 }
 

@@ -82,6 +82,15 @@ pub struct SqpController<P: Predictor> {
     dw: Vec<f64>,
     du_previous: Vec<f64>,
     y_jump: Vec<f64>,
+    /// The last QP's solution, copied out of the QP (which the next solve overwrites).
+    qp_u: Vec<f64>,
+    qp_y: Vec<f64>,
+    qp_w: Vec<f64>,
+    /// The plan made safe to apply.
+    planned: Vec<f64>,
+    /// The outputs predicted for the last plan (2N, °C), unless the last step fell back.
+    predicted: Vec<f64>,
+    has_prediction: bool,
 }
 
 impl<P: Predictor> std::fmt::Debug for SqpController<P> {
@@ -232,6 +241,12 @@ impl<P: Predictor> SqpController<P> {
             dw: vec![0.0; n_w],
             du_previous: vec![0.0; NU * n],
             y_jump: vec![0.0; NY * n],
+            qp_u: vec![0.0; NU * n],
+            qp_y: vec![0.0; NY * n],
+            qp_w: vec![0.0; n_w],
+            planned: vec![0.0; NU * n],
+            predicted: vec![0.0; NY * n],
+            has_prediction: false,
         })
     }
 
@@ -274,6 +289,21 @@ impl<P: Predictor> SqpController<P> {
         self.plan.as_deref()
     }
 
+    /// The outputs predicted for the last plan over the horizon (empty after a fallback, which
+    /// predicts nothing). Allocates: for diagnostics and tests, not for the control loop.
+    pub fn predicted_outputs(&self) -> Vec<Outputs> {
+        if !self.has_prediction {
+            return Vec::new();
+        }
+        self.predicted
+            .chunks(NY)
+            .map(|c| Outputs {
+                ts_c: c[0],
+                tg_c: c[1],
+            })
+            .collect()
+    }
+
     fn check_objective(&self, objective: &Objective) -> Result<(), ControlError> {
         let n = self.qp.horizon();
         match (objective, self.kind) {
@@ -309,32 +339,42 @@ impl<P: Predictor> SqpController<P> {
     /// The fallback input: the shifted previous plan, else minimum power at the last flow.
     fn fallback(&mut self, request: &StepRequest, started: Instant) -> StepOutcome {
         self.fallbacks += 1;
+        self.has_prediction = false;
         let n = self.qp.horizon();
-        let planned: Vec<f64> = match self.plan.take() {
-            Some(mut plan) => {
+        match self.plan.as_mut() {
+            Some(plan) => {
                 plan.rotate_left(NU);
                 let last = plan.len() - NU;
                 plan.copy_within(last - NU..last, last);
-                plan
+                self.planned.copy_from_slice(plan);
             }
-            None => (0..n)
-                .flat_map(|_| [INPUT_BOUNDS.power_w.min, request.last_input.flow_slm])
-                .collect(),
-        };
-        let planned = clamp_plan(&planned);
-        self.plan = Some(planned.clone());
+            None => {
+                for i in 0..n {
+                    self.planned[NU * i] = INPUT_BOUNDS.power_w.min;
+                    self.planned[NU * i + 1] = request.last_input.flow_slm;
+                }
+            }
+        }
+        clamp_plan_in_place(&mut self.planned);
+        self.keep_plan();
         let input = INPUT_BOUNDS.clamp(Inputs {
-            power_w: planned[0],
-            flow_slm: planned[1],
+            power_w: self.planned[0],
+            flow_slm: self.planned[1],
         });
         StepOutcome {
             input,
-            planned_u: to_inputs(&planned),
-            predicted_y: Vec::new(),
             status: StepStatus::Fallback,
             iterations: 0,
             solve_time: started.elapsed(),
             fallbacks: self.fallbacks,
+        }
+    }
+
+    /// Keeps `planned` as the plan of the next warm start (allocating only the first time).
+    fn keep_plan(&mut self) {
+        match self.plan.as_mut() {
+            Some(plan) => plan.copy_from_slice(&self.planned),
+            None => self.plan = Some(self.planned.clone()),
         }
     }
 }
@@ -362,41 +402,22 @@ fn dominant_contraction(step: &[f64], previous: &[f64]) -> Option<f64> {
 /// ten samples, the length of a transient after a step of the distance or the reference).
 const INNOVATION_RATE: f64 = 0.1;
 
-/// The plan `u` made safe to apply: non-finite entries become the lowest input, then all are
-/// clamped into the bounds.
-fn clamp_plan(u: &[f64]) -> Vec<f64> {
+/// Makes the plan `u` safe to apply, in place: non-finite entries become the lowest input,
+/// then all are clamped into the bounds.
+fn clamp_plan_in_place(u: &mut [f64]) {
     let lowest = Inputs {
         power_w: INPUT_BOUNDS.power_w.min,
         flow_slm: INPUT_BOUNDS.flow_slm.min,
     };
-    u.chunks(NU)
-        .flat_map(|c| {
-            let wanted = Inputs {
-                power_w: c[0],
-                flow_slm: c[1],
-            };
-            let i = INPUT_BOUNDS.sanitize(wanted, lowest);
-            [i.power_w, i.flow_slm]
-        })
-        .collect()
-}
-
-fn to_inputs(u: &[f64]) -> Vec<Inputs> {
-    u.chunks(NU)
-        .map(|c| Inputs {
+    for c in u.chunks_mut(NU) {
+        let wanted = Inputs {
             power_w: c[0],
             flow_slm: c[1],
-        })
-        .collect()
-}
-
-fn to_outputs(y: &[f64]) -> Vec<Outputs> {
-    y.chunks(NY)
-        .map(|c| Outputs {
-            ts_c: c[0],
-            tg_c: c[1],
-        })
-        .collect()
+        };
+        let safe = INPUT_BOUNDS.sanitize(wanted, lowest);
+        c[0] = safe.power_w;
+        c[1] = safe.flow_slm;
+    }
 }
 
 impl<P: Predictor> Controller for SqpController<P> {
@@ -495,8 +516,7 @@ impl<P: Predictor> Controller for SqpController<P> {
                 }
             }
         }
-        let warm = clamp_plan(&self.u);
-        self.u.copy_from_slice(&warm);
+        clamp_plan_in_place(&mut self.u);
         self.w.fill(0.0);
 
         let weights = &self.weights;
@@ -564,8 +584,13 @@ impl<P: Predictor> Controller for SqpController<P> {
                 objective,
                 u_last,
             };
-            let solution = match self.qp.solve(&data, deadline) {
-                Ok(s) => s,
+            let qp_iterations = match self.qp.solve(&data, deadline) {
+                Ok(s) => {
+                    self.qp_u.copy_from_slice(&s.u);
+                    self.qp_y.copy_from_slice(&s.y);
+                    self.qp_w.copy_from_slice(&s.w);
+                    s.iterations
+                }
                 Err(reason) if iterations == 1 => {
                     tracing::warn!(controller = self.name, %reason, "QP failed: fallback");
                     return Ok(self.fallback(request, started));
@@ -580,8 +605,8 @@ impl<P: Predictor> Controller for SqpController<P> {
                 }
             };
             if single_qp {
-                self.u.copy_from_slice(&solution.u);
-                self.w.copy_from_slice(&solution.w);
+                self.u.copy_from_slice(&self.qp_u);
+                self.w.copy_from_slice(&self.qp_w);
                 status = StepStatus::Converged;
                 break;
             }
@@ -590,10 +615,10 @@ impl<P: Predictor> Controller for SqpController<P> {
             let mut accepted = None;
             while alpha >= 1.0 / 64.0 {
                 for k in 0..self.u.len() {
-                    self.u_trial[k] = self.u[k] + alpha * (solution.u[k] - self.u[k]);
+                    self.u_trial[k] = self.u[k] + alpha * (self.qp_u[k] - self.u[k]);
                 }
                 for k in 0..self.w.len() {
-                    self.w_trial[k] = self.w[k] + alpha * (solution.w[k] - self.w[k]);
+                    self.w_trial[k] = self.w[k] + alpha * (self.qp_w[k] - self.w[k]);
                 }
                 let trial = evaluate(
                     &mut self.predictor,
@@ -614,7 +639,7 @@ impl<P: Predictor> Controller for SqpController<P> {
                     // §18.3) adds that curvature, the true outputs at the full step minus the
                     // QP's, to the linearisation and solves the QP once more.
                     for r in 0..self.f.len() {
-                        self.f_soc[r] = self.f[r] + (self.y_trial[r] - solution.y[r]);
+                        self.f_soc[r] = self.f[r] + (self.y_trial[r] - self.qp_y[r]);
                     }
                     let corrected = QpData {
                         f: &self.f_soc,
@@ -640,7 +665,7 @@ impl<P: Predictor> Controller for SqpController<P> {
             tracing::trace!(
                 controller = self.name,
                 it = iterations,
-                qp_iterations = solution.iterations,
+                qp_iterations,
                 alpha,
                 cost,
                 new_cost = accepted.unwrap_or(f64::NAN),
@@ -751,8 +776,10 @@ impl<P: Predictor> Controller for SqpController<P> {
             }
         }
         predict_full(&mut self.predictor, &self.u, &self.w, &mut self.y_trial);
-        let planned = clamp_plan(&self.u);
-        if planned
+        self.planned.copy_from_slice(&self.u);
+        clamp_plan_in_place(&mut self.planned);
+        if self
+            .planned
             .iter()
             .zip(&self.u)
             .any(|(a, b)| (a - b).abs() > 1e-6)
@@ -773,17 +800,17 @@ impl<P: Predictor> Controller for SqpController<P> {
             "SQP step"
         );
         if self.config.disturbance.gain > 0.0 && !self.predictor.is_offset_free() {
-            self.predictor.predict(&planned, &mut self.f, None);
+            self.predictor.predict(&self.planned, &mut self.f, None);
             self.expected = Some([self.f[0], self.f[1]]);
         }
-        self.plan = Some(planned.clone());
+        self.keep_plan();
+        self.predicted.copy_from_slice(&self.y_trial);
+        self.has_prediction = true;
         Ok(StepOutcome {
             input: Inputs {
-                power_w: planned[0],
-                flow_slm: planned[1],
+                power_w: self.planned[0],
+                flow_slm: self.planned[1],
             },
-            planned_u: to_inputs(&planned),
-            predicted_y: to_outputs(&self.y_trial),
             status,
             iterations,
             solve_time: started.elapsed(),

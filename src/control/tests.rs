@@ -317,8 +317,8 @@ fn dose_objective_converges_to_the_target() {
     let out = ctl.step(&req).unwrap();
     assert_eq!(out.status, StepStatus::Converged, "{out:?}");
     let dose = 0.1
-        + out
-            .predicted_y
+        + ctl
+            .predicted_outputs()
             .iter()
             .map(|y| crate::plant::cem_increment_min(y.ts_c, 0.5))
             .sum::<f64>();
@@ -452,11 +452,11 @@ fn disturbance_estimate_is_the_one_step_error_and_shifts_the_prediction() {
     });
     next.last_input = first.input;
     next.continues = true;
-    let second = ctl.step(&next).unwrap();
+    ctl.step(&next).unwrap();
     model.set_context(&next.past, next.distance_mm).unwrap();
     model.predict(ctl.plan().unwrap(), &mut y, None);
     let w = ctl.extra();
-    for (i, p) in second.predicted_y.iter().enumerate() {
+    for (i, p) in ctl.predicted_outputs().iter().enumerate() {
         assert!(
             (p.ts_c - (y[2 * i] + w[2 * i] + 0.7)).abs() < 1e-9,
             "Ts[{i}]"
@@ -590,24 +590,24 @@ fn the_first_step_starts_the_disturbance_from_the_held_input() {
     // Holding (4 W, 3 slm) the toy predicts its base, the mean past Ts (33.4 °C), and Tg
     // 10 °C above it: the estimate starts at (+1.6, +6.6) °C.
     let expected_bias = [35.0 - 33.4, 50.0 - 43.4];
-    let check = |ctl: &SqpController<Toy>, out: &StepOutcome, req: &StepRequest| {
+    let check = |ctl: &SqpController<Toy>, req: &StepRequest| {
         let mut model = toy.clone();
         model.set_context(&req.past, req.distance_mm).unwrap();
         let mut y = vec![0.0; 2 * n];
         model.predict(ctl.plan().unwrap(), &mut y, None);
         let w = ctl.extra();
-        for (i, p) in out.predicted_y.iter().enumerate() {
+        for (i, p) in ctl.predicted_outputs().iter().enumerate() {
             let ts = y[2 * i] + w[2 * i] + expected_bias[0];
             let tg = y[2 * i + 1] + w[2 * i + 1] + expected_bias[1];
             assert!((p.ts_c - ts).abs() < 1e-9, "Ts[{i}] {} vs {ts}", p.ts_c);
             assert!((p.tg_c - tg).abs() < 1e-9, "Tg[{i}] {} vs {tg}", p.tg_c);
         }
     };
-    let first = ctl.step(&req).unwrap();
-    check(&ctl, &first, &req);
+    ctl.step(&req).unwrap();
+    check(&ctl, &req);
     // The same window again, not continuing the first: the estimate starts over, the same.
-    let again = ctl.step(&req).unwrap();
-    check(&ctl, &again, &req);
+    ctl.step(&req).unwrap();
+    check(&ctl, &req);
 }
 
 /// After a one-step error the estimate did not expect, the controller plans further below the
@@ -623,19 +623,19 @@ fn an_unexplained_error_backs_the_plan_off_the_ts_bound() {
         SqpController::new("toy", Toy::new(n, true), &cfg, ObjectiveKind::Tracking).unwrap();
     // A reference above the bound: the plan sits at the bound it plans with.
     let mut req = request(n, |_| 45.0);
-    let highest = |out: &StepOutcome| {
-        out.predicted_y
+    let highest = |ctl: &SqpController<Toy>| {
+        ctl.predicted_outputs()
             .iter()
             .map(|y| y.ts_c)
             .fold(f64::NEG_INFINITY, f64::max)
     };
     let first = ctl.step(&req).unwrap();
-    assert!((highest(&first) - 42.0).abs() < 0.05, "{}", highest(&first));
+    assert!((highest(&ctl) - 42.0).abs() < 0.05, "{}", highest(&ctl));
     // The next measurement is 2 °C above the prediction, more above what the model alone
     // expected: the unexplained error is at least 2 °C, its mean square at least 0.1·2², so
     // the plan backs off by at least 2·√0.4 = 1.26 °C more. Without the error back-off it
     // stays at the bound.
-    let expected = first.predicted_y[0];
+    let expected = ctl.predicted_outputs()[0];
     req.past.u.remove(0);
     req.past.u.push(first.input);
     req.past.y.remove(0);
@@ -655,17 +655,13 @@ fn an_unexplained_error_backs_the_plan_off_the_ts_bound() {
     )
     .unwrap();
     plain.step(&request(n, |_| 45.0)).unwrap();
-    let second = ctl.step(&req).unwrap();
-    let plain_second = plain.step(&req).unwrap();
+    ctl.step(&req).unwrap();
+    plain.step(&req).unwrap();
+    assert!((highest(&plain) - 42.0).abs() < 0.05, "{}", highest(&plain));
     assert!(
-        (highest(&plain_second) - 42.0).abs() < 0.05,
+        highest(&ctl) < 42.0 - 1.2 && highest(&ctl) > 36.0,
         "{}",
-        highest(&plain_second)
-    );
-    assert!(
-        highest(&second) < 42.0 - 1.2 && highest(&second) > 36.0,
-        "{}",
-        highest(&second)
+        highest(&ctl)
     );
 }
 
@@ -687,10 +683,14 @@ fn the_second_order_correction_reaches_the_same_point_in_fewer_iterations() {
         let mut ctl = SqpController::new("toy", toy, &c, ObjectiveKind::Tracking).unwrap();
         let out = ctl.step(&req).unwrap();
         assert_eq!(out.status, StepStatus::Converged, "{correction}: {out:?}");
-        (out.iterations, ctl.plan().unwrap().to_vec(), out)
+        (
+            out.iterations,
+            ctl.plan().unwrap().to_vec(),
+            ctl.predicted_outputs(),
+        )
     };
     let (halved, plan_halved, _) = solve(false);
-    let (corrected, plan_corrected, out) = solve(true);
+    let (corrected, plan_corrected, predicted) = solve(true);
     let gap = plan_halved
         .iter()
         .zip(&plan_corrected)
@@ -703,11 +703,7 @@ fn the_second_order_correction_reaches_the_same_point_in_fewer_iterations() {
     );
     // The bound is what the test is about: the planned Ts reaches it.
     let ts_max = crate::limits::OUTPUT_BOUNDS.ts_c.max - config(n).weights.ts_backoff_c;
-    let top = out
-        .predicted_y
-        .iter()
-        .map(|y| y.ts_c)
-        .fold(f64::MIN, f64::max);
+    let top = predicted.iter().map(|y| y.ts_c).fold(f64::MIN, f64::max);
     assert!((top - ts_max).abs() < 0.05, "planned Ts peaks at {top} °C");
 }
 

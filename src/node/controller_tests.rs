@@ -27,8 +27,6 @@ impl Controller for Recorder {
                 power_w: 5.0,
                 flow_slm: 2.0,
             },
-            planned_u: vec![],
-            predicted_y: vec![],
             status: StepStatus::Converged,
             iterations: 2,
             solve_time: Duration::from_micros(10),
