@@ -122,6 +122,14 @@ fn request(n: usize, refs: impl Fn(usize) -> f64) -> StepRequest {
     }
 }
 
+/// The largest difference between two plans, W or slm.
+fn largest_gap(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
 fn config(n: usize) -> ControlConfig {
     let mut c = ControlConfig::default();
     c.horizons.n = n;
@@ -400,13 +408,7 @@ fn shipped_tolerances_stop_within_tol_step_of_the_solution() {
         tight.step(&req).unwrap();
         let mut ctl = SqpController::new("toy", toy(), &shipped, ObjectiveKind::Tracking).unwrap();
         let out = ctl.step(&req).unwrap();
-        let err = ctl
-            .plan()
-            .unwrap()
-            .iter()
-            .zip(tight.plan().unwrap())
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f64::max);
+        let err = largest_gap(ctl.plan().unwrap(), tight.plan().unwrap());
         match out.status {
             StepStatus::Converged => assert!(
                 err < shipped.sqp.tol_step,
@@ -691,11 +693,7 @@ fn the_second_order_correction_reaches_the_same_point_in_fewer_iterations() {
     };
     let (halved, plan_halved, _) = solve(false);
     let (corrected, plan_corrected, predicted) = solve(true);
-    let gap = plan_halved
-        .iter()
-        .zip(&plan_corrected)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f64::max);
+    let gap = largest_gap(&plan_halved, &plan_corrected);
     assert!(gap < 1e-6, "the two converge {gap} W apart");
     assert!(
         corrected < halved,
@@ -725,11 +723,7 @@ fn the_extrapolation_reaches_the_same_point_in_fewer_iterations() {
     };
     let (plain, plan_plain) = solve(false);
     let (extrapolated, plan_extrapolated) = solve(true);
-    let gap = plan_plain
-        .iter()
-        .zip(&plan_extrapolated)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f64::max);
+    let gap = largest_gap(&plan_plain, &plan_extrapolated);
     assert!(gap < 1e-5, "the two converge {gap} W apart");
     assert!(
         extrapolated < plain,
