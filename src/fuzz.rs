@@ -359,7 +359,7 @@ fn stats_record(rng: &mut ChaCha8Rng) -> String {
         solve_us: rng.random_range(0..100_000),
         ts_ref_c: rng.random_range(25.0..42.5),
         iterations: rng.random_range(0..20),
-        status: ["converged", "waiting", "fallback", "max_time"][rng.random_range(0..4)].into(),
+        status: appj_msgs::StepStatus::ALL[rng.random_range(0..appj_msgs::StepStatus::ALL.len())],
         fallbacks: rng.random_range(0..10),
         deadline_misses: rng.random_range(0..10),
         step_p50_us: rng.random_range(0..10_000),

@@ -114,7 +114,7 @@ pub fn report(rss: &[RssSample], recording: &Path) -> anyhow::Result<SoakReport>
     let warm_up = n / 10;
     let max_time_after_warm_up = steps[warm_up..]
         .iter()
-        .filter(|s| s.status.as_deref() == Some("max_time"))
+        .filter(|s| s.status.as_deref() == Some(crate::control::StepStatus::MaxTime.as_str()))
         .count();
     let last = |f: fn(&StepRecord) -> Option<u64>| steps.iter().rev().find_map(f).unwrap_or(0);
     let tenths = (0..10)

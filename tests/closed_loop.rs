@@ -84,8 +84,13 @@ async fn npv_deepc_tracks_a_reference_change_between_two_sessions() {
         "{} stats records",
         records.len()
     );
-    assert!(records.iter().any(|r| r.status == "converged"));
-    assert!(records.iter().take(5).all(|r| r.status == "waiting"));
+    assert!(records
+        .iter()
+        .any(|r| r.status == appj::control::StepStatus::Converged));
+    assert!(records
+        .iter()
+        .take(5)
+        .all(|r| r.status == appj::control::StepStatus::Waiting));
     assert_eq!(ctl_counters.fallbacks, 0);
     assert_eq!(counters.setpoints.non_finite, 0);
     assert!(counters.setpoints.accepted >= samples - 2);

@@ -11,7 +11,7 @@ mod keys;
 mod stats;
 
 pub use keys::{alive_key, topic_key, JetId, JetIdError, Topic, DEFAULT_JET};
-pub use stats::{ControllerStats, STATS_SCHEMA_VERSION};
+pub use stats::{ControllerStats, StepStatus, STATS_SCHEMA_VERSION};
 
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};

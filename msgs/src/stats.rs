@@ -6,6 +6,72 @@ use serde::{Deserialize, Serialize};
 /// `run_id`; version 2 had no run id, version 1 no `ts_ref_c`.
 pub const STATS_SCHEMA_VERSION: u32 = 3;
 
+/// How a control step ended: the one status type of the controller, the controller node, the
+/// statistics record and the monitor. On the wire it is the snake_case word (`converged`, …).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StepStatus {
+    /// The solver converged.
+    Converged,
+    /// The iteration cap was reached; the best iterate is used.
+    MaxIterations,
+    /// The time cap was reached; the best iterate is used.
+    MaxTime,
+    /// The solve failed; the shifted previous plan (or the safe input) is used.
+    Fallback,
+    /// The past window is still filling after a start or a reset; the held input is used.
+    Waiting,
+    /// The measurement was NaN, infinite or implausible; the window restarts and the held
+    /// input is used.
+    Invalid,
+    /// The measurement arrived later than the node's maximum age; the window restarts and
+    /// the held input is used.
+    Stale,
+}
+
+impl StepStatus {
+    /// Every status, in the order above.
+    pub const ALL: [StepStatus; 7] = [
+        Self::Converged,
+        Self::MaxIterations,
+        Self::MaxTime,
+        Self::Fallback,
+        Self::Waiting,
+        Self::Invalid,
+        Self::Stale,
+    ];
+
+    /// The word used on the statistics topic and in recordings.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Converged => "converged",
+            Self::MaxIterations => "max_iterations",
+            Self::MaxTime => "max_time",
+            Self::Fallback => "fallback",
+            Self::Waiting => "waiting",
+            Self::Invalid => "invalid",
+            Self::Stale => "stale",
+        }
+    }
+}
+
+impl std::fmt::Display for StepStatus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for StepStatus {
+    type Err = String;
+    /// Reads the word of [`StepStatus::as_str`].
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.as_str() == s)
+            .ok_or_else(|| format!("unknown step status {s:?}"))
+    }
+}
+
 /// One control step's timing and outcome, with the rolling figures of the run so far.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -26,8 +92,8 @@ pub struct ControllerStats {
     pub ts_ref_c: f64,
     /// Solver iterations (SQP iterations for the neural controllers).
     pub iterations: u32,
-    /// Solver status, such as `converged`, `max_iterations`, `max_time`, `fallback`, `waiting`.
-    pub status: String,
+    /// How the step ended.
+    pub status: StepStatus,
     /// Fallback inputs published so far.
     pub fallbacks: u64,
     /// Steps so far that did not publish within the period.

@@ -165,7 +165,7 @@ fn stats_round_trip_as_json_and_refuse_other_versions() {
         solve_us: 600,
         ts_ref_c: 39.5,
         iterations: 3,
-        status: "converged".into(),
+        status: crate::StepStatus::Converged,
         fallbacks: 0,
         deadline_misses: 0,
         step_p50_us: 700,
@@ -191,6 +191,38 @@ fn stats_round_trip_as_json_and_refuse_other_versions() {
     assert!(ControllerStats::from_json(missing.as_bytes()).is_err());
     let bad_jet = json.replace("\"jet0\"", "\"a/b\"");
     assert!(ControllerStats::from_json(bad_jet.as_bytes()).is_err());
+}
+
+/// Every status is written as its documented word (`msgs/README.md`), reads back, and a word
+/// outside the list is refused in a statistics record.
+#[test]
+fn step_statuses_are_their_documented_words() {
+    use crate::StepStatus;
+    let words = [
+        "converged",
+        "max_iterations",
+        "max_time",
+        "fallback",
+        "waiting",
+        "invalid",
+        "stale",
+    ];
+    assert_eq!(StepStatus::ALL.len(), words.len());
+    for (status, word) in StepStatus::ALL.into_iter().zip(words) {
+        assert_eq!(status.as_str(), word);
+        assert_eq!(serde_json::to_string(&status).unwrap(), format!("\"{word}\""));
+        assert_eq!(word.parse::<StepStatus>(), Ok(status));
+    }
+    assert!("solved".parse::<StepStatus>().is_err());
+    let record = format!(
+        "{{\"version\":{STATS_SCHEMA_VERSION},\"jet\":\"jet0\",\"run_id\":1,\"seq\":1,\
+         \"latency_us\":1,\"solve_us\":1,\"ts_ref_c\":38.0,\"iterations\":1,\
+         \"status\":\"STATUS\",\"fallbacks\":0,\"deadline_misses\":0,\"step_p50_us\":1,\
+         \"step_p99_us\":1,\"step_max_us\":1}}"
+    );
+    let with = |w: &str| ControllerStats::from_json(record.replace("STATUS", w).as_bytes());
+    assert_eq!(with("max_time").unwrap().status, StepStatus::MaxTime);
+    assert!(with("solved").is_err());
 }
 
 proptest! {

@@ -117,31 +117,8 @@ pub struct StepRequest {
     pub continues: bool,
 }
 
-/// How a control step ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum StepStatus {
-    /// The solver converged.
-    Converged,
-    /// The iteration cap was reached; the best iterate is used.
-    MaxIterations,
-    /// The time cap was reached; the best iterate is used.
-    MaxTime,
-    /// The solve failed; the shifted previous plan (or the safe input) is used.
-    Fallback,
-}
-
-impl StepStatus {
-    /// The status as the word used on the statistics topic.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Converged => "converged",
-            Self::MaxIterations => "max_iterations",
-            Self::MaxTime => "max_time",
-            Self::Fallback => "fallback",
-        }
-    }
-}
+/// How a control step ended (`Waiting` is the controller node's, while its window fills).
+pub use appj_msgs::StepStatus;
 
 /// The answer of one control step.
 #[derive(Debug, Clone, PartialEq)]

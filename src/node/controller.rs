@@ -91,8 +91,8 @@ pub struct ControllerCounters {
 pub struct StepReply {
     /// The setpoint to publish.
     pub setpoint: Setpoint,
-    /// How the step ended (`waiting` while the window fills).
-    pub status: String,
+    /// How the step ended (`Waiting` while the window fills).
+    pub status: StepStatus,
     /// Solver iterations.
     pub iterations: u32,
     /// Time in the solver.
@@ -234,7 +234,7 @@ impl ControllerCore {
         self.controller.reset();
     }
 
-    fn reply(&mut self, answers: u64, input: Inputs, status: &str) -> StepReply {
+    fn reply(&mut self, answers: u64, input: Inputs, status: StepStatus) -> StepReply {
         let fallback = Inputs {
             power_w: INPUT_BOUNDS.power_w.min,
             flow_slm: self.hold.flow_slm,
@@ -253,7 +253,7 @@ impl ControllerCore {
         self.hold = input;
         StepReply {
             setpoint,
-            status: status.to_owned(),
+            status,
             iterations: 0,
             solve_time: Duration::ZERO,
             ts_ref_c: self.reference_at(self.model_time(answers) + SAMPLE_TIME_S),
@@ -296,7 +296,7 @@ impl ControllerCore {
         if !plausible(&m) {
             self.counters.invalid += 1;
             self.reset();
-            return Some(self.reply(m.seq, self.hold, "invalid"));
+            return Some(self.reply(m.seq, self.hold, StepStatus::Invalid));
         }
         let age = self
             .sample_age
@@ -311,7 +311,7 @@ impl ControllerCore {
         if age.age > self.settings.max_age {
             self.counters.stale += 1;
             self.reset();
-            return Some(self.reply(m.seq, self.hold, "stale"));
+            return Some(self.reply(m.seq, self.hold, StepStatus::Stale));
         }
         self.counters.accepted += 1;
         let y = Outputs {
@@ -327,7 +327,7 @@ impl ControllerCore {
         }
         self.start_seq.get_or_insert(m.seq);
         if self.window.len() < t_ini {
-            let reply = self.reply(m.seq, self.hold, "waiting");
+            let reply = self.reply(m.seq, self.hold, StepStatus::Waiting);
             self.last_sent = Some((reply_input(&reply), m.distance_mm));
             return Some(reply);
         }
@@ -355,13 +355,13 @@ impl ControllerCore {
                 // not used.
                 tracing::warn!(input = ?out.input, "controller answered outside the input bounds: holding the input");
                 self.counters.fallbacks += 1;
-                self.reply(m.seq, self.hold, "fallback")
+                self.reply(m.seq, self.hold, StepStatus::Fallback)
             }
             Ok(out) => {
                 if out.status == StepStatus::Fallback {
                     self.counters.fallbacks += 1;
                 }
-                let mut r = self.reply(m.seq, out.input, out.status.as_str());
+                let mut r = self.reply(m.seq, out.input, out.status);
                 r.iterations = out.iterations;
                 r.solve_time = out.solve_time;
                 r
@@ -369,7 +369,7 @@ impl ControllerCore {
             Err(e) => {
                 tracing::warn!(error = %e, "control step refused: holding the input");
                 self.counters.fallbacks += 1;
-                self.reply(m.seq, self.hold, "fallback")
+                self.reply(m.seq, self.hold, StepStatus::Fallback)
             }
         };
         self.last_sent = Some((reply_input(&reply), m.distance_mm));
@@ -392,7 +392,7 @@ impl ControllerCore {
             solve_us: reply.solve_time.as_micros() as u64,
             ts_ref_c: reply.ts_ref_c,
             iterations: reply.iterations,
-            status: reply.status.clone(),
+            status: reply.status,
             fallbacks: self.counters.fallbacks,
             deadline_misses: self.counters.deadline_misses,
             step_p50_us: self.histogram.value_at_quantile(0.5),

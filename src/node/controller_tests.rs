@@ -76,18 +76,18 @@ fn waits_for_t_ini_pairs_then_solves_with_the_sent_inputs() {
     for seq in 0..6 {
         let r = c.on_payload(&m(seq, 30.0 + seq as f64), NOW).unwrap();
         assert_eq!(r.setpoint.answers_seq, seq);
-        statuses.push(r.status.clone());
+        statuses.push(r.status);
     }
     // Pairs need the input sent for the previous measurement: solving starts at the 4th.
     assert_eq!(
         statuses,
         [
-            "waiting",
-            "waiting",
-            "waiting",
-            "converged",
-            "converged",
-            "converged"
+            StepStatus::Waiting,
+            StepStatus::Waiting,
+            StepStatus::Waiting,
+            StepStatus::Converged,
+            StepStatus::Converged,
+            StepStatus::Converged
         ]
     );
     let log = log.lock().unwrap();
@@ -125,19 +125,25 @@ fn faults_reset_the_window_and_never_reach_the_solver() {
     let solved = log.lock().unwrap().len();
     // NaN: held input, not solved, window reset.
     let r = c.on_payload(&m(5, f64::NAN), NOW).unwrap();
-    assert_eq!(r.status, "invalid");
+    assert_eq!(r.status, StepStatus::Invalid);
     // Implausible value.
-    assert_eq!(c.on_payload(&m(6, 1e6), NOW).unwrap().status, "invalid");
+    assert_eq!(
+        c.on_payload(&m(6, 1e6), NOW).unwrap().status,
+        StepStatus::Invalid
+    );
     // Duplicate and out-of-order: dropped without a reply.
     assert!(c.on_payload(&m(6, 35.0), NOW).is_none());
     assert!(c.on_payload(&m(2, 35.0), NOW).is_none());
     // A gap, then a stale sample.
-    assert_eq!(c.on_payload(&m(9, 35.0), NOW).unwrap().status, "waiting");
+    assert_eq!(
+        c.on_payload(&m(9, 35.0), NOW).unwrap().status,
+        StepStatus::Waiting
+    );
     assert_eq!(
         c.on_payload(&m(10, 35.0), NOW + 5_000_000_000)
             .unwrap()
             .status,
-        "stale"
+        StepStatus::Stale
     );
     // Garbage.
     assert!(c.on_payload(b"\x01\x01\xff", NOW).is_none());
@@ -152,12 +158,18 @@ fn faults_reset_the_window_and_never_reach_the_solver() {
         (2, 2, 1, 1, 1)
     );
     // The loop resumes after T_ini good samples.
-    let statuses: Vec<String> = (11..16)
+    let statuses: Vec<StepStatus> = (11..16)
         .map(|s| c.on_payload(&m(s, 35.0), NOW).unwrap().status)
         .collect();
     assert_eq!(
         statuses,
-        ["waiting", "waiting", "waiting", "converged", "converged"]
+        [
+            StepStatus::Waiting,
+            StepStatus::Waiting,
+            StepStatus::Waiting,
+            StepStatus::Converged,
+            StepStatus::Converged
+        ]
     );
     let log = log.lock().unwrap();
     for s in log.iter() {
@@ -272,7 +284,7 @@ fn a_restarted_plant_is_followed_from_its_first_sample_and_the_old_run_is_droppe
     let solved = log.lock().unwrap().len();
     // The plant restarts: its numbers begin again at 0, under a new run id.
     const NEW: u32 = RUN + 1;
-    let statuses: Vec<String> = (0..5)
+    let statuses: Vec<StepStatus> = (0..5)
         .map(|seq| {
             let r = c.on_payload(&m_of_run(NEW, seq, 36.0), NOW).unwrap();
             assert_eq!((r.setpoint.run_id, r.setpoint.answers_seq), (NEW, seq));
@@ -282,7 +294,13 @@ fn a_restarted_plant_is_followed_from_its_first_sample_and_the_old_run_is_droppe
     // In charge again after T_ini + 1 samples of the new run (T_ini = 3 here).
     assert_eq!(
         statuses,
-        ["waiting", "waiting", "waiting", "converged", "converged"]
+        [
+            StepStatus::Waiting,
+            StepStatus::Waiting,
+            StepStatus::Waiting,
+            StepStatus::Converged,
+            StepStatus::Converged
+        ]
     );
     let log = log.lock().unwrap();
     let first_new = &log[solved];
@@ -302,7 +320,7 @@ fn a_restarted_plant_is_followed_from_its_first_sample_and_the_old_run_is_droppe
     // A late sample of the old run is dropped, not taken for a third run.
     assert!(c.on_payload(&m(60, 35.0), NOW).is_none());
     let r = c.on_payload(&m_of_run(NEW, 5, 36.0), NOW).unwrap();
-    assert_eq!(r.status, "converged");
+    assert_eq!(r.status, StepStatus::Converged);
     let stats = c.record(&r, Duration::from_millis(1));
     assert_eq!((stats.run_id, stats.seq), (NEW, 5));
     let n = c.counters();
@@ -345,7 +363,7 @@ fn clock_offsets_and_jumps_of_the_plant_are_not_staleness() {
         plant_clock += PERIOD;
     }
     assert!(
-        statuses[3..].iter().all(|s| s == "converged"),
+        statuses[3..].iter().all(|s| *s == StepStatus::Converged),
         "{statuses:?}"
     );
     let n = c.counters();
@@ -354,6 +372,6 @@ fn clock_offsets_and_jumps_of_the_plant_are_not_staleness() {
     let late = c
         .on_payload(&m_at(30, plant_clock), OURS + 30 * PERIOD + 3_000_000_000)
         .unwrap();
-    assert_eq!(late.status, "stale");
+    assert_eq!(late.status, StepStatus::Stale);
     assert!(log.lock().unwrap().len() >= 27);
 }

@@ -111,7 +111,7 @@ impl StepRow {
             opt(st.map(|s| s.iterations.to_string())),
             opt(st.map(|s| s.fallbacks.to_string())),
             opt(st.map(|s| s.deadline_misses.to_string())),
-            opt(st.map(|s| s.status.clone())),
+            opt(st.map(|s| s.status.to_string())),
         )
     }
 }
@@ -407,7 +407,7 @@ mod tests {
             solve_us: 1200,
             ts_ref_c: 39.0,
             iterations: 3,
-            status: "converged".into(),
+            status: crate::control::StepStatus::Converged,
             fallbacks: 0,
             deadline_misses: 0,
             step_p50_us: 1,
@@ -576,10 +576,14 @@ pub fn summarize(path: &std::path::Path) -> anyhow::Result<RecordingSummary> {
         let i = ((p * latency.len() as f64).ceil() as usize).clamp(1, latency.len()) - 1;
         latency[i]
     };
+    use crate::control::StepStatus;
     let solved = |r: &RecordedRow| {
-        r.status
-            .as_deref()
-            .is_some_and(|s| !matches!(s, "waiting" | "invalid" | "stale"))
+        r.status.as_deref().is_some_and(|s| {
+            !matches!(
+                s.parse(),
+                Ok(StepStatus::Waiting | StepStatus::Invalid | StepStatus::Stale)
+            )
+        })
     };
     let errors: Vec<f64> = rows
         .windows(2)
