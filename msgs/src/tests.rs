@@ -210,7 +210,10 @@ fn step_statuses_are_their_documented_words() {
     assert_eq!(StepStatus::ALL.len(), words.len());
     for (status, word) in StepStatus::ALL.into_iter().zip(words) {
         assert_eq!(status.as_str(), word);
-        assert_eq!(serde_json::to_string(&status).unwrap(), format!("\"{word}\""));
+        assert_eq!(
+            serde_json::to_string(&status).unwrap(),
+            format!("\"{word}\"")
+        );
         assert_eq!(word.parse::<StepStatus>(), Ok(status));
     }
     assert!("solved".parse::<StepStatus>().is_err());
