@@ -308,15 +308,6 @@ impl PredictiveQp {
         }
     }
 
-    /// Moves the Tg upper bound the QP plans with (°C) from the next solve on.
-    pub fn set_tg_max(&mut self, tg_max_c: f64) {
-        self.weights.tg_max_c = tg_max_c;
-        let ub_y = 6 * self.n;
-        for i in 0..self.n {
-            self.b_abs[ub_y + NY * i + 1] = tg_max_c;
-        }
-    }
-
     /// Entries of A and b that never change: bounds and slack structure.
     fn fill_constant_parts(&mut self) {
         let n = self.n;

@@ -64,7 +64,6 @@ pub struct SqpController<P: Predictor> {
     /// Exponentially weighted mean square of the Ts one-step error the disturbance estimate did
     /// not explain, °C², for the error back-off.
     innovation_ms: f64,
-    innovation_tg_ms: f64,
     fallbacks: u64,
     // Work buffers, allocated once.
     u: Vec<f64>,
@@ -227,7 +226,6 @@ impl<P: Predictor> SqpController<P> {
             plan: None,
             bias: [0.0; NY],
             innovation_ms: 0.0,
-            innovation_tg_ms: 0.0,
             expected: None,
             fallbacks: 0,
             u: vec![0.0; NU * n],
@@ -439,7 +437,6 @@ impl<P: Predictor> Controller for SqpController<P> {
         self.plan = None;
         self.bias = [0.0; NY];
         self.innovation_ms = 0.0;
-        self.innovation_tg_ms = 0.0;
         self.expected = None;
         self.predictor.reset();
     }
@@ -472,9 +469,6 @@ impl<P: Predictor> Controller for SqpController<P> {
                         let innovation = measured[0] - expected[0] - self.bias[0];
                         self.innovation_ms +=
                             INNOVATION_RATE * (innovation * innovation - self.innovation_ms);
-                        let itg = measured[1] - expected[1] - self.bias[1];
-                        self.innovation_tg_ms +=
-                            INNOVATION_RATE * (itg * itg - self.innovation_tg_ms);
                         for i in 0..NY {
                             self.bias[i] += gain * (measured[i] - expected[i] - self.bias[i]);
                         }
@@ -504,12 +498,6 @@ impl<P: Predictor> Controller for SqpController<P> {
             let ts_max = ts_max.max(OUTPUT_BOUNDS.ts_c.min + 1.0);
             self.weights.ts_max_c = ts_max;
             self.qp.set_ts_max(ts_max);
-            let tg_eb: f64 = std::env::var("APPJ_TG_EB").ok().and_then(|v| v.parse().ok()).unwrap_or(0.0);
-            if tg_eb > 0.0 {
-                let tg_max = OUTPUT_BOUNDS.tg_c.max - self.config.weights.tg_backoff_c - tg_eb * self.innovation_tg_ms.sqrt();
-                self.weights.tg_max_c = tg_max;
-                self.qp.set_tg_max(tg_max);
-            }
         }
         let sqp = self.config.sqp.clone();
         let deadline = started + Duration::from_secs_f64(sqp.max_time_ms / 1000.0);
