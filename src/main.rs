@@ -401,14 +401,14 @@ fn experiment(a: ExperimentArgs) -> Result<()> {
         .out
         .unwrap_or_else(|| PathBuf::from(format!("runs/experiment-{scenario_name}")));
     let plant = a.plant.model()?;
+    anyhow::ensure!(
+        a.reference.is_none() || a.scenario != appj::experiment::ScenarioKind::Dose,
+        "--reference: the dose experiment tracks a dose, not a Ts reference"
+    );
     let mut specs = appj::experiment::RunSpec::for_scenario(a.scenario, a.noise, 7);
     for spec in &mut specs {
         spec.plant = plant;
         if let Some(reference) = &a.reference {
-            anyhow::ensure!(
-                !spec.is_dose(),
-                "--reference: the dose experiment tracks a dose, not a Ts reference"
-            );
             spec.reference = reference.clone();
         }
     }

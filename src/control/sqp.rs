@@ -543,10 +543,7 @@ impl<P: Predictor> Controller for SqpController<P> {
         let mut cost = evaluate(&mut self.predictor, &self.u, &self.w, &mut self.y_trial);
         // The last step not shortened by the line search, for the convergence test.
         let mut previous_step: Option<f64> = None;
-        // Whether `du_previous` holds the last full step, for the extrapolation.
-        let mut have_previous_delta = false;
-        let mut jumped_before = false;
-        // The largest |θ| an extrapolation of this step was made on.
+        // The largest |θ| an extrapolation of this step was made on (0 before any).
         let mut slowest_jump = 0.0f64;
         let mut extrapolations = 0u32;
         while iterations < sqp.max_iterations {
@@ -712,9 +709,11 @@ impl<P: Predictor> Controller for SqpController<P> {
                 Some(_) => f64::INFINITY,
                 // After an extrapolation the error need not shrink like the step did: the
                 // next two full steps must measure the contraction again.
-                None if jumped_before => f64::INFINITY,
+                None if slowest_jump > 0.0 => f64::INFINITY,
                 None => step,
             };
+            // `du_previous` holds that step while this is `Some` (the extrapolation's test).
+            let previous_full = previous_step.is_some();
             previous_step = full_step.then_some(step);
 
             // A small step that no longer lowers the cost is a stall at the QP's accuracy.
@@ -728,17 +727,13 @@ impl<P: Predictor> Controller for SqpController<P> {
             // and kept if it lowers the true cost. The iterates still end on a QP step, so the
             // convergence test and the point it accepts are the method's.
             let mut jumped = false;
-            if sqp.extrapolate && full_step && have_previous_delta {
+            if sqp.extrapolate && full_step && previous_full {
                 if let Some(theta) = dominant_contraction(&self.du, &self.du_previous) {
                     let factor = theta / (1.0 - theta);
                     for k in 0..self.u.len() {
-                        let b = if k % NU == 0 {
-                            INPUT_BOUNDS.power_w
-                        } else {
-                            INPUT_BOUNDS.flow_slm
-                        };
-                        self.u_trial[k] = (self.u[k] + factor * self.du[k]).clamp(b.min, b.max);
+                        self.u_trial[k] = self.u[k] + factor * self.du[k];
                     }
+                    clamp_plan_in_place(&mut self.u_trial);
                     for k in 0..self.w.len() {
                         self.w_trial[k] = self.w[k] + factor * self.dw[k];
                     }
@@ -761,14 +756,11 @@ impl<P: Predictor> Controller for SqpController<P> {
                     }
                 }
             }
-            jumped_before |= jumped;
             if jumped {
                 // The jump breaks the sequence the contraction is read from.
                 previous_step = None;
-                have_previous_delta = false;
             } else {
                 self.du_previous.copy_from_slice(&self.du);
-                have_previous_delta = full_step;
             }
             if Instant::now() >= deadline {
                 status = StepStatus::MaxTime;
