@@ -123,3 +123,82 @@ fn npv_deepc_keeps_tg_under_its_bound_at_reference_steps() {
         m.fallbacks
     );
 }
+
+/// `appj experiment --reference` runs the scenario on the given reference and records it in
+/// the traces; with the dose experiment, or a reference outside the Ts bounds, it is refused
+/// with the reason and writes nothing.
+#[test]
+fn the_experiment_command_tracks_a_given_reference_and_refuses_a_bad_one() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let out = std::env::temp_dir().join(format!("appj-experiment-ref-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let appj = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_appj"))
+            .current_dir(root)
+            .args(args)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap()
+    };
+    for (args, reason) in [
+        (
+            &[
+                "experiment",
+                "dose",
+                "--controller",
+                "mpc",
+                "--reference",
+                "38",
+            ][..],
+            "the dose experiment tracks a dose",
+        ),
+        (
+            &[
+                "experiment",
+                "tracking",
+                "--controller",
+                "mpc",
+                "--reference",
+                "0:38,25:50",
+            ][..],
+            "outside 25–42.5 °C",
+        ),
+    ] {
+        let o = appj(args);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && stderr.contains(reason),
+            "{args:?}: {stderr}"
+        );
+        assert!(!out.exists(), "{args:?} wrote {}", out.display());
+    }
+    let o = appj(&[
+        "experiment",
+        "tracking",
+        "--controller",
+        "mpc",
+        "--reference",
+        "0:37,60:40",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let trace = std::fs::read_to_string(out.join("traces/tracking-noise-free-mpc.csv")).unwrap();
+    let column = trace
+        .lines()
+        .next()
+        .unwrap()
+        .split(',')
+        .position(|c| c == "ts_ref_c")
+        .unwrap();
+    let refs: Vec<f64> = trace
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(column).unwrap().parse().unwrap())
+        .collect();
+    // Rows are at the end of each interval: 37 °C until 60 s, 40 °C from then on.
+    assert_eq!(
+        (refs[0], refs[118], refs[119], refs[239]),
+        (37.0, 37.0, 40.0, 40.0)
+    );
+    std::fs::remove_dir_all(&out).unwrap();
+}
