@@ -6,7 +6,8 @@
 #   launch-scripts/run.sh [--period S] [--duration S] [--distance PROFILE] [--noise STD]
 #                         [--controller npv|neural|deepc|mpc] [--reference REF]
 #                         [--jet ID] [--endpoint EP] [--secure] [--release] [--memory FILE]
-#                         [--controller-nice N] [--out DIR]
+#                         [--controller-nice N] [--dashboard] [--dashboard-listen ADDR]
+#                         [--out DIR]
 #
 # --period    wall-clock seconds per 0.5 s sample (default 0.5; 0.05 plays 10x faster)
 # --duration  model seconds to run (default 120); 0 runs until Ctrl-C
@@ -22,10 +23,14 @@
 # --memory    sample each process's resident memory every 5 s into FILE (CSV, Linux /proc)
 # --controller-nice  run the controller node at this nice value (default 0; a negative value,
 #             a higher priority as a control computer would give it, needs root)
+# --dashboard also serve the live web page (`appj dashboard`) and print its address; under
+#             --secure it authenticates as `operator`, who may change the reference
+# --dashboard-listen  the page's address (default 127.0.0.1:8080; port 0 picks a free one)
 # --out       directory for logs and the recording (default runs/<timestamp>)
 #
 # The output directory gets plant.log, controller.log, monitor.log, the monitor's table
-# (monitor.txt), its CSV recording (recording.csv) and a figure of it (recording.svg).
+# (monitor.txt), its CSV recording (recording.csv) and a figure of it (recording.svg); with
+# --dashboard also dashboard.log and the page's recordings (dashboard/).
 # Ctrl-C stops every process cleanly; logs and the recording stay in the output directory.
 set -euo pipefail
 
@@ -42,6 +47,8 @@ profile=debug
 memory=""
 controller_nice=0
 endpoint=tcp/127.0.0.1:7447
+dashboard=0
+dashboard_listen=127.0.0.1:8080
 while [ $# -gt 0 ]; do
   case "$1" in
     --period) period="$2"; shift 2 ;;
@@ -57,7 +64,9 @@ while [ $# -gt 0 ]; do
     --memory) memory="$2"; shift 2 ;;
     --controller-nice) controller_nice="$2"; shift 2 ;;
     --endpoint) endpoint="$2"; shift 2 ;;
-    -h|--help) sed -n '2,29p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --dashboard) dashboard=1; shift ;;
+    --dashboard-listen) dashboard=1; dashboard_listen="$2"; shift 2 ;;
+    -h|--help) sed -n '2,34p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run.sh: unknown option $1 (try --help)" >&2; exit 2 ;;
   esac
 done
@@ -87,7 +96,10 @@ fi
 plant_net=(--listen "$endpoint")
 client_net=(--connect "$endpoint")
 controller_net=(--connect "$endpoint")
+dashboard_net=(--connect "$endpoint")
 if [ "$secure" = 1 ]; then
+  dashboard_net+=(--zenoh-config configs/zenoh/secure-client.json5
+    --zenoh-user operator --zenoh-password-file configs/zenoh/users.txt)
   plant_net+=(--zenoh-config configs/zenoh/secure-router.json5)
   client_net+=(--zenoh-config configs/zenoh/secure-client.json5
     --zenoh-user monitor --zenoh-password-file configs/zenoh/users.txt)
@@ -118,6 +130,24 @@ pids+=($plant_pid)
 "$bin/appj" monitor --jet "$jet" "${count_args[@]}" --record "$out/recording.csv" \
   "${client_net[@]}" 2>"$out/monitor.log" > >(tee "$out/monitor.txt") &
 pids+=($!)
+if [ "$dashboard" = 1 ]; then
+  "$bin/appj" dashboard --jet "$jet" --listen "$dashboard_listen" --record-dir "$out/dashboard" \
+    "${dashboard_net[@]}" 2>"$out/dashboard.log" &
+  pids+=($!)
+  # Its address, as it printed it (a port 0 becomes the one it got).
+  for _ in $(seq 50); do
+    address=$(sed -n 's/^dashboard of .* at \(http:[^ ]*\)$/\1/p' "$out/dashboard.log")
+    [ -n "$address" ] && break
+    sleep 0.1
+  done
+  if [ -z "$address" ]; then
+    echo "run.sh: the dashboard did not start; see $out/dashboard.log" >&2
+    tail -n 5 "$out/dashboard.log" >&2
+    stop
+    exit 1
+  fi
+  echo "run.sh: dashboard at $address" >&2
+fi
 # Let the monitor connect before the controller (whose liveliness starts the plant).
 sleep 1
 nice -n "$controller_nice" \

@@ -17,7 +17,7 @@
 //! - [`identify`]: learning a jet through its topics (open-loop excitation under a safety
 //!   supervisor, recorded sample by sample);
 //! - [`soak`]: the report of a long run of the separate processes (`launch-scripts/soak.sh`);
-//! - [`node`]: the Zenoh run loops of the plant, bridge, controller and monitor, kept here so
+//! - [`node`]: the Zenoh run loops of the plant, bridge, controller, monitor and dashboard, kept here so
 //!   tests can run them in one process.
 
 pub mod control;

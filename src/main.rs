@@ -41,6 +41,10 @@ enum Command {
     /// Print a live line per control step of a jet (Ts, Tg, d, P, q, reference, step time),
     /// optionally recording it as CSV.
     Monitor(MonitorArgs),
+    /// Serve a live web page of a jet (or of every jet): Ts, Tg, P, q, d and the step latency
+    /// with the bounds and the reference, the nodes alive, the counters; the reference can be
+    /// changed and a CSV recording started and stopped from the page.
+    Dashboard(DashboardArgs),
     /// Draw a CSV trace (an `appj monitor --record` file or an experiment trace) as an SVG.
     Plot(PlotArgs),
     /// Print the figures of an `appj monitor --record` file (latency, statuses, RMSE) as JSON.
@@ -351,6 +355,69 @@ struct MonitorArgs {
     /// Also write every row to this CSV file (flushed row by row; `appj plot` draws it).
     #[arg(long, value_name = "FILE")]
     record: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct DashboardArgs {
+    /// The address the page is served on (port 0: a free port, printed at start).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    listen: std::net::SocketAddr,
+    /// The jet shown.
+    #[arg(long, default_value = appj_msgs::DEFAULT_JET)]
+    jet: appj_msgs::JetId,
+    /// Show every jet that publishes (appj/*/…), with a table to choose the one plotted.
+    #[arg(long)]
+    all: bool,
+    /// Where the page's CSV recordings are written (the format of `appj monitor --record`).
+    #[arg(long, default_value = "runs/dashboard", value_name = "DIR")]
+    record_dir: PathBuf,
+    /// A Zenoh configuration file (JSON5) to start from instead of the loopback-only default.
+    #[arg(long, value_name = "FILE")]
+    zenoh_config: Option<PathBuf>,
+    /// Zenoh endpoint to connect to, such as tcp/127.0.0.1:7447 (repeatable; replaces the
+    /// default).
+    #[arg(long, value_name = "ENDPOINT")]
+    connect: Vec<String>,
+    /// The Zenoh user to authenticate as: `operator` under the shipped access control, which
+    /// may publish references.
+    #[arg(long, value_name = "USER", requires = "zenoh_password_file")]
+    zenoh_user: Option<String>,
+    /// The file holding that user's password (a line `USER:PASSWORD`, or just the password).
+    #[arg(long, value_name = "FILE", requires = "zenoh_user")]
+    zenoh_password_file: Option<PathBuf>,
+}
+
+fn dashboard(a: DashboardArgs) -> Result<()> {
+    use appj::node::dashboard::{feed::Jets, run_dashboard};
+    let net = appj::node::net::NetArgs {
+        zenoh_config: a.zenoh_config,
+        listen: Vec::new(),
+        connect: a.connect,
+        zenoh_user: a.zenoh_user,
+        zenoh_password_file: a.zenoh_password_file,
+    };
+    let jets = if a.all { Jets::All } else { Jets::One(a.jet) };
+    appj::node::runtime()?.block_on(async {
+        let listener = tokio::net::TcpListener::bind(a.listen)
+            .await
+            .with_context(|| format!("listening on {} (is the port in use?)", a.listen))?;
+        let session = net.open(Role::Connector).await?;
+        let shown = match &jets {
+            Jets::One(jet) => format!("jet {jet}"),
+            Jets::All => "every jet".into(),
+        };
+        eprintln!("dashboard of {shown} at http://{}/", listener.local_addr()?);
+        let result = run_dashboard(
+            &session,
+            listener,
+            jets,
+            a.record_dir,
+            appj::node::shutdown_signal(),
+        )
+        .await;
+        session.close().await.map_err(appj::node::zenoh_error)?;
+        result
+    })
 }
 
 #[derive(Args)]
@@ -719,6 +786,7 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Monitor(a) => monitor(a)?,
+        Command::Dashboard(a) => dashboard(a)?,
         Command::Plot(a) => plot(a)?,
         Command::Summary { file } => {
             let summary = appj::node::monitor::summarize(&file)?;

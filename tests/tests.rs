@@ -3,6 +3,8 @@
 mod access_control;
 mod bridge;
 mod closed_loop;
+mod dashboard;
+mod dashboard_browser;
 mod experiments;
 mod faults;
 mod identify;

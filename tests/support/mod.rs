@@ -2,6 +2,7 @@
 //! subscribers, the plant node in a task, the shipped NPV-DeePC, and (in `process`) node
 //! binaries run as daemons.
 
+pub mod http;
 pub mod process;
 
 pub use process::{endpoint, free_port};

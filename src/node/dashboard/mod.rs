@@ -1,0 +1,211 @@
+//! `appj dashboard`: a live web page of one jet or of all of them, served by this process and
+//! fed from the jets' Zenoh topics through Server-Sent Events.
+//!
+//! Routes:
+//! - `GET /`: the page (one self-contained HTML file, works without internet);
+//! - `GET /events`: the event stream (a `config` event, the recent history, a `live` event,
+//!   then the live events; see [`hub`] and [`feed`]);
+//! - `POST /api/reference` `{"jet": "jet0", "ts_ref_c": 39.5}`: a live reference change,
+//!   checked against the Ts bounds and refused while the jet's controller is absent;
+//! - `POST /api/recording` `{"jet": "jet0", "action": "start" | "stop"}`: a CSV recording in
+//!   the format of `appj monitor --record`.
+//!
+//! Refusals answer with a status (400 invalid, 409 not possible now, 500 failed) and
+//! `{"error": "…"}`, which the page shows.
+
+pub mod feed;
+pub mod hub;
+
+use crate::limits::{INPUT_BOUNDS, OUTPUT_BOUNDS};
+use crate::scenario::REFERENCE_RANGE_C;
+use axum::extract::State;
+use axum::http::{header, StatusCode};
+use axum::response::sse::{Event as SseEvent, KeepAlive, Sse};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::Router;
+use feed::{Dashboard, Jets, Refusal};
+use futures_util::stream::{self, Stream, StreamExt};
+use std::convert::Infallible;
+use std::sync::Arc;
+use tokio::sync::{broadcast, watch};
+
+/// The page: HTML, CSS and a small canvas plotter in one file. Six line plots need no charting
+/// library, and a vendored one would add a download step for every new checkout.
+const PAGE: &str = include_str!("page.html");
+
+/// The routes' shared state.
+#[derive(Clone)]
+struct AppState {
+    dashboard: Arc<Dashboard>,
+    /// Turns true at shutdown, which ends every event stream (graceful shutdown waits for them).
+    stopping: watch::Receiver<bool>,
+}
+
+/// Serves the dashboard of `jets` on `session` at `listener` until `shutdown` completes;
+/// recordings go to `record_dir`.
+pub async fn run_dashboard(
+    session: &zenoh::Session,
+    listener: tokio::net::TcpListener,
+    jets: Jets,
+    record_dir: std::path::PathBuf,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> anyhow::Result<()> {
+    let dashboard = Arc::new(Dashboard::new(session.clone(), jets, record_dir));
+    let (stop_tx, stopping) = watch::channel(false);
+    let feed = tokio::spawn(feed::run_feed(dashboard.clone(), {
+        let mut stopping = stopping.clone();
+        async move {
+            let _ = stopping.wait_for(|s| *s).await;
+        }
+    }));
+    let app = Router::new()
+        .route("/", get(page))
+        .route("/events", get(events))
+        .route("/api/reference", post(reference))
+        .route("/api/recording", post(recording))
+        .with_state(AppState {
+            dashboard: dashboard.clone(),
+            stopping,
+        });
+    let served = axum::serve(listener, app)
+        .with_graceful_shutdown(async move {
+            shutdown.await;
+            let _ = stop_tx.send(true);
+        })
+        .await;
+    // A recording still running is closed with its last rows.
+    if dashboard.recording_state().active {
+        let _ = dashboard.stop_recording();
+    }
+    let fed = feed.await?;
+    served?;
+    fed
+}
+
+async fn page() -> impl IntoResponse {
+    (
+        [
+            (header::CONTENT_TYPE, "text/html; charset=utf-8"),
+            (header::CACHE_CONTROL, "no-store"),
+        ],
+        PAGE,
+    )
+}
+
+/// The first event of every stream: what the page needs to draw bounds and check its inputs.
+fn config_event(d: &Dashboard) -> SseEvent {
+    let jet = match &d.jets {
+        Jets::One(jet) => Some(jet.to_string()),
+        Jets::All => None,
+    };
+    let body = serde_json::json!({
+        "jet": jet,
+        "ts_max_c": OUTPUT_BOUNDS.ts_c.max,
+        "tg_max_c": OUTPUT_BOUNDS.tg_c.max,
+        "ts_ref_min_c": REFERENCE_RANGE_C.min,
+        "ts_ref_max_c": REFERENCE_RANGE_C.max,
+        "power_w": [INPUT_BOUNDS.power_w.min, INPUT_BOUNDS.power_w.max],
+        "flow_slm": [INPUT_BOUNDS.flow_slm.min, INPUT_BOUNDS.flow_slm.max],
+        "recording": d.recording_state(),
+    });
+    SseEvent::default().event("config").data(body.to_string())
+}
+
+fn sse(e: hub::Event) -> SseEvent {
+    SseEvent::default()
+        .id(e.id.to_string())
+        .event(e.name)
+        .data(&*e.json)
+}
+
+async fn events(
+    State(s): State<AppState>,
+) -> Sse<impl Stream<Item = Result<SseEvent, Infallible>>> {
+    let (history, live) = s.dashboard.hub.subscribe();
+    let first = std::iter::once(config_event(&s.dashboard))
+        .chain(history.into_iter().map(sse))
+        .chain(std::iter::once(
+            SseEvent::default().event("live").data("{}"),
+        ));
+    let live = stream::unfold((live, s.stopping), |(mut live, mut stopping)| async move {
+        let received = tokio::select! {
+            _ = stopping.wait_for(|s| *s) => return None,
+            received = live.recv() => received,
+        };
+        let event = match received {
+            Ok(e) => sse(e),
+            Err(broadcast::error::RecvError::Lagged(n)) => {
+                let body = serde_json::json!({
+                    "jet": null,
+                    "message": format!("this page fell behind: {n} events were not shown"),
+                });
+                SseEvent::default().event("problem").data(body.to_string())
+            }
+            Err(broadcast::error::RecvError::Closed) => return None,
+        };
+        Some((event, (live, stopping)))
+    });
+    Sse::new(stream::iter(first).chain(live).map(Ok)).keep_alive(KeepAlive::default())
+}
+
+fn refused(r: &Refusal) -> Response {
+    let status = match r {
+        Refusal::Invalid(_) => StatusCode::BAD_REQUEST,
+        Refusal::Conflict(_) => StatusCode::CONFLICT,
+        Refusal::Failed(_) => StatusCode::INTERNAL_SERVER_ERROR,
+    };
+    (
+        status,
+        axum::Json(serde_json::json!({ "error": r.to_string() })),
+    )
+        .into_response()
+}
+
+/// The body of a request as `T`, or a refusal that says what is wrong with it.
+fn parse<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, Refusal> {
+    serde_json::from_slice(body).map_err(|e| Refusal::Invalid(format!("malformed request: {e}")))
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ReferenceRequest {
+    jet: String,
+    ts_ref_c: f64,
+}
+
+async fn reference(State(s): State<AppState>, body: axum::body::Bytes) -> Response {
+    let result = match parse::<ReferenceRequest>(&body) {
+        Ok(r) => s.dashboard.set_reference(&r.jet, r.ts_ref_c).await,
+        Err(e) => Err(e),
+    };
+    match result {
+        Ok(ts_ref_c) => axum::Json(serde_json::json!({ "sent": ts_ref_c })).into_response(),
+        Err(e) => refused(&e),
+    }
+}
+
+#[derive(serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+enum RecordingAction {
+    Start,
+    Stop,
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RecordingRequest {
+    jet: String,
+    action: RecordingAction,
+}
+
+async fn recording(State(s): State<AppState>, body: axum::body::Bytes) -> Response {
+    let result = parse::<RecordingRequest>(&body).and_then(|r| match r.action {
+        RecordingAction::Start => s.dashboard.start_recording(&r.jet),
+        RecordingAction::Stop => s.dashboard.stop_recording(),
+    });
+    match result {
+        Ok(state) => axum::Json(state).into_response(),
+        Err(e) => refused(&e),
+    }
+}
