@@ -7,7 +7,8 @@
 //! - [`schedule`]: the `start_s:value,…` syntax of distance profiles and reference schedules;
 //! - [`data`]: recorded time series, the open-loop experiment, scaling and Hankel matrices;
 //! - [`nn`]: the HyperDNN and plain DNN: model files, least squares, inference with Jacobians;
-//! - [`train`]: training with candle (Adam, clipping, early stopping, condition-number penalty);
+//! - [`train`]: training with candle (Adam, clipping, early stopping, condition-number penalty;
+//!   the `train` feature, on by default);
 //! - [`plot`]: figures of runs (experiment reports, `appj plot` of recordings); [`records`]:
 //!   reading CSV records by column name;
 //! - [`pipeline`]: the workflows of the `appj` subcommands (gen-data, train, evaluate, study);

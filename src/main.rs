@@ -3,17 +3,26 @@
 //! only parses arguments and calls the library.
 
 use anyhow::{Context, Result};
-use appj::data::{GenerateSettings, Horizons, Split};
+use appj::data::GenerateSettings;
+#[cfg(feature = "train")]
+use appj::data::{Horizons, Split};
 use appj::nn::{Model, Preset};
 use appj::node::net::{NodeArgs, Role};
-use appj::pipeline::{self, TrainRequest};
-use appj::train::{EpochReport, TrainSettings};
+use appj::pipeline;
+#[cfg(feature = "train")]
+use appj::pipeline::TrainRequest;
+#[cfg(feature = "train")]
+use appj::train::EpochReport;
+use appj::train::TrainSettings;
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+#[cfg(feature = "train")]
+use std::sync::{
+    atomic::{AtomicBool, Ordering},
+    Arc,
+};
 
 #[derive(Parser)]
 #[command(
@@ -602,6 +611,7 @@ struct TrainingArgs {
     lr_patience: usize,
 }
 
+#[cfg(feature = "train")]
 impl TrainingArgs {
     fn settings(&self) -> TrainSettings {
         TrainSettings {
@@ -682,6 +692,7 @@ struct BenchArgs {
     reps: usize,
 }
 
+#[cfg(feature = "train")]
 fn stop_flag() -> Result<Arc<AtomicBool>> {
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
@@ -693,6 +704,7 @@ fn stop_flag() -> Result<Arc<AtomicBool>> {
     Ok(stop)
 }
 
+#[cfg(feature = "train")]
 fn progress(epochs: usize, prefix: &str) -> ProgressBar {
     let pb = ProgressBar::new(epochs as u64);
     pb.set_style(
@@ -703,6 +715,7 @@ fn progress(epochs: usize, prefix: &str) -> ProgressBar {
     pb
 }
 
+#[cfg(feature = "train")]
 fn report(pb: &ProgressBar, r: &EpochReport) {
     let msg = format!(
         "train {:.3e} val {:.3e} (mse {:.3e}, κ {:.2}) lr {:.1e} best {}",
@@ -716,6 +729,85 @@ fn report(pb: &ProgressBar, r: &EpochReport) {
     pb.set_message(msg);
 }
 
+#[cfg(feature = "train")]
+fn train_command(a: TrainArgs) -> Result<()> {
+    let ts = pipeline::load_or_generate(a.data.as_deref(), &a.gen.settings())?;
+    let mut settings = a.training.settings();
+    if a.refit {
+        settings.epochs = 0;
+    }
+    let req = TrainRequest {
+        arch: a.config.architecture(Horizons::default(), !a.no_hyper),
+        settings,
+        split: Split::default(),
+        init_from: a.init_from.clone(),
+    };
+    let stop = stop_flag()?;
+    let pb = progress(req.settings.epochs, a.config.name());
+    let (model, summary) = pipeline::train_model(&ts, &req, &stop, &mut |r| report(&pb, r))?;
+    pb.finish();
+    model.save(&a.out)?;
+    eprintln!("saved {}", a.out.display());
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    Ok(())
+}
+
+#[cfg(feature = "train")]
+fn study_command(a: StudyArgs) -> Result<()> {
+    let ts = pipeline::load_or_generate(a.data.as_deref(), &a.gen.settings())?;
+    let settings = a.training.settings();
+    let stop = stop_flag()?;
+    let mut bar: Option<(Preset, ProgressBar)> = None;
+    let rows = pipeline::study(
+        &ts,
+        Horizons::default(),
+        &settings,
+        Split::default(),
+        &stop,
+        &mut |p, r| {
+            if bar.as_ref().is_none_or(|(q, _)| *q != p) {
+                if let Some((_, b)) = bar.take() {
+                    b.finish();
+                }
+                bar = Some((p, progress(settings.epochs, p.name())));
+            }
+            if let Some((_, b)) = &bar {
+                report(b, r);
+            }
+        },
+    )?;
+    if let Some((_, b)) = bar {
+        b.finish();
+    }
+    println!("{}", pipeline::study_markdown(&rows));
+    let json = serde_json::to_string_pretty(&rows)?;
+    println!("{json}");
+    if let Some(p) = a.json {
+        std::fs::write(&p, json).with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
+}
+
+/// Without the `train` feature (the nodes' build of `launch-scripts/run.sh`) there is no
+/// training stack: say how to get one.
+#[cfg(not(feature = "train"))]
+fn without_training(command: &str) -> Result<()> {
+    anyhow::bail!(
+        "this appj was built without the `train` feature (as launch-scripts/run.sh builds it); \
+         `cargo run -p appj --release -- {command} …` builds it with training"
+    )
+}
+
+#[cfg(not(feature = "train"))]
+fn train_command(_: TrainArgs) -> Result<()> {
+    without_training("train")
+}
+
+#[cfg(not(feature = "train"))]
+fn study_command(_: StudyArgs) -> Result<()> {
+    without_training("study")
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::GenData(a) => {
@@ -727,64 +819,12 @@ fn run(cli: Cli) -> Result<()> {
             ts.save(&a.out)?;
             eprintln!("wrote {} samples to {}", ts.len(), a.out.display());
         }
-        Command::Train(a) => {
-            let ts = pipeline::load_or_generate(a.data.as_deref(), &a.gen.settings())?;
-            let mut settings = a.training.settings();
-            if a.refit {
-                settings.epochs = 0;
-            }
-            let req = TrainRequest {
-                arch: a.config.architecture(Horizons::default(), !a.no_hyper),
-                settings,
-                split: Split::default(),
-                init_from: a.init_from.clone(),
-            };
-            let stop = stop_flag()?;
-            let pb = progress(req.settings.epochs, a.config.name());
-            let (model, summary) =
-                pipeline::train_model(&ts, &req, &stop, &mut |r| report(&pb, r))?;
-            pb.finish();
-            model.save(&a.out)?;
-            eprintln!("saved {}", a.out.display());
-            println!("{}", serde_json::to_string_pretty(&summary)?);
-        }
+        Command::Train(a) => train_command(a)?,
         Command::Evaluate(a) => {
             let m = pipeline::evaluate_model(&a.model, a.data.as_deref())?;
             println!("{}", serde_json::to_string_pretty(&m)?);
         }
-        Command::Study(a) => {
-            let ts = pipeline::load_or_generate(a.data.as_deref(), &a.gen.settings())?;
-            let settings = a.training.settings();
-            let stop = stop_flag()?;
-            let mut bar: Option<(Preset, ProgressBar)> = None;
-            let rows = pipeline::study(
-                &ts,
-                Horizons::default(),
-                &settings,
-                Split::default(),
-                &stop,
-                &mut |p, r| {
-                    if bar.as_ref().is_none_or(|(q, _)| *q != p) {
-                        if let Some((_, b)) = bar.take() {
-                            b.finish();
-                        }
-                        bar = Some((p, progress(settings.epochs, p.name())));
-                    }
-                    if let Some((_, b)) = &bar {
-                        report(b, r);
-                    }
-                },
-            )?;
-            if let Some((_, b)) = bar {
-                b.finish();
-            }
-            println!("{}", pipeline::study_markdown(&rows));
-            let json = serde_json::to_string_pretty(&rows)?;
-            println!("{json}");
-            if let Some(p) = a.json {
-                std::fs::write(&p, json).with_context(|| format!("writing {}", p.display()))?;
-            }
-        }
+        Command::Study(a) => study_command(a)?,
         Command::Monitor(a) => monitor(a)?,
         Command::Dashboard(a) => dashboard(a)?,
         Command::Plot(a) => plot(a)?,

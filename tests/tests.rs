@@ -7,6 +7,8 @@ mod dashboard;
 mod dashboard_browser;
 mod experiments;
 mod faults;
+// Fine-tunes a model: needs the training stack.
+#[cfg(feature = "train")]
 mod identify;
 mod monitor;
 mod plant_node;

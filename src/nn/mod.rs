@@ -10,6 +10,7 @@ mod arch;
 mod file;
 mod infer;
 pub mod lifted;
+pub mod metrics;
 mod weights;
 
 pub use arch::{Architecture, Preset};
