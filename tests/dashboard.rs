@@ -1,7 +1,7 @@
 //! `appj dashboard` over Zenoh in one process: the page's event stream carries the loop, and
 //! what the page sends (a reference, a recording) is checked before it acts.
 
-use crate::support::http::{get, post_json, EventStream};
+use crate::support::http::{get, post, post_json, EventStream};
 use crate::support::{
     npv_controller, publisher_to, session, spawn_plant, subscriber_to, wait_for_token,
 };
@@ -164,6 +164,11 @@ async fn the_dashboard_streams_the_loop_and_checks_what_the_page_sends() {
         assert_eq!(status, 400, "{body}: {answer}");
         assert!(answer.contains(expected), "{body}: {answer}");
     }
+    // As a form of another site would send it (no CORS preflight): refused.
+    let body = r#"{"jet": "dash-http", "ts_ref_c": 39.0}"#;
+    let (status, answer) = post(addr, "/api/reference", "text/plain", body).await;
+    assert_eq!(status, 400, "{answer}");
+    assert!(answer.contains("application/json"), "{answer}");
     tokio::time::sleep(Duration::from_millis(200)).await;
     assert!(
         references.drain().next().is_none(),

@@ -9,11 +9,17 @@ use tokio::net::TcpStream;
 
 /// POSTs `body` (JSON) to `path`; returns the status code and the body of the answer.
 pub async fn post_json(addr: SocketAddr, path: &str, body: &str) -> (u16, String) {
+    post(addr, path, "application/json", body).await
+}
+
+/// POSTs `body` to `path` as `content_type`; returns the status code and the body of the
+/// answer.
+pub async fn post(addr: SocketAddr, path: &str, content_type: &str, body: &str) -> (u16, String) {
     let mut stream = TcpStream::connect(addr)
         .await
         .expect("connect to the dashboard");
     let request = format!(
-        "POST {path} HTTP/1.0\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        "POST {path} HTTP/1.0\r\nHost: {addr}\r\nContent-Type: {content_type}\r\nContent-Length: {}\r\n\r\n{body}",
         body.len()
     );
     stream.write_all(request.as_bytes()).await.unwrap();

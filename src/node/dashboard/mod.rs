@@ -163,7 +163,25 @@ fn refused(r: &Refusal) -> Response {
 }
 
 /// The body of a request as `T`, or a refusal that says what is wrong with it.
-fn parse<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, Refusal> {
+///
+/// Only `Content-Type: application/json` is read: a browser sends that type to another site
+/// only after a CORS preflight, which this server does not answer, so a page of another
+/// origin open in the operator's browser cannot post a reference (a form's text types need no
+/// preflight).
+fn parse<T: serde::de::DeserializeOwned>(
+    headers: &axum::http::HeaderMap,
+    body: &[u8],
+) -> Result<T, Refusal> {
+    let json = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.split(';').next())
+        .is_some_and(|v| v.trim().eq_ignore_ascii_case("application/json"));
+    if !json {
+        return Err(Refusal::Invalid(
+            "requests must be sent as Content-Type: application/json".into(),
+        ));
+    }
     serde_json::from_slice(body).map_err(|e| Refusal::Invalid(format!("malformed request: {e}")))
 }
 
@@ -174,8 +192,12 @@ struct ReferenceRequest {
     ts_ref_c: f64,
 }
 
-async fn reference(State(s): State<AppState>, body: axum::body::Bytes) -> Response {
-    let result = match parse::<ReferenceRequest>(&body) {
+async fn reference(
+    State(s): State<AppState>,
+    headers: axum::http::HeaderMap,
+    body: axum::body::Bytes,
+) -> Response {
+    let result = match parse::<ReferenceRequest>(&headers, &body) {
         Ok(r) => s.dashboard.set_reference(&r.jet, r.ts_ref_c).await,
         Err(e) => Err(e),
     };
@@ -199,8 +221,12 @@ struct RecordingRequest {
     action: RecordingAction,
 }
 
-async fn recording(State(s): State<AppState>, body: axum::body::Bytes) -> Response {
-    let result = parse::<RecordingRequest>(&body).and_then(|r| match r.action {
+async fn recording(
+    State(s): State<AppState>,
+    headers: axum::http::HeaderMap,
+    body: axum::body::Bytes,
+) -> Response {
+    let result = parse::<RecordingRequest>(&headers, &body).and_then(|r| match r.action {
         RecordingAction::Start => s.dashboard.start_recording(&r.jet),
         RecordingAction::Stop => s.dashboard.stop_recording(),
     });
