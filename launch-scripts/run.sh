@@ -77,13 +77,13 @@ out="${out:-runs/$(date -u +%Y%m%dT%H%M%SZ)}"
 mkdir -p "$out"
 
 echo "run.sh: building (the first build takes several minutes)..." >&2
-# The three tools the loop runs, without the training stack (the `train` feature of appj),
-# which none of them needs and which is a third of a first build.
-packages=(-p plant-node -p controller-node -p appj)
+# With appj's default features (the training stack too): `cargo test` then reuses this build
+# (docs/results.md, "Build time").
+packages=(--workspace)
 if [ "$profile" = release ]; then
-  cargo build "${packages[@]}" --bins --no-default-features --quiet --release
+  cargo build "${packages[@]}" --bins --quiet --release
 else
-  cargo build "${packages[@]}" --bins --no-default-features --quiet
+  cargo build "${packages[@]}" --bins --quiet
 fi
 target_dir="$(cargo metadata --format-version 1 --no-deps | sed -n 's/.*"target_directory":"\([^"]*\)".*/\1/p')"
 bin="$target_dir/$profile"

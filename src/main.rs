@@ -788,12 +788,12 @@ fn study_command(a: StudyArgs) -> Result<()> {
     Ok(())
 }
 
-/// Without the `train` feature (the nodes' build of `launch-scripts/run.sh`) there is no
-/// training stack: say how to get one.
+/// Without the `train` feature (`--no-default-features`) there is no training stack: say how
+/// to get one.
 #[cfg(not(feature = "train"))]
 fn without_training(command: &str) -> Result<()> {
     anyhow::bail!(
-        "this appj was built without the `train` feature (as launch-scripts/run.sh builds it); \
+        "this appj was built without the `train` feature (--no-default-features); \
          `cargo run -p appj --release -- {command} …` builds it with training"
     )
 }

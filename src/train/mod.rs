@@ -9,8 +9,7 @@
 //! validation MSE plus `λ_κ κ` of the whole validation set's features.
 //!
 //! The settings, reports and errors are always built; the training itself (candle) needs the
-//! `train` feature, on by default (`launch-scripts/run.sh` builds the nodes' tools without it,
-//! which saves the first build a third of its time).
+//! `train` feature, on by default; the nodes depend on appj without it.
 
 #[cfg(feature = "train")]
 mod fit;
