@@ -63,6 +63,25 @@ pub fn spawn_controller(
     (task, stop)
 }
 
+/// Waits (10 s at most) for a statistics record on `stats` that carries the reference
+/// `ts_ref_c`, failing with `what` otherwise.
+pub async fn wait_for_reference_in_stats(
+    stats: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    ts_ref_c: f64,
+    what: &str,
+) {
+    let applied = tokio::time::timeout(Duration::from_secs(10), async {
+        loop {
+            let payload = crate::support::next_payload(stats, Duration::from_secs(5)).await;
+            if ControllerStats::from_json(&payload).unwrap().ts_ref_c == ts_ref_c {
+                break;
+            }
+        }
+    })
+    .await;
+    assert!(applied.is_ok(), "{what}");
+}
+
 fn json(text: &str) -> serde_json::Value {
     serde_json::from_str(text).unwrap_or_else(|e| panic!("{e}: {text}"))
 }
@@ -186,19 +205,7 @@ async fn the_dashboard_streams_the_loop_and_checks_what_the_page_sends() {
     let sent = crate::support::next_payload(&references, Duration::from_secs(5)).await;
     assert_eq!(decode::<ReferenceChange>(&sent).unwrap().ts_ref_c, 39.5);
     let stats = subscriber_to(&s, &jet, Topic::Stats).await;
-    let applied = tokio::time::timeout(Duration::from_secs(10), async {
-        loop {
-            let payload = crate::support::next_payload(&stats, Duration::from_secs(5)).await;
-            if ControllerStats::from_json(&payload).unwrap().ts_ref_c == 39.5 {
-                break;
-            }
-        }
-    })
-    .await;
-    assert!(
-        applied.is_ok(),
-        "the controller never applied the reference"
-    );
+    wait_for_reference_in_stats(&stats, 39.5, "the controller never applied the reference").await;
 
     // A recording: one at a time, rows of the loop in the monitor's format.
     let start = r#"{"jet": "dash-http", "action": "start"}"#;

@@ -6,12 +6,12 @@
 //! Needs `chromium` and `chromedriver` on the PATH: `launch-scripts/install-browser.sh`
 //! installs them (Debian's packages, with apt; `.ci/run` calls it).
 
-use crate::dashboard::{spawn_controller, spawn_dashboard, tempdir};
+use crate::dashboard::{spawn_controller, spawn_dashboard, tempdir, wait_for_reference_in_stats};
 use crate::support::process::free_port;
 use crate::support::{session, spawn_plant, subscriber_to, wait_for_token};
 use appj::node::dashboard::feed::Jets;
 use appj::node::plant::PlantSettings;
-use appj_msgs::{ControllerStats, JetId, Topic};
+use appj_msgs::{JetId, Topic};
 use fantoccini::{Client, ClientBuilder, Locator};
 use std::time::Duration;
 
@@ -187,19 +187,12 @@ async fn the_dashboard_in_chromium_plots_the_loop_and_sets_the_reference() {
 
     // A good one reaches the controller: the next statistics records carry it.
     type_reference(&client, "39.5").await;
-    let applied = tokio::time::timeout(Duration::from_secs(10), async {
-        loop {
-            let payload = crate::support::next_payload(&stats, Duration::from_secs(5)).await;
-            if ControllerStats::from_json(&payload).unwrap().ts_ref_c == 39.5 {
-                break;
-            }
-        }
-    })
+    wait_for_reference_in_stats(
+        &stats,
+        39.5,
+        "the reference typed on the page never reached the controller",
+    )
     .await;
-    assert!(
-        applied.is_ok(),
-        "the reference typed on the page never reached the controller"
-    );
     wait_until(&client, "return document.getElementById('ref-msg').textContent.includes('applied by the controller')", Duration::from_secs(5), "the page confirming the reference").await;
 
     // The dashboard's own latency: a measurement's time of validity to its point on the screen.
