@@ -116,6 +116,7 @@ fn valid_binary(rng: &mut ChaCha8Rng, kind: u8) -> Vec<u8> {
             seq: rng.random(),
             run_id: rng.random(),
             answers_seq: rng.random(),
+            controller: rng.random(),
             power_w: random_f64(rng),
             flow_slm: random_f64(rng),
         }),

@@ -20,6 +20,7 @@ async fn a_script_plays_the_plant_through_the_bridge() {
     let jet = JetId::new("lab").unwrap();
     let measurements = subscriber_to(&s, &jet, Topic::Measurement).await;
     let setpoints = publisher_to(&s, &jet, Topic::Setpoint).await;
+    let (controller, _ticket) = crate::support::controller_ticket(&s, &jet).await;
     let settings = BridgeSettings {
         jet: jet.clone(),
         command: toy_plant(12),
@@ -50,6 +51,7 @@ async fn a_script_plays_the_plant_through_the_bridge() {
                 seq: answer,
                 run_id: m.run_id,
                 answers_seq: m.seq,
+                controller,
                 power_w: p,
                 flow_slm: 2.0,
             }

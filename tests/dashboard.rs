@@ -284,9 +284,7 @@ async fn the_dashboard_shows_a_malformed_payload_and_a_node_that_goes() {
         "{problem}"
     );
 
-    let token = appj::node::declare_alive(&s, &jet, "controller")
-        .await
-        .unwrap();
+    let (_, token) = crate::support::controller_ticket(&s, &jet).await;
     let alive = json(
         &events
             .next_named("alive", Duration::from_secs(5))

@@ -94,7 +94,9 @@ const HOUR_NS: u64 = 3_600_000_000_000;
 async fn the_controller_survives_plant_faults_and_resumes_tracking() {
     let (plant_side, controller_side) = linked_sessions().await;
     let jet = JetId::new("faulty").unwrap();
-    let (stop, ctl) = start_controller(&controller_side, npv_core(&jet, Duration::from_secs(1)));
+    let core = npv_core(&jet, Duration::from_secs(1));
+    let controller = core.ticket().id;
+    let (stop, ctl) = start_controller(&controller_side, core);
     let publisher = publisher_to(&plant_side, &jet, Topic::Measurement).await;
     let setpoints = subscriber_to(&plant_side, &jet, Topic::Setpoint).await;
     let stats = subscriber_to(&plant_side, &jet, Topic::Stats).await;
@@ -111,6 +113,7 @@ async fn the_controller_survives_plant_faults_and_resumes_tracking() {
         t0,
     )
     .unwrap();
+    plant.set_active_controller(Some(controller), t0);
     let mut all_setpoints = Vec::new();
     let mut ts = Vec::new();
     for k in 0..110u64 {
@@ -156,16 +159,25 @@ async fn the_controller_survives_plant_faults_and_resumes_tracking() {
             }
         }
         if k == 80 {
-            // A stray publisher elsewhere on the network asks for 20 W: the plant clamps it
-            // to 8 W, and the controller takes over again at the next sample.
+            // A stray publisher elsewhere on the network asks for 20 W in the active
+            // controller's name (nothing stops that without the access control): the plant
+            // clamps it to 8 W, and the controller takes over again at the next sample. In
+            // its own name (a second controller that believes itself active) it is refused.
             let bad = Setpoint {
                 seq: STRAY_SEQ,
                 run_id: m.run_id,
                 answers_seq: m.seq,
+                controller,
                 power_w: 20.0,
                 flow_slm: 3.0,
             };
             stray.put(encode(&bad)).await.unwrap();
+            let rival = Setpoint {
+                controller: controller.wrapping_add(1),
+                power_w: 7.0,
+                ..bad
+            };
+            stray.put(encode(&rival)).await.unwrap();
         }
     }
     stop.send(()).unwrap();
@@ -174,9 +186,10 @@ async fn the_controller_survives_plant_faults_and_resumes_tracking() {
     let (strays, ours): (Vec<Setpoint>, Vec<Setpoint>) = all_setpoints
         .into_iter()
         .partition(|sp| sp.seq == STRAY_SEQ);
-    assert_eq!(strays.len(), 1);
+    assert_eq!(strays.len(), 2);
     assert!(ours.iter().all(in_bounds), "the controller left the bounds");
     assert_eq!(plant.counters().setpoints.clamped, 1);
+    assert_eq!(plant.counters().setpoints.not_active, 1);
     assert_eq!(counters.malformed, 1);
     assert_eq!(counters.invalid, 2);
     // The silent samples and the garbage one are gaps in the sequence.
@@ -410,7 +423,8 @@ async fn a_failing_solver_falls_back_inside_the_bounds_at_every_step() {
     controller_side.close().await.unwrap();
 }
 
-/// Messages of another schema version, older (1, without the run id) or newer, on the
+/// Messages of another schema version, older (1 without the run id, 2 without the controller
+/// id) or newer, on the
 /// measurement and the setpoint topics: refused and counted, never answered, never applied.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn other_schema_versions_are_refused_on_both_topics() {
@@ -429,7 +443,7 @@ async fn other_schema_versions_are_refused_on_both_topics() {
         tg_c: 50.0,
         distance_mm: 4.0,
     };
-    for version in [1u8, 3] {
+    for version in [1u8, 2, appj_msgs::SCHEMA_VERSION + 1] {
         let mut bytes = encode(&m);
         bytes[0] = version;
         measurements.put(bytes).await.unwrap();
@@ -450,13 +464,20 @@ async fn other_schema_versions_are_refused_on_both_topics() {
         seq: 0,
         run_id: 1,
         answers_seq: 0,
+        controller: 1,
         power_w: 8.0,
         flow_slm: 3.0,
     });
+    plant.set_active_controller(Some(1), t0);
     sp[0] = 1;
     assert!(matches!(
         plant.on_setpoint(&sp, t0),
         appj::node::gate::SetpointOutcome::Malformed(ref e) if e.contains("schema version 1")
+    ));
+    sp[0] = 2;
+    assert!(matches!(
+        plant.on_setpoint(&sp, t0),
+        appj::node::gate::SetpointOutcome::Malformed(ref e) if e.contains("no controller id")
     ));
     plant.tick(t0 + Duration::from_millis(500), 0);
     assert_eq!(plant.applied(), appj::scenario::INITIAL_INPUT);
@@ -472,7 +493,7 @@ async fn other_schema_versions_are_refused_on_both_topics() {
     let counters = ctl.await.unwrap().unwrap();
     assert_eq!(
         (counters.malformed, counters.accepted),
-        (2, 1),
+        (3, 1),
         "{counters:?}"
     );
     assert!(

@@ -212,11 +212,7 @@ async fn identify_refuses_a_jet_without_a_plant_or_with_a_controller() {
         .declare_token(appj_msgs::alive_key(&jet, "plant"))
         .await
         .unwrap();
-    let controller = a
-        .liveliness()
-        .declare_token(appj_msgs::alive_key(&jet, "controller"))
-        .await
-        .unwrap();
+    let (_, controller) = crate::support::controller_ticket(&a, &jet).await;
     crate::support::wait_for_token(&b, &jet, "controller", Duration::from_secs(10)).await;
     let err = refusal().await;
     assert!(err.contains("a controller is driving jet nobody"), "{err}");

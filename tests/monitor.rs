@@ -21,7 +21,9 @@ async fn monitor_prints_and_records_a_row_per_measurement_with_its_answer() {
     // A stand-in controller answers every measurement with 5.25 W.
     let setpoints = publisher_to(&s, &jet, Topic::Setpoint).await;
     let measurements = subscriber_to(&s, &jet, Topic::Measurement).await;
+    let (controller, ticket) = crate::support::controller_ticket(&s, &jet).await;
     let sender = tokio::spawn(async move {
+        let _ticket = ticket;
         for seq in 0..12 {
             let Ok(sample) = measurements.recv_async().await else {
                 break;
@@ -31,6 +33,7 @@ async fn monitor_prints_and_records_a_row_per_measurement_with_its_answer() {
                 seq,
                 run_id: m.run_id,
                 answers_seq: m.seq,
+                controller,
                 power_w: 5.25,
                 flow_slm: 2.5,
             };

@@ -1,7 +1,8 @@
 //! The plant node's run loop over real Zenoh sessions in this process.
 
 use crate::support::{
-    linked_sessions, next_payload, publisher_to, session, spawn_plant, subscriber_to,
+    controller_ticket, linked_sessions, next_payload, publisher_to, session, spawn_plant,
+    subscriber_to,
 };
 use appj::node::plant::PlantSettings;
 use appj_msgs::{alive_key, decode, encode, JetId, Measurement, Setpoint, Topic};
@@ -23,6 +24,7 @@ async fn measurements_respond_to_setpoints_over_zenoh() {
     let jet = JetId::new("respond").unwrap();
     let measurements = subscriber_to(&s, &jet, Topic::Measurement).await;
     let setpoints = publisher_to(&s, &jet, Topic::Setpoint).await;
+    let (controller, _ticket) = controller_ticket(&s, &jet).await;
     let (node, stop_tx) = spawn_plant(&s, fast_settings("respond"));
     let first: Measurement =
         decode(&next_payload(&measurements, Duration::from_secs(5)).await).unwrap();
@@ -33,6 +35,7 @@ async fn measurements_respond_to_setpoints_over_zenoh() {
         seq: 0,
         run_id: first.run_id,
         answers_seq: first.seq,
+        controller,
         power_w: f64::NAN,
         flow_slm: 3.0,
     };
@@ -41,6 +44,7 @@ async fn measurements_respond_to_setpoints_over_zenoh() {
         seq: 1,
         run_id: first.run_id,
         answers_seq: first.seq,
+        controller,
         power_w: 8.0,
         flow_slm: 3.0,
     };
@@ -61,6 +65,7 @@ async fn measurements_respond_to_setpoints_over_zenoh() {
         seq: 2,
         run_id: last.run_id,
         answers_seq: last.seq,
+        controller,
         power_w: 1.5,
         flow_slm: 3.0,
     };
@@ -131,6 +136,7 @@ async fn jets_with_different_ids_do_not_interfere() {
     let sub_a = subscriber_to(&s, &a, Topic::Measurement).await;
     let sub_b = subscriber_to(&s, &b, Topic::Measurement).await;
     let setpoints_a = publisher_to(&s, &a, Topic::Setpoint).await;
+    let (controller, _ticket) = controller_ticket(&s, &a).await;
     let plants: Vec<_> = ["jet-a", "jet-b"]
         .into_iter()
         .map(|jet| {
@@ -147,6 +153,7 @@ async fn jets_with_different_ids_do_not_interfere() {
         seq: 0,
         run_id: first_a.run_id,
         answers_seq: first_a.seq,
+        controller,
         power_w: 8.0,
         flow_slm: 3.0,
     };
@@ -200,11 +207,7 @@ async fn the_plant_waits_for_its_controller_or_subscriber_before_the_first_sampl
     // A subscriber is there, but no controller: nothing comes.
     let early = tokio::time::timeout(Duration::from_millis(600), measurements.recv_async()).await;
     assert!(early.is_err(), "the plant did not wait for the controller");
-    let token = client
-        .liveliness()
-        .declare_token(alive_key(&jet, "controller"))
-        .await
-        .unwrap();
+    let (_, token) = controller_ticket(&client, &jet).await;
     let first: Measurement =
         decode(&next_payload(&measurements, Duration::from_secs(5)).await).unwrap();
     assert_eq!(first.seq, 0);

@@ -12,4 +12,5 @@ mod faults;
 mod identify;
 mod monitor;
 mod plant_node;
+mod standby;
 mod support;

@@ -77,7 +77,7 @@ fn a_missing_corrupt_or_mismatched_model_stops_the_daemon_at_start() {
 }
 
 /// `--controller neural|deepc|mpc`: each daemon builds its controller (DeePC and MPC from the
-/// regenerated training data), runs, declares the jet's `controller` liveliness token (what the
+/// regenerated training data), runs, declares a controller ticket of the jet (what the
 /// plant's `--wait-for-controller` waits for), and stops cleanly.
 #[test]
 fn every_controller_kind_starts_declares_its_token_and_stops() {
@@ -102,7 +102,7 @@ fn every_controller_kind_starts_declares_its_token_and_stops() {
         ];
         let mut controller = Daemon::start(env!("CARGO_BIN_EXE_controller-node"), &args, root);
         controller.expect_log("controller node running", Duration::from_secs(120));
-        let key = format!("appj/{jet}/alive/controller");
+        let key = appj_msgs::controllers_key(&appj_msgs::JetId::new(&jet).unwrap());
         let found = rt.block_on(async {
             let mut config =
                 appj::node::net::loopback_config(&[], std::slice::from_ref(&ep)).unwrap();
@@ -122,7 +122,13 @@ fn every_controller_kind_starts_declares_its_token_and_stops() {
             session.close().await.unwrap();
             found
         });
-        assert_eq!(found.as_deref(), Some(key.as_str()), "{kind}");
+        let ticket = found
+            .as_deref()
+            .and_then(appj_msgs::ControllerTicket::from_key);
+        assert!(
+            ticket.is_some(),
+            "{kind}: no controller ticket, found {found:?}"
+        );
         let log = controller.stop_cleanly(Signal::SIGINT);
         assert!(log.contains(&format!("controller=\"{kind}\"")), "{log}");
     }

@@ -10,15 +10,18 @@
 mod keys;
 mod stats;
 
-pub use keys::{alive_key, topic_key, JetId, JetIdError, Topic, DEFAULT_JET};
+pub use keys::{
+    alive_key, controllers_key, topic_key, ControllerTicket, JetId, JetIdError, Topic, DEFAULT_JET,
+};
 pub use stats::{ControllerStats, StepStatus, STATS_SCHEMA_VERSION};
 
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-/// Version of the binary layouts; bumped on any change of a layout. Version 2 added the plant
-/// run id to the measurement and the setpoint; version 1 is refused.
-pub const SCHEMA_VERSION: u8 = 2;
+/// Version of the binary layouts; bumped on any change of a layout. Version 3 added the
+/// publishing controller's id to the setpoint, version 2 the plant run id to the measurement
+/// and the setpoint; versions 1 and 2 are refused.
+pub const SCHEMA_VERSION: u8 = 3;
 
 /// Identifies one run of a plant node or bridge: drawn at random when it starts, carried by
 /// every measurement it publishes and echoed by every setpoint that answers one. Sequence
@@ -26,6 +29,13 @@ pub const SCHEMA_VERSION: u8 = 2;
 /// from a duplicate, and a setpoint meant for an earlier run from one meant for this run.
 /// A `u32`, so that it survives JSON and JavaScript numbers unchanged.
 pub type RunId = u32;
+
+/// Identifies one controller process (or any driver of a jet, such as `appj identify`): drawn
+/// at random when it starts, carried by every setpoint it publishes and by its liveliness
+/// ticket ([`ControllerTicket`]). With several controllers on one jet (hot standby), the plant
+/// applies the setpoints of the active one only, and this is how it tells them apart. A `u32`
+/// for the same reason as [`RunId`].
+pub type ControllerId = u32;
 
 /// A binary wire message: its kind byte and a check of what the layout alone cannot express.
 pub trait Message: Serialize + DeserializeOwned {
@@ -82,6 +92,9 @@ pub struct Setpoint {
     /// Sequence number of the measurement this setpoint answers.
     #[serde(with = "postcard::fixint::le")]
     pub answers_seq: u64,
+    /// The controller that published it; a plant applies only the active controller's.
+    #[serde(with = "postcard::fixint::le")]
+    pub controller: ControllerId,
     /// Power P, W.
     pub power_w: f64,
     /// Helium flow q, slm.
@@ -168,6 +181,7 @@ pub enum DecodeError {
 fn version_hint(found: u8) -> &'static str {
     match found {
         1 => " (version 1 has no plant run id: update the publisher to the layouts of msgs/README.md)",
+        2 => " (version 2 has no controller id in the setpoint: update the publisher to the layouts of msgs/README.md)",
         _ => "",
     }
 }

@@ -18,7 +18,7 @@ fn measurement() -> Measurement {
 #[test]
 fn measurement_golden_bytes() {
     let golden: Vec<u8> = [
-        &[2u8, 1][..],
+        &[3u8, 1][..],
         &[4, b'j', b'e', b't', b'0'],
         &[0x0D, 0x0C, 0x0B, 0x0A],
         &[1, 0, 0, 0, 0, 0, 0, 0],
@@ -38,14 +38,16 @@ fn setpoint_golden_bytes() {
         seq: 7,
         run_id: 0x0A0B_0C0D,
         answers_seq: 6,
+        controller: 0x1122_3344,
         power_w: 3.5,
         flow_slm: 2.0,
     };
     let golden: Vec<u8> = [
-        &[2u8, 2][..],
+        &[3u8, 2][..],
         &[7, 0, 0, 0, 0, 0, 0, 0],
         &[0x0D, 0x0C, 0x0B, 0x0A],
         &[6, 0, 0, 0, 0, 0, 0, 0],
+        &[0x44, 0x33, 0x22, 0x11],
         &[0, 0, 0, 0, 0, 0, 0x0C, 0x40],
         &[0, 0, 0, 0, 0, 0, 0, 0x40],
     ]
@@ -57,7 +59,7 @@ fn setpoint_golden_bytes() {
 #[test]
 fn reference_golden_bytes() {
     let r = ReferenceChange { ts_ref_c: 40.0 };
-    let golden: Vec<u8> = [&[2u8, 3][..], &[0, 0, 0, 0, 0, 0, 0x44, 0x40]].concat();
+    let golden: Vec<u8> = [&[3u8, 3][..], &[0, 0, 0, 0, 0, 0, 0x44, 0x40]].concat();
     assert_eq!(encode(&r), golden);
     assert_eq!(decode::<ReferenceChange>(&golden).unwrap(), r);
     assert!(matches!(
@@ -120,6 +122,52 @@ fn wrong_version_kind_truncation_and_trailing_bytes_are_errors() {
         text.contains("schema version 1") && text.contains("no plant run id"),
         "{text}"
     );
+    // A version-2 setpoint (no controller id) is refused with the same kind of hint.
+    let mut v2 = encode(&Setpoint {
+        seq: 1,
+        run_id: 2,
+        answers_seq: 3,
+        controller: 4,
+        power_w: 3.0,
+        flow_slm: 2.0,
+    });
+    v2[0] = 2;
+    let text = decode::<Setpoint>(&v2).unwrap_err().to_string();
+    assert!(
+        text.contains("schema version 2") && text.contains("no controller id"),
+        "{text}"
+    );
+}
+
+#[test]
+fn controller_tickets_sort_by_age_and_round_trip_through_their_key() {
+    let jet = JetId::new("lab-3").unwrap();
+    let older = ControllerTicket {
+        started_ms: 1_765_000_000_123,
+        id: 0xffff_fff0,
+    };
+    let younger = ControllerTicket {
+        started_ms: 1_765_000_000_124,
+        id: 1,
+    };
+    assert!(older < younger, "the older ticket must sort first");
+    let key = older.key(&jet);
+    assert_eq!(key, "appj/lab-3/alive/controller/1765000000123-fffffff0");
+    assert_eq!(ControllerTicket::from_key(&key), Some(older));
+    // The key's lexicographic order is the tickets' order (fixed-width fields).
+    assert!(key < younger.key(&jet));
+    assert_eq!(controllers_key(&jet), "appj/lab-3/alive/controller/*");
+    for bad in [
+        "appj/lab-3/alive/controller",
+        "appj/lab-3/alive/plant",
+        "appj/lab-3/alive/controller/1765000000123",
+        "appj/lab-3/alive/controller/176500000012-fffffff0",
+        "appj/lab-3/alive/controller/1765000000123-FFFFFFF0",
+        "appj/lab-3/alive/controller/1765000000123-fffffff0x",
+        "appj/lab-3/alive/controller/+765000000123-fffffff0",
+    ] {
+        assert_eq!(ControllerTicket::from_key(bad), None, "{bad} accepted");
+    }
 }
 
 /// The jet id's length as a longer varint (`84 00`, `84 80 00` for 4) is the same value to
@@ -245,8 +293,8 @@ proptest! {
     }
 
     #[test]
-    fn setpoints_round_trip(seq: u64, run_id: u32, answers: u64, p in -1e6f64..1e6, q in -1e6f64..1e6) {
-        let sp = Setpoint { seq, run_id, answers_seq: answers, power_w: p, flow_slm: q };
+    fn setpoints_round_trip(seq: u64, run_id: u32, answers: u64, controller: u32, p in -1e6f64..1e6, q in -1e6f64..1e6) {
+        let sp = Setpoint { seq, run_id, answers_seq: answers, controller, power_w: p, flow_slm: q };
         prop_assert_eq!(decode::<Setpoint>(&encode(&sp)).unwrap(), sp);
     }
 

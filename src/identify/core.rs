@@ -102,6 +102,9 @@ pub struct IdentifyCore {
     /// The input in force before the first answer (the plant's initial input).
     initial: Inputs,
     next_setpoint_seq: u64,
+    /// The run's place among the jet's controllers (it drives the jet), and the id in its
+    /// setpoints.
+    ticket: appj_msgs::ControllerTicket,
     counters: IdentifyCounters,
 }
 
@@ -126,8 +129,14 @@ impl IdentifyCore {
             previous: None,
             initial: INPUT_BOUNDS.clamp(initial),
             next_setpoint_seq: 0,
+            ticket: crate::node::election::new_ticket(),
             counters: IdentifyCounters::default(),
         })
+    }
+
+    /// The run's controller ticket.
+    pub fn ticket(&self) -> appj_msgs::ControllerTicket {
+        self.ticket
     }
 
     /// The settings.
@@ -232,6 +241,7 @@ impl IdentifyCore {
             seq: self.next_setpoint_seq,
             run_id: p.run_id,
             answers_seq: p.seq,
+            controller: self.ticket.id,
             power_w: safe.power_w,
             flow_slm: safe.flow_slm,
         };
@@ -245,6 +255,7 @@ impl IdentifyCore {
             seq: self.next_setpoint_seq,
             run_id: m.run_id,
             answers_seq: m.seq,
+            controller: self.ticket.id,
             power_w: u.power_w,
             flow_slm: u.flow_slm,
         };

@@ -3,7 +3,7 @@
 
 use super::core::{IdentifyCore, IdentifyCounters};
 use crate::data::{RecordingWriter, TimeSeriesMeta};
-use appj_msgs::{alive_key, decode, encode, JetId, Measurement};
+use appj_msgs::{alive_key, controllers_key, decode, encode, JetId, Measurement};
 use std::future::Future;
 use std::time::{Duration, Instant};
 
@@ -39,16 +39,11 @@ pub struct IdentifyReport {
     pub malformed: u64,
 }
 
-/// Whether a liveliness token `appj/{jet}/alive/{node}` is declared now, asked with `timeout`.
-async fn alive(
-    session: &zenoh::Session,
-    jet: &JetId,
-    node: &str,
-    timeout: Duration,
-) -> anyhow::Result<bool> {
+/// Whether a liveliness token matching `key` is declared now, asked with `timeout`.
+async fn alive(session: &zenoh::Session, key: &str, timeout: Duration) -> anyhow::Result<bool> {
     let replies = session
         .liveliness()
-        .get(alive_key(jet, node))
+        .get(key)
         .timeout(timeout)
         .await
         .map_err(crate::node::zenoh_error)?;
@@ -79,7 +74,8 @@ async fn comes_alive(
 /// `meta` once the checks pass), until the requested samples are recorded or `shutdown`
 /// completes. Refuses to start, with an error that says why and no file written, when no plant
 /// node or bridge is alive on the jet within `wait`, or when a controller already drives it.
-/// While it runs it holds the jet's `controller` liveliness token (it is the jet's controller).
+/// While it runs it holds a controller ticket of the jet (it is the jet's controller, and the
+/// oldest: a controller node started meanwhile waits as a standby).
 /// At the end it leaves the jet at minimum power.
 pub async fn run_identify(
     session: &zenoh::Session,
@@ -99,15 +95,15 @@ pub async fn run_identify(
             wait.as_secs_f64()
         );
     }
-    if alive(session, &jet, "controller", Duration::from_millis(500)).await? {
+    if alive(session, &controllers_key(&jet), Duration::from_millis(500)).await? {
         anyhow::bail!(
-            "a controller is driving jet {jet} ({} is declared): stop it before identifying the jet",
-            alive_key(&jet, "controller")
+            "a controller is driving jet {jet} (a {} token is declared): stop it before identifying the jet",
+            controllers_key(&jet)
         );
     }
     let mut recording = RecordingWriter::create(out, meta)?;
     let (measurements, setpoints) = crate::node::declare_driver(session, &jet).await?;
-    let token = crate::node::declare_alive(session, &jet, "controller").await?;
+    let token = crate::node::election::declare_ticket(session, &jet, core.ticket()).await?;
     tracing::info!(%jet, samples = core.settings().samples, "identification running");
     let mut started: Option<Instant> = None;
     let (mut max_ts, mut max_tg) = (f64::NEG_INFINITY, f64::NEG_INFINITY);

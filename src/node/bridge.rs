@@ -183,8 +183,10 @@ pub async fn run_bridge(
     let super::plant::PlantSide {
         publisher,
         setpoints,
+        controllers,
         token,
     } = super::plant::PlantSide::declare(session, &jet).await?;
+    let mut election = super::election::Election::default();
     let run_id = super::new_run_id();
     tracing::info!(%jet, run_id, ?program, "bridge running");
 
@@ -230,6 +232,21 @@ pub async fn run_bridge(
                         let line = InputLine::new(Some(answers_seq), input, InputSource::Controller);
                         write_line(&mut stdin, &line).await?;
                         counters.inputs_written += 1;
+                    }
+                }
+                sample = controllers.recv_async() => {
+                    let Ok(sample) = sample else { return Ok(()) };
+                    if election.observe_sample(&sample) {
+                        tracing::info!(controller = ?election.active_id(), "active controller");
+                        let outcome = gate.set_active_controller(election.active_id(), Instant::now());
+                        if let Some(outcome) = outcome {
+                            log_outcome(&outcome);
+                            if let SetpointOutcome::Accepted { answers_seq, input, .. } = outcome {
+                                let line = InputLine::new(Some(answers_seq), input, InputSource::Controller);
+                                write_line(&mut stdin, &line).await?;
+                                counters.inputs_written += 1;
+                            }
+                        }
                     }
                 }
                 _ = watchdog.tick() => {

@@ -9,14 +9,19 @@
 //! reference schedule from its start, the controller's online state forgotten. While the window
 //! fills (T_ini samples after a start or a reset) the node holds its last input, so that every
 //! pair in the window has a known input.
+//!
+//! Several controller nodes may serve one jet (hot standby, see [`super::election`]): the
+//! active one answers; a standby answers nothing but keeps its window warm from the
+//! measurements and the active controller's setpoints, and takes over at the next measurement
+//! once the active controller's ticket goes.
 
 use crate::control::{Controller, Objective, PastWindow, StepRequest, StepStatus};
 use crate::limits::INPUT_BOUNDS;
 use crate::plant::{Inputs, Outputs, SAMPLE_TIME_S};
 use crate::scenario;
 use appj_msgs::{
-    decode, encode, topic_key, ControllerStats, JetId, Measurement, ReferenceChange, RunId,
-    Setpoint, Topic, STATS_SCHEMA_VERSION,
+    decode, encode, topic_key, ControllerStats, ControllerTicket, JetId, Measurement,
+    ReferenceChange, RunId, Setpoint, Topic, STATS_SCHEMA_VERSION,
 };
 use hdrhistogram::Histogram;
 use std::collections::VecDeque;
@@ -40,6 +45,8 @@ pub struct ControllerSettings {
     pub reference: Reference,
     /// The input held while the window fills.
     pub hold_input: Inputs,
+    /// This controller's place among the jet's controllers, and the id in its setpoints.
+    pub ticket: ControllerTicket,
 }
 
 impl Default for ControllerSettings {
@@ -50,6 +57,7 @@ impl Default for ControllerSettings {
             max_age: Duration::from_millis(1000),
             reference: Reference::Tracking,
             hold_input: scenario::INITIAL_INPUT,
+            ticket: super::election::new_ticket(),
         }
     }
 }
@@ -84,6 +92,8 @@ pub struct ControllerCounters {
     pub references_applied: u64,
     /// Live reference changes refused (malformed or out of range).
     pub references_refused: u64,
+    /// Times this node became the jet's active controller.
+    pub takeovers: u64,
 }
 
 /// The answer to one measurement.
@@ -140,6 +150,11 @@ pub struct ControllerCore {
     /// A live reference change, which replaces the settings' schedule from its arrival on.
     live_reference: Option<f64>,
     next_setpoint_seq: u64,
+    /// Whether this node drives the jet (else it is a standby).
+    active: bool,
+    /// As a standby: the measurement `(seq, distance)` whose answer from the active controller
+    /// is awaited, the input of the window's next pair.
+    awaited_answer: Option<(u64, f64)>,
     counters: ControllerCounters,
     histogram: Histogram<u64>,
 }
@@ -170,6 +185,8 @@ impl ControllerCore {
             last_solved_seq: None,
             live_reference: None,
             next_setpoint_seq: 0,
+            active: true,
+            awaited_answer: None,
             counters: ControllerCounters::default(),
             histogram: Histogram::new_with_bounds(1, 60_000_000, 3).expect("valid bounds"),
         }
@@ -178,6 +195,73 @@ impl ControllerCore {
     /// The counters so far.
     pub fn counters(&self) -> ControllerCounters {
         self.counters
+    }
+
+    /// This controller's ticket.
+    pub fn ticket(&self) -> ControllerTicket {
+        self.settings.ticket
+    }
+
+    /// Whether this node drives the jet.
+    pub fn is_active(&self) -> bool {
+        self.active
+    }
+
+    /// Makes this node the jet's active controller or a standby. A standby that becomes active
+    /// answers with the window it kept and the active controller's last input as its held
+    /// input; the solver's online state (plan, estimates) is forgotten, since it was not made
+    /// from this node's answers. If the controller it replaces went before answering the newest
+    /// measurement, that answer is returned, to publish now; otherwise it answers from the next
+    /// measurement on.
+    pub fn set_active(&mut self, active: bool) -> Option<StepReply> {
+        if active == self.active {
+            return None;
+        }
+        self.active = active;
+        let unanswered = self.awaited_answer.take();
+        if !active {
+            tracing::info!(ticket = %self.settings.ticket, "standby: another controller drives the jet");
+            return None;
+        }
+        self.counters.takeovers += 1;
+        self.controller.reset();
+        self.last_solved_seq = None;
+        tracing::info!(ticket = %self.settings.ticket, "active controller of the jet: answering");
+        let (seq, distance_mm) = unanswered?;
+        (self.last_seq == Some(seq)).then(|| self.step(seq, distance_mm))
+    }
+
+    /// As a standby, reads a setpoint seen on the jet's setpoint topic: the active controller's
+    /// answer to the last measurement is the input of the window's next pair. Anything else
+    /// (this node's own setpoints, another run, another measurement, a payload that does not
+    /// decode) is ignored.
+    pub fn on_setpoint_seen(&mut self, payload: &[u8]) {
+        if self.active {
+            return;
+        }
+        let Ok(sp) = decode::<Setpoint>(payload) else {
+            return;
+        };
+        let Some((seq, distance_mm)) = self.awaited_answer else {
+            return;
+        };
+        if sp.controller == self.settings.ticket.id
+            || Some(sp.run_id) != self.run_id
+            || sp.answers_seq != seq
+        {
+            return;
+        }
+        let fallback = self.hold;
+        let input = INPUT_BOUNDS.sanitize(
+            Inputs {
+                power_w: sp.power_w,
+                flow_slm: sp.flow_slm,
+            },
+            fallback,
+        );
+        self.hold = input;
+        self.last_sent = Some((input, distance_mm));
+        self.awaited_answer = None;
     }
 
     /// Handles a payload received on the reference key: a valid [`ReferenceChange`] replaces
@@ -246,6 +330,7 @@ impl ControllerCore {
                 .run_id
                 .expect("a reply answers a measurement of the current run"),
             answers_seq: answers,
+            controller: self.settings.ticket.id,
             power_w: input.power_w,
             flow_slm: input.flow_slm,
         };
@@ -296,7 +381,7 @@ impl ControllerCore {
         if !plausible(&m) {
             self.counters.invalid += 1;
             self.reset();
-            return Some(self.reply(m.seq, self.hold, StepStatus::Invalid));
+            return self.answer(m.seq, StepStatus::Invalid);
         }
         let age = self
             .sample_age
@@ -311,32 +396,45 @@ impl ControllerCore {
         if age.age > self.settings.max_age {
             self.counters.stale += 1;
             self.reset();
-            return Some(self.reply(m.seq, self.hold, StepStatus::Stale));
+            return self.answer(m.seq, StepStatus::Stale);
         }
         self.counters.accepted += 1;
         let y = Outputs {
             ts_c: m.ts_c,
             tg_c: m.tg_c,
         };
-        if let Some((u, d)) = self.last_sent {
-            self.window.push_back((u, y, d));
+        match self.last_sent.take() {
+            Some((u, d)) => self.window.push_back((u, y, d)),
+            // The input over the last interval is not known (a standby that missed the active
+            // controller's answer): the window would not be one run of pairs.
+            None => self.window.clear(),
         }
         let t_ini = self.controller.t_ini();
         while self.window.len() > t_ini {
             self.window.pop_front();
         }
         self.start_seq.get_or_insert(m.seq);
-        if self.window.len() < t_ini {
-            let reply = self.reply(m.seq, self.hold, StepStatus::Waiting);
-            self.last_sent = Some((reply_input(&reply), m.distance_mm));
-            return Some(reply);
+        if !self.active {
+            self.awaited_answer = Some((m.seq, m.distance_mm));
+            return None;
+        }
+        Some(self.step(m.seq, m.distance_mm))
+    }
+
+    /// Answers the newest measurement `seq` (distance `distance_mm`), whose pair is already in
+    /// the window: the held input while the window fills, else the controller's step.
+    fn step(&mut self, seq: u64, distance_mm: f64) -> StepReply {
+        if self.window.len() < self.controller.t_ini() {
+            let reply = self.reply(seq, self.hold, StepStatus::Waiting);
+            self.last_sent = Some((reply_input(&reply), distance_mm));
+            return reply;
         }
         let past = PastWindow {
             u: self.window.iter().map(|p| p.0).collect(),
             y: self.window.iter().map(|p| p.1).collect(),
             d: self.window.iter().map(|p| p.2).collect(),
         };
-        let t = self.model_time(m.seq);
+        let t = self.model_time(seq);
         let n = self.controller.horizon();
         let ts_ref_c = (1..=n)
             .map(|i| self.reference_at(t + i as f64 * SAMPLE_TIME_S))
@@ -345,23 +443,23 @@ impl ControllerCore {
             past,
             objective: Objective::Tracking { ts_ref_c },
             last_input: self.hold,
-            distance_mm: m.distance_mm,
-            continues: self.last_solved_seq.is_some_and(|s| s + 1 == m.seq),
+            distance_mm,
+            continues: self.last_solved_seq.is_some_and(|s| s + 1 == seq),
         };
-        self.last_solved_seq = Some(m.seq);
+        self.last_solved_seq = Some(seq);
         let reply = match self.controller.step(&request) {
             Ok(out) if !INPUT_BOUNDS.contains(out.input) => {
                 // A controller must not answer outside the bounds; if one does, its answer is
                 // not used.
                 tracing::warn!(input = ?out.input, "controller answered outside the input bounds: holding the input");
                 self.counters.fallbacks += 1;
-                self.reply(m.seq, self.hold, StepStatus::Fallback)
+                self.reply(seq, self.hold, StepStatus::Fallback)
             }
             Ok(out) => {
                 if out.status == StepStatus::Fallback {
                     self.counters.fallbacks += 1;
                 }
-                let mut r = self.reply(m.seq, out.input, out.status);
+                let mut r = self.reply(seq, out.input, out.status);
                 r.iterations = out.iterations;
                 r.solve_time = out.solve_time;
                 r
@@ -369,11 +467,22 @@ impl ControllerCore {
             Err(e) => {
                 tracing::warn!(error = %e, "control step refused: holding the input");
                 self.counters.fallbacks += 1;
-                self.reply(m.seq, self.hold, StepStatus::Fallback)
+                self.reply(seq, self.hold, StepStatus::Fallback)
             }
         };
-        self.last_sent = Some((reply_input(&reply), m.distance_mm));
-        Some(reply)
+        self.last_sent = Some((reply_input(&reply), distance_mm));
+        reply
+    }
+
+    /// The held input as the answer to measurement `seq` when this node is active; a standby
+    /// answers nothing and waits for the active controller's answer.
+    fn answer(&mut self, seq: u64, status: StepStatus) -> Option<StepReply> {
+        if self.active {
+            Some(self.reply(seq, self.hold, status))
+        } else {
+            self.awaited_answer = None;
+            None
+        }
     }
 
     /// The statistics record of a step that took `latency` from receipt to publication.
@@ -426,8 +535,17 @@ pub async fn run_controller(
         .declare_subscriber(topic_key(&jet, Topic::Reference))
         .await
         .map_err(zerr)?;
-    let token = super::declare_alive(session, &jet, "controller").await?;
-    tracing::info!(%jet, controller = core.controller.name(), "controller node running");
+    // Standby until this node's own ticket is seen first in the queue.
+    let _ = core.set_active(false);
+    let seen_setpoints = session
+        .declare_subscriber(topic_key(&jet, Topic::Setpoint))
+        .await
+        .map_err(zerr)?;
+    let tickets = super::election::subscribe_tickets(session, &jet).await?;
+    let ticket = core.ticket();
+    let token = super::election::declare_ticket(session, &jet, ticket).await?;
+    let mut election = super::election::Election::default();
+    tracing::info!(%jet, controller = core.controller.name(), %ticket, "controller node running");
     tokio::pin!(shutdown);
     loop {
         tokio::select! {
@@ -440,6 +558,22 @@ pub async fn run_controller(
                 setpoints.put(encode(&reply.setpoint)).await.map_err(zerr)?;
                 let record = core.record(&reply, received.elapsed());
                 stats.put(record.to_json()).await.map_err(zerr)?;
+            }
+            sample = seen_setpoints.recv_async() => {
+                let Ok(sample) = sample else { break };
+                core.on_setpoint_seen(&sample.payload().to_bytes());
+            }
+            sample = tickets.recv_async() => {
+                let Ok(sample) = sample else { break };
+                if !election.observe_sample(&sample) {
+                    continue;
+                }
+                let took_over = Instant::now();
+                if let Some(reply) = core.set_active(election.active() == Some(ticket)) {
+                    setpoints.put(encode(&reply.setpoint)).await.map_err(zerr)?;
+                    let record = core.record(&reply, took_over.elapsed());
+                    stats.put(record.to_json()).await.map_err(zerr)?;
+                }
             }
             sample = references.recv_async() => {
                 let Ok(sample) = sample else { break };

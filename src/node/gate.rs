@@ -1,11 +1,12 @@
 //! The plant side's guard on setpoints, shared by the plant node and the hardware bridge: what
-//! reaches the jet is always a finite input inside the bounds, answering a measurement of this
-//! run that has been published and is not older than one already applied, and the safe input
-//! once the controller has gone silent.
+//! reaches the jet is always a finite input inside the bounds, from the controller that is
+//! active in the plant's view (see [`super::election`]), answering a measurement of this run
+//! that has been published and is not older than one already applied, and the safe input once
+//! the controller has gone silent.
 
 use crate::limits::INPUT_BOUNDS;
 use crate::plant::Inputs;
-use appj_msgs::{decode, RunId, Setpoint};
+use appj_msgs::{decode, ControllerId, RunId, Setpoint};
 use serde::Serialize;
 use std::time::{Duration, Instant};
 
@@ -40,6 +41,13 @@ pub enum SetpointOutcome {
         /// The run the setpoint answers.
         found: RunId,
     },
+    /// Refused: published by a controller that is not the active one in the plant's view (a
+    /// standby that believes itself active while the network is split, say), or while no
+    /// controller is alive.
+    NotActive {
+        /// The controller that published it.
+        found: ControllerId,
+    },
     /// Refused: answers a measurement this run has not published (yet).
     Unpublished {
         /// The measurement it claims to answer.
@@ -66,6 +74,8 @@ pub struct SetpointCounters {
     pub other_run: u64,
     /// Setpoints answering a measurement not published yet.
     pub unpublished: u64,
+    /// Setpoints of a controller that is not the active one.
+    pub not_active: u64,
     /// Times the watchdog took the jet to the safe input.
     pub watchdog_trips: u64,
 }
@@ -74,6 +84,10 @@ pub struct SetpointCounters {
 #[derive(Debug, Clone)]
 pub struct SetpointGate {
     run_id: RunId,
+    /// The controller whose setpoints are applied, if one is alive.
+    active_controller: Option<ControllerId>,
+    /// The newest setpoint refused because its controller was not the active one.
+    held_back: Option<Setpoint>,
     /// The latest measurement published in this run.
     last_published_seq: Option<u64>,
     commanded: Inputs,
@@ -91,6 +105,8 @@ impl SetpointGate {
     pub fn new(run_id: RunId, initial: Inputs, watchdog: Duration, now: Instant) -> Self {
         Self {
             run_id,
+            active_controller: None,
+            held_back: None,
             last_published_seq: None,
             commanded: INPUT_BOUNDS.clamp(initial),
             last_answered_seq: None,
@@ -104,6 +120,27 @@ impl SetpointGate {
     /// The run this gate accepts setpoints of.
     pub fn run_id(&self) -> RunId {
         self.run_id
+    }
+
+    /// Makes `controller` the one whose setpoints are applied (`None`: no controller is alive,
+    /// every setpoint is refused until one is). A standby that takes over may answer before
+    /// the plant has seen the old controller's ticket go: the newest setpoint refused as not
+    /// active is kept, and if it is the new active controller's it is considered now (with
+    /// every other check), so the takeover's first answer is not lost. Returns what happened
+    /// to it.
+    pub fn set_active_controller(
+        &mut self,
+        controller: Option<ControllerId>,
+        now: Instant,
+    ) -> Option<SetpointOutcome> {
+        self.active_controller = controller;
+        let held = self.held_back.take()?;
+        (Some(held.controller) == controller).then(|| self.consider(held, now))
+    }
+
+    /// The controller whose setpoints are applied.
+    pub fn active_controller(&self) -> Option<ControllerId> {
+        self.active_controller
     }
 
     /// Tells the gate that the measurement `seq` of its run has been published, so that
@@ -126,6 +163,18 @@ impl SetpointGate {
             self.counters.other_run += 1;
             return SetpointOutcome::OtherRun { found: sp.run_id };
         }
+        if self.active_controller != Some(sp.controller) {
+            self.counters.not_active += 1;
+            self.held_back = Some(sp.clone());
+            return SetpointOutcome::NotActive {
+                found: sp.controller,
+            };
+        }
+        self.consider(sp, now)
+    }
+
+    /// The checks after the sender's: the measurement answered, the values, the order.
+    fn consider(&mut self, sp: Setpoint, now: Instant) -> SetpointOutcome {
         if self
             .last_published_seq
             .is_none_or(|last| sp.answers_seq > last)
@@ -207,6 +256,10 @@ pub fn log_outcome(outcome: &SetpointOutcome) {
         SetpointOutcome::OtherRun { found } => {
             tracing::warn!(run_id = found, "setpoint for another plant run refused")
         }
+        SetpointOutcome::NotActive { found } => tracing::debug!(
+            controller = found,
+            "setpoint of a controller that is not the active one refused"
+        ),
         SetpointOutcome::Unpublished { answers_seq } => tracing::warn!(
             answers_seq,
             "setpoint answering a measurement not yet published refused"

@@ -7,6 +7,7 @@ pub mod bridge;
 pub mod clock;
 pub mod controller;
 pub mod dashboard;
+pub mod election;
 pub mod gate;
 pub mod monitor;
 pub mod net;

@@ -392,6 +392,7 @@ mod tests {
             seq: seq + 100,
             run_id: RUN,
             answers_seq: seq,
+            controller: 9,
             power_w: 3.0,
             flow_slm: 2.0,
         }

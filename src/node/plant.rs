@@ -6,7 +6,7 @@ use super::gate::{log_outcome, SetpointCounters, SetpointGate, SetpointOutcome};
 use crate::limits::INPUT_BOUNDS;
 use crate::plant::{DistanceProfile, Inputs, MeasurementNoise, Plant, PlantModel, SAMPLE_TIME_S};
 use anyhow::Context;
-use appj_msgs::{alive_key, encode, topic_key, JetId, Measurement, RunId, Topic};
+use appj_msgs::{encode, topic_key, JetId, Measurement, RunId, Topic};
 use serde::Serialize;
 use std::future::Future;
 use std::time::{Duration, Instant};
@@ -159,6 +159,19 @@ impl PlantCore {
         m
     }
 
+    /// Applies from now on only the setpoints of `controller` (see
+    /// [`SetpointGate::set_active_controller`]).
+    pub fn set_active_controller(
+        &mut self,
+        controller: Option<appj_msgs::ControllerId>,
+        now: Instant,
+    ) -> Option<SetpointOutcome> {
+        if controller != self.gate.active_controller() {
+            tracing::info!(?controller, "active controller");
+        }
+        self.gate.set_active_controller(controller, now)
+    }
+
     /// The run id of this plant's measurements.
     pub fn run_id(&self) -> RunId {
         self.gate.run_id()
@@ -203,8 +216,10 @@ pub async fn run_plant(
     let PlantSide {
         publisher,
         setpoints,
+        controllers,
         token,
     } = PlantSide::declare(session, &jet).await?;
+    let mut election = super::election::Election::default();
     if let Some(limit) = settings.wait_for_subscriber {
         wait_for_subscriber(&publisher, limit).await?;
     }
@@ -231,6 +246,14 @@ pub async fn run_plant(
             sample = setpoints.recv_async() => {
                 let Ok(sample) = sample else { break };
                 log_outcome(&core.on_setpoint(&sample.payload().to_bytes(), Instant::now()));
+            }
+            sample = controllers.recv_async() => {
+                let Ok(sample) = sample else { break };
+                if election.observe_sample(&sample) {
+                    if let Some(outcome) = core.set_active_controller(election.active_id(), Instant::now()) {
+                        log_outcome(&outcome);
+                    }
+                }
             }
         }
     }
@@ -261,6 +284,9 @@ pub(super) struct PlantSide<'a> {
     pub(super) publisher: zenoh::pubsub::Publisher<'a>,
     pub(super) setpoints:
         zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    /// The controllers' tickets, for the plant's view of which one is active.
+    pub(super) controllers:
+        zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
     pub(super) token: zenoh::liveliness::LivelinessToken,
 }
 
@@ -275,27 +301,24 @@ impl PlantSide<'_> {
             .declare_subscriber(topic_key(jet, Topic::Setpoint))
             .await
             .map_err(zerr)?;
+        let controllers = super::election::subscribe_tickets(session, jet).await?;
         let token = super::declare_alive(session, jet, "plant").await?;
         Ok(Self {
             publisher,
             setpoints,
+            controllers,
             token,
         })
     }
 }
 
-/// Waits for the controller's liveliness token of `jet`, or until `limit` passes.
+/// Waits for a controller's ticket of `jet`, or until `limit` passes.
 async fn wait_for_controller(
     session: &zenoh::Session,
     jet: &JetId,
     limit: Duration,
 ) -> anyhow::Result<()> {
-    let tokens = session
-        .liveliness()
-        .declare_subscriber(alive_key(jet, "controller"))
-        .history(true)
-        .await
-        .map_err(super::zenoh_error)?;
+    let tokens = super::election::subscribe_tickets(session, jet).await?;
     match tokio::time::timeout(limit, tokens.recv_async()).await {
         Ok(_) => tracing::info!("controller is alive: starting"),
         Err(_) => tracing::warn!(
@@ -338,16 +361,28 @@ mod tests {
     use appj_msgs::Setpoint;
 
     const RUN: RunId = 7;
+    const CONTROLLER: appj_msgs::ControllerId = 11;
 
     fn setpoint(answers_seq: u64, p: f64, q: f64) -> Vec<u8> {
         setpoint_of_run(RUN, answers_seq, p, q)
     }
 
     fn setpoint_of_run(run_id: RunId, answers_seq: u64, p: f64, q: f64) -> Vec<u8> {
+        setpoint_of(CONTROLLER, run_id, answers_seq, p, q)
+    }
+
+    fn setpoint_of(
+        controller: appj_msgs::ControllerId,
+        run_id: RunId,
+        answers_seq: u64,
+        p: f64,
+        q: f64,
+    ) -> Vec<u8> {
         encode(&Setpoint {
             seq: answers_seq,
             run_id,
             answers_seq,
+            controller,
             power_w: p,
             flow_slm: q,
         })
@@ -360,7 +395,9 @@ mod tests {
             watchdog: Duration::from_secs(watchdog_s),
             ..PlantSettings::default()
         };
-        (PlantCore::new(settings, t0).unwrap(), t0)
+        let mut core = PlantCore::new(settings, t0).unwrap();
+        core.set_active_controller(Some(CONTROLLER), t0);
+        (core, t0)
     }
 
     #[test]
@@ -411,6 +448,22 @@ mod tests {
             c.on_setpoint(&setpoint(1, 4.0, 4.0), t0),
             SetpointOutcome::Unpublished { answers_seq: 1 }
         );
+        // So are those of a controller that is not the active one, and every one while no
+        // controller is alive.
+        assert_eq!(
+            c.on_setpoint(&setpoint_of(CONTROLLER + 1, RUN, 0, 4.0, 4.0), t0),
+            SetpointOutcome::NotActive {
+                found: CONTROLLER + 1
+            }
+        );
+        c.set_active_controller(None, t0);
+        assert_eq!(
+            c.on_setpoint(&setpoint(0, 4.0, 4.0), t0),
+            SetpointOutcome::NotActive { found: CONTROLLER }
+        );
+        // Another controller becoming active does not revive it.
+        assert_eq!(c.set_active_controller(Some(CONTROLLER + 5), t0), None);
+        assert_eq!(c.set_active_controller(Some(CONTROLLER), t0), None);
         c.tick(t0 + Duration::from_millis(500), 0);
         assert_eq!(c.applied(), clamped, "refused setpoints changed the input");
         // A setpoint answering an older measurement than the applied one is dropped.
@@ -427,7 +480,37 @@ mod tests {
             (n.accepted, n.clamped, n.non_finite, n.malformed, n.stale),
             (2, 1, 2, 1, 1)
         );
-        assert_eq!((n.other_run, n.unpublished), (1, 1));
+        assert_eq!((n.other_run, n.unpublished, n.not_active), (1, 1, 2));
+    }
+
+    /// A standby that takes over answers before the plant has seen the old controller go: its
+    /// answer is held back and applied once its controller is the active one.
+    #[test]
+    fn a_takeover_answer_that_arrives_first_is_applied_when_its_controller_becomes_active() {
+        let (mut c, t0) = core(2);
+        c.tick(t0, 0);
+        let standby = CONTROLLER + 1;
+        assert_eq!(
+            c.on_setpoint(&setpoint_of(standby, RUN, 0, 5.0, 2.0), t0),
+            SetpointOutcome::NotActive { found: standby }
+        );
+        assert_eq!(c.applied(), crate::scenario::INITIAL_INPUT);
+        let input = Inputs {
+            power_w: 5.0,
+            flow_slm: 2.0,
+        };
+        assert_eq!(
+            c.set_active_controller(Some(standby), t0),
+            Some(SetpointOutcome::Accepted {
+                answers_seq: 0,
+                input,
+                clamped: false
+            })
+        );
+        c.tick(t0 + Duration::from_millis(500), 0);
+        assert_eq!(c.applied(), input);
+        // Held back once only.
+        assert_eq!(c.set_active_controller(Some(standby), t0), None);
     }
 
     #[test]

@@ -104,9 +104,9 @@ pub async fn publisher_to(
         .expect("declare a publisher")
 }
 
-/// Waits until the liveliness token `appj/{jet}/alive/{node}` is seen by `session`: a node
-/// declares its token after its subscribers, so they are in place too. Fails the test after
-/// `timeout`.
+/// Waits until the liveliness token `appj/{jet}/alive/{node}` (or, for a controller, one of its
+/// tickets `appj/{jet}/alive/controller/…`) is seen by `session`: a node declares its token
+/// after its subscribers, so they are in place too. Fails the test after `timeout`.
 pub async fn wait_for_token(
     session: &zenoh::Session,
     jet: &appj_msgs::JetId,
@@ -115,7 +115,7 @@ pub async fn wait_for_token(
 ) {
     let tokens = session
         .liveliness()
-        .declare_subscriber(appj_msgs::alive_key(jet, node))
+        .declare_subscriber(format!("{}/**", appj_msgs::alive_key(jet, node)))
         .history(true)
         .await
         .expect("declare a liveliness subscriber");
@@ -124,4 +124,18 @@ pub async fn wait_for_token(
         .unwrap_or_else(|_| panic!("no {node} token for {jet} within {timeout:?}"))
         .expect("liveliness subscriber closed");
     tokens.undeclare().await.expect("undeclare");
+}
+
+/// Declares a fresh controller ticket for `jet` on `session`, as a controller node does before
+/// it publishes setpoints (the plant applies only the active controller's). Returns the id to
+/// put in the setpoints and the token that keeps the ticket alive.
+pub async fn controller_ticket(
+    session: &zenoh::Session,
+    jet: &appj_msgs::JetId,
+) -> (appj_msgs::ControllerId, zenoh::liveliness::LivelinessToken) {
+    let ticket = appj::node::election::new_ticket();
+    let token = appj::node::election::declare_ticket(session, jet, ticket)
+        .await
+        .expect("declare a controller ticket");
+    (ticket.id, token)
 }

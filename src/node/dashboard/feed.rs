@@ -10,7 +10,7 @@ use appj_msgs::{
     Setpoint, Topic,
 };
 use serde::Serialize;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::io::Write;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -36,8 +36,8 @@ impl Jets {
     /// The key expression of the liveliness tokens of these jets' nodes.
     fn alive_key(&self) -> String {
         match self {
-            Self::One(jet) => format!("appj/{jet}/alive/*"),
-            Self::All => "appj/*/alive/*".into(),
+            Self::One(jet) => format!("appj/{jet}/alive/**"),
+            Self::All => "appj/*/alive/**".into(),
         }
     }
 
@@ -166,7 +166,9 @@ pub struct Dashboard {
     pub jets: Jets,
     session: zenoh::Session,
     /// Liveliness of each (jet, node).
-    alive: Mutex<BTreeMap<(String, String), bool>>,
+    /// The liveliness keys alive per `(jet, node)`: a node is alive while one is (several
+    /// controllers of one jet hold a ticket each).
+    alive: Mutex<BTreeMap<(String, String), BTreeSet<String>>>,
     recording: Mutex<Option<Recording>>,
     /// Where recordings are written.
     record_dir: PathBuf,
@@ -202,8 +204,7 @@ impl Dashboard {
         let alive = self.alive.lock().expect("alive lock");
         alive
             .get(&(jet.to_string(), "controller".into()))
-            .copied()
-            .unwrap_or(false)
+            .is_some_and(|keys| !keys.is_empty())
     }
 
     /// Publishes a reference change for `jet` on its reference topic, after checking it
@@ -399,10 +400,16 @@ impl Dashboard {
         let (Some(jet), Some(node)) = (parts.nth(1), parts.nth(1)) else {
             return;
         };
-        self.alive
-            .lock()
-            .expect("alive lock")
-            .insert((jet.to_owned(), node.to_owned()), alive);
+        let alive = {
+            let mut all = self.alive.lock().expect("alive lock");
+            let keys = all.entry((jet.to_owned(), node.to_owned())).or_default();
+            if alive {
+                keys.insert(key.to_owned());
+            } else {
+                keys.remove(key);
+            }
+            !keys.is_empty()
+        };
         self.hub.publish("alive", &AliveEvent { jet, node, alive });
     }
 }
