@@ -7,7 +7,7 @@
 #                         [--controller npv|neural|deepc|mpc] [--reference REF]
 #                         [--jet ID] [--endpoint EP] [--secure] [--release] [--memory FILE]
 #                         [--controller-nice N] [--dashboard] [--dashboard-listen ADDR]
-#                         [--out DIR]
+#                         [--standby] [--out DIR]
 #
 # --period    wall-clock seconds per 0.5 s sample (default 0.5; 0.05 plays 10x faster)
 # --duration  model seconds to run (default 120); 0 runs until Ctrl-C
@@ -26,11 +26,14 @@
 # --dashboard also serve the live web page (`appj dashboard`) and print its address; under
 #             --secure it authenticates as `operator`, who may change the reference
 # --dashboard-listen  the page's address (default 127.0.0.1:8080; port 0 picks a free one)
+# --standby   also start a second controller node for the jet, a hot standby that takes over
+#             when the first one dies (try `kill -9 $(cat DIR/controller.pid)`)
 # --out       directory for logs and the recording (default runs/<timestamp>)
 #
 # The output directory gets plant.log, controller.log, monitor.log, the monitor's table
 # (monitor.txt), its CSV recording (recording.csv) and a figure of it (recording.svg); with
-# --dashboard also dashboard.log and the page's recordings (dashboard/).
+# --dashboard also dashboard.log and the page's recordings (dashboard/); with --standby
+# standby.log; the controllers' process ids in controller.pid (and standby.pid).
 # Ctrl-C stops every process cleanly; logs and the recording stay in the output directory.
 set -euo pipefail
 
@@ -49,6 +52,7 @@ controller_nice=0
 endpoint=tcp/127.0.0.1:7447
 dashboard=0
 dashboard_listen=127.0.0.1:8080
+standby=0
 while [ $# -gt 0 ]; do
   case "$1" in
     --period) period="$2"; shift 2 ;;
@@ -66,7 +70,8 @@ while [ $# -gt 0 ]; do
     --endpoint) endpoint="$2"; shift 2 ;;
     --dashboard) dashboard=1; shift ;;
     --dashboard-listen) dashboard=1; dashboard_listen="$2"; shift 2 ;;
-    -h|--help) sed -n '2,34p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --standby) standby=1; shift ;;
+    -h|--help) sed -n '2,37p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run.sh: unknown option $1 (try --help)" >&2; exit 2 ;;
   esac
 done
@@ -159,6 +164,21 @@ nice -n "$controller_nice" \
   2>"$out/controller.log" &
 controller_pid=$!
 pids+=($controller_pid)
+echo "$controller_pid" > "$out/controller.pid"
+controllers=("$controller_pid")
+if [ "$standby" = 1 ]; then
+  # Younger, so it stands by (the oldest controller ticket drives the jet).
+  sleep 1
+  nice -n "$controller_nice" \
+    "$bin/controller-node" run --jet "$jet" --controller "$controller" --reference "$reference" \
+    --period "$period" --config configs/control.toml "${controller_net[@]}" \
+    2>"$out/standby.log" &
+  standby_pid=$!
+  pids+=($standby_pid)
+  echo "$standby_pid" > "$out/standby.pid"
+  controllers+=("$standby_pid")
+  echo "run.sh: controller $controller_pid drives the jet, $standby_pid stands by" >&2
+fi
 
 # Resident memory of the three processes, every 5 s, until the plant finishes.
 rss_kib() { sed -n 's/^VmRSS:[[:space:]]*\([0-9]*\) kB/\1/p' "/proc/$1/status" 2>/dev/null || echo 0; }
@@ -175,7 +195,11 @@ fi
 
 status=0
 wait "$plant_pid" || status=$?
-if ! kill -0 "$controller_pid" 2>/dev/null; then
+alive=0
+for pid in "${controllers[@]}"; do
+  if kill -0 "$pid" 2>/dev/null; then alive=1; fi
+done
+if [ "$alive" = 0 ]; then
   echo "run.sh: the controller node exited early; see $out/controller.log" >&2
   tail -n 20 "$out/controller.log" >&2
   status=1

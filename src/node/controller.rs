@@ -518,6 +518,10 @@ fn reply_input(r: &StepReply) -> Inputs {
     }
 }
 
+/// How long a starting controller listens for the other controllers' tickets before it
+/// declares its own.
+const STARTUP_SETTLE: Duration = Duration::from_millis(300);
+
 /// Runs the controller node on `session` until `shutdown` completes; returns its counters.
 pub async fn run_controller(
     session: &zenoh::Session,
@@ -542,9 +546,15 @@ pub async fn run_controller(
         .await
         .map_err(zerr)?;
     let tickets = super::election::subscribe_tickets(session, &jet).await?;
+    // The tickets alive now, asked and then listened for a moment before this node declares
+    // its own: a peer that has just joined meets the other controllers' peers a few ms after
+    // the plant's, and a standby that declared its ticket first would see it alone and believe
+    // itself active for that moment. What arrives meanwhile waits in the subscriptions.
+    let mut election = super::election::Election::default();
+    super::election::query_tickets(session, &jet, &mut election).await?;
+    tokio::time::sleep(STARTUP_SETTLE).await;
     let ticket = core.ticket();
     let token = super::election::declare_ticket(session, &jet, ticket).await?;
-    let mut election = super::election::Election::default();
     tracing::info!(%jet, controller = core.controller.name(), %ticket, "controller node running");
     tokio::pin!(shutdown);
     loop {
@@ -569,6 +579,11 @@ pub async fn run_controller(
                     continue;
                 }
                 let took_over = Instant::now();
+                // The answers the old controller sent before it went are the window's inputs:
+                // read them first, so that a measurement it answered is not answered again.
+                while let Ok(Some(sample)) = seen_setpoints.try_recv() {
+                    core.on_setpoint_seen(&sample.payload().to_bytes());
+                }
                 if let Some(reply) = core.set_active(election.active() == Some(ticket)) {
                     setpoints.put(encode(&reply.setpoint)).await.map_err(zerr)?;
                     let record = core.record(&reply, took_over.elapsed());
