@@ -6,19 +6,16 @@
 //! input bounds may appear.
 
 use crate::support::{
-    linked_sessions, npv_controller, publisher_to, session, spawn_plant, subscriber_to,
-    wait_for_token,
+    linked_sessions, npv_controller, publisher_to, session, spawn_plant, start_controller,
+    subscriber_to, wait_for_token,
 };
 use appj::limits::INPUT_BOUNDS;
-use appj::node::controller::{
-    run_controller, ControllerCore, ControllerCounters, ControllerSettings, Reference,
-};
+use appj::node::controller::{ControllerCore, ControllerSettings, Reference};
 use appj::node::plant::{PlantCore, PlantSettings};
 use appj::node::unix_now_ns;
 use appj::plant::Inputs;
 use appj_msgs::{decode, encode, topic_key, ControllerStats, JetId, Measurement, Setpoint, Topic};
 use std::time::{Duration, Instant};
-use tokio::sync::oneshot;
 
 const REFERENCE_C: f64 = 39.0;
 
@@ -35,25 +32,6 @@ fn npv_core(jet: &JetId, period: Duration) -> ControllerCore {
         ..ControllerSettings::default()
     };
     ControllerCore::new(settings, controller)
-}
-
-/// Starts a controller node on `session`; send on the returned channel to stop it.
-fn start_controller(
-    session: &zenoh::Session,
-    core: ControllerCore,
-) -> (
-    oneshot::Sender<()>,
-    tokio::task::JoinHandle<anyhow::Result<ControllerCounters>>,
-) {
-    let (tx, rx) = oneshot::channel::<()>();
-    let s = session.clone();
-    let task = tokio::spawn(async move {
-        run_controller(&s, core, async {
-            let _ = rx.await;
-        })
-        .await
-    });
-    (tx, task)
 }
 
 fn in_bounds(sp: &Setpoint) -> bool {

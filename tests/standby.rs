@@ -4,19 +4,17 @@
 //! plant.
 
 use crate::support::{
-    endpoint, free_port, npv_controller, session, spawn_plant, subscriber_to, wait_for_token,
+    endpoint, free_port, npv_controller, session, spawn_plant, start_controller, subscriber_to,
+    wait_for_token,
 };
 use appj::limits::INPUT_BOUNDS;
-use appj::node::controller::{
-    run_controller, ControllerCore, ControllerCounters, ControllerSettings, Reference,
-};
+use appj::node::controller::{ControllerCore, ControllerSettings, Reference};
 use appj::node::plant::PlantSettings;
 use appj::plant::Inputs;
 use appj_msgs::{
     decode, encode, ControllerStats, ControllerTicket, JetId, Measurement, Setpoint, StepStatus,
     Topic,
 };
-use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 use tokio::sync::oneshot;
 
@@ -43,18 +41,32 @@ fn tickets() -> (ControllerTicket, ControllerTicket) {
     )
 }
 
-type ControllerTask = tokio::task::JoinHandle<anyhow::Result<ControllerCounters>>;
+/// The plant's session and two controllers' sessions connected to it. The controllers listen
+/// too, so that they find each other through the plant's session (gossip) and mesh, as the
+/// nodes of `run.sh` do: a standby must see the active controller's ticket and setpoints.
+async fn sessions() -> (zenoh::Session, zenoh::Session, zenoh::Session) {
+    let ep = endpoint(free_port());
+    let plant_side = session(Some(&ep), None).await;
+    let a = session(Some(&endpoint(free_port())), Some(&ep)).await;
+    let b = session(Some(&endpoint(free_port())), Some(&ep)).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    (plant_side, a, b)
+}
 
-fn start(session: &zenoh::Session, core: ControllerCore) -> (oneshot::Sender<()>, ControllerTask) {
-    let (tx, rx) = oneshot::channel::<()>();
-    let s = session.clone();
-    let task = tokio::spawn(async move {
-        run_controller(&s, core, async {
-            let _ = rx.await;
-        })
-        .await
-    });
-    (tx, task)
+/// The plant node on `session` for `samples` samples at [`PERIOD`].
+fn start_plant(
+    session: &zenoh::Session,
+    jet: &JetId,
+    samples: u64,
+) -> tokio::task::JoinHandle<anyhow::Result<appj::node::plant::PlantCounters>> {
+    let settings = PlantSettings {
+        jet: jet.clone(),
+        period: PERIOD,
+        watchdog: Duration::from_secs(1),
+        max_samples: Some(samples),
+        ..PlantSettings::default()
+    };
+    spawn_plant(session, settings).0
 }
 
 /// Every setpoint seen on `sub` with the instant it arrived, until `stop`.
@@ -90,14 +102,7 @@ fn in_bounds(sp: &Setpoint) -> bool {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_standby_takes_over_within_a_period_and_no_sample_is_answered_twice() {
-    let ep = endpoint(free_port());
-    let plant_side = session(Some(&ep), None).await;
-    // Peers that listen too, so that they find each other through the plant's session
-    // (gossip) and mesh, as the nodes of `run.sh` do: a standby must see the active
-    // controller's ticket and setpoints.
-    let a_side = session(Some(&endpoint(free_port())), Some(&ep)).await;
-    let b_side = session(Some(&endpoint(free_port())), Some(&ep)).await;
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    let (plant_side, a_side, b_side) = sessions().await;
     let jet = JetId::new("standby").unwrap();
     let (first, second) = tickets();
     let setpoints = subscriber_to(&plant_side, &jet, Topic::Setpoint).await;
@@ -105,20 +110,11 @@ async fn the_standby_takes_over_within_a_period_and_no_sample_is_answered_twice(
     let measurements = subscriber_to(&plant_side, &jet, Topic::Measurement).await;
     let (stop_collect, collected) = collect_setpoints(setpoints);
 
-    let (_stop_a, a) = start(&a_side, core(&jet, first));
+    let (_stop_a, a) = start_controller(&a_side, core(&jet, first));
     wait_for_token(&plant_side, &jet, "controller", Duration::from_secs(10)).await;
-    let (stop_b, b) = start(&b_side, core(&jet, second));
+    let (stop_b, b) = start_controller(&b_side, core(&jet, second));
     let samples = 90;
-    let (plant, _) = spawn_plant(
-        &plant_side,
-        PlantSettings {
-            jet: jet.clone(),
-            period: PERIOD,
-            watchdog: Duration::from_secs(1),
-            max_samples: Some(samples),
-            ..PlantSettings::default()
-        },
-    );
+    let plant = start_plant(&plant_side, &jet, samples);
     // Let the loop settle under the first controller, then kill it: its task dropped where it
     // stands and its session closed, as when its process dies.
     for _ in 0..40 {
@@ -144,14 +140,7 @@ async fn the_standby_takes_over_within_a_period_and_no_sample_is_answered_twice(
         seen.iter().all(|(_, sp)| in_bounds(sp)),
         "a setpoint left the bounds"
     );
-    let mut answered_by: BTreeMap<u64, Vec<u32>> = BTreeMap::new();
-    for (_, sp) in &seen {
-        answered_by
-            .entry(sp.answers_seq)
-            .or_default()
-            .push(sp.controller);
-    }
-    let twice: Vec<_> = answered_by.iter().filter(|(_, c)| c.len() > 1).collect();
+    let twice = crate::support::process::answered_more_than_once(seen.iter().map(|(_, sp)| sp));
     assert!(twice.is_empty(), "samples answered twice: {twice:?}");
     let by = |id: u32| seen.iter().filter(move |(_, sp)| sp.controller == id);
     let last_a = by(first.id)
@@ -207,14 +196,10 @@ async fn the_standby_takes_over_within_a_period_and_no_sample_is_answered_twice(
 /// in its own name while the first one drives the jet. The plant applies the first one's only.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_second_controller_that_believes_itself_active_is_refused_by_the_plant() {
-    let ep = endpoint(free_port());
-    let plant_side = session(Some(&ep), None).await;
-    let a_side = session(Some(&endpoint(free_port())), Some(&ep)).await;
-    let rogue_side = session(Some(&endpoint(free_port())), Some(&ep)).await;
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    let (plant_side, a_side, rogue_side) = sessions().await;
     let jet = JetId::new("split").unwrap();
     let (first, second) = tickets();
-    let (stop_a, a) = start(&a_side, core(&jet, first));
+    let (stop_a, a) = start_controller(&a_side, core(&jet, first));
     wait_for_token(&plant_side, &jet, "controller", Duration::from_secs(10)).await;
     // The rogue holds a ticket behind the first one's, yet answers as if it were first in its
     // view (a core is active until told otherwise).
@@ -245,16 +230,7 @@ async fn a_second_controller_that_believes_itself_active_is_refused_by_the_plant
         published
     });
     let samples = 40;
-    let (plant, _) = spawn_plant(
-        &plant_side,
-        PlantSettings {
-            jet: jet.clone(),
-            period: PERIOD,
-            watchdog: Duration::from_secs(1),
-            max_samples: Some(samples),
-            ..PlantSettings::default()
-        },
-    );
+    let plant = start_plant(&plant_side, &jet, samples);
     let plant = tokio::time::timeout(Duration::from_secs(30), plant)
         .await
         .expect("the plant finishes")

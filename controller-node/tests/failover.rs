@@ -10,7 +10,6 @@ mod process;
 use appj::node::plant::{run_plant, PlantSettings};
 use appj_msgs::{decode, topic_key, JetId, Setpoint, Topic};
 use process::{endpoint, free_port, Daemon, Signal};
-use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -97,14 +96,7 @@ fn a_killed_controller_process_is_replaced_by_its_standby_within_half_a_second()
     second.expect_log("active controller of the jet", Duration::from_secs(5));
     let _ = second.stop_cleanly(Signal::SIGINT);
 
-    let mut answered_by: BTreeMap<u64, Vec<u32>> = BTreeMap::new();
-    for (_, sp) in &seen {
-        answered_by
-            .entry(sp.answers_seq)
-            .or_default()
-            .push(sp.controller);
-    }
-    let twice: Vec<_> = answered_by.iter().filter(|(_, c)| c.len() > 1).collect();
+    let twice = process::answered_more_than_once(seen.iter().map(|(_, sp)| sp));
     assert!(twice.is_empty(), "measurements answered twice: {twice:?}");
     let first_id = seen[0].1.controller;
     let takeover = seen

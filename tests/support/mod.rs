@@ -54,6 +54,26 @@ pub fn spawn_plant(
     (task, stop)
 }
 
+/// The controller node of `core` on `session` in a task; send on the returned channel to stop
+/// it.
+pub fn start_controller(
+    session: &zenoh::Session,
+    core: appj::node::controller::ControllerCore,
+) -> (
+    tokio::sync::oneshot::Sender<()>,
+    tokio::task::JoinHandle<anyhow::Result<appj::node::controller::ControllerCounters>>,
+) {
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let s = session.clone();
+    let task = tokio::spawn(async move {
+        appj::node::controller::run_controller(&s, core, async {
+            let _ = rx.await;
+        })
+        .await
+    });
+    (tx, task)
+}
+
 /// Waits for the next payload on `sub`, failing the test after `timeout`.
 pub async fn next_payload(
     sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,

@@ -142,3 +142,21 @@ impl Drop for Daemon {
         let _ = self.child.wait();
     }
 }
+
+/// The measurements answered by more than one setpoint among `setpoints`, with the controllers
+/// that answered each: what must stay empty when several controllers serve one jet.
+pub fn answered_more_than_once<'a>(
+    setpoints: impl Iterator<Item = &'a appj_msgs::Setpoint>,
+) -> Vec<(u64, Vec<appj_msgs::ControllerId>)> {
+    let mut answered_by = std::collections::BTreeMap::<u64, Vec<_>>::new();
+    for sp in setpoints {
+        answered_by
+            .entry(sp.answers_seq)
+            .or_default()
+            .push(sp.controller);
+    }
+    answered_by
+        .into_iter()
+        .filter(|(_, c)| c.len() > 1)
+        .collect()
+}
