@@ -95,6 +95,40 @@ enum Command {
     Identify(IdentifyArgs),
     /// Time one control step of each controller over closed-loop runs and print a table.
     Bench(BenchStepArgs),
+    /// Run the fleet's Zenoh router: the plant, controller and monitor nodes of every jet, on
+    /// any host, connect to it as clients (configs/zenoh/client.json5).
+    Router(RouterArgs),
+}
+
+#[derive(Args)]
+struct RouterArgs {
+    /// The router's Zenoh configuration (JSON5; its mode must be `router`).
+    #[arg(
+        long,
+        default_value = "configs/zenoh/router.json5",
+        value_name = "FILE"
+    )]
+    config: PathBuf,
+    /// Endpoint to listen on, such as tcp/10.0.0.1:7447 (repeatable; replaces the file's).
+    #[arg(long, value_name = "ENDPOINT")]
+    listen: Vec<String>,
+}
+
+fn router(a: RouterArgs) -> Result<()> {
+    let mut config = zenoh::Config::from_file(&a.config)
+        .map_err(appj::node::zenoh_error)
+        .with_context(|| format!("reading the router configuration {}", a.config.display()))?;
+    if !a.listen.is_empty() {
+        let endpoints = serde_json::to_string(&a.listen)?;
+        config
+            .insert_json5("listen/endpoints", &endpoints)
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .context("setting the listen endpoints")?;
+    }
+    // The signal handlers are installed inside the runtime (they need its reactor).
+    appj::node::runtime()?.block_on(async {
+        appj::node::router::run_router(config, appj::node::shutdown_signal()).await
+    })
 }
 
 #[derive(Args)]
@@ -826,6 +860,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Study(a) => study_command(a)?,
         Command::Monitor(a) => monitor(a)?,
+        Command::Router(a) => router(a)?,
         Command::Dashboard(a) => dashboard(a)?,
         Command::Plot(a) => plot(a)?,
         Command::Summary { file } => {

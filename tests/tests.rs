@@ -12,5 +12,6 @@ mod faults;
 mod identify;
 mod monitor;
 mod plant_node;
+mod router;
 mod standby;
 mod support;

@@ -12,6 +12,7 @@ pub mod gate;
 pub mod monitor;
 pub mod net;
 pub mod plant;
+pub mod router;
 
 use std::time::{SystemTime, UNIX_EPOCH};
 

@@ -1,0 +1,186 @@
+#!/usr/bin/env bash
+# A fleet of jets on several hosts, emulated with Linux network namespaces on this machine:
+# the fleet's router (`appj router`) in one namespace, three "hosts" running the jets' plant
+# and controller nodes as the router's clients, a second controller of jet-1 on another host as
+# its hot standby, and the monitors in a fifth namespace. During the run the active controller
+# of jet-1 is killed (SIGKILL) and later the router is stopped for 3 s and started again.
+# Prints a report per jet and the verdict against the targets; exits non-zero on a miss.
+#
+#   launch-scripts/fleet.sh [--jets 8] [--minutes 5] [--period 0.1] [--release] [--out DIR]
+#
+# --jets     jets (default 8), spread over the three hosts
+# --minutes  wall-clock minutes of the run (default 5)
+# --period   wall-clock seconds per 0.5 s sample (default 0.1: five times faster than the jet)
+# --release  the release binaries
+# --out      directory for the logs, the recordings and report.md (default runs/fleet-<timestamp>)
+#
+# Needs root (ip netns, a bridge, veth pairs); everything it creates is named appjf-* and is
+# removed when it ends. Addresses: 10.77.0.1 the router, .11–.13 the hosts, .20 the monitors.
+set -euo pipefail
+jets=8
+minutes=5
+period=0.1
+profile=debug
+out=""
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --jets) jets="$2"; shift 2 ;;
+    --minutes) minutes="$2"; shift 2 ;;
+    --period) period="$2"; shift 2 ;;
+    --release) profile=release; shift ;;
+    --out) out="$2"; shift 2 ;;
+    -h|--help) sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    *) echo "fleet.sh: unknown option $1 (try --help)" >&2; exit 2 ;;
+  esac
+done
+if [ "$(id -u)" != 0 ]; then
+  echo "fleet.sh: needs root, for ip netns (try sudo)" >&2
+  exit 2
+fi
+root="$(cd "$(dirname "$0")/.." && pwd)"
+cd "$root"
+out="${out:-runs/fleet-$(date -u +%Y%m%dT%H%M%SZ)}"
+mkdir -p "$out"
+
+echo "fleet.sh: building..." >&2
+if [ "$profile" = release ]; then
+  cargo build --workspace --bins --quiet --release
+else
+  cargo build --workspace --bins --quiet
+fi
+target_dir="$(cargo metadata --format-version 1 --no-deps | sed -n 's/.*"target_directory":"\([^"]*\)".*/\1/p')"
+bin="$target_dir/$profile"
+
+router_ns=appjf-router
+hosts=(appjf-h1 appjf-h2 appjf-h3)
+monitor_ns=appjf-mon
+bridge=appjf-br
+router_ep=tcp/10.77.0.1:7447
+client=(--zenoh-config configs/zenoh/client.json5 --connect "$router_ep")
+pids=()
+
+teardown() {
+  for pid in "${pids[@]}"; do kill -INT "$pid" 2>/dev/null || true; done
+  sleep 1
+  for pid in "${pids[@]}"; do kill -KILL "$pid" 2>/dev/null || true; done
+  for ns in "$router_ns" "${hosts[@]}" "$monitor_ns"; do ip netns del "$ns" 2>/dev/null || true; done
+  ip link del "$bridge" 2>/dev/null || true
+}
+trap teardown EXIT
+teardown
+
+ip link add "$bridge" type bridge
+ip link set "$bridge" up
+n=0
+add_host() {
+  local ns="$1" addr="$2"
+  n=$((n + 1))
+  ip netns add "$ns"
+  ip link add "appjf-v$n" type veth peer name eth0 netns "$ns"
+  ip link set "appjf-v$n" master "$bridge" up
+  ip netns exec "$ns" ip addr add "$addr/24" dev eth0
+  ip netns exec "$ns" ip link set eth0 up
+  ip netns exec "$ns" ip link set lo up
+}
+add_host "$router_ns" 10.77.0.1
+add_host "${hosts[0]}" 10.77.0.11
+add_host "${hosts[1]}" 10.77.0.12
+add_host "${hosts[2]}" 10.77.0.13
+add_host "$monitor_ns" 10.77.0.20
+
+start_router() {
+  ip netns exec "$router_ns" "$bin/appj" router --listen "$router_ep" 2>>"$out/router.log" &
+  router_pid=$!
+  pids+=("$router_pid")
+}
+start_router
+sleep 1
+
+samples=$(awk -v m="$minutes" -v p="$period" 'BEGIN { printf "%d", m * 60 / p }')
+plant_pids=()
+for k in $(seq 1 "$jets"); do
+  jet="jet-$k"
+  host="${hosts[$(( (k - 1) % 3 ))]}"
+  ip netns exec "$monitor_ns" "$bin/appj" monitor --jet "$jet" --record "$out/$jet.csv" "${client[@]}" \
+    >/dev/null 2>"$out/monitor-$jet.log" &
+  pids+=($!)
+  ip netns exec "$host" "$bin/plant-node" run --jet "$jet" --period "$period" --samples "$samples" \
+    --watchdog 1 --wait-for-controller 120 "${client[@]}" 2>"$out/plant-$jet.log" &
+  plant_pids+=($!)
+  pids+=($!)
+  ip netns exec "$host" "$bin/controller-node" run --jet "$jet" --period "$period" \
+    --config configs/control.toml "${client[@]}" 2>"$out/controller-$jet.log" &
+  pids+=($!)
+  if [ "$k" = 1 ]; then
+    active_pid=$!
+    sleep 1
+    # The standby of jet-1, on the next host.
+    ip netns exec "${hosts[1]}" "$bin/controller-node" run --jet "$jet" --period "$period" \
+      --config configs/control.toml "${client[@]}" 2>"$out/standby-$jet.log" &
+    pids+=($!)
+  fi
+done
+run_s=$(awk -v m="$minutes" 'BEGIN { printf "%d", m * 60 }')
+echo "fleet.sh: $jets jets on ${#hosts[@]} hosts through the router at $router_ep for $minutes min; logs in $out" >&2
+
+sleep $(( run_s / 3 ))
+echo "fleet.sh: killing jet-1's active controller (pid $active_pid)" >&2
+kill -KILL "$active_pid"
+sleep $(( run_s / 3 ))
+echo "fleet.sh: stopping the router for 3 s" >&2
+kill -INT "$router_pid"
+wait "$router_pid" || true
+sleep 3
+start_router
+echo "fleet.sh: router back" >&2
+
+status=0
+for pid in "${plant_pids[@]}"; do wait "$pid" || status=1; done
+sleep 2
+for pid in "${pids[@]}"; do kill -INT "$pid" 2>/dev/null || true; done
+sleep 2
+
+# The report: per jet, from its recording (rows, statuses, latency, deadline misses; the
+# router's outage is the largest gap in the recorded sequence numbers) and its plant's log.
+t_ini=5
+report="$out/report.md"
+{
+  echo "| jet | rows | converged | latency p99 ms | deadline misses | watchdog trips | samples to solved after the router's return |"
+  echo "|---|---|---|---|---|---|---|"
+} >"$report"
+miss=0
+for k in $(seq 1 "$jets"); do
+  jet="jet-$k"
+  csv="$out/$jet.csv"
+  summary=$("$bin/appj" summary "$csv" 2>/dev/null || echo '{}')
+  p99=$(echo "$summary" | sed -n 's/.*"latency_p99_ms": \([0-9.]*\).*/\1/p')
+  converged=$(echo "$summary" | sed -n 's/.*"converged": \([0-9]*\).*/\1/p')
+  rows=$(echo "$summary" | sed -n 's/.*"rows": \([0-9]*\).*/\1/p')
+  # Columns: seq (2), deadline_misses (15), status (16).
+  misses=$(awk -F, 'NR > 1 && $15 + 0 > m { m = $15 + 0 } END { print m + 0 }' "$csv")
+  back=$(awk -F, 'NR > 1 {
+      if (prev != "" && $2 - prev > gap) { gap = $2 - prev; start = $2; solved = "" }
+      if (start != "" && solved == "" && ($16 == "converged" || $16 == "max_iterations")) solved = $2
+      prev = $2 }
+    END { if (start == "" || solved == "") print "none"; else print solved - start }' "$csv")
+  trips=$(sed -n 's/.*watchdog_trips: \([0-9]*\).*/\1/p' "$out/plant-$jet.log" | tail -n 1)
+  echo "| $jet | ${rows:-0} | ${converged:-0} | ${p99:-} | $misses | ${trips:-?} | $back |" >>"$report"
+  if [ -z "$p99" ] || awk -v p="$p99" 'BEGIN { exit !(p >= 10) }' || [ "$misses" != 0 ] ||
+     [ "${trips:-}" != 1 ] || [ "$back" = none ] || [ "$back" -gt $(( t_ini + 2 )) ]; then
+    miss=1
+  fi
+done
+took_over=no
+grep -q 'active controller of the jet' "$out/standby-jet-1.log" && took_over=yes
+[ "$took_over" = yes ] || miss=1
+{
+  echo
+  echo "jet-1's standby took over after the kill: $took_over"
+  echo "targets: latency p99 < 10 ms and 0 deadline misses on every jet; one watchdog trip per plant (the router's 3 s outage, none at the kill); back in charge within T_ini + 2 = $(( t_ini + 2 )) samples of the router's return"
+} >>"$report"
+cat "$report"
+if [ "$status" != 0 ] || [ "$miss" != 0 ]; then
+  echo "fleet.sh: a target was missed (or a plant failed); logs in $out" >&2
+  exit 1
+fi
+echo "fleet.sh: every target met; logs in $out" >&2
