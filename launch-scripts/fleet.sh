@@ -4,7 +4,8 @@
 # and controller nodes as the router's clients, a second controller of jet-1 on another host as
 # its hot standby, and the monitors in a fifth namespace. During the run the active controller
 # of jet-1 is killed (SIGKILL) and later the router is stopped for 3 s and started again.
-# Prints a report per jet and the verdict against the targets; exits non-zero on a miss.
+# A fleet view (`appj monitor --all`) runs beside them. Prints a report per jet and the verdict
+# against the targets; exits non-zero on a miss.
 #
 #   launch-scripts/fleet.sh [--jets 8] [--minutes 5] [--period 0.1] [--release] [--out DIR]
 #
@@ -14,7 +15,7 @@
 # --release  the release binaries
 # --out      directory for the logs, the recordings and report.md (default runs/fleet-<timestamp>)
 #
-# Needs root (ip netns, a bridge, veth pairs); everything it creates is named appjf-* and is
+# Needs root (ip netns, a bridge, veth pairs); everything it creates is named af<pid>-* and is
 # removed when it ends. Addresses: 10.77.0.1 the router, .11–.13 the hosts, .20 the monitors.
 set -euo pipefail
 jets=8
@@ -29,7 +30,7 @@ while [ $# -gt 0 ]; do
     --period) period="$2"; shift 2 ;;
     --release) profile=release; shift ;;
     --out) out="$2"; shift 2 ;;
-    -h|--help) sed -n '2,18p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,19p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "fleet.sh: unknown option $1 (try --help)" >&2; exit 2 ;;
   esac
 done
@@ -51,10 +52,13 @@ fi
 target_dir="$(cargo metadata --format-version 1 --no-deps | sed -n 's/.*"target_directory":"\([^"]*\)".*/\1/p')"
 bin="$target_dir/$profile"
 
-router_ns=appjf-router
-hosts=(appjf-h1 appjf-h2 appjf-h3)
-monitor_ns=appjf-mon
-bridge=appjf-br
+# Names of this run's own (with the script's process id), so that two runs never tear down
+# each other's namespaces.
+tag="af$$"
+router_ns=$tag-router
+hosts=("$tag-h1" "$tag-h2" "$tag-h3")
+monitor_ns=$tag-mon
+bridge=$tag-br
 router_ep=tcp/10.77.0.1:7447
 client=(--zenoh-config configs/zenoh/client.json5 --connect "$router_ep")
 pids=()
@@ -67,7 +71,9 @@ teardown() {
   ip link del "$bridge" 2>/dev/null || true
 }
 trap teardown EXIT
-teardown
+# The addresses are fixed: one run at a time.
+exec 9>/tmp/appj-fleet.lock
+flock -n 9 || { echo "fleet.sh: another fleet run is going on (/tmp/appj-fleet.lock)" >&2; exit 2; }
 
 ip link add "$bridge" type bridge
 ip link set "$bridge" up
@@ -76,8 +82,8 @@ add_host() {
   local ns="$1" addr="$2"
   n=$((n + 1))
   ip netns add "$ns"
-  ip link add "appjf-v$n" type veth peer name eth0 netns "$ns"
-  ip link set "appjf-v$n" master "$bridge" up
+  ip link add "$tag-v$n" type veth peer name eth0 netns "$ns"
+  ip link set "$tag-v$n" master "$bridge" up
   ip netns exec "$ns" ip addr add "$addr/24" dev eth0
   ip netns exec "$ns" ip link set eth0 up
   ip netns exec "$ns" ip link set lo up
@@ -95,6 +101,11 @@ start_router() {
 }
 start_router
 sleep 1
+
+# The fleet view (`appj monitor --all`), a table every 5 s.
+ip netns exec "$monitor_ns" "$bin/appj" monitor --all --refresh 5 "${client[@]}" \
+  >"$out/fleet-view.txt" 2>"$out/fleet-view.log" &
+pids+=($!)
 
 samples=$(awk -v m="$minutes" -v p="$period" 'BEGIN { printf "%d", m * 60 / p }')
 plant_pids=()
@@ -177,6 +188,14 @@ grep -q 'active controller of the jet' "$out/standby-jet-1.log" && took_over=yes
   echo
   echo "jet-1's standby took over after the kill: $took_over"
   echo "targets: latency p99 < 10 ms and 0 deadline misses on every jet; one watchdog trip per plant (the router's 3 s outage, none at the kill); back in charge within T_ini + 2 = $(( t_ini + 2 )) samples of the router's return"
+} >>"$report"
+{
+  echo
+  echo "The fleet view (\`appj monitor --all\`) at the end of the run:"
+  echo
+  echo '```'
+  awk 'BEGIN { RS = ""; } { last = $0 } END { print last }' "$out/fleet-view.txt"
+  echo '```'
 } >>"$report"
 cat "$report"
 if [ "$status" != 0 ] || [ "$miss" != 0 ]; then

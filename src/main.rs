@@ -95,9 +95,107 @@ enum Command {
     Identify(IdentifyArgs),
     /// Time one control step of each controller over closed-loop runs and print a table.
     Bench(BenchStepArgs),
+    /// How many jets one controller process on one core sustains at a period: for each fleet
+    /// size, one `controller-node` for all its jets pinned to one CPU, the plants played here
+    /// on another, and the latency from measurement to setpoint; prints a table.
+    Capacity(CapacityArgs),
     /// Run the fleet's Zenoh router: the plant, controller and monitor nodes of every jet, on
     /// any host, connect to it as clients (configs/zenoh/client.json5).
     Router(RouterArgs),
+}
+
+#[derive(Args)]
+struct CapacityArgs {
+    /// The fleet sizes to measure, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "10,25,50,100,150,200")]
+    jets: Vec<usize>,
+    /// Wall-clock seconds per fleet size (at least 20 samples per jet).
+    #[arg(long, default_value_t = 30.0)]
+    seconds: f64,
+    /// Seconds per sample.
+    #[arg(long, default_value_t = 0.5)]
+    period: f64,
+    /// The CPU the controller process is pinned to (this process takes another).
+    #[arg(long, default_value_t = 1)]
+    cpu: usize,
+    /// Also print the rows as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+fn capacity(a: CapacityArgs) -> Result<()> {
+    use appj::node::capacity::{controller_node_beside, measure, table, CapacitySettings};
+    let period = std::time::Duration::try_from_secs_f64(a.period)
+        .ok()
+        .filter(|p| !p.is_zero())
+        .with_context(|| format!("--period must be > 0 s, got {}", a.period))?;
+    let samples = (a.seconds / a.period).floor();
+    anyhow::ensure!(
+        samples >= 20.0,
+        "--seconds {} at --period {} gives {samples} samples per jet: give at least 20",
+        a.seconds,
+        a.period
+    );
+    anyhow::ensure!(
+        a.jets.iter().all(|&n| n > 0),
+        "--jets: every size must be at least 1"
+    );
+    let controller_node = controller_node_beside(&std::env::current_exe()?);
+    anyhow::ensure!(
+        controller_node.exists(),
+        "{} is missing: build the workspace first (cargo build --workspace --bins)",
+        controller_node.display()
+    );
+    // This process (the plants) on another CPU than the controller's.
+    let own_cpu = if a.cpu == 0 { 1 } else { 0 };
+    let pinned = std::process::Command::new("taskset")
+        .args([
+            "-a",
+            "-p",
+            "-c",
+            &own_cpu.to_string(),
+            &std::process::id().to_string(),
+        ])
+        .stdout(std::process::Stdio::null())
+        .status()
+        .context("running taskset (util-linux) to pin the processes")?;
+    anyhow::ensure!(
+        pinned.success(),
+        "taskset could not pin this process to CPU {own_cpu}"
+    );
+    let mut rows = Vec::new();
+    for &n in &a.jets {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")?
+            .local_addr()?
+            .port();
+        let settings = CapacitySettings {
+            controller_node: controller_node.clone(),
+            cpu: a.cpu,
+            period,
+            samples: samples as u64,
+            warm_up: 10,
+            port,
+        };
+        eprintln!("capacity: {n} jets for {} s ...", a.seconds);
+        let row = appj::node::runtime()?.block_on(measure(&settings, n))?;
+        eprintln!(
+            "capacity: {n} jets: p99 {:.2} ms, {} deadline misses",
+            row.latency_p99_ms, row.deadline_misses
+        );
+        rows.push(row);
+    }
+    print!("{}", table(&rows));
+    match rows.iter().filter(|r| r.sustained()).map(|r| r.jets).max() {
+        Some(n) => println!(
+            "\nsustained (p99 < 10 ms, no deadline miss) up to {n} jets of those measured, on CPU {}",
+            a.cpu
+        ),
+        None => println!("\nno fleet size measured was sustained"),
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    }
+    Ok(())
 }
 
 #[derive(Args)]
@@ -396,8 +494,16 @@ struct MonitorArgs {
     #[arg(long)]
     count: Option<u64>,
     /// Also write every row to this CSV file (flushed row by row; `appj plot` draws it).
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, value_name = "FILE", conflicts_with = "all")]
     record: Option<PathBuf>,
+    /// The fleet view: one line per jet on the network (plant alive, its controllers with the
+    /// active one first, last Ts and reference, status, latency p99, deadline misses),
+    /// refreshed live; `--count` is then the number of refreshes.
+    #[arg(long)]
+    all: bool,
+    /// Seconds between refreshes of the fleet view.
+    #[arg(long, default_value_t = 1.0, requires = "all")]
+    refresh: f64,
 }
 
 #[derive(Args)]
@@ -531,6 +637,29 @@ fn experiment(a: ExperimentArgs) -> Result<()> {
 
 fn monitor(a: MonitorArgs) -> Result<()> {
     use appj::node::monitor::{run_monitor, MonitorSinks};
+    if a.all {
+        anyhow::ensure!(
+            a.refresh.is_finite() && a.refresh > 0.0,
+            "--refresh {} s: give a positive number of seconds",
+            a.refresh
+        );
+        let mut stdout = std::io::stdout();
+        let clear = std::io::IsTerminal::is_terminal(&stdout);
+        return appj::node::runtime()?.block_on(async {
+            let session = a.node.net.open(Role::Connector).await?;
+            let result = appj::node::fleet::run_fleet_monitor(
+                &session,
+                std::time::Duration::from_secs_f64(a.refresh),
+                a.count,
+                clear,
+                &mut stdout,
+                appj::node::shutdown_signal(),
+            )
+            .await;
+            session.close().await.map_err(appj::node::zenoh_error)?;
+            result.map(|_| ())
+        });
+    }
     // Created before the session opens, so a bad path fails at once.
     let mut record = a
         .record
@@ -861,6 +990,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Study(a) => study_command(a)?,
         Command::Monitor(a) => monitor(a)?,
         Command::Router(a) => router(a)?,
+        Command::Capacity(a) => capacity(a)?,
         Command::Dashboard(a) => dashboard(a)?,
         Command::Plot(a) => plot(a)?,
         Command::Summary { file } => {

@@ -113,13 +113,11 @@ async fn the_loop_resumes_by_itself_when_the_router_comes_back() {
     let (stop_router, router) = start_router(&ep);
     let back = Instant::now();
     // The first measurement after the return, and the first solved step after it.
-    let first: Measurement = loop {
-        let s = tokio::time::timeout(Duration::from_secs(20), measurements.recv_async())
-            .await
-            .expect("the plant's measurements come back through the router")
-            .unwrap();
-        break decode(&s.payload().to_bytes()).unwrap();
-    };
+    let first = tokio::time::timeout(Duration::from_secs(20), measurements.recv_async())
+        .await
+        .expect("the plant's measurements come back through the router")
+        .unwrap();
+    let first: Measurement = decode(&first.payload().to_bytes()).unwrap();
     let reconnected = back.elapsed();
     let solved = loop {
         let s = tokio::time::timeout(Duration::from_secs(20), stats.recv_async())

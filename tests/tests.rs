@@ -7,6 +7,7 @@ mod dashboard;
 mod dashboard_browser;
 mod experiments;
 mod faults;
+mod fleet_view;
 // Fine-tunes a model: needs the training stack.
 #[cfg(feature = "train")]
 mod identify;

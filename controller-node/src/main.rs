@@ -55,6 +55,10 @@ struct RunArgs {
     /// Period of the measurements, s (a step slower than this is a deadline miss).
     #[arg(long, default_value_t = 0.5)]
     period: f64,
+    /// Another jet this process controls too, with a controller of its own built the same way
+    /// (repeatable): one process, one Zenoh session, for many jets.
+    #[arg(long, value_name = "JET")]
+    also_jet: Vec<appj_msgs::JetId>,
 }
 
 async fn run(args: RunArgs) -> anyhow::Result<()> {
@@ -94,29 +98,68 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
         ControllerKind::Deepc | ControllerKind::Mpc => Some(training_data(&sources.data)?),
         ControllerKind::Npv | ControllerKind::Neural => None,
     };
-    let controller = build(
-        kind,
-        ObjectiveKind::Tracking,
-        &config,
-        &sources,
-        train.as_ref(),
-    )?;
-    let settings = ControllerSettings {
-        jet: args.node.jet,
-        period,
-        max_age: period * 2,
-        reference: args.reference,
-        ..ControllerSettings::default()
-    };
+    let jets: Vec<appj_msgs::JetId> = std::iter::once(args.node.jet)
+        .chain(args.also_jet)
+        .collect();
+    if let Some(twice) = jets
+        .iter()
+        .enumerate()
+        .find_map(|(i, j)| jets[..i].contains(j).then_some(j))
+    {
+        anyhow::bail!("jet {twice} is given twice");
+    }
+    // Every controller is built before the session opens: a bad model stops the daemon first.
+    let mut cores = Vec::with_capacity(jets.len());
+    for jet in jets {
+        let controller = build(
+            kind,
+            ObjectiveKind::Tracking,
+            &config,
+            &sources,
+            train.as_ref(),
+        )?;
+        let settings = ControllerSettings {
+            jet,
+            period,
+            max_age: period * 2,
+            reference: args.reference.clone(),
+            ..ControllerSettings::default()
+        };
+        cores.push(ControllerCore::new(settings, controller));
+    }
     let session = args.node.net.open(Role::Connector).await?;
-    let result = run_controller(
-        &session,
-        ControllerCore::new(settings, controller),
-        appj::node::shutdown_signal(),
-    )
-    .await;
+    let shutdown = appj::node::shutdown_signal();
+    let (stop, stopped) = tokio::sync::watch::channel(false);
+    let mut loops = tokio::task::JoinSet::new();
+    for core in cores {
+        let (session, mut stopped) = (session.clone(), stopped.clone());
+        loops.spawn(async move {
+            run_controller(&session, core, async move {
+                let _ = stopped.wait_for(|s| *s).await;
+            })
+            .await
+        });
+    }
+    drop(stopped);
+    // Until Ctrl-C, or until one jet's loop ends with an error (then every loop stops).
+    let mut result = Ok(());
+    tokio::select! {
+        _ = shutdown => {}
+        Some(ended) = loops.join_next() => {
+            result = ended.map_err(anyhow::Error::from).and_then(|r| r.map(|_| ()));
+        }
+    }
+    let _ = stop.send(true);
+    while let Some(ended) = loops.join_next().await {
+        let ended = ended
+            .map_err(anyhow::Error::from)
+            .and_then(|r| r.map(|_| ()));
+        if result.is_ok() {
+            result = ended;
+        }
+    }
     session.close().await.map_err(appj::node::zenoh_error)?;
-    result.map(|_| ())
+    result
 }
 
 fn main() -> ExitCode {

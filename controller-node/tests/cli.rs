@@ -52,8 +52,13 @@ fn a_missing_corrupt_or_mismatched_model_stops_the_daemon_at_start() {
     let config = dir.join("t_ini4.toml");
     std::fs::write(&config, "[horizons]\nt_ini = 4\n").unwrap();
     let missing = dir.join("no-such-model");
-    let cases: [(Vec<&str>, &str); 3] = [
+    let cases: [(Vec<&str>, &str); 4] = [
         (vec!["--model", missing.to_str().unwrap()], "no-such-model"),
+        // One process for several jets, one of them given twice.
+        (
+            vec!["--also-jet", "other", "--also-jet", "badmodel"],
+            "jet badmodel is given twice",
+        ),
         (vec!["--model", corrupt.to_str().unwrap()], "corrupt"),
         (
             vec!["--config", config.to_str().unwrap()],

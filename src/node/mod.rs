@@ -4,10 +4,12 @@
 //! network, with injected time) and an async loop that wires the core to Zenoh topics.
 
 pub mod bridge;
+pub mod capacity;
 pub mod clock;
 pub mod controller;
 pub mod dashboard;
 pub mod election;
+pub mod fleet;
 pub mod gate;
 pub mod monitor;
 pub mod net;
