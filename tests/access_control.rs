@@ -3,7 +3,8 @@
 //! credentials of configs/zenoh/users.txt): only the controller may drive the setpoint and
 //! statistics keys, only the operator the reference key, and only the plant the measurement
 //! key; other authenticated users may watch, and a peer without credentials or with a wrong
-//! password cannot connect at all.
+//! password cannot connect at all. The same on the fleet's secured router
+//! (configs/zenoh/fleet-router.json5), where the plant is a client authenticated as `plant`.
 //!
 //! No fixed waits: a publication is known to have passed (or been refused at) the router once
 //! a liveliness query from the same session has been answered, since both travel the same
@@ -97,14 +98,40 @@ async fn received(sub: &Sub, senders: &[&zenoh::Session]) -> Vec<Vec<u8>> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn each_key_is_published_only_by_its_role() {
     let ep = endpoint(free_port());
-    let jet = JetId::new("guarded").unwrap();
     let plant = open(router_args(&ep), Role::Listener).await;
+    each_key_only_by_its_role(&plant, &ep).await;
+    plant.close().await.unwrap();
+}
+
+/// The same rules on the fleet's router (configs/zenoh/fleet-router.json5), where the plant is
+/// a client too and authenticates as `plant`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn on_the_fleet_router_each_key_is_published_only_by_its_role() {
+    let ep = endpoint(free_port());
+    let router_config = NetArgs {
+        zenoh_config: Some(config_dir().join("fleet-router.json5")),
+        listen: vec![ep.clone()],
+        ..NetArgs::default()
+    };
+    let router = open(router_config, Role::Listener).await;
+    let plant = open(client_args("plant", &ep), Role::Connector).await;
+    each_key_only_by_its_role(&plant, &ep).await;
+    plant.close().await.unwrap();
+    router.close().await.unwrap();
+}
+
+/// With `plant` the plant's session and the router at `ep`: only the controller's setpoints and
+/// statistics, the operator's references and the plant's measurements get through; clients
+/// without valid credentials get no session.
+async fn each_key_only_by_its_role(plant: &zenoh::Session, ep: &str) {
+    let ep = ep.to_owned();
+    let jet = JetId::new("guarded").unwrap();
     let controller = open(client_args("controller", &ep), Role::Connector).await;
     let operator = open(client_args("operator", &ep), Role::Connector).await;
     let stray = open(client_args("monitor", &ep), Role::Connector).await;
     let watcher = open(client_args("monitor", &ep), Role::Connector).await;
 
-    let setpoints_at_plant = subscriber_to(&plant, &jet, Topic::Setpoint).await;
+    let setpoints_at_plant = subscriber_to(plant, &jet, Topic::Setpoint).await;
     // Deliveries within one session do not pass the router: every check below subscribes on a
     // session other than the publishers it checks.
     let references_at_watcher = subscriber_to(&watcher, &jet, Topic::Reference).await;
@@ -114,13 +141,7 @@ async fn each_key_is_published_only_by_its_role() {
     route_ready(&controller, &jet, Topic::Setpoint, &setpoints_at_plant).await;
     route_ready(&operator, &jet, Topic::Reference, &references_at_watcher).await;
     route_ready(&controller, &jet, Topic::Stats, &stats_at_watcher).await;
-    route_ready(
-        &plant,
-        &jet,
-        Topic::Measurement,
-        &measurements_at_controller,
-    )
-    .await;
+    route_ready(plant, &jet, Topic::Measurement, &measurements_at_controller).await;
     while measurements_at_watcher.try_recv().ok().flatten().is_some() {}
 
     let put = |s: &zenoh::Session, topic: Topic, payload: &'static [u8]| {
@@ -141,11 +162,11 @@ async fn each_key_is_published_only_by_its_role() {
     put(&stray, Topic::Reference, b"reference from a stray").await;
     put(&controller, Topic::Stats, b"stats from the controller").await;
     put(&operator, Topic::Stats, b"stats from the operator").await;
-    put(&plant, Topic::Measurement, b"from the plant").await;
+    put(plant, Topic::Measurement, b"from the plant").await;
     put(&stray, Topic::Measurement, b"forged").await;
     put(&operator, Topic::Measurement, b"forged by the operator").await;
 
-    let all: [&zenoh::Session; 4] = [&controller, &operator, &stray, &plant];
+    let all: [&zenoh::Session; 4] = [&controller, &operator, &stray, plant];
     assert_eq!(
         received(&setpoints_at_plant, &all).await,
         [b"from the controller".to_vec()]
@@ -193,7 +214,7 @@ async fn each_key_is_published_only_by_its_role() {
         );
     }
 
-    for s in [watcher, stray, operator, controller, plant] {
+    for s in [watcher, stray, operator, controller] {
         s.close().await.unwrap();
     }
 }
