@@ -7,11 +7,14 @@
 # A fleet view (`appj monitor --all`) runs beside them. Prints a report per jet and the verdict
 # against the targets; exits non-zero on a miss.
 #
-#   launch-scripts/fleet.sh [--jets 8] [--minutes 5] [--period 0.1] [--release] [--out DIR]
+#   launch-scripts/fleet.sh [--jets 8] [--minutes 5] [--period 0.1] [--secure] [--release]
+#                           [--out DIR]
 #
 # --jets     jets (default 8), spread over the three hosts
 # --minutes  wall-clock minutes of the run (default 5)
 # --period   wall-clock seconds per 0.5 s sample (default 0.1: five times faster than the jet)
+# --secure   the secured router (configs/zenoh/fleet-router.json5): every node authenticates
+#            with its role's user of configs/zenoh/users.txt, the router enforces the rules
 # --release  the release binaries
 # --out      directory for the logs, the recordings and report.md (default runs/fleet-<timestamp>)
 #
@@ -22,6 +25,7 @@ jets=8
 minutes=5
 period=0.1
 profile=debug
+secure=0
 out=""
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -30,7 +34,8 @@ while [ $# -gt 0 ]; do
     --period) period="$2"; shift 2 ;;
     --release) profile=release; shift ;;
     --out) out="$2"; shift 2 ;;
-    -h|--help) sed -n '2,19p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --secure) secure=1; shift ;;
+    -h|--help) sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "fleet.sh: unknown option $1 (try --help)" >&2; exit 2 ;;
   esac
 done
@@ -60,7 +65,17 @@ hosts=("$tag-h1" "$tag-h2" "$tag-h3")
 monitor_ns=$tag-mon
 bridge=$tag-br
 router_ep=tcp/10.77.0.1:7447
-client=(--zenoh-config configs/zenoh/client.json5 --connect "$router_ep")
+router_config=configs/zenoh/router.json5
+# The client arguments of a node of role $1 (plant, controller, monitor).
+client() {
+  if [ "$secure" = 1 ]; then
+    echo --zenoh-config configs/zenoh/secure-client.json5 --connect "$router_ep" \
+      --zenoh-user "$1" --zenoh-password-file configs/zenoh/users.txt
+  else
+    echo --zenoh-config configs/zenoh/client.json5 --connect "$router_ep"
+  fi
+}
+if [ "$secure" = 1 ]; then router_config=configs/zenoh/fleet-router.json5; fi
 pids=()
 
 teardown() {
@@ -95,7 +110,8 @@ add_host "${hosts[2]}" 10.77.0.13
 add_host "$monitor_ns" 10.77.0.20
 
 start_router() {
-  ip netns exec "$router_ns" "$bin/appj" router --listen "$router_ep" 2>>"$out/router.log" &
+  ip netns exec "$router_ns" "$bin/appj" router --config "$router_config" --listen "$router_ep" \
+    2>>"$out/router.log" &
   router_pid=$!
   pids+=("$router_pid")
 }
@@ -103,7 +119,7 @@ start_router
 sleep 1
 
 # The fleet view (`appj monitor --all`), a table every 5 s.
-ip netns exec "$monitor_ns" "$bin/appj" monitor --all --refresh 5 "${client[@]}" \
+ip netns exec "$monitor_ns" "$bin/appj" monitor --all --refresh 5 $(client monitor) \
   >"$out/fleet-view.txt" 2>"$out/fleet-view.log" &
 pids+=($!)
 
@@ -112,22 +128,22 @@ plant_pids=()
 for k in $(seq 1 "$jets"); do
   jet="jet-$k"
   host="${hosts[$(( (k - 1) % 3 ))]}"
-  ip netns exec "$monitor_ns" "$bin/appj" monitor --jet "$jet" --record "$out/$jet.csv" "${client[@]}" \
+  ip netns exec "$monitor_ns" "$bin/appj" monitor --jet "$jet" --record "$out/$jet.csv" $(client monitor) \
     >/dev/null 2>"$out/monitor-$jet.log" &
   pids+=($!)
   ip netns exec "$host" "$bin/plant-node" run --jet "$jet" --period "$period" --samples "$samples" \
-    --watchdog 1 --wait-for-controller 120 "${client[@]}" 2>"$out/plant-$jet.log" &
+    --watchdog 1 --wait-for-controller 120 $(client plant) 2>"$out/plant-$jet.log" &
   plant_pids+=($!)
   pids+=($!)
   ip netns exec "$host" "$bin/controller-node" run --jet "$jet" --period "$period" \
-    --config configs/control.toml "${client[@]}" 2>"$out/controller-$jet.log" &
+    --config configs/control.toml $(client controller) 2>"$out/controller-$jet.log" &
   pids+=($!)
   if [ "$k" = 1 ]; then
     active_pid=$!
     sleep 1
     # The standby of jet-1, on the next host.
     ip netns exec "${hosts[1]}" "$bin/controller-node" run --jet "$jet" --period "$period" \
-      --config configs/control.toml "${client[@]}" 2>"$out/standby-$jet.log" &
+      --config configs/control.toml $(client controller) 2>"$out/standby-$jet.log" &
     pids+=($!)
   fi
 done
