@@ -158,10 +158,14 @@ if [ "$dashboard" = 1 ]; then
 fi
 # Let the monitor connect before the controller (whose liveliness starts the plant).
 sleep 1
-nice -n "$controller_nice" \
-  "$bin/controller-node" run --jet "$jet" --controller "$controller" --reference "$reference" \
-  --period "$period" --config configs/control.toml "${controller_net[@]}" \
-  2>"$out/controller.log" &
+# A controller node for the jet, logging to $1.
+start_controller() {
+  nice -n "$controller_nice" \
+    "$bin/controller-node" run --jet "$jet" --controller "$controller" --reference "$reference" \
+    --period "$period" --config configs/control.toml "${controller_net[@]}" \
+    2>"$1" &
+}
+start_controller "$out/controller.log"
 controller_pid=$!
 pids+=($controller_pid)
 echo "$controller_pid" > "$out/controller.pid"
@@ -169,10 +173,7 @@ controllers=("$controller_pid")
 if [ "$standby" = 1 ]; then
   # Younger, so it stands by (the oldest controller ticket drives the jet).
   sleep 1
-  nice -n "$controller_nice" \
-    "$bin/controller-node" run --jet "$jet" --controller "$controller" --reference "$reference" \
-    --period "$period" --config configs/control.toml "${controller_net[@]}" \
-    2>"$out/standby.log" &
+  start_controller "$out/standby.log"
   standby_pid=$!
   pids+=($standby_pid)
   echo "$standby_pid" > "$out/standby.pid"

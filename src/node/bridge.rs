@@ -227,25 +227,15 @@ pub async fn run_bridge(
                 sample = setpoints.recv_async() => {
                     let Ok(sample) = sample else { return Ok(()) };
                     let outcome = gate.on_setpoint(&sample.payload().to_bytes(), Instant::now());
-                    log_outcome(&outcome);
-                    if let SetpointOutcome::Accepted { answers_seq, input, .. } = outcome {
-                        let line = InputLine::new(Some(answers_seq), input, InputSource::Controller);
-                        write_line(&mut stdin, &line).await?;
-                        counters.inputs_written += 1;
-                    }
+                    counters.inputs_written += apply(&mut stdin, &outcome).await?;
                 }
                 sample = controllers.recv_async() => {
                     let Ok(sample) = sample else { return Ok(()) };
                     if election.observe_sample(&sample) {
                         tracing::info!(controller = ?election.active_id(), "active controller");
-                        let outcome = gate.set_active_controller(election.active_id(), Instant::now());
-                        if let Some(outcome) = outcome {
-                            log_outcome(&outcome);
-                            if let SetpointOutcome::Accepted { answers_seq, input, .. } = outcome {
-                                let line = InputLine::new(Some(answers_seq), input, InputSource::Controller);
-                                write_line(&mut stdin, &line).await?;
-                                counters.inputs_written += 1;
-                            }
+                        // A setpoint held back until its controller became the active one.
+                        if let Some(outcome) = gate.set_active_controller(election.active_id(), Instant::now()) {
+                            counters.inputs_written += apply(&mut stdin, &outcome).await?;
                         }
                     }
                 }
@@ -287,6 +277,24 @@ pub async fn run_bridge(
         anyhow::bail!("the lab program {program:?} exited with {status}");
     }
     Ok(counters)
+}
+
+/// Logs what the gate did with a setpoint and writes an accepted one to the lab program;
+/// returns the lines written.
+async fn apply(
+    stdin: &mut tokio::process::ChildStdin,
+    outcome: &SetpointOutcome,
+) -> anyhow::Result<u64> {
+    log_outcome(outcome);
+    let SetpointOutcome::Accepted {
+        answers_seq, input, ..
+    } = outcome
+    else {
+        return Ok(0);
+    };
+    let line = InputLine::new(Some(*answers_seq), *input, InputSource::Controller);
+    write_line(stdin, &line).await?;
+    Ok(1)
 }
 
 async fn write_line(

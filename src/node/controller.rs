@@ -251,14 +251,7 @@ impl ControllerCore {
         {
             return;
         }
-        let fallback = self.hold;
-        let input = INPUT_BOUNDS.sanitize(
-            Inputs {
-                power_w: sp.power_w,
-                flow_slm: sp.flow_slm,
-            },
-            fallback,
-        );
+        let input = INPUT_BOUNDS.sanitize(setpoint_input(&sp), self.hold);
         self.hold = input;
         self.last_sent = Some((input, distance_mm));
         self.awaited_answer = None;
@@ -512,9 +505,13 @@ impl ControllerCore {
 }
 
 fn reply_input(r: &StepReply) -> Inputs {
+    setpoint_input(&r.setpoint)
+}
+
+fn setpoint_input(sp: &Setpoint) -> Inputs {
     Inputs {
-        power_w: r.setpoint.power_w,
-        flow_slm: r.setpoint.flow_slm,
+        power_w: sp.power_w,
+        flow_slm: sp.flow_slm,
     }
 }
 
@@ -546,12 +543,12 @@ pub async fn run_controller(
         .await
         .map_err(zerr)?;
     let tickets = super::election::subscribe_tickets(session, &jet).await?;
-    // The tickets alive now, asked and then listened for a moment before this node declares
-    // its own: a peer that has just joined meets the other controllers' peers a few ms after
-    // the plant's, and a standby that declared its ticket first would see it alone and believe
-    // itself active for that moment. What arrives meanwhile waits in the subscriptions.
+    // Listen for the other controllers' tickets a moment before declaring this node's own: a
+    // peer that has just joined meets the other controllers' peers a few ms after the plant's,
+    // and a standby that declared its ticket first would see it alone and believe itself
+    // active for that moment. What arrives meanwhile waits in the subscription, ahead of this
+    // node's own ticket.
     let mut election = super::election::Election::default();
-    super::election::query_tickets(session, &jet, &mut election).await?;
     tokio::time::sleep(STARTUP_SETTLE).await;
     let ticket = core.ticket();
     let token = super::election::declare_ticket(session, &jet, ticket).await?;

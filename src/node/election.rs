@@ -81,27 +81,6 @@ pub async fn declare_ticket(
         .map_err(super::zenoh_error)
 }
 
-/// Adds the controller tickets of `jet` alive now to `election`, asked with a liveliness query
-/// that waits for every reply (up to 1 s).
-pub async fn query_tickets(
-    session: &zenoh::Session,
-    jet: &JetId,
-    election: &mut Election,
-) -> anyhow::Result<()> {
-    let replies = session
-        .liveliness()
-        .get(controllers_key(jet))
-        .timeout(std::time::Duration::from_secs(1))
-        .await
-        .map_err(super::zenoh_error)?;
-    while let Ok(reply) = replies.recv_async().await {
-        if let Ok(sample) = reply.result() {
-            election.observe_sample(sample);
-        }
-    }
-    Ok(())
-}
-
 /// Subscribes to the controller tickets of `jet`, with the ones alive now delivered first
 /// (liveliness history), for [`Election::observe_sample`].
 pub async fn subscribe_tickets(
