@@ -220,7 +220,7 @@ impl ControllerCore {
         self.active = active;
         let unanswered = self.awaited_answer.take();
         if !active {
-            tracing::info!(ticket = %self.settings.ticket, "standby: another controller drives the jet");
+            tracing::info!(ticket = %self.settings.ticket, "standby: not the active controller of the jet (another one is, or none is reachable)");
             return None;
         }
         self.counters.takeovers += 1;
