@@ -99,6 +99,16 @@ enum Command {
     /// size, one `controller-node` for all its jets pinned to one CPU, the plants played here
     /// on another, and the latency from measurement to setpoint; prints a table.
     Capacity(CapacityArgs),
+    /// The tracking floor of each plant: how close to its first reference the jet can get in
+    /// one sample within Ts ≤ 42.5 °C and Tg ≤ 80 °C, and the RMSE that leaves every controller
+    /// in `tracking` and each `distance-sweep` run (a lower bound; markdown).
+    Floor {
+        /// Plant files [default: the built-in model and every configs/plants/*.toml].
+        files: Vec<PathBuf>,
+        /// Also print the floors as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Run the fleet's Zenoh router: the plant, controller and monitor nodes of every jet, on
     /// any host, connect to it as clients (configs/zenoh/client.json5).
     Router(RouterArgs),
@@ -121,6 +131,48 @@ struct CapacityArgs {
     /// Also print the rows as JSON.
     #[arg(long)]
     json: bool,
+}
+
+fn floor(files: &[PathBuf], json: bool) -> Result<()> {
+    use appj::plant::PlantModel;
+    let files = if files.is_empty() {
+        let dir = std::path::Path::new("configs/plants");
+        let mut found: Vec<PathBuf> = std::fs::read_dir(dir)
+            .with_context(|| {
+                format!(
+                    "listing {} (run from the repository, or name the plant files)",
+                    dir.display()
+                )
+            })?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+            .filter(|p| p.file_stem().is_some_and(|s| s != "default"))
+            .collect();
+        found.sort();
+        found.insert(0, PathBuf::new());
+        found
+    } else {
+        files.to_vec()
+    };
+    let mut rows = Vec::new();
+    for f in &files {
+        let (name, model) = if f.as_os_str().is_empty() {
+            ("built-in".to_owned(), PlantModel::default())
+        } else {
+            let name = f.file_stem().map_or_else(
+                || f.display().to_string(),
+                |s| s.to_string_lossy().into_owned(),
+            );
+            (name, PlantModel::load(f)?)
+        };
+        eprintln!("floor: {name} ...");
+        rows.push((name, appj::experiment::floor::tracking_floors(&model)?));
+    }
+    print!("{}", appj::experiment::floor::table(&rows));
+    if json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    }
+    Ok(())
 }
 
 fn capacity(a: CapacityArgs) -> Result<()> {
@@ -991,6 +1043,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Monitor(a) => monitor(a)?,
         Command::Router(a) => router(a)?,
         Command::Capacity(a) => capacity(a)?,
+        Command::Floor { files, json } => floor(&files, json)?,
         Command::Dashboard(a) => dashboard(a)?,
         Command::Plot(a) => plot(a)?,
         Command::Summary { file } => {

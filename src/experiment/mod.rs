@@ -1,6 +1,7 @@
 //! The paper's experiments in lock-step simulation (no network, as fast as the controllers
 //! compute): the closed loop, its trace and its indices.
 
+pub mod floor;
 pub mod metrics;
 pub mod report;
 pub mod robustness;
