@@ -202,3 +202,38 @@ fn the_experiment_command_tracks_a_given_reference_and_refuses_a_bad_one() {
     );
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+/// `appj floor` from the command line: a variant's row with its floor, and a missing plant
+/// file refused with its name and nothing printed on stdout.
+#[test]
+fn the_floor_command_prints_a_row_per_plant_and_refuses_a_missing_file() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let appj = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_appj"))
+            .current_dir(root)
+            .arg("floor")
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let ok = appj(&["configs/plants/thick-glass.toml", "--json"]);
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    let text = String::from_utf8(ok.stdout).unwrap();
+    let row = text
+        .lines()
+        .find(|l| l.starts_with("| thick-glass |"))
+        .unwrap_or_else(|| panic!("no thick-glass row in\n{text}"));
+    let floor: f64 = row.split('|').nth(6).unwrap().trim().parse().unwrap();
+    assert!(floor > 0.15, "tracking floor {floor} in {row}");
+    assert!(text.contains("\"rmse_floor_c\""), "no JSON in\n{text}");
+
+    let missing = appj(&["configs/plants/no-such-jet.toml"]);
+    assert!(!missing.status.success());
+    assert!(missing.stdout.is_empty());
+    let err = String::from_utf8_lossy(&missing.stderr);
+    assert!(err.contains("no-such-jet.toml"), "{err}");
+}
