@@ -135,36 +135,32 @@ struct CapacityArgs {
 
 fn floor(files: &[PathBuf], json: bool) -> Result<()> {
     use appj::plant::PlantModel;
+    let mut plants = Vec::new();
     let files = if files.is_empty() {
-        let dir = std::path::Path::new("configs/plants");
-        let mut found: Vec<PathBuf> = std::fs::read_dir(dir)
+        plants.push(("built-in".to_owned(), PlantModel::default()));
+        let dir = std::path::Path::new(appj::plant::SHIPPED_PLANTS_DIR);
+        appj::plant::plant_files_in(dir)
             .with_context(|| {
                 format!(
                     "listing {} (run from the repository, or name the plant files)",
                     dir.display()
                 )
             })?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+            .into_iter()
             .filter(|p| p.file_stem().is_some_and(|s| s != "default"))
-            .collect();
-        found.sort();
-        found.insert(0, PathBuf::new());
-        found
+            .collect()
     } else {
         files.to_vec()
     };
-    let mut rows = Vec::new();
     for f in &files {
-        let (name, model) = if f.as_os_str().is_empty() {
-            ("built-in".to_owned(), PlantModel::default())
-        } else {
-            let name = f.file_stem().map_or_else(
-                || f.display().to_string(),
-                |s| s.to_string_lossy().into_owned(),
-            );
-            (name, PlantModel::load(f)?)
-        };
+        let name = f.file_stem().map_or_else(
+            || f.display().to_string(),
+            |s| s.to_string_lossy().into_owned(),
+        );
+        plants.push((name, PlantModel::load(f)?));
+    }
+    let mut rows = Vec::new();
+    for (name, model) in plants {
         eprintln!("floor: {name} ...");
         rows.push((name, appj::experiment::floor::tracking_floors(&model)?));
     }

@@ -38,19 +38,13 @@ pub fn step_time_constant_s(model: &PlantModel) -> anyhow::Result<f64> {
 }
 
 fn shipped_files() -> anyhow::Result<Vec<PathBuf>> {
-    let dir = Path::new("configs/plants");
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .with_context(|| {
-            format!(
-                "listing {} (run from the repository, or name the files)",
-                dir.display()
-            )
-        })?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
-        .collect();
-    files.sort();
-    Ok(files)
+    let dir = Path::new(appj::plant::SHIPPED_PLANTS_DIR);
+    appj::plant::plant_files_in(dir).with_context(|| {
+        format!(
+            "listing {} (run from the repository, or name the files)",
+            dir.display()
+        )
+    })
 }
 
 /// Prints the table for `files` (the shipped variants if empty).

@@ -15,7 +15,7 @@ mod variant;
 pub use distance::{DistanceProfile, ProfileError};
 pub use dose::{cem_increment_min, ThermalDose};
 pub use noise::MeasurementNoise;
-pub use variant::{PlantFileError, PlantModel};
+pub use variant::{plant_files_in, PlantFileError, PlantModel, SHIPPED_PLANTS_DIR};
 
 use integrator::{IntegrationStats, Tolerances};
 use model::Coefficients;

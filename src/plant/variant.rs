@@ -8,7 +8,21 @@
 
 use super::model::Constants;
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// Where the shipped plant variants live, relative to the repository.
+pub const SHIPPED_PLANTS_DIR: &str = "configs/plants";
+
+/// The plant files (`*.toml`) in `dir`, sorted by name: the plants a command takes when none
+/// is named.
+pub fn plant_files_in(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    files.sort();
+    Ok(files)
+}
 
 /// The constants of one jet and its actuators. Serialised as the flat table of a plant file.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
