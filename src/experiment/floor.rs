@@ -39,7 +39,7 @@ pub struct FirstSampleFloor {
     pub ts_lowest_c: f64,
     /// The highest Ts reachable in one sample within the upper bounds, °C.
     pub ts_highest_c: f64,
-    /// The input that comes closest to the reference (on the grid).
+    /// The input that comes closest to the reference (its flow refined between grid points).
     pub closest_input: Inputs,
     /// |reference − nearest reachable Ts| at the first sample, °C (0 when reachable).
     pub error_c: f64,
@@ -79,16 +79,7 @@ pub fn first_sample_floor(
         let p_high = if within(after(u(p_max))?) {
             p_max
         } else {
-            let (mut ok, mut bad) = (p_min, p_max);
-            for _ in 0..BISECTION_STEPS {
-                let mid = 0.5 * (ok + bad);
-                if within(after(u(mid))?) {
-                    ok = mid;
-                } else {
-                    bad = mid;
-                }
-            }
-            ok
+            last_true(p_min, p_max, |p| Ok(within(after(u(p))?)))?
         };
         Ok(Some(FlowReach {
             q,
@@ -117,14 +108,9 @@ pub fn first_sample_floor(
     let lowest = grid.iter().map(|r| r.ts_low).fold(f64::INFINITY, f64::min);
     // The grid's best flows, refined between their neighbours (golden section: the boundary's
     // Ts is smooth in the flow).
-    let highest_at = grid
-        .iter()
-        .max_by(|a, b| a.ts_high.total_cmp(&b.ts_high))
-        .map(|r| r.q);
-    let highest = match highest_at {
-        Some(q) => {
-            refine(&at_flow, q, dq, |r| -r.ts_high)?.map_or(f64::NEG_INFINITY, |r| r.ts_high)
-        }
+    let highest = match grid.iter().max_by(|a, b| a.ts_high.total_cmp(&b.ts_high)) {
+        Some(r) => refine(&at_flow, r.q, dq, |f| -f.ts_high)?
+            .map_or(r.ts_high, |f| f.ts_high.max(r.ts_high)),
         None => f64::NEG_INFINITY,
     };
     let closest_at = grid
@@ -146,7 +132,14 @@ pub fn first_sample_floor(
             } else if reference_c < r.ts_low {
                 p_min
             } else {
-                power_for(&after, r.q, reference_c, p_min, r.p_high)?
+                last_true(p_min, r.p_high, |p| {
+                    Ok(after(Inputs {
+                        power_w: p,
+                        flow_slm: r.q,
+                    })?
+                    .ts_c
+                        < reference_c)
+                })?
             };
             (
                 e,
@@ -193,44 +186,42 @@ fn refine(
         (q - dq).max(INPUT_BOUNDS.flow_slm.min),
         (q + dq).min(INPUT_BOUNDS.flow_slm.max),
     );
-    let value = |x: f64| -> Result<(f64, Option<FlowReach>), PlantError> {
-        let r = at_flow(x)?;
-        Ok((r.as_ref().map_or(f64::INFINITY, &score), r))
+    let value = |x: f64| -> Result<f64, PlantError> {
+        Ok(at_flow(x)?.as_ref().map_or(f64::INFINITY, &score))
     };
+    let (mut x1, mut x2) = (b - ratio * (b - a), a + ratio * (b - a));
+    let (mut f1, mut f2) = (value(x1)?, value(x2)?);
     for _ in 0..GOLDEN_STEPS {
-        let (x1, x2) = (b - ratio * (b - a), a + ratio * (b - a));
-        if value(x1)?.0 <= value(x2)?.0 {
-            b = x2;
+        if f1 <= f2 {
+            (b, x2, f2) = (x2, x1, f1);
+            x1 = b - ratio * (b - a);
+            f1 = value(x1)?;
         } else {
-            a = x1;
+            (a, x1, f1) = (x1, x2, f2);
+            x2 = a + ratio * (b - a);
+            f2 = value(x2)?;
         }
     }
-    Ok(value(0.5 * (a + b))?.1)
+    at_flow(0.5 * (a + b))
 }
 
-/// The power at flow `q` whose first sample ends at `ts_c` (inside [lo, hi] by bisection).
-fn power_for(
-    after: &impl Fn(Inputs) -> Result<crate::plant::Outputs, PlantError>,
-    q: f64,
-    ts_c: f64,
+/// The last point of [lo, hi] where `holds` is true, by bisection, for a `holds` true at `lo`
+/// and false at `hi` and changing once in between.
+fn last_true(
     lo: f64,
     hi: f64,
+    mut holds: impl FnMut(f64) -> Result<bool, PlantError>,
 ) -> Result<f64, PlantError> {
-    let (mut lo, mut hi) = (lo, hi);
+    let (mut ok, mut bad) = (lo, hi);
     for _ in 0..BISECTION_STEPS {
-        let mid = 0.5 * (lo + hi);
-        let ts = after(Inputs {
-            power_w: mid,
-            flow_slm: q,
-        })?
-        .ts_c;
-        if ts < ts_c {
-            lo = mid;
+        let mid = 0.5 * (ok + bad);
+        if holds(mid)? {
+            ok = mid;
         } else {
-            hi = mid;
+            bad = mid;
         }
     }
-    Ok(0.5 * (lo + hi))
+    Ok(ok)
 }
 
 /// One tracking run of `shared/docs/scenarios.md` with its floor.
