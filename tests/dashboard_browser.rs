@@ -8,11 +8,11 @@
 
 use crate::dashboard::{spawn_controller, spawn_dashboard, tempdir, wait_for_reference_in_stats};
 use crate::support::process::free_port;
+use crate::support::webdriver::Client;
 use crate::support::{session, spawn_plant, subscriber_to, wait_for_token};
 use appj::node::dashboard::feed::Jets;
 use appj::node::plant::PlantSettings;
 use appj_msgs::{JetId, Topic};
-use fantoccini::{Client, ClientBuilder, Locator};
 use std::time::Duration;
 
 /// The path of `program` on the PATH.
@@ -48,23 +48,17 @@ async fn browser() -> (Client, Driver) {
             .spawn()
             .expect("start chromedriver"),
     );
-    let caps: serde_json::Map<String, serde_json::Value> = serde_json::from_value(serde_json::json!({
+    let caps = serde_json::json!({
         "goog:chromeOptions": {
             "binary": chromium,
             // Root in CI: Chromium's sandbox needs an unprivileged user.
             "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--window-size=1280,1100"],
         }
-    }))
-    .unwrap();
-    let connector = hyper_util::client::legacy::connect::HttpConnector::new();
+    });
     let url = format!("http://127.0.0.1:{port}");
     // chromedriver takes a moment to listen.
     for attempt in 0.. {
-        match ClientBuilder::new(connector.clone())
-            .capabilities(caps.clone())
-            .connect(&url)
-            .await
-        {
+        match Client::connect(&url, caps.clone()).await {
             Ok(client) => return (client, driver),
             Err(e) if attempt < 50 => {
                 tracing::debug!("chromedriver not ready: {e}");
@@ -78,7 +72,7 @@ async fn browser() -> (Client, Driver) {
 
 async fn js(client: &Client, script: &str) -> serde_json::Value {
     client
-        .execute(script, vec![])
+        .execute(script)
         .await
         .unwrap_or_else(|e| panic!("{script}: {e}"))
 }
@@ -101,21 +95,15 @@ async fn wait_until(client: &Client, script: &str, timeout: Duration, what: &str
 }
 
 async fn text_of(client: &Client, css: &str) -> String {
-    client
-        .find(Locator::Css(css))
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap()
+    client.find(css).await.unwrap().text().await.unwrap()
 }
 
 async fn type_reference(client: &Client, value: &str) {
-    let input = client.find(Locator::Css("#ref-input")).await.unwrap();
+    let input = client.find("#ref-input").await.unwrap();
     input.clear().await.unwrap();
     input.send_keys(value).await.unwrap();
     client
-        .find(Locator::Css("#ref-set"))
+        .find("#ref-set")
         .await
         .unwrap()
         .click()
