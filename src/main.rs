@@ -164,9 +164,9 @@ fn floor(files: &[PathBuf], json: bool) -> Result<()> {
         eprintln!("floor: {name} ...");
         rows.push((name, appj::experiment::floor::tracking_floors(&model)?));
     }
-    print!("{}", appj::experiment::floor::table(&rows));
+    appj::out!("{}", appj::experiment::floor::table(&rows))?;
     if json {
-        println!("{}", serde_json::to_string_pretty(&rows)?);
+        appj::outln!("{}", serde_json::to_string_pretty(&rows)?)?;
     }
     Ok(())
 }
@@ -232,16 +232,16 @@ fn capacity(a: CapacityArgs) -> Result<()> {
         );
         rows.push(row);
     }
-    print!("{}", table(&rows));
+    appj::out!("{}", table(&rows))?;
     match rows.iter().filter(|r| r.sustained()).map(|r| r.jets).max() {
-        Some(n) => println!(
+        Some(n) => appj::outln!(
             "\nsustained (p99 < 10 ms, no deadline miss) up to {n} jets of those measured, on CPU {}",
             a.cpu
-        ),
-        None => println!("\nno fleet size measured was sustained"),
+        )?,
+        None => appj::outln!("\nno fleet size measured was sustained")?,
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&rows)?);
+        appj::outln!("{}", serde_json::to_string_pretty(&rows)?)?;
     }
     Ok(())
 }
@@ -411,7 +411,7 @@ fn robustness(a: RobustnessArgs) -> Result<()> {
         &sources,
         &a.plant.model()?,
     )?;
-    println!("{}", table.markdown());
+    appj::outln!("{}", table.markdown())?;
     if let Some(p) = &a.json {
         std::fs::write(p, serde_json::to_string_pretty(&table)?)
             .with_context(|| format!("writing {}", p.display()))?;
@@ -529,7 +529,7 @@ fn identify(a: IdentifyArgs) -> Result<()> {
             report.max_ts_c,
             report.max_tg_c
         );
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        appj::outln!("{}", serde_json::to_string_pretty(&report)?)?;
         Ok(())
     })
 }
@@ -678,7 +678,7 @@ fn experiment(a: ExperimentArgs) -> Result<()> {
     }
     let (traces, metrics) = run_specs(&specs, &kinds, &config, &sources)?;
     appj::experiment::report::write_all(&out, &traces, &metrics)?;
-    println!("{}", appj::experiment::report::markdown_table(&metrics));
+    appj::outln!("{}", appj::experiment::report::markdown_table(&metrics))?;
     eprintln!("results, traces and figures in {}", out.display());
     Ok(())
 }
@@ -705,7 +705,9 @@ fn monitor(a: MonitorArgs) -> Result<()> {
             )
             .await;
             session.close().await.map_err(appj::node::zenoh_error)?;
-            result.map(|_| ())
+            result
+                .map(|_| ())
+                .map_err(appj::cli::closed_stdout_is_quiet)
         });
     }
     // Created before the session opens, so a bad path fails at once.
@@ -736,7 +738,9 @@ fn monitor(a: MonitorArgs) -> Result<()> {
         )
         .await;
         session.close().await.map_err(appj::node::zenoh_error)?;
-        result.map(|_| ())
+        result
+            .map(|_| ())
+            .map_err(appj::cli::closed_stdout_is_quiet)
     })
 }
 
@@ -959,7 +963,7 @@ fn train_command(a: TrainArgs) -> Result<()> {
     pb.finish();
     model.save(&a.out)?;
     eprintln!("saved {}", a.out.display());
-    println!("{}", serde_json::to_string_pretty(&summary)?);
+    appj::outln!("{}", serde_json::to_string_pretty(&summary)?)?;
     Ok(())
 }
 
@@ -990,9 +994,9 @@ fn study_command(a: StudyArgs) -> Result<()> {
     if let Some((_, b)) = bar {
         b.finish();
     }
-    println!("{}", pipeline::study_markdown(&rows));
+    appj::outln!("{}", pipeline::study_markdown(&rows))?;
     let json = serde_json::to_string_pretty(&rows)?;
-    println!("{json}");
+    appj::outln!("{json}")?;
     if let Some(p) = a.json {
         std::fs::write(&p, json).with_context(|| format!("writing {}", p.display()))?;
     }
@@ -1033,7 +1037,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Train(a) => train_command(a)?,
         Command::Evaluate(a) => {
             let m = pipeline::evaluate_model(&a.model, a.data.as_deref())?;
-            println!("{}", serde_json::to_string_pretty(&m)?);
+            appj::outln!("{}", serde_json::to_string_pretty(&m)?)?;
         }
         Command::Study(a) => study_command(a)?,
         Command::Monitor(a) => monitor(a)?,
@@ -1044,14 +1048,14 @@ fn run(cli: Cli) -> Result<()> {
         Command::Plot(a) => plot(a)?,
         Command::Summary { file } => {
             let summary = appj::node::monitor::summarize(&file)?;
-            println!("{}", serde_json::to_string_pretty(&summary)?);
+            appj::outln!("{}", serde_json::to_string_pretty(&summary)?)?;
         }
         Command::Experiment(a) => experiment(a)?,
         Command::Identify(a) => identify(a)?,
         Command::Robustness(a) => robustness(a)?,
         Command::SoakReport { rss, recording } => {
             let report = appj::soak::report(&appj::soak::read_rss(&rss)?, &recording)?;
-            println!("{}", report.markdown());
+            appj::outln!("{}", report.markdown())?;
             anyhow::ensure!(report.verdict().passed(), "the soak missed a target");
         }
         Command::Fuzz {
@@ -1061,7 +1065,7 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let started = std::time::Instant::now();
             let reports = appj::fuzz::fuzz(cases, text_cases, seed);
-            println!("{}", appj::fuzz::markdown(&reports));
+            appj::outln!("{}", appj::fuzz::markdown(&reports))?;
             eprintln!("{:.0} s", started.elapsed().as_secs_f64());
             let failed: Vec<_> = reports
                 .iter()
@@ -1087,10 +1091,10 @@ fn run(cli: Cli) -> Result<()> {
                 &config,
                 &ControllerSources::shipped(".".as_ref()),
             )?;
-            println!("| controller | run | steps | mean ms | p50 ms | p90 ms | p99 ms | max ms | SQP iterations | most iterations | not converged |");
-            println!("|---|---|---|---|---|---|---|---|---|---|---|");
+            appj::outln!("| controller | run | steps | mean ms | p50 ms | p90 ms | p99 ms | max ms | SQP iterations | most iterations | not converged |")?;
+            appj::outln!("|---|---|---|---|---|---|---|---|---|---|---|")?;
             for r in &rows {
-                println!(
+                appj::outln!(
                     "| {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {} |",
                     r.controller,
                     r.run,
@@ -1103,20 +1107,20 @@ fn run(cli: Cli) -> Result<()> {
                     r.iterations_mean,
                     r.iterations_max,
                     r.not_converged
-                );
+                )?;
             }
         }
         Command::BenchNn(a) => {
             let model = Model::load(&a.model)?;
             let t = pipeline::bench_predictor(&model, a.reps);
-            println!("| call | mean µs | min µs |\n|---|---|---|");
+            appj::outln!("| call | mean µs | min µs |\n|---|---|---|")?;
             for (name, x) in [
                 ("set_context (hypernetwork)", t.set_context),
                 ("evaluate (forward)", t.forward),
                 ("evaluate_with_jacobian(Future)", t.forward_jacobian_future),
                 ("evaluate_with_jacobian(Full)", t.forward_jacobian_full),
             ] {
-                println!("| {name} | {:.2} | {:.2} |", x.mean_us, x.min_us);
+                appj::outln!("| {name} | {:.2} | {:.2} |", x.mean_us, x.min_us)?;
             }
         }
     }
@@ -1125,13 +1129,7 @@ fn run(cli: Cli) -> Result<()> {
 
 fn main() -> ExitCode {
     appj::node::init_logging();
-    match run(Cli::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("appj: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    appj::cli::exit_code("appj", run(Cli::parse()))
 }
 
 #[cfg(test)]

@@ -166,11 +166,5 @@ fn main() -> ExitCode {
     appj::node::init_logging();
     let Command::Run(args) = Cli::parse().command;
     let result = appj::node::runtime().and_then(|rt| rt.block_on(run(args)));
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("controller-node: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    appj::cli::exit_code("controller-node", result)
 }

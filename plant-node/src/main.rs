@@ -204,12 +204,12 @@ fn main() -> ExitCode {
                 };
                 Ok(model.steady_state(u, distance)?)
             })
-            .map(|y| {
+            .and_then(|y| {
                 let json = serde_json::json!({
                     "power_w": power, "flow_slm": flow, "distance_mm": distance,
                     "ts_c": y.ts_c, "tg_c": y.tg_c,
                 });
-                println!("{json}");
+                appj::outln!("{json}")
             }),
         Command::Variants { files } => variants::print_table(&files),
         Command::Simulate {
@@ -224,11 +224,5 @@ fn main() -> ExitCode {
             simulate::simulate(&model, &rows, noise, std::io::stdout().lock())
         })(),
     };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("plant-node: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    appj::cli::exit_code("plant-node", result)
 }

@@ -61,7 +61,7 @@ pub fn print_table(files: &[PathBuf]) -> anyhow::Result<()> {
         header += &format!(" Ts at {p} W, {q} slm, {d} mm |");
         rule += "---|";
     }
-    println!("{header} Ts step, 63 % |\n{rule}---|");
+    appj::outln!("{header} Ts step, 63 % |\n{rule}---|")?;
     let mut rows = vec![("built-in model".to_owned(), reference)];
     for f in &files {
         let name = f.file_stem().map_or_else(
@@ -85,7 +85,7 @@ pub fn print_table(files: &[PathBuf]) -> anyhow::Result<()> {
                 line += &format!(" {ts:.2} ({:+.2}) |", ts - base);
             }
         }
-        println!("{line} {:.2} s |", step_time_constant_s(&model)?);
+        appj::outln!("{line} {:.2} s |", step_time_constant_s(&model)?)?;
     }
     Ok(())
 }

@@ -231,6 +231,27 @@ fn variants_prints_every_shipped_plant_and_each_differs_by_a_degree() {
 }
 
 #[test]
+fn a_reader_that_closes_the_pipe_ends_a_table_quietly() {
+    // As `plant-node variants | head -0`: the read end is closed before the table is written.
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_plant-node"))
+        .arg("variants")
+        .current_dir(root)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{:?}: {stderr}", out.status);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(!stderr.contains("error"), "{stderr}");
+}
+
+#[test]
 fn steady_state_takes_a_plant_variant_and_refuses_a_bad_one() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .parent()

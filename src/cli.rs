@@ -1,0 +1,70 @@
+//! What the command-line tools (`appj`, `plant-node`, `controller-node`) share: writing
+//! their tables to standard output and the exit code.
+//!
+//! A reader that stops early (`appj bench | head`) closes the pipe. `println!` then panics
+//! ("failed printing to stdout"), because Rust ignores SIGPIPE; here the write returns
+//! [`StdoutClosed`] instead, and [`exit_code`] ends the tool quietly and successfully, as the
+//! usual Unix tools do: the reader took what it wanted.
+
+use std::fmt::Arguments;
+use std::io::Write as _;
+use std::process::ExitCode;
+
+/// Standard output was closed by its reader before everything was written.
+#[derive(Debug, thiserror::Error)]
+#[error("standard output was closed by its reader")]
+pub struct StdoutClosed;
+
+/// Writes `args` to standard output; a closed pipe is [`StdoutClosed`], any other failure
+/// an I/O error.
+pub fn write_stdout(args: Arguments<'_>) -> anyhow::Result<()> {
+    let mut out = std::io::stdout().lock();
+    match out.write_fmt(args).and_then(|()| out.flush()) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Err(StdoutClosed.into()),
+        Err(e) => Err(anyhow::Error::new(e).context("writing to standard output")),
+    }
+}
+
+/// `e`, or [`StdoutClosed`] when `e` comes from a broken pipe: for a command whose only
+/// pipe is standard output (the monitor, which writes its table through an `io::Write`).
+pub fn closed_stdout_is_quiet(e: anyhow::Error) -> anyhow::Error {
+    let broken_pipe = e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    });
+    if broken_pipe {
+        StdoutClosed.into()
+    } else {
+        e
+    }
+}
+
+/// `println!` that returns an `anyhow::Result` (see [`write_stdout`]) instead of panicking.
+#[macro_export]
+macro_rules! outln {
+    ($($arg:tt)*) => {
+        $crate::cli::write_stdout(format_args!("{}\n", format_args!($($arg)*)))
+    };
+}
+
+/// `print!` that returns an `anyhow::Result` (see [`write_stdout`]) instead of panicking.
+#[macro_export]
+macro_rules! out {
+    ($($arg:tt)*) => {
+        $crate::cli::write_stdout(format_args!($($arg)*))
+    };
+}
+
+/// The exit code of `tool` for `result`: success; success when the reader closed standard
+/// output; otherwise the error on standard error as `tool: error: …` and failure.
+pub fn exit_code(tool: &str, result: anyhow::Result<()>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) if e.chain().any(|c| c.is::<StdoutClosed>()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{tool}: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
