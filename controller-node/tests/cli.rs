@@ -1,9 +1,6 @@
 //! The `controller-node` binary, run as a user or a launch script runs it.
 
-#[path = "../../tests/support/process.rs"]
-mod process;
-
-use process::{endpoint, free_port, Daemon, Signal};
+use crate::process::{endpoint, free_port, Daemon, Signal};
 use std::path::Path;
 use std::time::Duration;
 

@@ -4,12 +4,9 @@
 //! clean shutdown, as a crash): the standby must answer within 0.5 s, no measurement may be
 //! answered by both, and the plant's watchdog must never trip.
 
-#[path = "../../tests/support/process.rs"]
-mod process;
-
+use crate::process::{endpoint, free_port, Daemon, Signal};
 use appj::node::plant::{run_plant, PlantSettings};
 use appj_msgs::{decode, topic_key, JetId, Setpoint, Topic};
-use process::{endpoint, free_port, Daemon, Signal};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -96,7 +93,7 @@ fn a_killed_controller_process_is_replaced_by_its_standby_within_half_a_second()
     second.expect_log("active controller of the jet", Duration::from_secs(5));
     let _ = second.stop_cleanly(Signal::SIGINT);
 
-    let twice = process::answered_more_than_once(seen.iter().map(|(_, sp)| sp));
+    let twice = crate::process::answered_more_than_once(seen.iter().map(|(_, sp)| sp));
     assert!(twice.is_empty(), "measurements answered twice: {twice:?}");
     let first_id = seen[0].1.controller;
     let takeover = seen

@@ -1,9 +1,6 @@
 //! The `plant-node` command-line tools, run as a user would.
 
-#[path = "../../tests/support/process.rs"]
-mod process;
-
-use process::{endpoint, free_port, Daemon, Signal};
+use crate::process::{endpoint, free_port, Daemon, Signal};
 use std::io::Write;
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;

@@ -5,9 +5,7 @@
 //! controller must follow it and be back in charge within T_ini + 1 samples, and nothing
 //! addressed to the first run may be applied in the second.
 
-#[path = "../../tests/support/process.rs"]
-mod process;
-
+use crate::process::{endpoint, free_port, Daemon};
 use appj::control::factory::{build, ControllerKind, ControllerSources};
 use appj::control::{ControlConfig, ObjectiveKind};
 use appj::limits::INPUT_BOUNDS;
@@ -15,7 +13,6 @@ use appj::node::controller::{run_controller, ControllerCore, ControllerSettings,
 use appj::node::net::loopback_config;
 use appj::plant::Inputs;
 use appj_msgs::{decode, topic_key, ControllerStats, JetId, Measurement, Setpoint, Topic};
-use process::{endpoint, free_port, Daemon};
 use std::path::Path;
 use std::time::Duration;
 
