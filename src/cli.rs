@@ -56,6 +56,24 @@ macro_rules! out {
     };
 }
 
+/// Parses a range of input holds, `MIN:MAX` samples with 1 ≤ MIN ≤ MAX (`--input-hold` of
+/// `appj gen-data` and `appj identify`).
+pub fn parse_hold(s: &str) -> Result<(usize, usize), String> {
+    let (lo, hi) = s
+        .split_once(':')
+        .ok_or_else(|| format!("expected MIN:MAX samples, got {s:?}"))?;
+    let parse = |v: &str| {
+        v.trim()
+            .parse::<usize>()
+            .map_err(|e| format!("{v:?} is not a number of samples: {e}"))
+    };
+    let (lo, hi) = (parse(lo)?, parse(hi)?);
+    if lo == 0 || hi < lo {
+        return Err(format!("need 1 ≤ MIN ≤ MAX, got {lo}:{hi}"));
+    }
+    Ok((lo, hi))
+}
+
 /// The exit code of `tool` for `result`: success; success when the reader closed standard
 /// output; otherwise the error on standard error as `tool: error: …` and failure.
 pub fn exit_code(tool: &str, result: anyhow::Result<()>) -> ExitCode {
@@ -65,6 +83,20 @@ pub fn exit_code(tool: &str, result: anyhow::Result<()>) -> ExitCode {
         Err(e) => {
             eprintln!("{tool}: error: {e:#}");
             ExitCode::FAILURE
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_hold;
+
+    #[test]
+    fn input_hold_parses_min_max_and_refuses_the_rest() {
+        assert_eq!(parse_hold("1:40"), Ok((1, 40)));
+        assert_eq!(parse_hold(" 5 : 5 "), Ok((5, 5)));
+        for bad in ["40", "0:10", "10:5", "a:3", "1:"] {
+            assert!(parse_hold(bad).is_err(), "{bad:?} accepted");
         }
     }
 }

@@ -433,7 +433,7 @@ struct IdentifyArgs {
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Shortest and longest hold of each random input, samples, as `MIN:MAX` [default: 1:20].
-    #[arg(long, value_parser = parse_hold)]
+    #[arg(long, value_parser = appj::cli::parse_hold)]
     input_hold: Option<(usize, usize)>,
     /// The power is lowered when the measured Ts, or the level it is heading for, comes within
     /// this of its bound (42.5 °C), °C.
@@ -754,24 +754,8 @@ struct DataGenArgs {
     data_seed: u64,
     /// Shortest and longest hold of each random input when data are generated, samples, as
     /// `MIN:MAX` [default: 1:20].
-    #[arg(long, value_parser = parse_hold)]
+    #[arg(long, value_parser = appj::cli::parse_hold)]
     input_hold: Option<(usize, usize)>,
-}
-
-fn parse_hold(s: &str) -> Result<(usize, usize), String> {
-    let (lo, hi) = s
-        .split_once(':')
-        .ok_or_else(|| format!("expected MIN:MAX samples, got {s:?}"))?;
-    let parse = |v: &str| {
-        v.trim()
-            .parse::<usize>()
-            .map_err(|e| format!("{v:?} is not a number of samples: {e}"))
-    };
-    let (lo, hi) = (parse(lo)?, parse(hi)?);
-    if lo == 0 || hi < lo {
-        return Err(format!("need 1 ≤ MIN ≤ MAX, got {lo}:{hi}"));
-    }
-    Ok((lo, hi))
 }
 
 impl DataGenArgs {
@@ -1130,39 +1114,4 @@ fn run(cli: Cli) -> Result<()> {
 fn main() -> ExitCode {
     appj::node::init_logging();
     appj::cli::exit_code("appj", run(Cli::parse()))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::{parse_hold, Cli, Command};
-    use clap::Parser;
-    use std::path::Path;
-
-    #[test]
-    fn experiment_models_default_to_the_root_and_can_be_replaced() {
-        let sources = |args: &[&str]| {
-            let cli =
-                Cli::try_parse_from(["appj", "experiment", "tracking"].iter().chain(args)).unwrap();
-            let Command::Experiment(a) = cli.command else {
-                panic!("not an experiment");
-            };
-            a.sources()
-        };
-        let shipped = sources(&["--root", "/r"]);
-        assert_eq!(shipped.npv_model, Path::new("/r/models/npv-c3"));
-        assert_eq!(shipped.neural_model, Path::new("/r/models/neural-dnn"));
-        let other = sources(&["--root", "/r", "--model", "/m/c3k", "--dnn-model", "/m/dnn"]);
-        assert_eq!(other.npv_model, Path::new("/m/c3k"));
-        assert_eq!(other.neural_model, Path::new("/m/dnn"));
-        assert_eq!(other.data, shipped.data);
-    }
-
-    #[test]
-    fn input_hold_parses_min_max_and_refuses_the_rest() {
-        assert_eq!(parse_hold("1:40"), Ok((1, 40)));
-        assert_eq!(parse_hold(" 5 : 5 "), Ok((5, 5)));
-        for bad in ["40", "0:10", "10:5", "a:3", "1:"] {
-            assert!(parse_hold(bad).is_err(), "{bad:?} accepted");
-        }
-    }
 }

@@ -237,3 +237,51 @@ fn the_floor_command_prints_a_row_per_plant_and_refuses_a_missing_file() {
     let err = String::from_utf8_lossy(&missing.stderr);
     assert!(err.contains("no-such-jet.toml"), "{err}");
 }
+
+/// `appj experiment`'s models and data: under `--root` by default, each replaced by its own
+/// option; the path it could not load is named in the error, before anything runs.
+#[test]
+fn experiment_models_default_to_the_root_and_each_can_be_replaced() {
+    let out = crate::dashboard::tempdir("experiment-sources").join("out");
+    let refused = |args: &[&str]| {
+        let run = std::process::Command::new(env!("CARGO_BIN_EXE_appj"))
+            .args(["experiment", "tracking", "--root", "/no-root", "--out"])
+            .arg(&out)
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(!run.status.success(), "{args:?} ran");
+        String::from_utf8_lossy(&run.stderr).into_owned()
+    };
+    let cases: [(&[&str], &str); 5] = [
+        (
+            &["--controller", "npv"],
+            "/no-root/models/npv-c3/model.json",
+        ),
+        (
+            &["--controller", "npv", "--model", "/m/c3k"],
+            "/m/c3k/model.json",
+        ),
+        (
+            &["--controller", "neural"],
+            "/no-root/models/neural-dnn/model.json",
+        ),
+        (
+            &["--controller", "neural", "--dnn-model", "/m/dnn"],
+            "/m/dnn/model.json",
+        ),
+        (
+            &["--controller", "deepc", "--data", "/d/rec.csv"],
+            "/d/rec.csv",
+        ),
+    ];
+    for (args, path) in cases {
+        let err = refused(args);
+        assert!(err.contains(path), "{args:?}: {err}");
+    }
+    assert!(
+        !out.exists(),
+        "a refused experiment wrote {}",
+        out.display()
+    );
+}
