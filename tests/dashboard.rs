@@ -3,7 +3,7 @@
 
 use crate::support::http::{get, post, post_json, EventStream};
 use crate::support::{
-    npv_controller, publisher_to, session, spawn_plant, subscriber_to, wait_for_token,
+    npv_controller, publisher_to, session, spawn_plant, subscriber_to, tempdir, wait_for_token,
 };
 use appj::node::controller::{run_controller, ControllerCore, ControllerSettings, Reference};
 use appj::node::dashboard::{feed::Jets, run_dashboard};
@@ -311,13 +311,4 @@ async fn the_dashboard_shows_a_malformed_payload_and_a_node_that_goes() {
     let _ = stop_dash.send(());
     dash.await.unwrap().unwrap();
     s.close().await.unwrap();
-}
-
-/// A fresh directory under the test target's temporary directory.
-pub fn tempdir(name: &str) -> std::path::PathBuf {
-    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join(format!("{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
 }

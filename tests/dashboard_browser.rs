@@ -6,10 +6,10 @@
 //! Needs `chromium` and `chromedriver` on the PATH: `launch-scripts/install-browser.sh`
 //! installs them (Debian's packages, with apt; `.ci/run` calls it).
 
-use crate::dashboard::{spawn_controller, spawn_dashboard, tempdir, wait_for_reference_in_stats};
+use crate::dashboard::{spawn_controller, spawn_dashboard, wait_for_reference_in_stats};
 use crate::support::process::free_port;
 use crate::support::webdriver::Client;
-use crate::support::{session, spawn_plant, subscriber_to, wait_for_token};
+use crate::support::{session, spawn_plant, subscriber_to, tempdir, wait_for_token};
 use appj::node::dashboard::feed::Jets;
 use appj::node::plant::PlantSettings;
 use appj_msgs::{JetId, Topic};

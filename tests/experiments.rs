@@ -242,7 +242,7 @@ fn the_floor_command_prints_a_row_per_plant_and_refuses_a_missing_file() {
 /// option; the path it could not load is named in the error, before anything runs.
 #[test]
 fn experiment_models_default_to_the_root_and_each_can_be_replaced() {
-    let out = crate::dashboard::tempdir("experiment-sources").join("out");
+    let out = crate::support::tempdir("experiment-sources").join("out");
     let refused = |args: &[&str]| {
         let run = std::process::Command::new(env!("CARGO_BIN_EXE_appj"))
             .args(["experiment", "tracking", "--root", "/no-root", "--out"])

@@ -222,6 +222,7 @@ fn main() -> ExitCode {
                 .with_context(|| format!("--noise-std must be finite and >= 0, got {noise_std}"))?;
             let rows = simulate::read_rows(std::io::stdin().lock())?;
             simulate::simulate(&model, &rows, noise, std::io::stdout().lock())
+                .map_err(appj::cli::closed_stdout_is_quiet)
         })(),
     };
     appj::cli::exit_code("plant-node", result)

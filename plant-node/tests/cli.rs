@@ -229,23 +229,31 @@ fn variants_prints_every_shipped_plant_and_each_differs_by_a_degree() {
 
 #[test]
 fn a_reader_that_closes_the_pipe_ends_a_table_quietly() {
-    // As `plant-node variants | head -0`: the read end is closed before the table is written.
+    // As `plant-node variants | head -0`: the read end is closed before anything is written.
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .parent()
         .unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_plant-node"))
-        .arg("variants")
-        .current_dir(root)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    drop(child.stdout.take());
-    let out = child.wait_with_output().unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{:?}: {stderr}", out.status);
-    assert!(!stderr.contains("panicked"), "{stderr}");
-    assert!(!stderr.contains("error"), "{stderr}");
+    let mut rows = String::from("power_w,flow_slm,distance_mm\n");
+    rows.push_str(&"3,1,4\n".repeat(200));
+    for (args, stdin) in [(&["variants"][..], ""), (&["simulate"][..], rows.as_str())] {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_plant-node"))
+            .args(args)
+            .current_dir(root)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        drop(child.stdout.take());
+        let mut input = child.stdin.take().unwrap();
+        input.write_all(stdin.as_bytes()).unwrap();
+        drop(input);
+        let out = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{args:?}: {:?}: {stderr}", out.status);
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+        assert!(!stderr.contains("error"), "{args:?}: {stderr}");
+    }
 }
 
 #[test]

@@ -160,3 +160,12 @@ pub async fn controller_ticket(
         .expect("declare a controller ticket");
     (ticket.id, token)
 }
+
+/// A fresh directory under the test target's temporary directory.
+pub fn tempdir(name: &str) -> std::path::PathBuf {
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
