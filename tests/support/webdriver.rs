@@ -1,4 +1,4 @@
-//! A W3C WebDriver client for the browser test: the nine commands it sends to chromedriver, as
+//! A W3C WebDriver client for the browser test: the ten commands it sends to chromedriver, as
 //! JSON over HTTP with ureq.
 //!
 //! Written here rather than taken from a WebDriver crate because the one available
