@@ -33,7 +33,11 @@ export CARGO_TARGET_DIR="$dir/target"
 start=$(date +%s.%N)
 elapsed() { awk -v s="$start" -v n="$(date +%s.%N)" 'BEGIN { printf "%.1f", n - s }'; }
 stamp() { while IFS= read -r line; do printf '%7s %s\n' "$(elapsed)" "$line"; done; }
-launch-scripts/run.sh --duration 10 2>&1 | stamp > "$dir/main.log"
+if ! launch-scripts/run.sh --duration 10 2>&1 | stamp > "$dir/main.log"; then
+  echo "fresh-build-time.sh: the main command failed; see $dir/main.log" >&2
+  tail -n 5 "$dir/main.log" >&2
+  exit 1
+fi
 first=$(awk '$NF == "converged" { print $1; exit }' "$dir/main.log")
 main_end=$(elapsed)
 set +e

@@ -38,18 +38,30 @@ impl std::fmt::Display for WebDriverError {
     }
 }
 
-/// One command, blocking: `body` is sent as JSON for POST; the answer's `value`.
-fn command(
-    agent: &ureq::Agent,
-    method: &str,
-    url: &str,
-    body: Option<Value>,
-) -> Result<Value, WebDriverError> {
-    let sent = match (method, body) {
-        ("POST", Some(body)) => agent.post(url).send_json(body),
-        ("GET", _) => agent.get(url).call(),
-        ("DELETE", _) => agent.delete(url).call(),
-        _ => return Err(WebDriverError(format!("{method} {url}: not a command"))),
+/// A WebDriver request: its HTTP method, with the JSON body a POST carries.
+enum Request {
+    Get,
+    Post(Value),
+    Delete,
+}
+
+impl Request {
+    fn method(&self) -> &'static str {
+        match self {
+            Request::Get => "GET",
+            Request::Post(_) => "POST",
+            Request::Delete => "DELETE",
+        }
+    }
+}
+
+/// One command, blocking: the answer's `value`.
+fn command(agent: &ureq::Agent, request: Request, url: &str) -> Result<Value, WebDriverError> {
+    let method = request.method();
+    let sent = match request {
+        Request::Post(body) => agent.post(url).send_json(body),
+        Request::Get => agent.get(url).call(),
+        Request::Delete => agent.delete(url).call(),
     };
     let mut answer = sent.map_err(|e| WebDriverError(format!("{method} {url}: {e}")))?;
     let status = answer.status().as_u16();
@@ -74,12 +86,11 @@ fn command(
 /// Runs a blocking command off the async runtime's workers (the nodes run on them).
 async fn off_runtime(
     agent: ureq::Agent,
-    method: &'static str,
+    request: Request,
     url: String,
-    body: Option<Value>,
 ) -> Result<Value, WebDriverError> {
-    let what = format!("{method} {url}");
-    tokio::task::spawn_blocking(move || command(&agent, method, &url, body))
+    let what = format!("{} {url}", request.method());
+    tokio::task::spawn_blocking(move || command(&agent, request, &url))
         .await
         .map_err(|e| WebDriverError(format!("{what}: {e}")))?
 }
@@ -94,9 +105,8 @@ impl Client {
             .into();
         let value = off_runtime(
             agent.clone(),
-            "POST",
+            Request::Post(json!({ "capabilities": { "alwaysMatch": capabilities } })),
             format!("{base}/session"),
-            Some(json!({ "capabilities": { "alwaysMatch": capabilities } })),
         )
         .await?;
         let session = value["sessionId"]
@@ -110,19 +120,14 @@ impl Client {
         })
     }
 
-    async fn send(
-        &self,
-        method: &'static str,
-        path: &str,
-        body: Option<Value>,
-    ) -> Result<Value, WebDriverError> {
+    async fn send(&self, request: Request, path: &str) -> Result<Value, WebDriverError> {
         let url = format!("{}/session/{}{path}", self.base, self.session);
-        off_runtime(self.agent.clone(), method, url, body).await
+        off_runtime(self.agent.clone(), request, url).await
     }
 
     /// Loads `url` and waits for the page to load.
     pub async fn goto(&self, url: &str) -> Result<(), WebDriverError> {
-        self.send("POST", "/url", Some(json!({ "url": url })))
+        self.send(Request::Post(json!({ "url": url })), "/url")
             .await
             .map(drop)
     }
@@ -131,9 +136,8 @@ impl Client {
     pub async fn find(&self, css: &str) -> Result<Element, WebDriverError> {
         let value = self
             .send(
-                "POST",
+                Request::Post(json!({ "using": "css selector", "value": css })),
                 "/element",
-                Some(json!({ "using": "css selector", "value": css })),
             )
             .await?;
         let id = value[ELEMENT_KEY]
@@ -149,16 +153,15 @@ impl Client {
     /// Runs `script` (a function body) in the page; what it returns.
     pub async fn execute(&self, script: &str) -> Result<Value, WebDriverError> {
         self.send(
-            "POST",
+            Request::Post(json!({ "script": script, "args": [] })),
             "/execute/sync",
-            Some(json!({ "script": script, "args": [] })),
         )
         .await
     }
 
     /// A screenshot of the window, PNG.
     pub async fn screenshot(&self) -> Result<Vec<u8>, WebDriverError> {
-        let value = self.send("GET", "/screenshot", None).await?;
+        let value = self.send(Request::Get, "/screenshot").await?;
         let encoded = value
             .as_str()
             .ok_or_else(|| WebDriverError(format!("screenshot: not a string: {value}")))?;
@@ -169,24 +172,19 @@ impl Client {
 
     /// Ends the session (the browser closes).
     pub async fn close(self) -> Result<(), WebDriverError> {
-        self.send("DELETE", "", None).await.map(drop)
+        self.send(Request::Delete, "").await.map(drop)
     }
 }
 
 impl Element {
-    async fn send(
-        &self,
-        method: &'static str,
-        what: &str,
-        body: Option<Value>,
-    ) -> Result<Value, WebDriverError> {
+    async fn send(&self, request: Request, what: &str) -> Result<Value, WebDriverError> {
         let path = format!("/element/{}/{what}", self.id);
-        self.client.send(method, &path, body).await
+        self.client.send(request, &path).await
     }
 
     /// The element's rendered text.
     pub async fn text(&self) -> Result<String, WebDriverError> {
-        let value = self.send("GET", "text", None).await?;
+        let value = self.send(Request::Get, "text").await?;
         value
             .as_str()
             .map(str::to_owned)
@@ -195,18 +193,18 @@ impl Element {
 
     /// Empties an input.
     pub async fn clear(&self) -> Result<(), WebDriverError> {
-        self.send("POST", "clear", Some(json!({}))).await.map(drop)
+        self.send(Request::Post(json!({})), "clear").await.map(drop)
     }
 
     /// Types `text` into the element.
     pub async fn send_keys(&self, text: &str) -> Result<(), WebDriverError> {
-        self.send("POST", "value", Some(json!({ "text": text })))
+        self.send(Request::Post(json!({ "text": text })), "value")
             .await
             .map(drop)
     }
 
     /// Clicks the element.
     pub async fn click(&self) -> Result<(), WebDriverError> {
-        self.send("POST", "click", Some(json!({}))).await.map(drop)
+        self.send(Request::Post(json!({})), "click").await.map(drop)
     }
 }
