@@ -8,7 +8,7 @@
 # against the targets; exits non-zero on a miss.
 #
 #   launch-scripts/fleet.sh [--jets 8] [--minutes 5] [--period 0.1] [--secure] [--release]
-#                           [--out DIR]
+#                           [--out DIR] [--no-latency-target]
 #
 # --jets     jets (default 8), spread over the three hosts
 # --minutes  wall-clock minutes of the run (default 5)
@@ -17,6 +17,10 @@
 #            with its role's user of configs/zenoh/users.txt, the router enforces the rules
 # --release  the release binaries
 # --out      directory for the logs, the recordings and report.md (default runs/fleet-<timestamp>)
+# --no-latency-target
+#            report the latency p99 without judging it; every other target still decides the
+#            exit status. For CI, where a debug build of 8 jets shares two cores with other jobs
+#            and the 10 ms is a benchmark's figure, not a test's.
 #
 # Needs root (ip netns, a bridge, veth pairs); everything it creates is named af<pid>-* and is
 # removed when it ends. Addresses: 10.77.0.1 the router, .11–.13 the hosts, .20 the monitors.
@@ -27,6 +31,7 @@ period=0.1
 profile=debug
 secure=0
 out=""
+latency_target=1
 while [ $# -gt 0 ]; do
   case "$1" in
     --jets) jets="$2"; shift 2 ;;
@@ -35,7 +40,8 @@ while [ $# -gt 0 ]; do
     --release) profile=release; shift ;;
     --out) out="$2"; shift 2 ;;
     --secure) secure=1; shift ;;
-    -h|--help) sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --no-latency-target) latency_target=0; shift ;;
+    -h|--help) sed -n '2,26p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "fleet.sh: unknown option $1 (try --help)" >&2; exit 2 ;;
   esac
 done
@@ -192,7 +198,8 @@ for k in $(seq 1 "$jets"); do
     END { if (start == "" || solved == "") print "none"; else print solved - start }' "$csv")
   trips=$(sed -n 's/.*watchdog_trips: \([0-9]*\).*/\1/p' "$out/plant-$jet.log" | tail -n 1)
   echo "| $jet | ${rows:-0} | ${converged:-0} | ${p99:-} | $misses | ${trips:-?} | $back |" >>"$report"
-  if [ -z "$p99" ] || awk -v p="$p99" 'BEGIN { exit !(p >= 10) }' || [ "$misses" != 0 ] ||
+  if [ -z "$p99" ] || { [ "$latency_target" = 1 ] && awk -v p="$p99" 'BEGIN { exit !(p >= 10) }'; } ||
+     [ "$misses" != 0 ] ||
      [ "${trips:-}" != 1 ] || [ "$back" = none ] || [ "$back" -gt $(( t_ini + 2 )) ]; then
     miss=1
   fi
@@ -203,7 +210,8 @@ grep -q 'active controller of the jet' "$out/standby-jet-1.log" && took_over=yes
 {
   echo
   echo "jet-1's standby took over after the kill: $took_over"
-  echo "targets: latency p99 < 10 ms and 0 deadline misses on every jet; one watchdog trip per plant (the router's 3 s outage, none at the kill); back in charge within T_ini + 2 = $(( t_ini + 2 )) samples of the router's return"
+  if [ "$latency_target" = 1 ]; then latency="latency p99 < 10 ms and "; else latency="latency reported, not judged; "; fi
+  echo "targets: ${latency}0 deadline misses on every jet; one watchdog trip per plant (the router's 3 s outage, none at the kill); back in charge within T_ini + 2 = $(( t_ini + 2 )) samples of the router's return"
 } >>"$report"
 {
   echo

@@ -26,6 +26,7 @@ use appj_msgs::{
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use serde::de::DeserializeOwned;
 
 /// What one decoder did with its cases.
 #[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
@@ -103,7 +104,7 @@ fn random_f64(rng: &mut ChaCha8Rng) -> f64 {
 /// A valid encoding of a random message of each binary kind.
 fn valid_binary(rng: &mut ChaCha8Rng, kind: u8) -> Vec<u8> {
     match kind {
-        Measurement::KIND => encode(&Measurement {
+        <Measurement>::KIND => encode(&Measurement {
             jet: random_jet(rng),
             run_id: rng.random(),
             seq: rng.random(),
@@ -149,7 +150,7 @@ fn mutate_binary(rng: &mut ChaCha8Rng, mut b: Vec<u8>, other: &[u8]) -> Vec<u8> 
         }
         6 => b.extend((0..rng.random_range(1..4)).map(|_| rng.random::<u8>())),
         // The jet-id length of a measurement as a two- or three-byte varint.
-        7 if len > 3 && b[1] == Measurement::KIND => {
+        7 if len > 3 && b[1] == <Measurement>::KIND => {
             let n = b[2];
             let long: &[u8] = if rng.random() {
                 &[n | 0x80, 0x00]
@@ -178,7 +179,7 @@ fn mutate_binary(rng: &mut ChaCha8Rng, mut b: Vec<u8>, other: &[u8]) -> Vec<u8> 
 }
 
 /// The binary contract: accepted means canonical (re-encodes to exactly the input).
-fn binary_verdict<M: Message + std::fmt::Debug>(bytes: &[u8]) -> Verdict {
+fn binary_verdict<M: Message + DeserializeOwned>(bytes: &[u8]) -> Verdict {
     match decode::<M>(bytes) {
         Err(_) => Verdict::Refused,
         Ok(m) if encode(&m) == bytes => Verdict::Accepted,
@@ -186,10 +187,24 @@ fn binary_verdict<M: Message + std::fmt::Debug>(bytes: &[u8]) -> Verdict {
     }
 }
 
-fn fuzz_binary<M: Message + std::fmt::Debug>(
+/// The measurement's contract, for both decodings: the owned one and the one the controller
+/// node uses, which borrows the jet id from the payload. They must accept the same bytes as
+/// the same measurement.
+fn measurement_verdict(bytes: &[u8]) -> Verdict {
+    let owned = decode::<Measurement>(bytes);
+    let borrowed = decode::<Measurement<&str>>(bytes);
+    match (&owned, &borrowed) {
+        (Ok(o), Ok(b)) if o.jet != b.jet || encode(o) != encode(b) => Verdict::Invalid,
+        (Ok(_), Err(_)) | (Err(_), Ok(_)) => Verdict::Invalid,
+        _ => binary_verdict::<Measurement>(bytes),
+    }
+}
+
+fn fuzz_binary<M: Message + DeserializeOwned>(
     name: &'static str,
     rng: &mut ChaCha8Rng,
     cases: u64,
+    verdict: fn(&[u8]) -> Verdict,
 ) -> FuzzReport {
     let mut report = FuzzReport {
         decoder: name,
@@ -208,7 +223,7 @@ fn fuzz_binary<M: Message + std::fmt::Debug>(
         if rng.random_range(0..3) == 0 {
             input = mutate_binary(rng, input, &other);
         }
-        run_case(&mut report, &input, binary_verdict::<M>);
+        run_case(&mut report, &input, verdict);
     }
     report
 }
@@ -458,9 +473,24 @@ pub fn fuzz(binary_cases: u64, text_cases: u64, seed: u64) -> Vec<FuzzReport> {
     let hook = std::panic::take_hook();
     std::panic::set_hook(Box::new(|_| {}));
     let reports = vec![
-        fuzz_binary::<Measurement>("measurement (binary)", &mut rng, binary_cases),
-        fuzz_binary::<Setpoint>("setpoint (binary)", &mut rng, binary_cases),
-        fuzz_binary::<ReferenceChange>("reference change (binary)", &mut rng, binary_cases),
+        fuzz_binary::<Measurement>(
+            "measurement (binary)",
+            &mut rng,
+            binary_cases,
+            measurement_verdict,
+        ),
+        fuzz_binary::<Setpoint>(
+            "setpoint (binary)",
+            &mut rng,
+            binary_cases,
+            binary_verdict::<Setpoint>,
+        ),
+        fuzz_binary::<ReferenceChange>(
+            "reference change (binary)",
+            &mut rng,
+            binary_cases,
+            binary_verdict::<ReferenceChange>,
+        ),
         fuzz_text(
             "bridge measurement line (JSON)",
             &mut rng,
@@ -533,7 +563,7 @@ mod tests {
     #[test]
     fn the_binary_oracle_catches_a_non_canonical_acceptance() {
         let good = encode(&Measurement {
-            jet: "jet0".into(),
+            jet: "jet0".to_string(),
             run_id: 1,
             seq: 2,
             t_valid_ns: 3,
@@ -544,10 +574,7 @@ mod tests {
         let long = [&good[..2], &[0x84, 0x00], &good[3..]].concat();
         // Postcard alone reads it; the contract refuses it.
         assert!(postcard::from_bytes::<Measurement>(&long[2..]).is_ok());
-        assert!(matches!(
-            binary_verdict::<Measurement>(&long),
-            Verdict::Refused
-        ));
+        assert!(matches!(measurement_verdict(&long), Verdict::Refused));
         let lax = |b: &[u8]| match postcard::from_bytes::<Measurement>(&b[2..]) {
             Ok(m) if encode(&m) == b => Verdict::Accepted,
             Ok(_) => Verdict::Invalid,

@@ -1,9 +1,10 @@
 //! The hot paths allocate nothing after warm-up: the network's (set_context, evaluate,
-//! evaluate_with_jacobian and the physical Jacobian) and a whole NPV-DeePC control step on the
-//! shipped model and configuration (SQP, QP assembly, line search, extrapolation), except for
-//! the one allocation Clarabel 0.11 makes inside each solve (its timer tree: resetting the
-//! `solve` timer drops the child timers, which the next solve inserts again, 404 bytes). A
-//! counting global allocator proves it. Kept in its own test binary with a single test, so no other test runs
+//! evaluate_with_jacobian and the physical Jacobian), a whole NPV-DeePC control step on the
+//! shipped model and configuration (SQP, QP assembly, line search, extrapolation) and the
+//! controller node's per-step path around it (decoding the measurement, the window, encoding the
+//! setpoint and the statistics record), except for the one allocation Clarabel 0.11 makes inside
+//! each solve (its timer tree: resetting the `solve` timer drops the child timers, which the
+//! next solve inserts again, 404 bytes). A counting global allocator proves it. Kept in its own test binary with a single test, so no other test runs
 //! (and allocates) in the same process.
 
 use appj::data::{Horizons, Scalers, SignalScaler};
@@ -37,6 +38,7 @@ fn quietest(mut f: impl FnMut()) -> usize {
 fn hot_paths_do_not_allocate() {
     network_hot_path();
     control_step();
+    controller_node_step();
 }
 
 /// Steps of NPV-DeePC through reference changes (several SQP iterations, extrapolations) after
@@ -122,6 +124,95 @@ fn control_step() {
     );
     // Reference changes of 3–4 °C: the steps iterate, so the SQP loop itself was measured.
     assert!(qp_solves > 2 * requests.len(), "{qp_solves} SQP iterations");
+}
+
+/// The controller node's per-step path on the shipped NPV-DeePC: a measurement payload decoded,
+/// the window and the request rewritten, the control step, the setpoint and the statistics
+/// record encoded into the publisher's buffers. What follows is Zenoh's: its `put` takes the
+/// bytes as an owned buffer, and allocates inside.
+fn controller_node_step() {
+    use appj::control::factory::{build, ControllerKind, ControllerSources};
+    use appj::control::{ControlConfig, ObjectiveKind, StepStatus};
+    use appj::node::controller::{ControllerCore, ControllerSettings, Reference};
+    use appj_msgs::{encode, encode_into, Measurement};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let config = ControlConfig::load(&root.join("configs/control.toml")).unwrap();
+    let controller = build(
+        ControllerKind::Npv,
+        ObjectiveKind::Tracking,
+        &config,
+        &ControllerSources::shipped(root),
+        None,
+    )
+    .unwrap();
+    // Reference steps every 2.5 s of model time (5 samples), so that the measured steps iterate.
+    let settings = ControllerSettings {
+        reference: Reference::Steps(
+            (0..8)
+                .map(|k| (2.5 * k as f64, [37.0, 40.5, 38.0, 41.0][k % 4]))
+                .collect(),
+        ),
+        ..ControllerSettings::default()
+    };
+    let mut core = ControllerCore::new(settings, controller);
+    let now_ns = 1_000_000_000_000u64;
+    // The payloads are the plant's, built before the regions.
+    let payloads: Vec<Vec<u8>> = (0..40u64)
+        .map(|seq| {
+            encode(&Measurement {
+                jet: appj_msgs::DEFAULT_JET.to_string(),
+                run_id: 7,
+                seq,
+                t_valid_ns: now_ns + seq * 500_000_000,
+                ts_c: 36.0 + 0.05 * seq as f64,
+                tg_c: 55.0,
+                distance_mm: 4.0,
+            })
+        })
+        .collect();
+    let (mut setpoint_bytes, mut stats_bytes) = (Vec::new(), Vec::new());
+    let mut step = |payload: &[u8], seq: u64| {
+        let reply = core
+            .on_payload(payload, now_ns + seq * 500_000_000)
+            .expect("an active controller answers every measurement");
+        encode_into(&reply.setpoint, &mut setpoint_bytes);
+        core.record(&reply, std::time::Duration::from_millis(2))
+            .write_json(&mut stats_bytes);
+        (reply.status, reply.iterations as usize)
+    };
+    // Warm-up: the window fills, the first plan and the buffers get their room.
+    for (seq, p) in payloads.iter().enumerate().take(15) {
+        step(p, seq as u64);
+    }
+    // Five windows of five steps after the warm-up; the fewest excess allocations of them
+    // (as in `quietest`: the harness's thread may allocate in one window).
+    let mut qp_solves = 0;
+    let excess = (0..5)
+        .map(|window| {
+            let region = Region::new(GLOBAL);
+            let mut solves = 0;
+            let first = 15 + 5 * window;
+            for (seq, payload) in payloads.iter().enumerate().skip(first).take(5) {
+                let (status, iterations) = step(payload, seq as u64);
+                assert!(
+                    matches!(status, StepStatus::Converged | StepStatus::MaxIterations),
+                    "{status:?}"
+                );
+                solves += iterations;
+            }
+            let st = region.change();
+            qp_solves += solves;
+            (st.allocations + st.reallocations) as i64 - solves as i64
+        })
+        .min()
+        .expect("five windows");
+    assert!(
+        excess <= 0,
+        "{excess} allocations in five controller-node steps beyond Clarabel's one per QP"
+    );
+    // The references step every five samples: the SQP iterated.
+    assert!(qp_solves > 25, "{qp_solves} SQP iterations in 25 steps");
+    assert!(!setpoint_bytes.is_empty() && stats_bytes.starts_with(b"{"));
 }
 
 fn network_hot_path() {

@@ -18,13 +18,18 @@ pub struct JetIdError(pub String);
 impl JetId {
     /// Validates `id`.
     pub fn new(id: &str) -> Result<Self, JetIdError> {
+        Self::check(id).map(|()| Self(id.to_owned()))
+    }
+
+    /// Checks that `id` is a valid jet id without keeping it (allocates only for the error).
+    pub fn check(id: &str) -> Result<(), JetIdError> {
         let ok = !id.is_empty()
             && id.len() <= 64
             && id
                 .bytes()
                 .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
         if ok {
-            Ok(Self(id.to_owned()))
+            Ok(())
         } else {
             Err(JetIdError(id.to_owned()))
         }

@@ -15,7 +15,6 @@ pub use keys::{
 };
 pub use stats::{ControllerStats, StepStatus, STATS_SCHEMA_VERSION};
 
-use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 /// Version of the binary layouts; bumped on any change of a layout. Version 3 added the
@@ -38,7 +37,9 @@ pub type RunId = u32;
 pub type ControllerId = u32;
 
 /// A binary wire message: its kind byte and a check of what the layout alone cannot express.
-pub trait Message: Serialize + DeserializeOwned {
+/// [`decode`] reads any message that also implements `Deserialize` for the bytes' lifetime, so
+/// a message with a borrowed field (`Measurement<&str>`) decodes without allocating.
+pub trait Message: Serialize {
     /// The kind byte that follows the version byte.
     const KIND: u8;
     /// The message's name in errors.
@@ -50,10 +51,13 @@ pub trait Message: Serialize + DeserializeOwned {
 }
 
 /// A measurement of the jet, published by the plant node (or a hardware bridge) every period.
+///
+/// The jet id is a `String` by default; a receiver on its hot path decodes a
+/// `Measurement<&str>`, which borrows it from the payload (the layout is the same).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Measurement {
+pub struct Measurement<J = String> {
     /// The jet this measurement is of (also in the key expression).
-    pub jet: String,
+    pub jet: J,
     /// The run of the plant node or bridge that took it (see [`RunId`]).
     #[serde(with = "postcard::fixint::le")]
     pub run_id: RunId,
@@ -71,11 +75,11 @@ pub struct Measurement {
     pub distance_mm: f64,
 }
 
-impl Message for Measurement {
+impl<J: AsRef<str> + Serialize> Message for Measurement<J> {
     const KIND: u8 = 1;
     const NAME: &'static str = "measurement";
     fn check(&self) -> Result<(), String> {
-        JetId::new(&self.jet).map(|_| ()).map_err(|e| e.to_string())
+        JetId::check(self.jet.as_ref()).map_err(|e| e.to_string())
     }
 }
 
@@ -188,15 +192,50 @@ fn version_hint(found: u8) -> &'static str {
 
 /// Encodes a message: version byte, kind byte, postcard body.
 pub fn encode<M: Message>(message: &M) -> Vec<u8> {
-    let mut bytes = vec![SCHEMA_VERSION, M::KIND];
-    // Serialising these plain structs into a Vec cannot fail.
-    let body = postcard::to_stdvec(message).expect("postcard serialises plain structs");
-    bytes.extend_from_slice(&body);
+    // Room for the longest message (a measurement with a 64-character jet id is 111 bytes):
+    // one allocation.
+    let mut bytes = Vec::with_capacity(128);
+    encode_into(message, &mut bytes);
     bytes
 }
 
+/// Encodes a message into `bytes`, replacing what it held; allocates only when `bytes` has too
+/// little capacity, so a publisher that keeps one buffer encodes without allocating.
+pub fn encode_into<M: Message>(message: &M, bytes: &mut Vec<u8>) {
+    bytes.clear();
+    bytes.extend_from_slice(&[SCHEMA_VERSION, M::KIND]);
+    let buffer = std::mem::take(bytes);
+    // Serialising these plain structs into a Vec cannot fail.
+    *bytes = postcard::to_extend(message, buffer).expect("postcard serialises plain structs");
+}
+
+/// A postcard flavor that compares what is serialised with `expected` instead of keeping it,
+/// for the canonical-layout check of [`decode`] without a buffer. postcard's flavors all store
+/// or transform the bytes; a comparison is two short methods.
+struct SameBytes<'a> {
+    expected: &'a [u8],
+    at: usize,
+    same: bool,
+}
+
+impl postcard::ser_flavors::Flavor for SameBytes<'_> {
+    type Output = bool;
+
+    fn try_push(&mut self, byte: u8) -> postcard::Result<()> {
+        self.same &= self.expected.get(self.at) == Some(&byte);
+        self.at += 1;
+        Ok(())
+    }
+
+    fn finalize(self) -> postcard::Result<bool> {
+        Ok(self.same && self.at == self.expected.len())
+    }
+}
+
 /// Decodes a message, refusing another version or kind, a malformed body and trailing bytes.
-pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
+/// Allocates nothing beyond what the message's own fields need (none for `Measurement<&str>`,
+/// `Setpoint` and `ReferenceChange`).
+pub fn decode<'a, M: Message + Deserialize<'a>>(bytes: &'a [u8]) -> Result<M, DecodeError> {
     let name = M::NAME;
     let [version, kind, body @ ..] = bytes else {
         return Err(DecodeError::TooShort {
@@ -231,8 +270,16 @@ pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
     }
     // Postcard also reads varints written in more bytes than needed (`84 00` for 4); the
     // layout allows one encoding of each message, the one `encode` writes.
-    let canonical = postcard::to_stdvec(&message).expect("postcard serialises plain structs");
-    if canonical != body {
+    let canonical = postcard::serialize_with_flavor(
+        &message,
+        SameBytes {
+            expected: body,
+            at: 0,
+            same: true,
+        },
+    )
+    .expect("the comparison cannot fail");
+    if !canonical {
         return Err(DecodeError::Malformed {
             name,
             reason: "a length is not written in the fewest bytes (a jet id's length is one byte)"

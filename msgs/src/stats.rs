@@ -73,13 +73,16 @@ impl std::str::FromStr for StepStatus {
 }
 
 /// One control step's timing and outcome, with the rolling figures of the run so far.
+///
+/// The jet id is a `String` by default; the controller node builds a `ControllerStats<&str>`,
+/// which borrows its own id (the JSON is the same).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct ControllerStats {
+pub struct ControllerStats<J = String> {
     /// [`STATS_SCHEMA_VERSION`].
     pub version: u32,
     /// The jet.
-    pub jet: String,
+    pub jet: J,
     /// The plant run of the measurement this step answered.
     pub run_id: crate::RunId,
     /// Sequence number of the measurement this step answered.
@@ -106,12 +109,21 @@ pub struct ControllerStats {
     pub step_max_us: u64,
 }
 
-impl ControllerStats {
+impl<J: Serialize> ControllerStats<J> {
     /// The record as one line of JSON.
     pub fn to_json(&self) -> String {
         serde_json::to_string(self).expect("plain struct serialises")
     }
 
+    /// Writes the record as one line of JSON into `out`, replacing what it held; allocates only
+    /// when `out` has too little capacity.
+    pub fn write_json(&self, out: &mut Vec<u8>) {
+        out.clear();
+        serde_json::to_writer(&mut *out, self).expect("plain struct serialises");
+    }
+}
+
+impl ControllerStats {
     /// Reads a record, refusing another schema version, a missing or unknown field and a jet
     /// id that breaks the rules of [`crate::JetId`].
     pub fn from_json(bytes: &[u8]) -> Result<Self, String> {

@@ -32,6 +32,34 @@ fn measurement_golden_bytes() {
     assert_eq!(decode::<Measurement>(&golden).unwrap(), measurement());
 }
 
+/// The borrowed decoding the controller node uses reads the same measurement as the owned one,
+/// refuses what it refuses, and a reused buffer encodes the same bytes as `encode`.
+#[test]
+fn a_borrowed_measurement_and_a_reused_buffer_match_the_owned_forms() {
+    let bytes = encode(&measurement());
+    let borrowed = decode::<Measurement<&str>>(&bytes).unwrap();
+    assert_eq!(borrowed.jet, "jet0");
+    assert_eq!(encode(&borrowed), bytes);
+    let mut buffer = b"left over from a longer message".to_vec();
+    encode_into(&measurement(), &mut buffer);
+    assert_eq!(buffer, bytes);
+    // The jet id's length as the two-byte varint `84 00`: refused by both.
+    let mut long = bytes[..2].to_vec();
+    long.extend([0x84, 0x00]);
+    long.extend(&bytes[3..]);
+    assert!(decode::<Measurement>(&long).is_err());
+    assert!(decode::<Measurement<&str>>(&long).is_err());
+    // A jet id that breaks the rules, in a well-formed body.
+    let bad = encode(&Measurement {
+        jet: "jet/0",
+        ..borrowed
+    });
+    assert!(matches!(
+        decode::<Measurement<&str>>(&bad),
+        Err(DecodeError::Invalid { .. })
+    ));
+}
+
 #[test]
 fn setpoint_golden_bytes() {
     let sp = Setpoint {
@@ -309,7 +337,7 @@ proptest! {
     fn random_bodies_behind_a_valid_header_never_panic(
         body in proptest::collection::vec(any::<u8>(), 0..80),
     ) {
-        let mut bytes = vec![SCHEMA_VERSION, Measurement::KIND];
+        let mut bytes = vec![SCHEMA_VERSION, <Measurement>::KIND];
         bytes.extend(body);
         let _ = decode::<Measurement>(&bytes);
     }

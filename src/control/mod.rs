@@ -44,6 +44,38 @@ pub struct PastWindow {
 }
 
 impl PastWindow {
+    /// An empty window with room for `t_ini` pairs, so that [`PastWindow::push_keeping`] with
+    /// that `t_ini` never allocates.
+    pub fn with_capacity(t_ini: usize) -> Self {
+        Self {
+            u: Vec::with_capacity(t_ini),
+            y: Vec::with_capacity(t_ini),
+            d: Vec::with_capacity(t_ini),
+        }
+    }
+
+    /// Appends the pair `(u, y)` and the distance `d` of the newest interval and drops the
+    /// oldest pairs beyond the newest `keep`: the window of a stream of samples.
+    pub fn push_keeping(&mut self, keep: usize, u: Inputs, y: Outputs, d: f64) {
+        // The oldest go first, so that a window that holds `keep` pairs never grows past them.
+        let drop = (self.len() + 1).saturating_sub(keep).min(self.len());
+        self.u.drain(..drop);
+        self.y.drain(..drop);
+        self.d.drain(..drop);
+        if keep > 0 {
+            self.u.push(u);
+            self.y.push(y);
+            self.d.push(d);
+        }
+    }
+
+    /// Empties the window (after a gap in the samples), keeping its room.
+    pub fn clear(&mut self) {
+        self.u.clear();
+        self.y.clear();
+        self.d.clear();
+    }
+
     /// Number of pairs in the window.
     pub fn len(&self) -> usize {
         self.u.len()
@@ -98,6 +130,24 @@ pub enum Objective {
         /// Target dose CEM_T, CEM43 minutes.
         target_cem_min: f64,
     },
+}
+
+impl Objective {
+    /// Makes this a tracking objective with the references `ts_ref_c`, reusing the vector of
+    /// a tracking objective already held (no allocation once it has room for them).
+    pub fn set_tracking(&mut self, ts_ref_c: impl IntoIterator<Item = f64>) {
+        match self {
+            Objective::Tracking { ts_ref_c: held } => {
+                held.clear();
+                held.extend(ts_ref_c);
+            }
+            Objective::Dose { .. } => {
+                *self = Objective::Tracking {
+                    ts_ref_c: ts_ref_c.into_iter().collect(),
+                }
+            }
+        }
+    }
 }
 
 /// One control step's question.

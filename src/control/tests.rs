@@ -141,6 +141,70 @@ fn config(n: usize) -> ControlConfig {
     c
 }
 
+/// The window of a stream keeps the newest `T_ini` pairs, oldest first, in the room it was made
+/// with; a tracking objective is rewritten in its own vector.
+#[test]
+fn the_past_window_keeps_the_newest_pairs_in_place() {
+    let mut w = PastWindow::with_capacity(3);
+    let room = w.u.capacity();
+    for k in 0..7 {
+        let x = k as f64;
+        w.push_keeping(
+            3,
+            Inputs {
+                power_w: x,
+                flow_slm: 1.0,
+            },
+            Outputs {
+                ts_c: 30.0 + x,
+                tg_c: 50.0,
+            },
+            4.0 + x,
+        );
+        assert_eq!(w.len(), (k + 1).min(3));
+    }
+    assert_eq!(
+        w.u.iter().map(|u| u.power_w).collect::<Vec<_>>(),
+        [4.0, 5.0, 6.0]
+    );
+    assert_eq!(
+        w.y.iter().map(|y| y.ts_c).collect::<Vec<_>>(),
+        [34.0, 35.0, 36.0]
+    );
+    assert_eq!(w.d, [8.0, 9.0, 10.0]);
+    assert_eq!(w.u.capacity(), room);
+    w.validate(3).unwrap();
+    w.clear();
+    assert!(w.is_empty());
+
+    let mut objective = Objective::Tracking {
+        ts_ref_c: Vec::with_capacity(4),
+    };
+    let held = match &objective {
+        Objective::Tracking { ts_ref_c } => ts_ref_c.as_ptr(),
+        Objective::Dose { .. } => unreachable!(),
+    };
+    objective.set_tracking([37.0, 38.0, 39.0, 40.0]);
+    match &objective {
+        Objective::Tracking { ts_ref_c } => {
+            assert_eq!(ts_ref_c, &[37.0, 38.0, 39.0, 40.0]);
+            assert_eq!(ts_ref_c.as_ptr(), held);
+        }
+        Objective::Dose { .. } => panic!("not a tracking objective"),
+    }
+    let mut dose = Objective::Dose {
+        delivered_cem_min: 0.0,
+        target_cem_min: 0.25,
+    };
+    dose.set_tracking([38.0]);
+    assert_eq!(
+        dose,
+        Objective::Tracking {
+            ts_ref_c: vec![38.0]
+        }
+    );
+}
+
 #[test]
 fn toy_jacobian_matches_finite_differences() {
     for convex in [false, true] {

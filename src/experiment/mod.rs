@@ -9,8 +9,7 @@ pub mod suite;
 
 use crate::control::{Controller, Objective, PastWindow, StepRequest, StepStatus};
 use crate::plant::{
-    DistanceProfile, Inputs, MeasurementNoise, Outputs, Plant, PlantModel, ThermalDose,
-    SAMPLE_TIME_S,
+    DistanceProfile, MeasurementNoise, Plant, PlantModel, ThermalDose, SAMPLE_TIME_S,
 };
 use crate::scenario::{self, Reference};
 use serde::Serialize;
@@ -198,24 +197,19 @@ pub fn run_closed_loop(
     let mut plant = Plant::new(&spec.plant, u0, d0)?;
     let mut noise = MeasurementNoise::new(spec.noise_std_c, spec.noise_seed)
         .ok_or(RunError::Noise(spec.noise_std_c))?;
-    let mut window = PastWindow {
-        u: Vec::with_capacity(t_ini),
-        y: Vec::with_capacity(t_ini),
-        d: Vec::with_capacity(t_ini),
-    };
-    let push = |w: &mut PastWindow, u: Inputs, y: Outputs, d: f64| {
-        if w.u.len() == t_ini {
-            w.u.remove(0);
-            w.y.remove(0);
-            w.d.remove(0);
-        }
-        w.u.push(u);
-        w.y.push(y);
-        w.d.push(d);
+    // The question of each step, rewritten in place as the run goes.
+    let mut request = StepRequest {
+        past: PastWindow::with_capacity(t_ini),
+        objective: Objective::Tracking {
+            ts_ref_c: Vec::with_capacity(n),
+        },
+        last_input: u0,
+        distance_mm: d0,
+        continues: false,
     };
     for _ in 0..t_ini {
         let y = plant.advance(u0, d0, SAMPLE_TIME_S)?;
-        push(&mut window, u0, noise.measure(y), d0);
+        request.past.push_keeping(t_ini, u0, noise.measure(y), d0);
     }
     let mut last = u0;
     let mut true_dose = ThermalDose::default();
@@ -227,35 +221,29 @@ pub fn run_closed_loop(
         let t = k as f64 * SAMPLE_TIME_S;
         // The dose of interval k accrues at the Ts at its start (plant-model.md).
         true_dose.accumulate(ts_true_now, SAMPLE_TIME_S);
-        let ts_meas_now = window.y.last().map_or(ts_true_now, |y| y.ts_c);
+        let ts_meas_now = request.past.y.last().map_or(ts_true_now, |y| y.ts_c);
         measured_dose.accumulate(ts_meas_now, SAMPLE_TIME_S);
-        let objective = if spec.is_dose() {
-            Objective::Dose {
+        if spec.is_dose() {
+            request.objective = Objective::Dose {
                 delivered_cem_min: measured_dose.cem_min(),
                 target_cem_min: scenario::DOSE_TARGET_CEM_MIN,
-            }
+            };
         } else {
-            Objective::Tracking {
-                ts_ref_c: (1..=n)
-                    .map(|i| spec.reference.at(t + i as f64 * SAMPLE_TIME_S))
-                    .collect(),
-            }
-        };
+            request
+                .objective
+                .set_tracking((1..=n).map(|i| spec.reference.at(t + i as f64 * SAMPLE_TIME_S)));
+        }
         let d = spec.distance.at(t);
-        let request = StepRequest {
-            past: window.clone(),
-            objective,
-            last_input: last,
-            distance_mm: d,
-            continues: k > 0,
-        };
+        request.last_input = last;
+        request.distance_mm = d;
+        request.continues = k > 0;
         let outcome = controller.step(&request)?;
         debug_assert!(crate::limits::INPUT_BOUNDS.contains(outcome.input));
         fallbacks = outcome.fallbacks;
         let y_true = plant.advance(outcome.input, d, SAMPLE_TIME_S)?;
         let y_meas = noise.measure(y_true);
         ts_true_now = y_true.ts_c;
-        push(&mut window, outcome.input, y_meas, d);
+        request.past.push_keeping(t_ini, outcome.input, y_meas, d);
         last = outcome.input;
         let t_end = t + SAMPLE_TIME_S;
         rows.push(TraceRow {

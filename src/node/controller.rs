@@ -116,7 +116,7 @@ const TS_PLAUSIBLE_C: (f64, f64) = (-20.0, 200.0);
 const TG_PLAUSIBLE_C: (f64, f64) = (-20.0, 400.0);
 const DISTANCE_PLAUSIBLE_MM: (f64, f64) = (0.1, 50.0);
 
-fn plausible(m: &Measurement) -> bool {
+fn plausible(m: &Measurement<&str>) -> bool {
     let within = |x: f64, (lo, hi): (f64, f64)| x.is_finite() && x >= lo && x <= hi;
     within(m.ts_c, TS_PLAUSIBLE_C)
         && within(m.tg_c, TG_PLAUSIBLE_C)
@@ -137,8 +137,10 @@ pub struct ControllerCore {
     sample_age: super::clock::SampleAge,
     /// Earlier runs, newest last.
     retired_runs: VecDeque<RunId>,
-    /// Pairs `(u(j), y(j), d(j))`: input over interval j, output at its end, distance over it.
-    window: VecDeque<(Inputs, Outputs, f64)>,
+    /// The controller's question, kept between steps so that a step allocates nothing: its
+    /// `past` is the window of pairs `(u(j), y(j), d(j))` (input over interval j, output at its
+    /// end, distance over it), its objective's references are rewritten at every step.
+    request: StepRequest,
     last_seq: Option<u64>,
     /// The input sent in answer to `last_seq`, and that measurement's distance.
     last_sent: Option<(Inputs, f64)>,
@@ -171,14 +173,24 @@ impl std::fmt::Debug for ControllerCore {
 impl ControllerCore {
     /// A core around `controller`.
     pub fn new(settings: ControllerSettings, controller: Box<dyn Controller>) -> Self {
+        let hold = INPUT_BOUNDS.clamp(settings.hold_input);
+        let request = StepRequest {
+            past: PastWindow::with_capacity(controller.t_ini()),
+            objective: Objective::Tracking {
+                ts_ref_c: Vec::with_capacity(controller.horizon()),
+            },
+            last_input: hold,
+            distance_mm: 0.0,
+            continues: false,
+        };
         Self {
-            hold: INPUT_BOUNDS.clamp(settings.hold_input),
+            hold,
             settings,
             controller,
             run_id: None,
             sample_age: super::clock::SampleAge::default(),
             retired_runs: VecDeque::with_capacity(RETIRED_RUNS_KEPT),
-            window: VecDeque::new(),
+            request,
             last_seq: None,
             last_sent: None,
             start_seq: None,
@@ -275,8 +287,7 @@ impl ControllerCore {
 
     /// The Ts reference at model time `t_s`, °C.
     fn reference_at(&self, t_s: f64) -> f64 {
-        self.live_reference
-            .unwrap_or_else(|| self.settings.reference.at(t_s))
+        reference_at(self.live_reference, &self.settings.reference, t_s)
     }
 
     /// Model time of the measurement `seq`, s from the first valid measurement.
@@ -287,7 +298,7 @@ impl ControllerCore {
     }
 
     fn reset(&mut self) {
-        self.window.clear();
+        self.request.past.clear();
         self.last_sent = None;
         self.counters.resets += 1;
     }
@@ -342,7 +353,8 @@ impl ControllerCore {
     /// of the time of validity); returns the setpoint to publish, or `None` for a payload to
     /// drop.
     pub fn on_payload(&mut self, payload: &[u8], now_ns: u64) -> Option<StepReply> {
-        let m = match decode::<Measurement>(payload) {
+        // The jet id borrowed from the payload: a step allocates nothing.
+        let m = match decode::<Measurement<&str>>(payload) {
             Ok(m) => m,
             Err(e) => {
                 self.counters.malformed += 1;
@@ -396,15 +408,12 @@ impl ControllerCore {
             ts_c: m.ts_c,
             tg_c: m.tg_c,
         };
+        let t_ini = self.controller.t_ini();
         match self.last_sent.take() {
-            Some((u, d)) => self.window.push_back((u, y, d)),
+            Some((u, d)) => self.request.past.push_keeping(t_ini, u, y, d),
             // The input over the last interval is not known (a standby that missed the active
             // controller's answer): the window would not be one run of pairs.
-            None => self.window.clear(),
-        }
-        let t_ini = self.controller.t_ini();
-        while self.window.len() > t_ini {
-            self.window.pop_front();
+            None => self.request.past.clear(),
         }
         self.start_seq.get_or_insert(m.seq);
         if !self.active {
@@ -417,30 +426,23 @@ impl ControllerCore {
     /// Answers the newest measurement `seq` (distance `distance_mm`), whose pair is already in
     /// the window: the held input while the window fills, else the controller's step.
     fn step(&mut self, seq: u64, distance_mm: f64) -> StepReply {
-        if self.window.len() < self.controller.t_ini() {
+        if self.request.past.len() < self.controller.t_ini() {
             let reply = self.reply(seq, self.hold, StepStatus::Waiting);
             self.last_sent = Some((reply_input(&reply), distance_mm));
             return reply;
         }
-        let past = PastWindow {
-            u: self.window.iter().map(|p| p.0).collect(),
-            y: self.window.iter().map(|p| p.1).collect(),
-            d: self.window.iter().map(|p| p.2).collect(),
-        };
         let t = self.model_time(seq);
         let n = self.controller.horizon();
-        let ts_ref_c = (1..=n)
-            .map(|i| self.reference_at(t + i as f64 * SAMPLE_TIME_S))
-            .collect();
-        let request = StepRequest {
-            past,
-            objective: Objective::Tracking { ts_ref_c },
-            last_input: self.hold,
-            distance_mm,
-            continues: self.last_solved_seq.is_some_and(|s| s + 1 == seq),
-        };
+        // The fields apart, so that the references are written into the request held by `self`.
+        let (live, schedule) = (self.live_reference, &self.settings.reference);
+        self.request.objective.set_tracking(
+            (1..=n).map(|i| reference_at(live, schedule, t + i as f64 * SAMPLE_TIME_S)),
+        );
+        self.request.last_input = self.hold;
+        self.request.distance_mm = distance_mm;
+        self.request.continues = self.last_solved_seq.is_some_and(|s| s + 1 == seq);
         self.last_solved_seq = Some(seq);
-        let reply = match self.controller.step(&request) {
+        let reply = match self.controller.step(&self.request) {
             Ok(out) if !INPUT_BOUNDS.contains(out.input) => {
                 // A controller must not answer outside the bounds; if one does, its answer is
                 // not used.
@@ -479,7 +481,7 @@ impl ControllerCore {
     }
 
     /// The statistics record of a step that took `latency` from receipt to publication.
-    pub fn record(&mut self, reply: &StepReply, latency: Duration) -> ControllerStats {
+    pub fn record(&mut self, reply: &StepReply, latency: Duration) -> ControllerStats<&str> {
         let us = latency.as_micros() as u64;
         if latency > self.settings.period {
             self.counters.deadline_misses += 1;
@@ -487,7 +489,7 @@ impl ControllerCore {
         let _ = self.histogram.record(us.max(1));
         ControllerStats {
             version: STATS_SCHEMA_VERSION,
-            jet: self.settings.jet.to_string(),
+            jet: self.settings.jet.as_str(),
             run_id: reply.setpoint.run_id,
             seq: reply.setpoint.answers_seq,
             latency_us: us,
@@ -502,6 +504,12 @@ impl ControllerCore {
             step_max_us: self.histogram.max(),
         }
     }
+}
+
+/// The Ts reference at model time `t_s`, °C: the live one once an operator has set it, else
+/// the schedule's.
+fn reference_at(live: Option<f64>, schedule: &Reference, t_s: f64) -> f64 {
+    live.unwrap_or_else(|| schedule.at(t_s))
 }
 
 fn reply_input(r: &StepReply) -> Inputs {

@@ -47,7 +47,7 @@ fn m(seq: u64, ts: f64) -> Vec<u8> {
 
 fn m_of_run(run_id: u32, seq: u64, ts: f64) -> Vec<u8> {
     encode(&Measurement {
-        jet: "jet0".into(),
+        jet: "jet0".to_string(),
         run_id,
         seq,
         t_valid_ns: NOW,
@@ -329,7 +329,7 @@ fn a_restarted_plant_is_followed_from_its_first_sample_and_the_old_run_is_droppe
 
 fn m_at(seq: u64, t_valid_ns: u64) -> Vec<u8> {
     encode(&Measurement {
-        jet: "jet0".into(),
+        jet: "jet0".to_string(),
         run_id: RUN,
         seq,
         t_valid_ns,

@@ -203,7 +203,7 @@ mod tests {
     fn stats(jet: &str, status: StepStatus) -> Vec<u8> {
         ControllerStats {
             version: STATS_SCHEMA_VERSION,
-            jet: jet.into(),
+            jet: jet.to_string(),
             run_id: 1,
             seq: 3,
             latency_us: 1500,
@@ -225,7 +225,7 @@ mod tests {
     fn one_line_per_jet_with_its_nodes_last_values_and_the_active_controller() {
         let mut v = FleetView::default();
         let m = Measurement {
-            jet: "lab-1".into(),
+            jet: "lab-1".to_string(),
             run_id: 1,
             seq: 3,
             t_valid_ns: 0,
