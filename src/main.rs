@@ -1075,12 +1075,13 @@ fn run(cli: Cli) -> Result<()> {
                 &config,
                 &ControllerSources::shipped(".".as_ref()),
             )?;
-            appj::outln!("| controller | run | steps | mean ms | p50 ms | p90 ms | p99 ms | max ms | SQP iterations | most iterations | not converged |")?;
-            appj::outln!("|---|---|---|---|---|---|---|---|---|---|---|")?;
+            appj::outln!("| controller | mode | run | steps | mean ms | p50 ms | p90 ms | p99 ms | max ms | SQP iterations | most iterations | not converged | RMSE °C |")?;
+            appj::outln!("|---|---|---|---|---|---|---|---|---|---|---|---|---|")?;
             for r in &rows {
                 appj::outln!(
-                    "| {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {} |",
+                    "| {} | {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {} | {:.3} |",
                     r.controller,
+                    r.mode,
                     r.run,
                     r.steps,
                     r.mean_ms,
@@ -1090,7 +1091,8 @@ fn run(cli: Cli) -> Result<()> {
                     r.max_ms,
                     r.iterations_mean,
                     r.iterations_max,
-                    r.not_converged
+                    r.not_converged,
+                    r.rmse_c
                 )?;
             }
         }

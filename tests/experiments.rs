@@ -124,6 +124,42 @@ fn npv_deepc_keeps_tg_under_its_bound_at_reference_steps() {
     );
 }
 
+/// The benchmark times the neural controllers' converged SQP and their real-time iteration (one
+/// QP per sample) side by side, on `tracking` and on the step references; the RTI rows are one
+/// QP per step and track worse (docs/results.md, "Step time": 0.194 against 0.082 °C).
+#[test]
+fn the_bench_times_the_converged_sqp_and_the_real_time_iteration() {
+    let (config, sources) = shipped();
+    let rows =
+        appj::experiment::suite::bench_steps(&[ControllerKind::Npv], 1, &config, &sources).unwrap();
+    let keys: Vec<_> = rows.iter().map(|r| (r.mode, r.run)).collect();
+    assert_eq!(
+        keys,
+        [
+            ("converged", "tracking"),
+            ("converged", "steps"),
+            ("rti", "tracking"),
+            ("rti", "steps")
+        ]
+    );
+    for r in &rows {
+        assert_eq!(r.steps, 240, "{r:?}");
+        assert!(
+            r.p50_ms > 0.0 && r.p50_ms <= r.p99_ms && r.p99_ms <= r.max_ms,
+            "{r:?}"
+        );
+    }
+    let (converged, rti) = (&rows[0], &rows[2]);
+    assert_eq!((rti.iterations_mean, rti.iterations_max), (1.0, 1));
+    assert!(converged.iterations_mean > 2.0 && converged.not_converged == 0);
+    assert!(
+        (converged.rmse_c - 0.082).abs() < 0.005 && rti.rmse_c > converged.rmse_c + 0.05,
+        "converged {:.3} °C, rti {:.3} °C",
+        converged.rmse_c,
+        rti.rmse_c
+    );
+}
+
 /// `appj experiment --reference` runs the scenario on the given reference and records it in
 /// the traces; with the dose experiment, or a reference outside the Ts bounds, it is refused
 /// with the reason and writes nothing.

@@ -62,6 +62,47 @@ pub fn run_specs(
     Ok((traces, metrics))
 }
 
+/// Times `runs` runs of `spec` after a warm-up run.
+fn time_runs(
+    controller: &mut dyn crate::control::Controller,
+    spec: &super::RunSpec,
+    runs: usize,
+    kind: ControllerKind,
+    mode: &'static str,
+    run: &'static str,
+) -> anyhow::Result<StepTimes> {
+    use super::metrics::quantile;
+    super::run_closed_loop(controller, spec)?;
+    let mut times = Vec::new();
+    let (mut iterations, mut iterations_max, mut not_converged) = (0u64, 0, 0);
+    let mut rmse_c = f64::NAN;
+    for _ in 0..runs.max(1) {
+        let trace = super::run_closed_loop(controller, spec)?;
+        for r in &trace.rows {
+            times.push(r.step_ms);
+            iterations += u64::from(r.iterations);
+            iterations_max = iterations_max.max(r.iterations);
+            not_converged += usize::from(r.status != crate::control::StepStatus::Converged);
+        }
+        rmse_c = super::metrics::metrics(&trace).rmse_c;
+    }
+    Ok(StepTimes {
+        controller: kind.name(),
+        mode,
+        run,
+        steps: times.len(),
+        mean_ms: times.iter().sum::<f64>() / times.len() as f64,
+        p50_ms: quantile(&times, 0.5),
+        p90_ms: quantile(&times, 0.9),
+        p99_ms: quantile(&times, 0.99),
+        max_ms: quantile(&times, 1.0),
+        iterations_mean: iterations as f64 / times.len() as f64,
+        iterations_max,
+        not_converged,
+        rmse_c,
+    })
+}
+
 /// The step-reference run of the benchmark: the `tracking` run's distance with the reference
 /// jumping 2 and 3 °C. Its steps are where the SQP iterates most (the reference enters the
 /// 10-sample preview and the soft Ts bound becomes active), so they make the latency tail.
@@ -72,6 +113,9 @@ pub const BENCH_STEP_REFERENCE: &str = "0:38,25:40,50:37,75:41,100:38";
 pub struct StepTimes {
     /// Controller name.
     pub controller: &'static str,
+    /// How the SQP ran: `converged` (the configuration's iteration cap and tolerances) or
+    /// `rti` (the real-time iteration: one QP per sample, for the neural controllers).
+    pub mode: &'static str,
     /// The run timed: `tracking` or `steps` ([`BENCH_STEP_REFERENCE`]).
     pub run: &'static str,
     /// Steps timed.
@@ -92,18 +136,22 @@ pub struct StepTimes {
     pub iterations_max: u32,
     /// Steps that did not converge (iteration or time cap, fallback).
     pub not_converged: usize,
+    /// RMSE of the true Ts against the reference in the last timed run, °C: what the mode
+    /// costs the closed loop (the runs are noise-free, so every one is the same).
+    pub rmse_c: f64,
 }
 
 /// Times every control step of `runs` noise-free runs per controller and per run kind (the
 /// `tracking` scenario, and the same with [`BENCH_STEP_REFERENCE`]), after one warm-up run
-/// that is not counted.
+/// that is not counted. The neural controllers are timed twice: with the configuration's SQP
+/// (`converged`) and with one QP per sample (`rti`, `sqp.max_iterations` = 1), the
+/// real-time-iteration scheme of acados, whose tracking error the table shows beside it.
 pub fn bench_steps(
     kinds: &[ControllerKind],
     runs: usize,
     config: &ControlConfig,
     sources: &ControllerSources,
 ) -> anyhow::Result<Vec<StepTimes>> {
-    use super::metrics::quantile;
     let train = training_data(&sources.data)?;
     let tracking = super::RunSpec::for_scenario(super::ScenarioKind::Tracking, false, 7).remove(0);
     let steps = super::RunSpec {
@@ -113,33 +161,25 @@ pub fn bench_steps(
     };
     let mut table = Vec::new();
     for &kind in kinds {
-        let mut controller = build(kind, ObjectiveKind::Tracking, config, sources, Some(&train))?;
-        for (run, spec) in [("tracking", &tracking), ("steps", &steps)] {
-            super::run_closed_loop(controller.as_mut(), spec)?;
-            let mut times = Vec::new();
-            let (mut iterations, mut iterations_max, mut not_converged) = (0u64, 0, 0);
-            for _ in 0..runs.max(1) {
-                let trace = super::run_closed_loop(controller.as_mut(), spec)?;
-                for r in &trace.rows {
-                    times.push(r.step_ms);
-                    iterations += u64::from(r.iterations);
-                    iterations_max = iterations_max.max(r.iterations);
-                    not_converged += usize::from(r.status != crate::control::StepStatus::Converged);
-                }
+        let iterating = matches!(kind, ControllerKind::Npv | ControllerKind::Neural);
+        let rti = ControlConfig {
+            sqp: crate::control::config::SqpSettings {
+                max_iterations: 1,
+                ..config.sqp.clone()
+            },
+            ..config.clone()
+        };
+        let modes: &[(&'static str, &ControlConfig)] = if iterating {
+            &[("converged", config), ("rti", &rti)]
+        } else {
+            &[("converged", config)]
+        };
+        for &(mode, config) in modes {
+            let mut controller =
+                build(kind, ObjectiveKind::Tracking, config, sources, Some(&train))?;
+            for (run, spec) in [("tracking", &tracking), ("steps", &steps)] {
+                table.push(time_runs(controller.as_mut(), spec, runs, kind, mode, run)?);
             }
-            table.push(StepTimes {
-                controller: kind.name(),
-                run,
-                steps: times.len(),
-                mean_ms: times.iter().sum::<f64>() / times.len() as f64,
-                p50_ms: quantile(&times, 0.5),
-                p90_ms: quantile(&times, 0.9),
-                p99_ms: quantile(&times, 0.99),
-                max_ms: quantile(&times, 1.0),
-                iterations_mean: iterations as f64 / times.len() as f64,
-                iterations_max,
-                not_converged,
-            });
         }
     }
     Ok(table)
