@@ -1,0 +1,381 @@
+//! The control step shared by every controller: a Gauss–Newton sequential quadratic programme
+//! over a [`Predictor`], with a line search on the true cost, warm start from the shifted
+//! previous plan, iteration and time caps, and the fallback rules.
+//!
+//! For a linear predictor and the tracking cost one QP is the exact solution and the loop stops
+//! after it; the neural predictors and the (nonlinear) dose cost iterate.
+
+mod step;
+
+use self::step::{true_cost, CostModel};
+use super::config::{ControlConfig, ObjectiveKind};
+use super::qp::{CostWeights, PredictiveQp};
+use super::{
+    ControlError, Controller, Objective, PastWindow, StepOutcome, StepRequest, StepStatus, NU, NY,
+};
+use crate::limits::{INPUT_BOUNDS, OUTPUT_BOUNDS};
+use crate::plant::{Inputs, Outputs, SAMPLE_TIME_S};
+use nalgebra::DMatrix;
+use std::time::{Duration, Instant};
+
+/// A multi-step output predictor: `y = f(u) + E w` over the horizon, in physical units.
+pub trait Predictor: Send {
+    /// The past horizon it needs.
+    fn t_ini(&self) -> usize;
+    /// The prediction horizon N.
+    fn horizon(&self) -> usize;
+    /// Fixes the per-step context (the past window and the distance over the coming interval,
+    /// mm) before [`Predictor::predict`] is called.
+    fn set_context(&mut self, past: &PastWindow, distance_mm: f64) -> Result<(), ControlError>;
+    /// Writes `f(u)` (2N outputs, °C) for future inputs `u` (2N, W and slm) and, if asked,
+    /// the Jacobian `∂f/∂u` (2N × 2N, °C per W or slm).
+    fn predict(&mut self, u: &[f64], y: &mut [f64], jacobian: Option<&mut DMatrix<f64>>);
+    /// Whether `f` is affine in `u` (one QP then solves a tracking step exactly).
+    fn is_linear(&self) -> bool;
+    /// The cost `wᵀ C w` of the extra variables (n_w × n_w).
+    fn extra_cost(&self) -> DMatrix<f64>;
+    /// How the extra variables enter the prediction, `E` (2N × n_w).
+    fn extra_map(&self) -> DMatrix<f64>;
+    /// Whether the prediction already corrects its own steady offset (MPC's offset-free
+    /// Kalman filter); the SQP then adds no output-disturbance estimate of its own.
+    fn is_offset_free(&self) -> bool {
+        false
+    }
+    /// Forgets online state (a state estimate) before a new run.
+    fn reset(&mut self) {}
+}
+
+/// A [`Controller`] made of a predictor and the SQP.
+pub struct SqpController<P: Predictor> {
+    name: &'static str,
+    predictor: P,
+    config: ControlConfig,
+    kind: ObjectiveKind,
+    qp: PredictiveQp,
+    /// The cost weights, the predictor's `C` and `E` and the disturbance estimate: what the
+    /// true cost of a candidate reads besides the predictor.
+    model: CostModel,
+    /// The last plan, for the warm start and the fallback.
+    plan: Option<Vec<f64>>,
+    /// The predictor's output (without the bias and the extra variables) for the sample the
+    /// next measurement will be, from the last step, °C.
+    expected: Option<[f64; NY]>,
+    /// Exponentially weighted mean square of the Ts one-step error the disturbance estimate did
+    /// not explain, °C², for the error back-off.
+    innovation_ms: f64,
+    fallbacks: u64,
+    // Work buffers, allocated once.
+    u: Vec<f64>,
+    w: Vec<f64>,
+    f: Vec<f64>,
+    jac: DMatrix<f64>,
+    y_trial: Vec<f64>,
+    /// The linearisation of a second-order correction (2N), °C.
+    f_soc: Vec<f64>,
+    u_trial: Vec<f64>,
+    w_trial: Vec<f64>,
+    /// The dose's linearisation `CEM(N) ≈ a + bᵀ Ts` at the iterate: `b` (N) and `a`, min.
+    sensitivity: Vec<f64>,
+    dose_constant: f64,
+    /// The last accepted step of the inputs and of the extra variables, and the full step
+    /// before it, for the extrapolation.
+    du: Vec<f64>,
+    dw: Vec<f64>,
+    du_previous: Vec<f64>,
+    y_jump: Vec<f64>,
+    /// The last QP's solution, copied out of the QP (which the next solve overwrites).
+    qp_u: Vec<f64>,
+    qp_y: Vec<f64>,
+    qp_w: Vec<f64>,
+    /// The plan made safe to apply.
+    planned: Vec<f64>,
+    /// The outputs predicted for the last plan (2N, °C), unless the last step fell back.
+    predicted: Vec<f64>,
+    has_prediction: bool,
+}
+
+impl<P: Predictor> std::fmt::Debug for SqpController<P> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SqpController")
+            .field("name", &self.name)
+            .field("kind", &self.kind)
+            .field("fallbacks", &self.fallbacks)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The dose increment the controllers plan with, CEM43 min per sample: the plant's
+/// `0.5^(43 − Ts) δt` without the cut to zero below 35 °C. The cut would make the dose's
+/// gradient vanish whenever the predicted Ts is below 35 °C (the dose experiment starts at about
+/// 32 °C), so the controller would never start heating; without it the planned dose is
+/// overestimated by at most 0.5⁸ δt ≈ 3·10⁻⁵ min per sample below 35 °C, which is negligible
+/// against the 0.25 min target.
+pub fn planned_dose_increment_min(ts_c: f64) -> f64 {
+    0.5f64.powf(43.0 - ts_c) * SAMPLE_TIME_S / 60.0
+}
+
+impl<P: Predictor> SqpController<P> {
+    /// A controller named `name` on `predictor`, for the objective `kind` of `config`.
+    pub fn new(
+        name: &'static str,
+        predictor: P,
+        config: &ControlConfig,
+        kind: ObjectiveKind,
+    ) -> Result<Self, ControlError> {
+        config.validate()?;
+        let n = config.horizon(kind);
+        if predictor.horizon() != n || predictor.t_ini() != config.horizons.t_ini {
+            return Err(ControlError::Setup(format!(
+                "{name}: predictor horizons (T_ini {}, N {}) differ from the configuration's \
+                 (T_ini {}, N {n})",
+                predictor.t_ini(),
+                predictor.horizon(),
+                config.horizons.t_ini
+            )));
+        }
+        let w = &config.weights;
+        let mut ts = vec![w.q_ts; n];
+        ts[n - 1] = w.p_ts;
+        let weights = CostWeights {
+            ts,
+            r: [w.r_power, w.r_flow],
+            dose: w.dose,
+            slack_quadratic: w.slack_quadratic,
+            slack_linear: w.slack_linear,
+            ts_max_c: OUTPUT_BOUNDS.ts_c.max - w.ts_backoff_c,
+            tg_max_c: OUTPUT_BOUNDS.tg_c.max - w.tg_backoff_c,
+        };
+        let (extra_cost, extra_map) = (predictor.extra_cost(), predictor.extra_map());
+        let qp = PredictiveQp::new(
+            n,
+            weights.clone(),
+            extra_cost.clone(),
+            extra_map.clone(),
+            kind == ObjectiveKind::Dose,
+        )?;
+        let n_w = qp.extra_cost().nrows();
+        Ok(Self {
+            name,
+            predictor,
+            config: config.clone(),
+            kind,
+            qp,
+            model: CostModel {
+                weights,
+                extra_cost,
+                extra_map,
+                bias: [0.0; NY],
+            },
+            plan: None,
+            innovation_ms: 0.0,
+            expected: None,
+            fallbacks: 0,
+            u: vec![0.0; NU * n],
+            w: vec![0.0; n_w],
+            f: vec![0.0; NY * n],
+            jac: DMatrix::zeros(NY * n, NU * n),
+            y_trial: vec![0.0; NY * n],
+            f_soc: vec![0.0; NY * n],
+            u_trial: vec![0.0; NU * n],
+            w_trial: vec![0.0; n_w],
+            sensitivity: vec![0.0; n],
+            dose_constant: 0.0,
+            du: vec![0.0; NU * n],
+            dw: vec![0.0; n_w],
+            du_previous: vec![0.0; NU * n],
+            y_jump: vec![0.0; NY * n],
+            qp_u: vec![0.0; NU * n],
+            qp_y: vec![0.0; NY * n],
+            qp_w: vec![0.0; n_w],
+            planned: vec![0.0; NU * n],
+            predicted: vec![0.0; NY * n],
+            has_prediction: false,
+        })
+    }
+
+    /// The predictor.
+    pub fn predictor(&self) -> &P {
+        &self.predictor
+    }
+
+    /// The true cost of `(u, w)` for `request`, with the outputs from the predictor (whose
+    /// context must already be set). Public so that tests can check optimality conditions.
+    pub fn cost_of(&mut self, request: &StepRequest, u: &[f64], w: &[f64]) -> f64 {
+        let mut y = vec![0.0; self.f.len()];
+        self.predictor.predict(u, &mut y, None);
+        let e = self.qp.extra_map().clone();
+        for r in 0..y.len() {
+            y[r] += self.model.bias[r % NY];
+            for c in 0..w.len() {
+                y[r] += e[(r, c)] * w[c];
+            }
+        }
+        let last = [request.last_input.power_w, request.last_input.flow_slm];
+        true_cost(
+            self.qp.weights(),
+            &request.objective,
+            last,
+            u,
+            &y,
+            w,
+            self.qp.extra_cost(),
+        )
+    }
+
+    /// The extra variables of the last solution.
+    pub fn extra(&self) -> &[f64] {
+        &self.w
+    }
+
+    /// The full input plan of the last solution (2N).
+    pub fn plan(&self) -> Option<&[f64]> {
+        self.plan.as_deref()
+    }
+
+    /// The outputs predicted for the last plan over the horizon (empty after a fallback, which
+    /// predicts nothing). Allocates: for diagnostics and tests, not for the control loop.
+    pub fn predicted_outputs(&self) -> Vec<Outputs> {
+        if !self.has_prediction {
+            return Vec::new();
+        }
+        self.predicted
+            .chunks(NY)
+            .map(|c| Outputs {
+                ts_c: c[0],
+                tg_c: c[1],
+            })
+            .collect()
+    }
+
+    fn check_objective(&self, objective: &Objective) -> Result<(), ControlError> {
+        let n = self.qp.horizon();
+        match (objective, self.kind) {
+            (Objective::Tracking { ts_ref_c }, ObjectiveKind::Tracking) => {
+                if ts_ref_c.len() != n || ts_ref_c.iter().any(|r| !r.is_finite()) {
+                    return Err(ControlError::BadObjective(format!(
+                        "need {n} finite Ts references, got {}",
+                        ts_ref_c.len()
+                    )));
+                }
+            }
+            (
+                Objective::Dose {
+                    delivered_cem_min,
+                    target_cem_min,
+                },
+                ObjectiveKind::Dose,
+            ) => {
+                if !(delivered_cem_min.is_finite() && target_cem_min.is_finite()) {
+                    return Err(ControlError::BadObjective("non-finite dose".into()));
+                }
+            }
+            _ => {
+                return Err(ControlError::BadObjective(format!(
+                    "{} was built for the {:?} objective",
+                    self.name, self.kind
+                )))
+            }
+        }
+        Ok(())
+    }
+
+    /// The fallback input: the shifted previous plan, else minimum power at the last flow.
+    fn fallback(&mut self, request: &StepRequest, started: Instant) -> StepOutcome {
+        self.fallbacks += 1;
+        self.has_prediction = false;
+        let n = self.qp.horizon();
+        match self.plan.as_mut() {
+            Some(plan) => {
+                plan.rotate_left(NU);
+                let last = plan.len() - NU;
+                plan.copy_within(last - NU..last, last);
+                self.planned.copy_from_slice(plan);
+            }
+            None => {
+                for i in 0..n {
+                    self.planned[NU * i] = INPUT_BOUNDS.power_w.min;
+                    self.planned[NU * i + 1] = request.last_input.flow_slm;
+                }
+            }
+        }
+        clamp_plan_in_place(&mut self.planned);
+        self.keep_plan();
+        let input = INPUT_BOUNDS.clamp(Inputs {
+            power_w: self.planned[0],
+            flow_slm: self.planned[1],
+        });
+        StepOutcome {
+            input,
+            status: StepStatus::Fallback,
+            iterations: 0,
+            solve_time: started.elapsed(),
+            fallbacks: self.fallbacks,
+        }
+    }
+
+    /// Keeps `planned` as the plan of the next warm start (allocating only the first time).
+    fn keep_plan(&mut self) {
+        match self.plan.as_mut() {
+            Some(plan) => plan.copy_from_slice(&self.planned),
+            None => self.plan = Some(self.planned.clone()),
+        }
+    }
+}
+
+/// Makes the plan `u` safe to apply, in place: non-finite entries become the lowest input,
+/// then all are clamped into the bounds.
+fn clamp_plan_in_place(u: &mut [f64]) {
+    let lowest = Inputs {
+        power_w: INPUT_BOUNDS.power_w.min,
+        flow_slm: INPUT_BOUNDS.flow_slm.min,
+    };
+    for c in u.chunks_mut(NU) {
+        let wanted = Inputs {
+            power_w: c[0],
+            flow_slm: c[1],
+        };
+        let safe = INPUT_BOUNDS.sanitize(wanted, lowest);
+        c[0] = safe.power_w;
+        c[1] = safe.flow_slm;
+    }
+}
+
+impl<P: Predictor> Controller for SqpController<P> {
+    fn name(&self) -> &'static str {
+        self.name
+    }
+
+    fn t_ini(&self) -> usize {
+        self.config.horizons.t_ini
+    }
+
+    fn horizon(&self) -> usize {
+        self.qp.horizon()
+    }
+
+    fn reset(&mut self) {
+        self.plan = None;
+        self.model.bias = [0.0; NY];
+        self.innovation_ms = 0.0;
+        self.expected = None;
+        self.predictor.reset();
+    }
+
+    fn step(&mut self, request: &StepRequest) -> Result<StepOutcome, ControlError> {
+        let started = Instant::now();
+        self.check_request(request)?;
+        self.predictor
+            .set_context(&request.past, request.distance_mm)?;
+        self.estimate_disturbance(request);
+        let deadline = started + Duration::from_secs_f64(self.config.sqp.max_time_ms / 1000.0);
+        let u_last = [request.last_input.power_w, request.last_input.flow_slm];
+        self.warm_start(u_last);
+        match self.iterate(request, u_last, deadline) {
+            Ok((status, progress)) => Ok(self.finish(request, started, status, &progress)),
+            Err(reason) => {
+                tracing::warn!(controller = self.name, %reason, "QP failed: fallback");
+                Ok(self.fallback(request, started))
+            }
+        }
+    }
+}
