@@ -7,7 +7,7 @@
 #                         [--controller npv|neural|deepc|mpc] [--reference REF]
 #                         [--jet ID] [--endpoint EP] [--secure] [--release] [--memory FILE]
 #                         [--controller-nice N] [--dashboard] [--dashboard-listen ADDR]
-#                         [--standby] [--out DIR]
+#                         [--standby] [--config FILE] [--out DIR]
 #
 # --period    wall-clock seconds per 0.5 s sample (default 0.5; 0.05 plays 10x faster)
 # --duration  model seconds to run (default 120); 0 runs until Ctrl-C
@@ -28,6 +28,8 @@
 # --dashboard-listen  the page's address (default 127.0.0.1:8080; port 0 picks a free one)
 # --standby   also start a second controller node for the jet, a hot standby that takes over
 #             when the first one dies (try `kill -9 $(cat DIR/controller.pid)`)
+# --config    the controller nodes' configuration (default configs/control.toml; for example a
+#             copy with `[sqp] real_time_iteration = true`)
 # --out       directory for logs and the recording (default runs/<timestamp>)
 #
 # The output directory gets plant.log, controller.log, monitor.log, the monitor's table
@@ -53,6 +55,7 @@ endpoint=tcp/127.0.0.1:7447
 dashboard=0
 dashboard_listen=127.0.0.1:8080
 standby=0
+control_config=configs/control.toml
 while [ $# -gt 0 ]; do
   case "$1" in
     --period) period="$2"; shift 2 ;;
@@ -71,7 +74,8 @@ while [ $# -gt 0 ]; do
     --dashboard) dashboard=1; shift ;;
     --dashboard-listen) dashboard=1; dashboard_listen="$2"; shift 2 ;;
     --standby) standby=1; shift ;;
-    -h|--help) sed -n '2,37p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --config) control_config="$2"; shift 2 ;;
+    -h|--help) sed -n '2,39p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "run.sh: unknown option $1 (try --help)" >&2; exit 2 ;;
   esac
 done
@@ -162,7 +166,7 @@ sleep 1
 start_controller() {
   nice -n "$controller_nice" \
     "$bin/controller-node" run --jet "$jet" --controller "$controller" --reference "$reference" \
-    --period "$period" --config configs/control.toml "${controller_net[@]}" \
+    --period "$period" --config "$control_config" "${controller_net[@]}" \
     2>"$1" &
 }
 start_controller "$out/controller.log"

@@ -4,12 +4,14 @@
 # 5 s, and a report of memory, latency per tenth of the run, statuses, fallbacks and deadline
 # misses with the verdict against the targets (`appj soak-report`).
 #
-#   launch-scripts/soak.sh [--steps N] [--period S] [--release] [--controller-nice N] [--out DIR]
+#   launch-scripts/soak.sh [--steps N] [--period S] [--release] [--controller-nice N]
+#                          [--config FILE] [--out DIR]
 #
 # --steps    control steps (default 20000)
 # --period   wall-clock seconds per 0.5 s sample (default 0.02: 20000 steps in under 7 minutes)
 # --release  the release binaries (the targets are for them)
 # --controller-nice  the controller node's nice value (run.sh; negative needs root)
+# --config   the controller node's configuration (run.sh; default configs/control.toml)
 # --out      directory for logs, the recording, rss.csv and report.md (default runs/soak-<timestamp>)
 #
 # Exits with the report's verdict: non-zero when a target is missed.
@@ -18,6 +20,7 @@ steps=20000
 period=0.02
 release=()
 nice_args=()
+config_args=()
 out=""
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -25,8 +28,9 @@ while [ $# -gt 0 ]; do
     --period) period="$2"; shift 2 ;;
     --release) release=(--release); shift ;;
     --controller-nice) nice_args=(--controller-nice "$2"); shift 2 ;;
+    --config) config_args=(--config "$2"); shift 2 ;;
     --out) out="$2"; shift 2 ;;
-    -h|--help) sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,17p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "soak.sh: unknown option $1 (try --help)" >&2; exit 2 ;;
   esac
 done
@@ -43,7 +47,7 @@ reference=$(awk -v d="$duration" 'BEGIN { split("37 39.5 38 40.5", r, " ");
 # The monitor's table is not needed for hours: keep it off the terminal.
 # An endpoint of its own, so that nothing else on this machine joins its network.
 port=$(( 20000 + RANDOM % 20000 ))
-launch-scripts/run.sh --period "$period" --duration "$duration" "${release[@]}" "${nice_args[@]}" --endpoint "tcp/127.0.0.1:$port" \
+launch-scripts/run.sh --period "$period" --duration "$duration" "${release[@]}" "${nice_args[@]}" "${config_args[@]}" --endpoint "tcp/127.0.0.1:$port" \
   --reference "$reference" --distance random:1 --memory "$out/rss.csv" --out "$out" > /dev/null
 profile=debug
 [ ${#release[@]} -gt 0 ] && profile=release

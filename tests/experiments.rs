@@ -125,8 +125,9 @@ fn npv_deepc_keeps_tg_under_its_bound_at_reference_steps() {
 }
 
 /// The benchmark times the neural controllers' converged SQP and their real-time iteration (one
-/// QP per sample) side by side, on `tracking` and on the step references; the RTI rows are one
-/// QP per step and track worse (docs/results.md, "Step time": 0.194 against 0.082 °C).
+/// QP per sample, its step in full, after a converged first step) side by side, on `tracking`
+/// and on the step references; the RTI tracks within 0.005 °C of the converged SQP
+/// (docs/results.md, "Step time": 0.080 against 0.082 °C).
 #[test]
 fn the_bench_times_the_converged_sqp_and_the_real_time_iteration() {
     let (config, sources) = shipped();
@@ -150,10 +151,16 @@ fn the_bench_times_the_converged_sqp_and_the_real_time_iteration() {
         );
     }
     let (converged, rti) = (&rows[0], &rows[2]);
-    assert_eq!((rti.iterations_mean, rti.iterations_max), (1.0, 1));
     assert!(converged.iterations_mean > 2.0 && converged.not_converged == 0);
+    // One QP in every step but the first, which converges.
+    assert_eq!(rti.not_converged, rti.steps - 1);
+    let first = rti.iterations_mean * rti.steps as f64 - (rti.steps - 1) as f64;
     assert!(
-        (converged.rmse_c - 0.082).abs() < 0.005 && rti.rmse_c > converged.rmse_c + 0.05,
+        (first - f64::from(rti.iterations_max)).abs() < 1e-9,
+        "{rti:?}"
+    );
+    assert!(
+        (converged.rmse_c - 0.082).abs() < 0.005 && (rti.rmse_c - converged.rmse_c).abs() < 0.005,
         "converged {:.3} °C, rti {:.3} °C",
         converged.rmse_c,
         rti.rmse_c

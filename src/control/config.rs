@@ -151,6 +151,14 @@ pub struct SqpSettings {
     /// iterates converge to, `θ/(1 − θ)` steps ahead (Aitken's extrapolation), and keep it if
     /// it lowers the true cost. Gauss–Newton contracts only linearly at reference steps.
     pub extrapolate: bool,
+    /// The real-time iteration (acados's `SQP_RTI`): one QP per sample from the shifted
+    /// previous plan, its step taken in full without the line search, so that the iterate
+    /// improves across samples rather than within one. A step costs one linearisation and one
+    /// QP; what it costs the closed loop against the converged SQP is in `docs/results.md`,
+    /// "Step time". Its steps report `max_iterations` (the cap of one QP). A step that does not
+    /// continue the last one (the first after a start, a gap or a reset), which has no plan
+    /// to improve, runs the converged SQP.
+    pub real_time_iteration: bool,
 }
 
 impl Default for SqpSettings {
@@ -162,6 +170,7 @@ impl Default for SqpSettings {
             tol_cost: 1e-6,
             second_order_correction: false,
             extrapolate: true,
+            real_time_iteration: false,
         }
     }
 }

@@ -794,3 +794,65 @@ fn the_extrapolation_reaches_the_same_point_in_fewer_iterations() {
         "{extrapolated} iterations with the extrapolation, {plain} without"
     );
 }
+
+/// The real-time iteration converges its first step and any step after a gap (there is no plan
+/// to improve), and otherwise solves one QP per step and takes its step in full: one
+/// iteration, `max_iterations`, and a point the converged SQP improves on.
+#[test]
+fn the_real_time_iteration_solves_one_qp_per_step_after_a_converged_first() {
+    let n = 5;
+    let mut c = config(n);
+    // A fixed problem from sample to sample: no disturbance estimate moving the outputs.
+    c.disturbance.gain = 0.0;
+    let converged_config = c.clone();
+    c.sqp.real_time_iteration = true;
+    let toy = Toy::new(n, false);
+    let mut rti = SqpController::new("toy", toy.clone(), &c, ObjectiveKind::Tracking).unwrap();
+    let mut sqp =
+        SqpController::new("toy", toy, &converged_config, ObjectiveKind::Tracking).unwrap();
+    let first = request(n, |_| 34.0);
+    let (a, b) = (rti.step(&first).unwrap(), sqp.step(&first).unwrap());
+    assert_eq!(
+        (a.status, a.iterations),
+        (StepStatus::Converged, b.iterations)
+    );
+    assert!(b.iterations > 1, "the toy needs iterations: {b:?}");
+    assert!(largest_gap(rti.plan().unwrap(), sqp.plan().unwrap()) < 1e-9);
+    // A reference step: the converged SQP iterates, the RTI solves one QP.
+    let mut step = request(n, |i| if i < 2 { 34.0 } else { 38.0 });
+    step.continues = true;
+    let mut costs = Vec::new();
+    for k in 0..4 {
+        let out = rti.step(&step).unwrap();
+        assert_eq!(
+            (out.status, out.iterations),
+            (StepStatus::MaxIterations, 1),
+            "{k}"
+        );
+        let u = rti.plan().unwrap().to_vec();
+        let w = rti.extra().to_vec();
+        costs.push(rti.cost_of(&step, &u, &w));
+    }
+    let reference = sqp.step(&step).unwrap();
+    assert!(reference.iterations > 1, "{reference:?}");
+    let optimum = {
+        let (u, w) = (sqp.plan().unwrap().to_vec(), sqp.extra().to_vec());
+        sqp.cost_of(&step, &u, &w)
+    };
+    assert!(
+        costs.iter().all(|&k| k >= optimum - 1e-9),
+        "{costs:?} below the converged {optimum}"
+    );
+    assert!(
+        costs[0] > optimum + 1e-6,
+        "one QP reached the optimum: {costs:?}"
+    );
+    // A window that does not continue the last step's (a gap, a reset) converges again.
+    let mut after_gap = request(n, |_| 36.0);
+    after_gap.continues = false;
+    let out = rti.step(&after_gap).unwrap();
+    assert!(
+        out.status == StepStatus::Converged && out.iterations > 1,
+        "{out:?}"
+    );
+}

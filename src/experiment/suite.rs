@@ -114,7 +114,8 @@ pub struct StepTimes {
     /// Controller name.
     pub controller: &'static str,
     /// How the SQP ran: `converged` (the configuration's iteration cap and tolerances) or
-    /// `rti` (the real-time iteration: one QP per sample, for the neural controllers).
+    /// `rti` (the real-time iteration, `sqp.real_time_iteration`: one QP per sample, its step
+    /// in full; for the neural controllers).
     pub mode: &'static str,
     /// The run timed: `tracking` or `steps` ([`BENCH_STEP_REFERENCE`]).
     pub run: &'static str,
@@ -144,8 +145,8 @@ pub struct StepTimes {
 /// Times every control step of `runs` noise-free runs per controller and per run kind (the
 /// `tracking` scenario, and the same with [`BENCH_STEP_REFERENCE`]), after one warm-up run
 /// that is not counted. The neural controllers are timed twice: with the configuration's SQP
-/// (`converged`) and with one QP per sample (`rti`, `sqp.max_iterations` = 1), the
-/// real-time-iteration scheme of acados, whose tracking error the table shows beside it.
+/// (`converged`) and with the real-time iteration (`rti`, `sqp.real_time_iteration`: one QP
+/// per sample, its step in full), whose tracking error the table shows beside it.
 pub fn bench_steps(
     kinds: &[ControllerKind],
     runs: usize,
@@ -164,7 +165,7 @@ pub fn bench_steps(
         let iterating = matches!(kind, ControllerKind::Npv | ControllerKind::Neural);
         let rti = ControlConfig {
             sqp: crate::control::config::SqpSettings {
-                max_iterations: 1,
+                real_time_iteration: true,
                 ..config.sqp.clone()
             },
             ..config.clone()

@@ -220,6 +220,10 @@ impl<P: Predictor> SqpController<P> {
     ) -> Result<(StepStatus, Progress), QpError> {
         let sqp = self.config.sqp.clone();
         let single_qp = self.predictor.is_linear() && self.kind == ObjectiveKind::Tracking;
+        // The real-time iteration improves the last step's plan; a step that does not continue
+        // it (the first after a start, a gap or a reset: no plan, or one made for other
+        // samples) converges instead, as an RTI controller is initialised with a full solve.
+        let one_qp = sqp.real_time_iteration && self.plan.is_some() && request.continues;
         let cost = Scorer::new(&self.model, request, u_last).cost(
             &mut self.predictor,
             &self.u,
@@ -248,10 +252,17 @@ impl<P: Predictor> SqpController<P> {
                     return Ok((status, progress));
                 }
             };
-            if single_qp {
+            if single_qp || one_qp {
+                // The QP's solution in full: for a linear predictor it is the exact one; in the
+                // real-time iteration it is all this sample's step may do.
                 self.u.copy_from_slice(&self.qp_u);
                 self.w.copy_from_slice(&self.qp_w);
-                return Ok((StepStatus::Converged, progress));
+                let status = if single_qp {
+                    StepStatus::Converged
+                } else {
+                    StepStatus::MaxIterations
+                };
+                return Ok((status, progress));
             }
             let (alpha, accepted) =
                 self.line_search(request, u_last, progress.cost, deadline, &sqp);
