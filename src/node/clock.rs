@@ -5,8 +5,9 @@
 //! The transit `arrival − t_valid` of a sample is its delivery delay plus the clock offset; the
 //! smallest transit of the recent samples estimates the offset, and a sample's age is its
 //! transit beyond that. A consecutive sample whose time of validity moved by a different amount
-//! than its arrival time, while it arrived on time, is a jump of the publisher's clock: the
-//! estimate starts over from it instead of taking every later sample for stale.
+//! than its arrival time, while it arrived on time and its own transit left the estimate, is a
+//! jump of the publisher's clock: the estimate starts over from it instead of taking every
+//! later sample for stale.
 
 use std::collections::VecDeque;
 use std::time::Duration;
@@ -42,7 +43,8 @@ impl SampleAge {
     /// The age of a sample stamped `t_valid_ns` that arrived at `arrival_ns` (both ns since the
     /// Unix epoch, on the publisher's and the receiver's clock); `consecutive` if it follows the
     /// last sample in the sequence. A jump is a disagreement of more than `tolerance` between
-    /// the two clocks' steps, with the arrival step itself within `tolerance`.
+    /// the two clocks' steps, with the arrival step itself within `tolerance` and the sample's
+    /// transit more than `tolerance` away from the estimate.
     pub fn observe(
         &mut self,
         t_valid_ns: u64,
@@ -51,11 +53,17 @@ impl SampleAge {
         tolerance: Duration,
     ) -> Age {
         let tol = tolerance.as_nanos() as i128;
+        let transit = arrival_ns as i128 - t_valid_ns as i128;
+        let estimate = self.transits.iter().copied().min().unwrap_or(transit);
+        // The steps disagree also when the previous sample was the late one (a stop of the
+        // machine or the network): only a sample whose own transit left the estimate is a jump.
         let jumped = match self.last {
             Some((t_prev, a_prev)) if consecutive => {
                 let d_valid = t_valid_ns as i128 - t_prev as i128;
                 let d_arrival = arrival_ns as i128 - a_prev as i128;
-                d_arrival <= tol && (d_valid - d_arrival).abs() > tol
+                d_arrival <= tol
+                    && (d_valid - d_arrival).abs() > tol
+                    && (transit - estimate).abs() > tol
             }
             _ => false,
         };
@@ -63,8 +71,7 @@ impl SampleAge {
             self.transits.clear();
         }
         self.last = Some((t_valid_ns, arrival_ns));
-        let transit = arrival_ns as i128 - t_valid_ns as i128;
-        let baseline = self.transits.iter().copied().min().unwrap_or(transit);
+        let baseline = if jumped { transit } else { estimate };
         if self.transits.len() == WINDOW {
             self.transits.pop_front();
         }
@@ -118,6 +125,27 @@ mod tests {
                 t_rx += 500 * MS;
             }
         }
+    }
+
+    #[test]
+    fn the_sample_after_a_late_one_is_not_a_jump() {
+        // The machine stops for 1.2 s (seen here: a virtual machine stopped 17–50 ms at a
+        // 20 ms period): the sample published before the stop arrives after it, and the
+        // plant's next sample is published and delivered when the machine runs again.
+        let mut a = SampleAge::default();
+        let mut t = 1_000_000 * MS;
+        for k in 0..5 {
+            a.observe(t, t + MS, k > 0, TOL);
+            t += 500 * MS;
+        }
+        let late = a.observe(t, t + 1_201 * MS, true, TOL);
+        assert_eq!(late.age, Duration::from_millis(1200));
+        let next = a.observe(t + 1_200 * MS, t + 1_202 * MS, true, TOL);
+        assert_eq!(next.age, Duration::from_millis(1));
+        assert!(!next.clock_jumped, "{next:?}");
+        // And the estimate is kept: a later sample on time is of age 0.
+        let on_time = a.observe(t + 1_700 * MS, t + 1_701 * MS, true, TOL);
+        assert_eq!(on_time.age, Duration::ZERO);
     }
 
     #[test]
