@@ -6,6 +6,7 @@
 #   launch-scripts/run.sh [--period S] [--duration S] [--distance PROFILE] [--noise STD]
 #                         [--controller npv|neural|deepc|mpc] [--reference REF]
 #                         [--jet ID] [--endpoint EP] [--secure] [--release] [--memory FILE]
+#                         [--stalls FILE]
 #                         [--controller-nice N] [--dashboard] [--dashboard-listen ADDR]
 #                         [--standby] [--config FILE] [--out DIR]
 #
@@ -21,6 +22,8 @@
 #             rules of configs/zenoh/secure-router.json5, the others authenticate as its clients
 # --release   build and run the release binaries (optimised; the first build takes longer)
 # --memory    sample each process's resident memory every 5 s into FILE (CSV, Linux /proc)
+# --stalls    record the stops of the whole machine of 10 ms or more into FILE (`appj
+#             stall-watch`: CSV of seconds since the start and the gap in ms)
 # --controller-nice  run the controller node at this nice value (default 0; a negative value,
 #             a higher priority as a control computer would give it, needs root)
 # --dashboard also serve the live web page (`appj dashboard`) and print its address; under
@@ -50,6 +53,7 @@ reference=tracking
 secure=0
 profile=debug
 memory=""
+stalls=""
 controller_nice=0
 endpoint=tcp/127.0.0.1:7447
 dashboard=0
@@ -69,6 +73,7 @@ while [ $# -gt 0 ]; do
     --secure) secure=1; shift ;;
     --release) profile=release; shift ;;
     --memory) memory="$2"; shift 2 ;;
+    --stalls) stalls="$2"; shift 2 ;;
     --controller-nice) controller_nice="$2"; shift 2 ;;
     --endpoint) endpoint="$2"; shift 2 ;;
     --dashboard) dashboard=1; shift ;;
@@ -120,9 +125,13 @@ if [ "$secure" = 1 ]; then
 fi
 
 pids=()
+# The stall watcher's id, not in pids: the memory sampler reads the monitor's id from its place
+# there. It is stopped with TERM: a background job of a script ignores INT.
+stall_pid=""
 stop() {
   trap - INT TERM
   for pid in "${pids[@]}"; do kill -INT "$pid" 2>/dev/null || true; done
+  if [ -n "$stall_pid" ]; then kill -TERM "$stall_pid" 2>/dev/null || true; fi
   wait || true
 }
 draw() {
@@ -130,6 +139,12 @@ draw() {
     echo "run.sh: could not draw the recording; see $out/monitor.log" >&2
 }
 trap 'stop; draw; echo "run.sh: stopped; logs and recording in $out" >&2; exit 130' INT TERM
+
+# The machine's own stops, watched from before the first process starts.
+if [ -n "$stalls" ]; then
+  "$bin/appj" stall-watch --out "$stalls" 2>>"$out/monitor.log" &
+  stall_pid=$!
+fi
 
 # The plant listens first and holds its first measurement until the controller is alive; the
 # monitor connects before the controller, so the recording starts at sequence number 0 and

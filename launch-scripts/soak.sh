@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # A soak of the loop of separate processes: the main command (plant node, controller node,
 # monitor) run accelerated for many steps, the resident memory of each process sampled every
-# 5 s, and a report of memory, latency per tenth of the run, statuses, fallbacks and deadline
-# misses with the verdict against the targets (`appj soak-report`).
+# 5 s, the machine's own stops watched beside them (`appj stall-watch`), and a report of
+# memory, latency per tenth of the run, statuses, fallbacks and deadline misses with the
+# verdict against the targets, the steps that went wrong and the machine's stops
+# (`appj soak-report`).
 #
 #   launch-scripts/soak.sh [--steps N] [--period S] [--release] [--controller-nice N]
 #                          [--config FILE] [--out DIR]
@@ -12,7 +14,8 @@
 # --release  the release binaries (the targets are for them)
 # --controller-nice  the controller node's nice value (run.sh; negative needs root)
 # --config   the controller node's configuration (run.sh; default configs/control.toml)
-# --out      directory for logs, the recording, rss.csv and report.md (default runs/soak-<timestamp>)
+# --out      directory for logs, the recording, rss.csv, stalls.csv and report.md (default
+#            runs/soak-<timestamp>)
 #
 # Exits with the report's verdict: non-zero when a target is missed.
 set -euo pipefail
@@ -48,9 +51,11 @@ reference=$(awk -v d="$duration" 'BEGIN { split("37 39.5 38 40.5", r, " ");
 # An endpoint of its own, so that nothing else on this machine joins its network.
 port=$(( 20000 + RANDOM % 20000 ))
 launch-scripts/run.sh --period "$period" --duration "$duration" "${release[@]}" "${nice_args[@]}" "${config_args[@]}" --endpoint "tcp/127.0.0.1:$port" \
-  --reference "$reference" --distance random:1 --memory "$out/rss.csv" --out "$out" > /dev/null
+  --reference "$reference" --distance random:1 --memory "$out/rss.csv" --stalls "$out/stalls.csv" \
+  --out "$out" > /dev/null
 profile=debug
 [ ${#release[@]} -gt 0 ] && profile=release
 target_dir="$(cargo metadata --format-version 1 --no-deps | sed -n 's/.*"target_directory":"\([^"]*\)".*/\1/p')"
 "$target_dir/$profile/appj" soak-report --rss "$out/rss.csv" --recording "$out/recording.csv" \
+  --stalls "$out/stalls.csv" \
   | tee "$out/report.md"

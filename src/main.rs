@@ -75,6 +75,24 @@ enum Command {
         /// The monitor's recording of the run.
         #[arg(long)]
         recording: PathBuf,
+        /// The machine's stops over the run, as `appj stall-watch` wrote them.
+        #[arg(long)]
+        stalls: Option<PathBuf>,
+    },
+    /// Record the stops of the whole machine (a paused virtual machine, a stalled kernel) while
+    /// something else runs: a thread sleeps 1 ms at a time, and every gap between its wake-ups
+    /// of at least --min-ms is appended to --out (CSV: t_s, gap_ms), flushed as it is found.
+    /// `soak.sh` runs it beside the loop
+    StallWatch {
+        /// The CSV file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// The shortest gap recorded, ms.
+        #[arg(long, default_value_t = 10.0)]
+        min_ms: f64,
+        /// Stop after this many seconds (default: run until stopped).
+        #[arg(long)]
+        seconds: Option<f64>,
     },
     /// Fuzz every decoder with mutated valid inputs and print a table (panics, invalid inputs
     /// accepted); fails if any decoder panicked or accepted an invalid input.
@@ -1037,10 +1055,39 @@ fn run(cli: Cli) -> Result<()> {
         Command::Experiment(a) => experiment(a)?,
         Command::Identify(a) => identify(a)?,
         Command::Robustness(a) => robustness(a)?,
-        Command::SoakReport { rss, recording } => {
-            let report = appj::soak::report(&appj::soak::read_rss(&rss)?, &recording)?;
+        Command::SoakReport {
+            rss,
+            recording,
+            stalls,
+        } => {
+            let stalls = stalls.map(|p| appj::soak::read_stalls(&p)).transpose()?;
+            let report = appj::soak::report(&appj::soak::read_rss(&rss)?, &recording, stalls)?;
             appj::outln!("{}", report.markdown())?;
             anyhow::ensure!(report.verdict().passed(), "the soak missed a target");
+        }
+        Command::StallWatch {
+            out,
+            min_ms,
+            seconds,
+        } => {
+            anyhow::ensure!(
+                min_ms.is_finite() && min_ms >= 0.0,
+                "--min-ms must be a non-negative number of ms, not {min_ms}"
+            );
+            let seconds = seconds
+                .map(|s| {
+                    anyhow::ensure!(
+                        s.is_finite() && s > 0.0,
+                        "--seconds must be positive, not {s}"
+                    );
+                    Ok(std::time::Duration::from_secs_f64(s))
+                })
+                .transpose()?;
+            appj::soak::watch_stalls(
+                &out,
+                std::time::Duration::from_secs_f64(min_ms / 1e3),
+                seconds,
+            )?;
         }
         Command::Fuzz {
             cases,

@@ -1,10 +1,14 @@
 //! The soak report: how the loop of separate processes held up over a long accelerated run
 //! (`launch-scripts/soak.sh`): resident memory of each node at the start (after warm-up),
 //! middle and end, the controller's receive-to-publish latency per tenth of the run, the step
-//! statuses, fallbacks and deadline misses, and a verdict against the targets.
+//! statuses, fallbacks and deadline misses, and a verdict against the targets; beside them,
+//! the steps that went wrong and the stops of the machine seen over the same run
+//! ([`watch_stalls`]), so that a miss of the host is told from a miss of the controller.
 
 use serde::Deserialize;
+use std::io::Write;
 use std::path::Path;
+use std::time::{Duration, Instant};
 
 /// One sample of the nodes' resident memory, as `soak.sh` writes it.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -21,6 +25,7 @@ pub struct RssSample {
 
 #[derive(Debug, Deserialize)]
 struct StepRecord {
+    t_wall_s: f64,
     step_ms: Option<f64>,
     fallbacks: Option<u64>,
     deadline_misses: Option<u64>,
@@ -40,6 +45,64 @@ pub struct NodeMemory {
     pub end_kib: u64,
     /// Largest after the warm-up minus the value at its end.
     pub growth_kib: i64,
+}
+
+/// A stop of the machine: a thread that sleeps 1 ms woke up `gap_ms` after its last wake-up.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
+pub struct Stall {
+    /// Seconds since the watcher started.
+    pub t_s: f64,
+    /// Time between the two wake-ups, ms.
+    pub gap_ms: f64,
+}
+
+/// A step after the warm-up that went wrong: not answered, or answered with a status other than
+/// `converged`, `max_iterations` and `max_time`, or late (the deadline-miss count rose).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct StepEvent {
+    /// The sample's time of validity, s after the recording's first.
+    pub t_wall_s: f64,
+    /// Its status (`-` when it was not answered), with `late` when it missed its deadline.
+    pub what: String,
+}
+
+/// Watches for stops of the whole machine (a virtual machine paused by its host, a stall of the
+/// kernel) while a soak runs: a thread sleeps 1 ms at a time on the monotonic clock, and every
+/// gap between two wake-ups of at least `min_gap` is appended to `out` as a CSV row (`t_s,
+/// gap_ms`), flushed as it is found, until `duration` has passed (`None`: until the process is
+/// stopped). Such a stop delays every process, the controller too; no controller setting can
+/// keep a deadline through it.
+pub fn watch_stalls(
+    out: &Path,
+    min_gap: Duration,
+    duration: Option<Duration>,
+) -> anyhow::Result<()> {
+    use anyhow::Context;
+    let mut file = std::fs::File::create(out)
+        .with_context(|| format!("creating the stall record {}", out.display()))?;
+    writeln!(file, "t_s,gap_ms")?;
+    let start = Instant::now();
+    let mut last = start;
+    while duration.is_none_or(|d| last - start < d) {
+        std::thread::sleep(Duration::from_millis(1));
+        let now = Instant::now();
+        let gap = now - last;
+        if gap >= min_gap {
+            writeln!(
+                file,
+                "{:.3},{:.1}",
+                (last - start).as_secs_f64(),
+                gap.as_secs_f64() * 1e3
+            )?;
+        }
+        last = now;
+    }
+    Ok(())
+}
+
+/// Reads the stops [`watch_stalls`] wrote (none is a result: a machine that never stopped).
+pub fn read_stalls(path: &Path) -> anyhow::Result<Vec<Stall>> {
+    crate::records::read_possibly_empty(path, "the stall record")
 }
 
 /// Latency of one tenth of the run, ms.
@@ -72,6 +135,10 @@ pub struct SoakReport {
     pub memory: Vec<NodeMemory>,
     /// Latency per tenth.
     pub tenths: Vec<TenthLatency>,
+    /// The steps after the warm-up that went wrong.
+    pub events: Vec<StepEvent>,
+    /// The stops of the machine over the run, when they were watched.
+    pub stalls: Option<Vec<Stall>>,
 }
 
 /// The targets of a soak, and whether the report meets them.
@@ -88,6 +155,9 @@ impl Verdict {
     }
 }
 
+/// Events and stops listed by time in the report; the rest are counted.
+const MAX_LISTED: usize = 20;
+
 fn quantile(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
@@ -96,8 +166,13 @@ fn quantile(sorted: &[f64], p: f64) -> f64 {
     sorted[i]
 }
 
-/// Computes the report from the memory samples and the monitor's recording.
-pub fn report(rss: &[RssSample], recording: &Path) -> anyhow::Result<SoakReport> {
+/// Computes the report from the memory samples, the monitor's recording and, when they were
+/// watched, the machine's stops.
+pub fn report(
+    rss: &[RssSample],
+    recording: &Path,
+    stalls: Option<Vec<Stall>>,
+) -> anyhow::Result<SoakReport> {
     let steps: Vec<StepRecord> = crate::records::read(recording, "the recording")?;
     anyhow::ensure!(
         rss.len() >= 3,
@@ -117,6 +192,28 @@ pub fn report(rss: &[RssSample], recording: &Path) -> anyhow::Result<SoakReport>
         .filter(|s| s.status.as_deref() == Some(crate::control::StepStatus::MaxTime.as_str()))
         .count();
     let last = |f: fn(&StepRecord) -> Option<u64>| steps.iter().rev().find_map(f).unwrap_or(0);
+    let mut misses = steps[..warm_up]
+        .iter()
+        .rev()
+        .find_map(|s| s.deadline_misses)
+        .unwrap_or(0);
+    let mut events = Vec::new();
+    for s in &steps[warm_up..] {
+        let status = s.status.as_deref().unwrap_or("-");
+        let late = s.deadline_misses.is_some_and(|m| m > misses);
+        misses = s.deadline_misses.unwrap_or(misses);
+        let nominal = ["converged", "max_iterations", "max_time"].contains(&status);
+        if !nominal || late {
+            events.push(StepEvent {
+                t_wall_s: s.t_wall_s,
+                what: if late {
+                    format!("{status}, late")
+                } else {
+                    status.to_string()
+                },
+            });
+        }
+    }
     let tenths = (0..10)
         .map(|k| {
             let part = &steps[k * n / 10..(k + 1) * n / 10];
@@ -173,6 +270,8 @@ pub fn report(rss: &[RssSample], recording: &Path) -> anyhow::Result<SoakReport>
         deadline_misses: last(|s| s.deadline_misses),
         memory,
         tenths,
+        events,
+        stalls,
     })
 }
 
@@ -249,6 +348,38 @@ impl SoakReport {
             );
         }
         s += "\n";
+        if !self.events.is_empty() {
+            s += &format!(
+                "Steps after the warm-up that went wrong ({}):",
+                self.events.len()
+            );
+            for e in self.events.iter().take(MAX_LISTED) {
+                s += &format!(" {:.1} s {},", e.t_wall_s, e.what);
+            }
+            s.pop();
+            s += if self.events.len() > MAX_LISTED {
+                " …\n\n"
+            } else {
+                "\n\n"
+            };
+        }
+        if let Some(stalls) = &self.stalls {
+            let longest = stalls.iter().map(|s| s.gap_ms).fold(0.0, f64::max);
+            s += &format!(
+                "Stops of the machine (a thread sleeping 1 ms woke late; s since the watcher's start, \
+                 shortly before the recording's first sample): {}, longest {longest:.1} ms",
+                stalls.len()
+            );
+            for (k, st) in stalls.iter().take(MAX_LISTED).enumerate() {
+                let sep = if k == 0 { ":" } else { "," };
+                s += &format!("{sep} {:.1} s {:.0} ms", st.t_s, st.gap_ms);
+            }
+            s += if stalls.len() > MAX_LISTED {
+                " …\n\n"
+            } else {
+                "\n\n"
+            };
+        }
         for (line, ok) in self.verdict().lines {
             s += &format!("- {} {line}\n", if ok { "met:" } else { "NOT MET:" });
         }
@@ -277,7 +408,10 @@ mod tests {
             let ms = if k >= 180 { 3.0 } else { 1.0 };
             let fallbacks = u64::from(k >= 150);
             let status = if k == 150 { "fallback" } else { "converged" };
-            rec += &format!("\n1,{k},0,0,38,60,4,3,3,38,{ms},0.5,2,{fallbacks},0,{status}");
+            rec += &format!(
+                "\n1,{k},{t},{t},38,60,4,3,3,38,{ms},0.5,2,{fallbacks},0,{status}",
+                t = 0.5 * f64::from(k)
+            );
         }
         let rec = write(&dir, "recording.csv", &rec);
         let mut rss = String::from("t_s,plant_kib,controller_kib,monitor_kib");
@@ -286,7 +420,7 @@ mod tests {
             rss += &format!("\n{},{},{},{}", k * 5, 9000, 20000 + 100 * k, 7000);
         }
         let rss = read_rss(&write(&dir, "rss.csv", &rss)).unwrap();
-        let r = report(&rss, &rec).unwrap();
+        let r = report(&rss, &rec, None).unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
         assert_eq!((r.steps, r.fallbacks, r.statuses["fallback"]), (200, 1, 1));
         assert_eq!(r.memory[0].growth_kib, 0);
@@ -302,5 +436,77 @@ mod tests {
         assert_eq!(failed.len(), 3, "{failed:?}");
         assert!(!v.passed());
         assert!(r.markdown().contains("NOT MET: controller memory growth"));
+    }
+
+    #[test]
+    fn the_report_lists_what_went_wrong_and_the_machine_s_stops() {
+        let dir = std::env::temp_dir().join(format!("appj-soak-events-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut rec = String::from(crate::node::monitor::CSV_HEADER);
+        for k in 0..100u32 {
+            let t = 0.5 * f64::from(k);
+            let misses = u64::from(k >= 70);
+            let row = match k {
+                // In the warm-up: not listed.
+                3 => format!("1,{k},{t},{t},38,60,4,3,3,38,0.1,0,0,0,0,waiting"),
+                40 => format!("1,{k},{t},{t},38,60,4,3,3,38,0.5,0,0,0,0,stale"),
+                55 => format!("1,{k},{t},{t},38,60,4,,,,,,,,,"),
+                _ => format!("1,{k},{t},{t},38,60,4,3,3,38,1.0,0.8,1,0,{misses},max_iterations"),
+            };
+            rec += &format!("\n{row}");
+        }
+        let rec = write(&dir, "recording.csv", &rec);
+        let rss = "t_s,plant_kib,controller_kib,monitor_kib\n0,1,1,1\n5,1,1,1\n10,1,1,1";
+        let rss = read_rss(&write(&dir, "rss.csv", rss)).unwrap();
+        let stalls = write(&dir, "stalls.csv", "t_s,gap_ms\n21.5,41.0\n");
+        let stalls = read_stalls(&stalls).unwrap();
+        let r = report(&rss, &rec, Some(stalls)).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+        let events: Vec<(f64, &str)> = r
+            .events
+            .iter()
+            .map(|e| (e.t_wall_s, e.what.as_str()))
+            .collect();
+        assert_eq!(
+            events,
+            [(20.0, "stale"), (27.5, "-"), (35.0, "max_iterations, late")]
+        );
+        let md = r.markdown();
+        assert!(
+            md.contains("went wrong (3): 20.0 s stale, 27.5 s -, 35.0 s max_iterations, late"),
+            "{md}"
+        );
+        assert!(
+            md.contains("Stops of the machine")
+                && md.contains(": 1, longest 41.0 ms: 21.5 s 41 ms"),
+            "{md}"
+        );
+    }
+
+    #[test]
+    fn the_stall_watcher_records_gaps_at_least_as_long_as_asked() {
+        let dir = std::env::temp_dir().join(format!("appj-stalls-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let every = dir.join("every.csv");
+        watch_stalls(&every, Duration::ZERO, Some(Duration::from_millis(30))).unwrap();
+        let rows = read_stalls(&every).unwrap();
+        // Every wake-up is a gap of at least the 1 ms slept.
+        assert!(!rows.is_empty() && rows.len() <= 31, "{}", rows.len());
+        assert!(rows.iter().all(|r| r.gap_ms >= 1.0), "{rows:?}");
+        assert!(rows.windows(2).all(|w| w[0].t_s < w[1].t_s));
+        let none = dir.join("none.csv");
+        watch_stalls(
+            &none,
+            Duration::from_secs(10),
+            Some(Duration::from_millis(20)),
+        )
+        .unwrap();
+        assert!(read_stalls(&none).unwrap().is_empty());
+        let missing = read_stalls(&dir.join("absent.csv")).unwrap_err();
+        assert!(
+            format!("{missing:#}").contains("stall record"),
+            "{missing:#}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -206,3 +206,86 @@ fn plot_and_summary_read_a_recording() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("missing.csv"));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `appj stall-watch` writes its CSV and stops when asked; a bad threshold is refused before
+/// any file is written; `appj soak-report --stalls` prints the machine's stops beside the
+/// verdict, which they do not change.
+#[test]
+fn the_stall_watch_feeds_the_soak_report() {
+    let dir = crate::support::tempdir("stall-watch-cli");
+    let run = |args: &[&std::ffi::OsStr]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_appj"))
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let refused = dir.join("refused.csv");
+    let out = run(&[
+        "stall-watch".as_ref(),
+        "--out".as_ref(),
+        refused.as_ref(),
+        "--min-ms".as_ref(),
+        "NaN".as_ref(),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--min-ms"));
+    assert!(!refused.exists(), "a refused watch wrote a file");
+    let stalls = dir.join("stalls.csv");
+    let out = run(&[
+        "stall-watch".as_ref(),
+        "--out".as_ref(),
+        stalls.as_ref(),
+        "--min-ms".as_ref(),
+        "0".as_ref(),
+        "--seconds".as_ref(),
+        "0.05".as_ref(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&stalls).unwrap();
+    assert!(
+        text.starts_with("t_s,gap_ms\n") && text.lines().count() > 1,
+        "{text}"
+    );
+
+    let mut rec = String::from(CSV_HEADER);
+    for k in 0..50 {
+        let t = 0.5 * k as f64;
+        rec += &format!("\n1,{k},{t},{t},38,60,4,3,3,38,1.0,0.8,2,0,0,converged");
+    }
+    let rec_path = dir.join("recording.csv");
+    std::fs::write(&rec_path, rec).unwrap();
+    let rss = dir.join("rss.csv");
+    std::fs::write(
+        &rss,
+        "t_s,plant_kib,controller_kib,monitor_kib\n0,1,1,1\n5,1,1,1\n10,1,1,1",
+    )
+    .unwrap();
+    let report = |extra: &[&std::ffi::OsStr]| {
+        let mut args: Vec<&std::ffi::OsStr> = vec![
+            "soak-report".as_ref(),
+            "--rss".as_ref(),
+            rss.as_ref(),
+            "--recording".as_ref(),
+            rec_path.as_ref(),
+        ];
+        args.extend_from_slice(extra);
+        run(&args)
+    };
+    let with = report(&["--stalls".as_ref(), stalls.as_ref()]);
+    assert!(
+        with.status.success(),
+        "{}",
+        String::from_utf8_lossy(&with.stderr)
+    );
+    assert!(String::from_utf8_lossy(&with.stdout).contains("Stops of the machine"));
+    let without = report(&[]);
+    assert!(without.status.success());
+    assert!(!String::from_utf8_lossy(&without.stdout).contains("Stops of the machine"));
+    let missing = report(&["--stalls".as_ref(), dir.join("absent.csv").as_ref()]);
+    assert!(!missing.status.success());
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("stall record"));
+}
