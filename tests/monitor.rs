@@ -149,6 +149,14 @@ async fn ctrl_c_stops_the_monitor_binary_with_its_recording_whole() {
     assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1), "{seqs:?}");
 }
 
+/// The appj binary run with `args`, to its end.
+fn run_appj(args: &[&std::ffi::OsStr]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_appj"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
 /// `appj plot` draws a recording as an SVG and `appj summary` prints its figures as JSON, as
 /// the commands a user runs on `runs/<timestamp>/recording.csv`.
 #[test]
@@ -167,14 +175,8 @@ fn plot_and_summary_read_a_recording() {
         );
     }
     std::fs::write(&csv, text).unwrap();
-    let run = |args: &[&std::ffi::OsStr]| {
-        std::process::Command::new(env!("CARGO_BIN_EXE_appj"))
-            .args(args)
-            .output()
-            .unwrap()
-    };
     let svg = dir.join("figure.svg");
-    let out = run(&[
+    let out = run_appj(&[
         std::ffi::OsStr::new("plot"),
         csv.as_ref(),
         "--out".as_ref(),
@@ -190,7 +192,7 @@ fn plot_and_summary_read_a_recording() {
         drawn.contains("<svg") && drawn.contains("polyline"),
         "not a figure"
     );
-    let out = run(&["summary".as_ref(), csv.as_ref()]);
+    let out = run_appj(&["summary".as_ref(), csv.as_ref()]);
     assert!(
         out.status.success(),
         "{}",
@@ -201,7 +203,7 @@ fn plot_and_summary_read_a_recording() {
     assert_eq!(summary["statuses"]["converged"], 35);
     assert_eq!(summary["latency_p99_ms"], 1.5);
     // A file that is not a recording: an error that names it, and no output.
-    let out = run(&["summary".as_ref(), dir.join("missing.csv").as_ref()]);
+    let out = run_appj(&["summary".as_ref(), dir.join("missing.csv").as_ref()]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("missing.csv"));
     std::fs::remove_dir_all(&dir).unwrap();
@@ -213,14 +215,8 @@ fn plot_and_summary_read_a_recording() {
 #[test]
 fn the_stall_watch_feeds_the_soak_report() {
     let dir = crate::support::tempdir("stall-watch-cli");
-    let run = |args: &[&std::ffi::OsStr]| {
-        std::process::Command::new(env!("CARGO_BIN_EXE_appj"))
-            .args(args)
-            .output()
-            .unwrap()
-    };
     let refused = dir.join("refused.csv");
-    let out = run(&[
+    let out = run_appj(&[
         "stall-watch".as_ref(),
         "--out".as_ref(),
         refused.as_ref(),
@@ -231,7 +227,7 @@ fn the_stall_watch_feeds_the_soak_report() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("--min-ms"));
     assert!(!refused.exists(), "a refused watch wrote a file");
     let stalls = dir.join("stalls.csv");
-    let out = run(&[
+    let out = run_appj(&[
         "stall-watch".as_ref(),
         "--out".as_ref(),
         stalls.as_ref(),
@@ -273,7 +269,7 @@ fn the_stall_watch_feeds_the_soak_report() {
             rec_path.as_ref(),
         ];
         args.extend_from_slice(extra);
-        run(&args)
+        run_appj(&args)
     };
     let with = report(&["--stalls".as_ref(), stalls.as_ref()]);
     assert!(
