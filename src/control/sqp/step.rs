@@ -98,7 +98,8 @@ const INNOVATION_RATE: f64 = 0.1;
 pub(super) struct Progress {
     /// QPs solved (second-order corrections aside).
     iterations: u32,
-    /// The true cost at the iterate.
+    /// The true cost at the iterate (not computed, NaN, by a step of one QP, which has no line
+    /// search to compare it with).
     cost: f64,
     /// The length of the last step that the line search did not shorten (max norm over the
     /// inputs), for the convergence test; `None` before one and after an extrapolation.
@@ -224,19 +225,43 @@ impl<P: Predictor> SqpController<P> {
         // it (the first after a start, a gap or a reset: no plan, or one made for other
         // samples) converges instead, as an RTI controller is initialised with a full solve.
         let one_qp = sqp.real_time_iteration && self.plan.is_some() && request.continues;
-        let cost = Scorer::new(&self.model, request, u_last).cost(
+        let mut progress = Progress {
+            iterations: 0,
+            cost: f64::NAN,
+            previous_step: None,
+            slowest_jump: 0.0,
+            extrapolations: 0,
+        };
+        if single_qp || one_qp {
+            // The QP's solution in full: for a linear predictor it is the exact one; in the
+            // real-time iteration it is all this sample's step may do.
+            progress.iterations = 1;
+            if matches!(request.objective, Objective::Dose { .. }) {
+                // The dose's linearisation reads the outputs at the iterate.
+                Scorer::new(&self.model, request, u_last).outputs(
+                    &mut self.predictor,
+                    &self.u,
+                    &self.w,
+                    &mut self.y_trial,
+                );
+            }
+            self.linearise(request);
+            self.solve_qp(request, u_last, deadline)?;
+            self.u.copy_from_slice(&self.qp_u);
+            self.w.copy_from_slice(&self.qp_w);
+            let status = if single_qp {
+                StepStatus::Converged
+            } else {
+                StepStatus::MaxIterations
+            };
+            return Ok((status, progress));
+        }
+        progress.cost = Scorer::new(&self.model, request, u_last).cost(
             &mut self.predictor,
             &self.u,
             &self.w,
             &mut self.y_trial,
         );
-        let mut progress = Progress {
-            iterations: 0,
-            cost,
-            previous_step: None,
-            slowest_jump: 0.0,
-            extrapolations: 0,
-        };
         while progress.iterations < sqp.max_iterations {
             progress.iterations += 1;
             self.linearise(request);
@@ -252,18 +277,6 @@ impl<P: Predictor> SqpController<P> {
                     return Ok((status, progress));
                 }
             };
-            if single_qp || one_qp {
-                // The QP's solution in full: for a linear predictor it is the exact one; in the
-                // real-time iteration it is all this sample's step may do.
-                self.u.copy_from_slice(&self.qp_u);
-                self.w.copy_from_slice(&self.qp_w);
-                let status = if single_qp {
-                    StepStatus::Converged
-                } else {
-                    StepStatus::MaxIterations
-                };
-                return Ok((status, progress));
-            }
             let (alpha, accepted) =
                 self.line_search(request, u_last, progress.cost, deadline, &sqp);
             tracing::trace!(
@@ -366,7 +379,6 @@ impl<P: Predictor> SqpController<P> {
         deadline: Instant,
         sqp: &SqpSettings,
     ) -> (f64, Option<f64>) {
-        let scorer = Scorer::new(&self.model, request, u_last);
         let mut alpha = 1.0;
         while alpha >= 1.0 / 64.0 {
             for k in 0..self.u.len() {
@@ -375,13 +387,7 @@ impl<P: Predictor> SqpController<P> {
             for k in 0..self.w.len() {
                 self.w_trial[k] = self.w[k] + alpha * (self.qp_w[k] - self.w[k]);
             }
-            let trial = scorer.cost(
-                &mut self.predictor,
-                &self.u_trial,
-                &self.w_trial,
-                &mut self.y_trial,
-            );
-            if trial <= cost {
+            if let Some(trial) = self.score_trial(request, u_last, cost) {
                 return (alpha, Some(trial));
             }
             if alpha == 1.0 && sqp.second_order_correction {
@@ -410,13 +416,7 @@ impl<P: Predictor> SqpController<P> {
                 if let Ok(soc) = self.qp.solve(&corrected, deadline) {
                     self.u_trial.copy_from_slice(&soc.u);
                     self.w_trial.copy_from_slice(&soc.w);
-                    let trial = scorer.cost(
-                        &mut self.predictor,
-                        &self.u_trial,
-                        &self.w_trial,
-                        &mut self.y_trial,
-                    );
-                    if trial <= cost {
+                    if let Some(trial) = self.score_trial(request, u_last, cost) {
                         return (alpha, Some(trial));
                     }
                 }
@@ -424,6 +424,18 @@ impl<P: Predictor> SqpController<P> {
             alpha *= 0.5;
         }
         (alpha, None)
+    }
+
+    /// The true cost at the trial point `u_trial`, `w_trial` (its outputs in `y_trial`), if it
+    /// is no higher than `cost`.
+    fn score_trial(&mut self, request: &StepRequest, u_last: [f64; NU], cost: f64) -> Option<f64> {
+        let trial = Scorer::new(&self.model, request, u_last).cost(
+            &mut self.predictor,
+            &self.u_trial,
+            &self.w_trial,
+            &mut self.y_trial,
+        );
+        (trial <= cost).then_some(trial)
     }
 
     /// Moves the iterate to the line search's point (a full step if `full`, at true cost
