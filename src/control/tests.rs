@@ -638,6 +638,138 @@ fn a_passed_deadline_stops_the_qp_and_the_step_falls_back() {
     assert!(crate::limits::INPUT_BOUNDS.contains(out.input));
 }
 
+/// The folded layout (g̃ substituted out) and the kept one (g̃ a variable, the prediction as
+/// equality rows) are two formulations of one QP: on a horizon-10 instance with a dense kernel
+/// cost, a scaled diagonal map, soft bounds that bind and both objectives, they give the same
+/// inputs, outputs and extra variables, to what Clarabel's tolerances allow. A map that is not
+/// diagonal keeps the kept layout.
+#[test]
+fn the_folded_qp_has_the_optimum_of_the_kept_one() {
+    use super::qp::{CostWeights, Layout, PredictiveQp, QpData, QpObjective};
+    use rand::{Rng, SeedableRng};
+    use std::time::{Duration, Instant};
+    let n = 10;
+    let m = 2 * n;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let weights = CostWeights {
+        ts: (0..n).map(|i| if i + 1 == n { 30.0 } else { 10.0 }).collect(),
+        r: [0.05, 0.1],
+        dose: 40.0,
+        slack_quadratic: 1e3,
+        slack_linear: 1e2,
+        ts_max_c: 41.5,
+        tg_max_c: 78.0,
+    };
+    let kernel = DMatrix::from_fn(m + 13, m, |_, _| rng.random_range(-1.0..1.0));
+    let cost = DMatrix::identity(m, m) * 0.5 + kernel.transpose() * &kernel * 3.0;
+    let map = DMatrix::from_fn(m, m, |r, c| {
+        if r == c {
+            [0.4, 1.7][r % 2]
+        } else {
+            0.0
+        }
+    });
+    let jac = DMatrix::from_fn(m, m, |r, c| {
+        if c <= r {
+            rng.random_range(0.0..0.6)
+        } else {
+            rng.random_range(-0.05..0.05)
+        }
+    });
+    // Hot outputs: the Ts bound at 41.5 °C and the Tg bound at 78 °C bind.
+    let f: Vec<f64> = (0..m)
+        .map(|r| if r % 2 == 0 { 41.0 } else { 77.0 } + rng.random_range(-0.5..0.5))
+        .collect();
+    let u0: Vec<f64> = (0..m).map(|k| [5.0, 3.0][k % 2]).collect();
+    let w0: Vec<f64> = (0..m).map(|_| rng.random_range(-0.2..0.2)).collect();
+    let refs = vec![42.0; n];
+    let sensitivity: Vec<f64> = (0..n).map(|i| 0.01 * (1.0 + i as f64)).collect();
+    let objectives = [
+        QpObjective::Tracking(&refs),
+        QpObjective::Dose {
+            residual_offset: 0.05,
+            sensitivity: &sensitivity,
+        },
+    ];
+    for (objective, dose) in objectives.into_iter().zip([false, true]) {
+        let mut folded =
+            PredictiveQp::new(n, weights.clone(), cost.clone(), map.clone(), dose).unwrap();
+        assert!(matches!(folded.layout(), Layout::Folded { .. }));
+        let mut kept =
+            PredictiveQp::new_kept(n, weights.clone(), cost.clone(), map.clone(), dose).unwrap();
+        let data = QpData {
+            f: &f,
+            J: &jac,
+            u0: &u0,
+            w0: &w0,
+            objective,
+            u_last: [5.0, 3.0],
+        };
+        let later = Instant::now() + Duration::from_secs(5);
+        let a = folded.solve(&data, later).unwrap().clone();
+        let b = kept.solve(&data, later).unwrap().clone();
+        // The QP's cost, evaluated here from its definition (the slack the least violation).
+        let bounds = crate::limits::OUTPUT_BOUNDS;
+        let cost_of = |s: &super::qp::QpSolution| {
+            let mut j = 0.0;
+            for i in 0..n {
+                j += match objective {
+                    QpObjective::Tracking(r) => weights.ts[i] * (s.y[2 * i] - r[i]).powi(2),
+                    QpObjective::Dose { .. } => 0.0,
+                };
+                for c in 0..2 {
+                    let before = if i == 0 { [5.0, 3.0][c] } else { s.u[2 * (i - 1) + c] };
+                    j += weights.r[c] * (s.u[2 * i + c] - before).powi(2);
+                }
+            }
+            if let QpObjective::Dose {
+                residual_offset,
+                sensitivity,
+            } = objective
+            {
+                let bts: f64 = (0..n).map(|i| sensitivity[i] * s.y[2 * i]).sum();
+                j += weights.dose * (residual_offset - bts).powi(2);
+            }
+            j += (DVector::from_column_slice(&s.w).transpose()
+                * &cost
+                * DVector::from_column_slice(&s.w))[(0, 0)];
+            for (k, &y) in s.y.iter().enumerate() {
+                let (lo, hi) = if k % 2 == 0 {
+                    (bounds.ts_c.min, weights.ts_max_c)
+                } else {
+                    (bounds.tg_c.min, weights.tg_max_c)
+                };
+                let slack = (y - hi).max(lo - y).max(0.0);
+                j += weights.slack_quadratic * slack * slack + weights.slack_linear * slack;
+            }
+            j
+        };
+        let (ja, jb) = (cost_of(&a), cost_of(&b));
+        assert!(
+            (ja - jb).abs() < 1e-6 * ja.abs().max(1.0),
+            "dose {dose}: cost folded {ja}, kept {jb}"
+        );
+        // Clarabel's gap of 10⁻⁷ on the cost leaves the flattest directions (curvature about
+        // 2·R = 0.1 per W²) free to about sqrt(2·10⁻⁷/0.1) ≈ 1.4·10⁻³.
+        for (name, x, y) in [("u", &a.u, &b.u), ("y", &a.y, &b.y), ("w", &a.w, &b.w)] {
+            let gap = largest_gap(x, y);
+            assert!(gap < 3e-3, "dose {dose}: {name} differs by {gap}: {x:?} / {y:?}");
+        }
+        // The instance is one where the bounds matter: some input at a bound, some Ts at its
+        // planned bound.
+        let at_input_bound = a.u.iter().enumerate().any(|(k, &u)| {
+            let (lo, hi) = if k % 2 == 0 { (1.5, 8.0) } else { (1.0, 6.0) };
+            u < lo + 1e-3 || u > hi - 1e-3
+        });
+        let at_ts_bound = a.y.iter().step_by(2).any(|&ts| ts > 41.5 - 1e-2);
+        assert!(at_input_bound || at_ts_bound, "u {:?} y {:?}", a.u, a.y);
+    }
+    let mut coupled = map.clone();
+    coupled[(1, 0)] = 0.3;
+    let qp = PredictiveQp::new(n, weights, cost, coupled, false).unwrap();
+    assert_eq!(qp.layout(), &Layout::Kept);
+}
+
 /// At the first step after a start (or a gap) the disturbance estimate is the model's error at
 /// the steady state of the held input: what the model predicts for holding it, against the
 /// newest measurement. A window that does not continue the last step's restarts it.
