@@ -1,22 +1,15 @@
 //! The quadratic programme every controller solves (once per step for the linear predictors,
 //! once per SQP iteration for the neural ones), on Clarabel.
 //!
-//! The problem, over the future inputs `u` (2N), the predicted outputs `y` (2N), the
-//! predictor's extra variables `w` (n_w: g̃ for the neural predictors, σ and the projected g
-//! for DeePC) and the slacks `s` (2N) of the soft output bounds:
+//! Decision variables `x = [u (2N) | y (2N) | w (n_w) | s (2N)]`: future inputs, predicted
+//! outputs, the predictor's extra variables (g̃ for NPV-DeePC, σ and the projected g for DeePC)
+//! and the slacks of the soft output bounds. Keeping `y` as a variable keeps the problem sparse.
 //!
-//! - prediction: `y = f + J (u − u⁰) + E w` (linearised at `u⁰`);
+//! - equality: `y − J u − E w = f − J u⁰` (the prediction, linearised at `u⁰`);
 //! - hard input bounds; soft output bounds `y_min − s ≤ y ≤ y_max + s`, `s ≥ 0`;
 //! - cost: tracking `Σ q_i (Ts_i − r_i)²` (terminal weight on the last), or the linearised
 //!   terminal dose error `W (CEM_T − a − bᵀ Ts)²`; `Σ ΔuᵀRΔu` with `Δu_0 = u_0 − u_last`;
 //!   `wᵀ C w`; `ρ₂‖s‖² + ρ₁ 1ᵀs`.
-//!
-//! It goes to Clarabel in one of two layouts (see [`Layout`]). Where `E` is diagonal and
-//! invertible (the neural predictors) `w` is substituted out, `x = [u | y | s]`, and the QP has
-//! no equality rows: its KKT system has 160 rows instead of 200 for N = 10 and no
-//! elimination of the prediction's rows, which took a third of the factorisation's work
-//! (docs/results.md, "The QP's layout"). Otherwise (DeePC, the LTI MPC) `x = [u | y | w | s]`
-//! with the prediction as equality rows `y − J u − E w = f − J u⁰`.
 //!
 //! Each QP is centred on the current iterate (see `PredictiveQp::centre`), so that Clarabel's
 //! tolerances are tolerances on the cost.
@@ -29,9 +22,9 @@
 //! The matrices are accumulated dense (at most ~100 × 130 here) and gathered into a CSC pattern
 //! fixed at construction, so the solver is built once and later steps only call Clarabel's
 //! `update_*` without allocating. The pattern holds only what can be non-zero: the dense Ts
-//! block of the dose term only for a dose QP, and the entries of `C` and `E` that are non-zero;
-//! every structural entry is fill in the KKT factorisation that Clarabel repeats at each
-//! interior-point iteration.
+//! block of the dose term only for a dose QP, and the entries of `C` and `E` that are non-zero
+//! (`E` is diagonal for the neural predictors); every structural entry is fill in the KKT
+//! factorisation that Clarabel repeats at each interior-point iteration.
 
 #![allow(non_snake_case)]
 
@@ -134,88 +127,6 @@ pub struct QpSolution {
     pub iterations: u32,
 }
 
-/// How the extra variables reach Clarabel.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Layout {
-    /// `x = [u | y | w | s]`, the prediction as 2N equality rows (any `E`).
-    Kept,
-    /// `E` diagonal and invertible: `w = E⁻¹ (y − f − J (u − u⁰))` is substituted, `x = [u | y
-    /// | s]`, and `wᵀ C w` becomes `(y − J u − b)ᵀ K (y − J u − b)` with `b = f − J u⁰` and
-    /// `K = E⁻ᵀ C E⁻¹`, a dense quadratic in `(u, y)`. No equality rows.
-    Folded {
-        /// `K = E⁻ᵀ C E⁻¹` (2N × 2N).
-        k: DMatrix<f64>,
-        /// The diagonal of `E⁻¹`.
-        e_inv: Vec<f64>,
-    },
-}
-
-impl Layout {
-    /// The folded layout where `E` allows it (square, diagonal, no zero on the diagonal).
-    fn for_map(C: &DMatrix<f64>, E: &DMatrix<f64>) -> Self {
-        let m = E.nrows();
-        let diagonal = E.ncols() == m
-            && m > 0
-            && (0..m).all(|r| (0..m).all(|c| r == c || E[(r, c)] == 0.0))
-            && (0..m).all(|r| E[(r, r)] != 0.0 && E[(r, r)].is_finite());
-        if !diagonal {
-            return Layout::Kept;
-        }
-        let e_inv: Vec<f64> = (0..m).map(|r| 1.0 / E[(r, r)]).collect();
-        let k = DMatrix::from_fn(m, m, |i, j| C[(i, j)] * e_inv[i] * e_inv[j]);
-        Layout::Folded { k, e_inv }
-    }
-}
-
-/// Where each block of `x` and of the constraint rows starts, for one layout.
-#[derive(Debug, Clone, Copy)]
-struct Offsets {
-    /// Start of `y` in `x` (that of `u` is 0).
-    iy: usize,
-    /// Start of `w` in `x` (empty in the folded layout).
-    iw: usize,
-    /// Start of `s` in `x`.
-    is: usize,
-    /// Length of `x`.
-    nx: usize,
-    /// Equality rows (the prediction), at the top: 2N kept, 0 folded.
-    eq_rows: usize,
-    /// Starts of the rows `u ≤ u_max`, `−u ≤ −u_min`, `y − s ≤ y_max`, `−y − s ≤ −y_min`,
-    /// `−s ≤ 0`.
-    ub_u: usize,
-    lb_u: usize,
-    ub_y: usize,
-    lb_y: usize,
-    s_nn: usize,
-    /// Number of constraint rows.
-    rows: usize,
-}
-
-impl Offsets {
-    fn new(n: usize, n_w: usize, layout: &Layout) -> Self {
-        let (w_in_x, eq_rows) = match layout {
-            Layout::Kept => (n_w, 2 * n),
-            Layout::Folded { .. } => (0, 0),
-        };
-        let (iy, iw) = (2 * n, 4 * n);
-        let is = iw + w_in_x;
-        let ub_u = eq_rows;
-        Self {
-            iy,
-            iw,
-            is,
-            nx: is + 2 * n,
-            eq_rows,
-            ub_u,
-            lb_u: ub_u + 2 * n,
-            ub_y: ub_u + 4 * n,
-            lb_y: ub_u + 6 * n,
-            s_nn: ub_u + 8 * n,
-            rows: ub_u + 10 * n,
-        }
-    }
-}
-
 /// The QP of one horizon and predictor shape, with its Clarabel solver built once.
 pub struct PredictiveQp {
     n: usize,
@@ -225,20 +136,14 @@ pub struct PredictiveQp {
     C: DMatrix<f64>,
     /// `y += E w`.
     E: DMatrix<f64>,
-    layout: Layout,
-    at: Offsets,
     dense_P: DMatrix<f64>,
     dense_A: DMatrix<f64>,
     q: Vec<f64>,
     b: Vec<f64>,
     /// `b` before centring: the constant bound rows and, per QP, the prediction rows.
     b_abs: Vec<f64>,
-    /// The point the QP is centred on: `u⁰`, `f + E w⁰`, `w⁰` (kept layout only), `0`.
+    /// The point the QP is centred on, `[u⁰ | f + E w⁰ | w⁰ | 0]`.
     x0: Vec<f64>,
-    /// Folded layout: `b = f − J u⁰`, `K J` and `Jᵀ K J`, allocated once.
-    rhs: Vec<f64>,
-    kj: DMatrix<f64>,
-    jkj: DMatrix<f64>,
     P: CscMatrix<f64>,
     A: CscMatrix<f64>,
     /// For each stored entry of `P` and `A`, its (row, column) in the dense matrices.
@@ -258,7 +163,6 @@ impl std::fmt::Debug for PredictiveQp {
         f.debug_struct("PredictiveQp")
             .field("n", &self.n)
             .field("n_w", &self.n_w)
-            .field("folded", &matches!(self.layout, Layout::Folded { .. }))
             .finish_non_exhaustive()
     }
 }
@@ -266,38 +170,13 @@ impl std::fmt::Debug for PredictiveQp {
 impl PredictiveQp {
     /// A QP for horizon `n` with extra variables of cost `C` (n_w × n_w, symmetric PSD) entering
     /// the prediction through `E` (2N × n_w); `dose` makes room for the dose objective's dense
-    /// Ts block, which a tracking QP does not need. The layout is the folded one where `E`
-    /// allows it.
+    /// Ts block, which a tracking QP does not need.
     pub fn new(
         n: usize,
         weights: CostWeights,
         C: DMatrix<f64>,
         E: DMatrix<f64>,
         dose: bool,
-    ) -> Result<Self, ControlError> {
-        let layout = Layout::for_map(&C, &E);
-        Self::with_layout(n, weights, C, E, dose, layout)
-    }
-
-    /// The same QP in the kept layout whatever `E` is: the second formulation the folded one
-    /// is checked against.
-    pub fn new_kept(
-        n: usize,
-        weights: CostWeights,
-        C: DMatrix<f64>,
-        E: DMatrix<f64>,
-        dose: bool,
-    ) -> Result<Self, ControlError> {
-        Self::with_layout(n, weights, C, E, dose, Layout::Kept)
-    }
-
-    fn with_layout(
-        n: usize,
-        weights: CostWeights,
-        C: DMatrix<f64>,
-        E: DMatrix<f64>,
-        dose: bool,
-        layout: Layout,
     ) -> Result<Self, ControlError> {
         let n_w = C.nrows();
         if weights.ts.len() != n || C.ncols() != n_w || E.nrows() != NY * n || E.ncols() != n_w {
@@ -310,17 +189,15 @@ impl PredictiveQp {
                 E.ncols()
             )));
         }
-        let at = Offsets::new(n, n_w, &layout);
-        let folded = matches!(layout, Layout::Folded { .. });
-        let (nx, iy, iw, is) = (at.nx, at.iy, at.iw, at.is);
+        let nx = 6 * n + n_w;
+        let rows = 12 * n;
+        let (iu, iy, iw, is) = (0, 2 * n, 4 * n, 4 * n + n_w);
         // The pattern of P (upper triangle): Δu couplings, the Ts block (dense: the dose term),
-        // Tg diagonal, the extra block, slack diagonal; folded, the (u, y) block is dense.
+        // Tg diagonal, the extra block, slack diagonal.
         let mut P_entries = Vec::new();
         for j in 0..nx {
             for i in 0..=j {
-                let keep = if folded && j < is {
-                    true
-                } else if j < iy {
+                let keep = if j < iy {
                     i == j || (j >= NU && i == j - NU)
                 } else if j < iw {
                     let (yi, yj) = (i.wrapping_sub(iy), j - iy);
@@ -337,58 +214,52 @@ impl PredictiveQp {
         }
         // The pattern of A, column by column.
         let mut A_entries = Vec::new();
+        let eq = 0;
+        let (ub_u, lb_u, ub_y, lb_y, s_nn) = (2 * n, 4 * n, 6 * n, 8 * n, 10 * n);
         for c in 0..nx {
             if c < iy {
-                for r in 0..at.eq_rows {
-                    A_entries.push((r, c));
+                let k = c - iu;
+                for r in 0..2 * n {
+                    A_entries.push((eq + r, c));
                 }
-                A_entries.push((at.ub_u + c, c));
-                A_entries.push((at.lb_u + c, c));
+                A_entries.push((ub_u + k, c));
+                A_entries.push((lb_u + k, c));
             } else if c < iw {
                 let k = c - iy;
-                if at.eq_rows > 0 {
-                    A_entries.push((k, c));
-                }
-                A_entries.push((at.ub_y + k, c));
-                A_entries.push((at.lb_y + k, c));
+                A_entries.push((eq + k, c));
+                A_entries.push((ub_y + k, c));
+                A_entries.push((lb_y + k, c));
             } else if c < is {
                 for r in 0..2 * n {
                     if E[(r, c - iw)] != 0.0 {
-                        A_entries.push((r, c));
+                        A_entries.push((eq + r, c));
                     }
                 }
             } else {
                 let k = c - is;
-                A_entries.push((at.ub_y + k, c));
-                A_entries.push((at.lb_y + k, c));
-                A_entries.push((at.s_nn + k, c));
+                A_entries.push((ub_y + k, c));
+                A_entries.push((lb_y + k, c));
+                A_entries.push((s_nn + k, c));
             }
         }
         let P = csc_from_entries(nx, nx, &P_entries);
-        let A = csc_from_entries(at.rows, nx, &A_entries);
-        let mut cones = Vec::new();
-        if at.eq_rows > 0 {
-            cones.push(SupportedConeT::ZeroConeT(at.eq_rows));
-        }
-        cones.push(SupportedConeT::NonnegativeConeT(10 * n));
-        let m = NY * n;
+        let A = csc_from_entries(rows, nx, &A_entries);
+        let cones = vec![
+            SupportedConeT::ZeroConeT(2 * n),
+            SupportedConeT::NonnegativeConeT(10 * n),
+        ];
         let mut qp = Self {
             n,
             n_w,
             weights,
             C,
             E,
-            layout,
-            at,
             dense_P: DMatrix::zeros(nx, nx),
-            dense_A: DMatrix::zeros(at.rows, nx),
+            dense_A: DMatrix::zeros(rows, nx),
             q: vec![0.0; nx],
-            b: vec![0.0; at.rows],
+            b: vec![0.0; rows],
             x0: vec![0.0; nx],
-            b_abs: vec![0.0; at.rows],
-            rhs: vec![0.0; m],
-            kj: DMatrix::zeros(m, m),
-            jkj: DMatrix::zeros(m, m),
+            b_abs: vec![0.0; rows],
             P,
             A,
             P_entries,
@@ -423,11 +294,6 @@ impl PredictiveQp {
         &self.C
     }
 
-    /// The layout the QP goes to Clarabel in.
-    pub fn layout(&self) -> &Layout {
-        &self.layout
-    }
-
     /// The cost weights.
     pub fn weights(&self) -> &CostWeights {
         &self.weights
@@ -436,16 +302,17 @@ impl PredictiveQp {
     /// Moves the Ts upper bound the QP plans with (°C) from the next solve on.
     pub fn set_ts_max(&mut self, ts_max_c: f64) {
         self.weights.ts_max_c = ts_max_c;
+        let ub_y = 6 * self.n;
         for i in 0..self.n {
-            self.b_abs[self.at.ub_y + NY * i] = ts_max_c;
+            self.b_abs[ub_y + NY * i] = ts_max_c;
         }
     }
 
-    /// Entries of A and b that never change: bounds and slack structure (and, kept, the
-    /// prediction's `y` and `E` columns).
+    /// Entries of A and b that never change: bounds and slack structure.
     fn fill_constant_parts(&mut self) {
         let n = self.n;
-        let at = self.at;
+        let (iy, iw, is) = (2 * n, 4 * n, 4 * n + self.n_w);
+        let (ub_u, lb_u, ub_y, lb_y, s_nn) = (2 * n, 4 * n, 6 * n, 8 * n, 10 * n);
         let A = &mut self.dense_A;
         for k in 0..2 * n {
             let (umin, umax) = if k % NU == 0 {
@@ -458,26 +325,22 @@ impl PredictiveQp {
             } else {
                 (OUTPUT_BOUNDS.tg_c.min, self.weights.tg_max_c)
             };
-            if at.eq_rows > 0 {
-                A[(k, at.iy + k)] = 1.0;
-            }
-            A[(at.ub_u + k, k)] = 1.0;
-            self.b_abs[at.ub_u + k] = umax;
-            A[(at.lb_u + k, k)] = -1.0;
-            self.b_abs[at.lb_u + k] = -umin;
-            A[(at.ub_y + k, at.iy + k)] = 1.0;
-            A[(at.ub_y + k, at.is + k)] = -1.0;
-            self.b_abs[at.ub_y + k] = ymax;
-            A[(at.lb_y + k, at.iy + k)] = -1.0;
-            A[(at.lb_y + k, at.is + k)] = -1.0;
-            self.b_abs[at.lb_y + k] = -ymin;
-            A[(at.s_nn + k, at.is + k)] = -1.0;
+            A[(k, iy + k)] = 1.0;
+            A[(ub_u + k, k)] = 1.0;
+            self.b_abs[ub_u + k] = umax;
+            A[(lb_u + k, k)] = -1.0;
+            self.b_abs[lb_u + k] = -umin;
+            A[(ub_y + k, iy + k)] = 1.0;
+            A[(ub_y + k, is + k)] = -1.0;
+            self.b_abs[ub_y + k] = ymax;
+            A[(lb_y + k, iy + k)] = -1.0;
+            A[(lb_y + k, is + k)] = -1.0;
+            self.b_abs[lb_y + k] = -ymin;
+            A[(s_nn + k, is + k)] = -1.0;
         }
-        if at.eq_rows > 0 {
-            for r in 0..2 * n {
-                for c in 0..self.n_w {
-                    A[(r, at.iw + c)] = -self.E[(r, c)];
-                }
+        for r in 0..2 * n {
+            for c in 0..self.n_w {
+                A[(r, iw + c)] = -self.E[(r, c)];
             }
         }
     }
@@ -485,7 +348,7 @@ impl PredictiveQp {
     /// Writes P, q, A, b for `data`.
     fn assemble(&mut self, data: &QpData<'_>) {
         let n = self.n;
-        let Offsets { iy, iw, is, .. } = self.at;
+        let (iy, iw, is) = (2 * n, 4 * n, 4 * n + self.n_w);
         let P = &mut self.dense_P;
         P.fill(0.0);
         self.q.fill(0.0);
@@ -526,59 +389,24 @@ impl PredictiveQp {
                 }
             }
         }
+        for j in 0..self.n_w {
+            for i in 0..=j {
+                P[(iw + i, iw + j)] += 2.0 * self.C[(i, j)];
+            }
+        }
         for k in 0..2 * n {
             P[(is + k, is + k)] += 2.0 * w.slack_quadratic;
             self.q[is + k] = w.slack_linear;
         }
-        // The prediction's constant part b = f − J u⁰.
-        let m = 2 * n;
-        for r in 0..m {
+        // Prediction: y − J u − E w = f − J u⁰.
+        for r in 0..2 * n {
             let mut rhs = data.f[r];
-            for c in 0..m {
-                rhs -= data.J[(r, c)] * data.u0[c];
+            for c in 0..2 * n {
+                let j = data.J[(r, c)];
+                self.dense_A[(r, c)] = -j;
+                rhs -= j * data.u0[c];
             }
-            self.rhs[r] = rhs;
-        }
-        match &self.layout {
-            Layout::Kept => {
-                for j in 0..self.n_w {
-                    for i in 0..=j {
-                        P[(iw + i, iw + j)] += 2.0 * self.C[(i, j)];
-                    }
-                }
-                // y − J u − E w = f − J u⁰.
-                for r in 0..m {
-                    for c in 0..m {
-                        self.dense_A[(r, c)] = -data.J[(r, c)];
-                    }
-                    self.b_abs[r] = self.rhs[r];
-                }
-            }
-            Layout::Folded { k, .. } => {
-                // (y − J u − b)ᵀ K (y − J u − b): the Hessian 2 [JᵀKJ, −JᵀK; −KJ, K] over
-                // (u, y) and the gradient 2 [JᵀK b; −K b].
-                self.kj.gemm(1.0, k, data.J, 0.0);
-                self.jkj.gemm_tr(1.0, data.J, &self.kj, 0.0);
-                for j in 0..m {
-                    for i in 0..=j {
-                        P[(i, j)] += 2.0 * self.jkj[(i, j)];
-                        P[(iy + i, iy + j)] += 2.0 * k[(i, j)];
-                    }
-                    for i in 0..m {
-                        // (u_i, y_j): −2 (JᵀK)_{ij} = −2 (KJ)_{ji}.
-                        P[(i, iy + j)] -= 2.0 * self.kj[(j, i)];
-                    }
-                }
-                for i in 0..m {
-                    let (mut gu, mut gy) = (0.0, 0.0);
-                    for r in 0..m {
-                        gu += self.kj[(r, i)] * self.rhs[r];
-                        gy += k[(i, r)] * self.rhs[r];
-                    }
-                    self.q[i] += 2.0 * gu;
-                    self.q[iy + i] -= 2.0 * gy;
-                }
-            }
+            self.b_abs[r] = rhs;
         }
         self.centre(data);
         for (v, &(i, j)) in self.P.nzval.iter_mut().zip(&self.P_entries) {
@@ -589,16 +417,15 @@ impl PredictiveQp {
         }
     }
 
-    /// Moves the origin of the QP to the current iterate `x⁰` (`u⁰`, `f + E w⁰`, `w⁰` in the
-    /// kept layout, `0`): the variables become `x − x⁰`, `q ← q + P x⁰` (the cost's gradient at
-    /// the iterate) and `b ← b − A x⁰`. The objective then starts at 0 and ends at minus the
-    /// predicted decrease, a number of the size of the true cost, so Clarabel's gap tolerances
-    /// are tolerances on the cost itself; uncentred, the objective is of the order of
-    /// −Σ q_i r_i² (about −10⁵) and its relative gap of 10⁻⁸ would allow an absolute error of
-    /// 10⁻³ in the cost.
+    /// Moves the origin of the QP to the current iterate `x⁰ = [u⁰ | f + E w⁰ | w⁰ | 0]`: the
+    /// variables become `x − x⁰`, `q ← q + P x⁰` (the cost's gradient at the iterate) and
+    /// `b ← b − A x⁰`. The objective then starts at 0 and ends at minus the predicted decrease,
+    /// a number of the size of the true cost, so Clarabel's gap tolerances are tolerances on the
+    /// cost itself; uncentred, the objective is of the order of −Σ q_i r_i² (about −10⁵) and its
+    /// relative gap of 10⁻⁸ would allow an absolute error of 10⁻³ in the cost.
     fn centre(&mut self, data: &QpData<'_>) {
         let n = self.n;
-        let Offsets { iy, iw, is, .. } = self.at;
+        let (iy, iw, is) = (2 * n, 4 * n, 4 * n + self.n_w);
         self.x0[..iy].copy_from_slice(data.u0);
         for r in 0..2 * n {
             let mut y = data.f[r];
@@ -607,7 +434,7 @@ impl PredictiveQp {
             }
             self.x0[iy + r] = y;
         }
-        self.x0[iw..is].copy_from_slice(&data.w0[..is - iw]);
+        self.x0[iw..is].copy_from_slice(data.w0);
         self.x0[is..].fill(0.0);
         // P is stored as its upper triangle.
         for &(i, j) in &self.P_entries {
@@ -650,19 +477,12 @@ impl PredictiveQp {
             u64::try_from(deadline_ns).unwrap_or(u64::MAX),
             Ordering::Relaxed,
         );
-        let constant_A = self.at.eq_rows == 0;
         match &mut self.solver {
             Some(solver) => {
                 solver
                     .update_P(&self.P.nzval)
                     .and_then(|_| solver.update_q(&self.q))
-                    .and_then(|_| {
-                        if constant_A {
-                            Ok(())
-                        } else {
-                            solver.update_A(&self.A.nzval)
-                        }
-                    })
+                    .and_then(|_| solver.update_A(&self.A.nzval))
                     .and_then(|_| solver.update_b(&self.b))
                     .map_err(|e| QpError::Setup(format!("updating the QP: {e}")))?;
             }
@@ -692,28 +512,14 @@ impl PredictiveQp {
         if sol.x.iter().any(|v| !v.is_finite()) {
             return Err(QpError::NotFinite);
         }
-        let Offsets { iy, iw, .. } = self.at;
+        let (iy, iw) = (n2, 2 * n2);
         let out = &mut self.solution;
         for k in 0..n2 {
             out.u[k] = self.x0[k] + sol.x[k];
             out.y[k] = self.x0[iy + k] + sol.x[iy + k];
         }
-        match &self.layout {
-            Layout::Kept => {
-                for k in 0..self.n_w {
-                    out.w[k] = self.x0[iw + k] + sol.x[iw + k];
-                }
-            }
-            Layout::Folded { e_inv, .. } => {
-                // w = E⁻¹ (y − f − J (u − u⁰)).
-                for r in 0..n2 {
-                    let mut v = out.y[r] - data.f[r];
-                    for c in 0..n2 {
-                        v -= data.J[(r, c)] * (out.u[c] - data.u0[c]);
-                    }
-                    out.w[r] = e_inv[r] * v;
-                }
-            }
+        for k in 0..self.n_w {
+            out.w[k] = self.x0[iw + k] + sol.x[iw + k];
         }
         out.iterations = sol.iterations;
         Ok(&self.solution)
