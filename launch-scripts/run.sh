@@ -38,7 +38,8 @@
 # The output directory gets plant.log, controller.log, monitor.log, the monitor's table
 # (monitor.txt), its CSV recording (recording.csv) and a figure of it (recording.svg); with
 # --dashboard also dashboard.log and the page's recordings (dashboard/); with --standby
-# standby.log; the controllers' process ids in controller.pid (and standby.pid).
+# standby.log; with --stalls stall-watch.log (the watcher's errors); the controllers' process
+# ids in controller.pid (and standby.pid).
 # Ctrl-C stops every process cleanly; logs and the recording stay in the output directory.
 set -euo pipefail
 
@@ -142,7 +143,7 @@ trap 'stop; draw; echo "run.sh: stopped; logs and recording in $out" >&2; exit 1
 
 # The machine's own stops, watched from before the first process starts.
 if [ -n "$stalls" ]; then
-  "$bin/appj" stall-watch --out "$stalls" 2>>"$out/monitor.log" &
+  "$bin/appj" stall-watch --out "$stalls" 2>"$out/stall-watch.log" &
   stall_pid=$!
 fi
 

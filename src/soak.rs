@@ -5,6 +5,7 @@
 //! the steps that went wrong and the stops of the machine seen over the same run
 //! ([`watch_stalls`]), so that a miss of the host is told from a miss of the controller.
 
+use crate::control::StepStatus;
 use serde::Deserialize;
 use std::io::Write;
 use std::path::Path;
@@ -158,6 +159,17 @@ impl Verdict {
 /// Events and stops listed by time in the report; the rest are counted.
 const MAX_LISTED: usize = 20;
 
+/// `head: a, b, c …` with the first [`MAX_LISTED`] of `total` items, as a paragraph.
+fn listed(head: &str, items: impl Iterator<Item = String>, total: usize) -> String {
+    let shown: Vec<String> = items.take(MAX_LISTED).collect();
+    let more = if total > MAX_LISTED { " …" } else { "" };
+    if shown.is_empty() {
+        format!("{head}{more}\n\n")
+    } else {
+        format!("{head}: {}{more}\n\n", shown.join(", "))
+    }
+}
+
 fn quantile(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
@@ -189,7 +201,7 @@ pub fn report(
     let warm_up = n / 10;
     let max_time_after_warm_up = steps[warm_up..]
         .iter()
-        .filter(|s| s.status.as_deref() == Some(crate::control::StepStatus::MaxTime.as_str()))
+        .filter(|s| s.status.as_deref() == Some(StepStatus::MaxTime.as_str()))
         .count();
     let last = |f: fn(&StepRecord) -> Option<u64>| steps.iter().rev().find_map(f).unwrap_or(0);
     let mut misses = steps[..warm_up]
@@ -202,7 +214,13 @@ pub fn report(
         let status = s.status.as_deref().unwrap_or("-");
         let late = s.deadline_misses.is_some_and(|m| m > misses);
         misses = s.deadline_misses.unwrap_or(misses);
-        let nominal = ["converged", "max_iterations", "max_time"].contains(&status);
+        let nominal = [
+            StepStatus::Converged,
+            StepStatus::MaxIterations,
+            StepStatus::MaxTime,
+        ]
+        .iter()
+        .any(|n| n.as_str() == status);
         if !nominal || late {
             events.push(StepEvent {
                 t_wall_s: s.t_wall_s,
@@ -349,36 +367,27 @@ impl SoakReport {
         }
         s += "\n";
         if !self.events.is_empty() {
-            s += &format!(
-                "Steps after the warm-up that went wrong ({}):",
+            let head = format!(
+                "Steps after the warm-up that went wrong ({})",
                 self.events.len()
             );
-            for e in self.events.iter().take(MAX_LISTED) {
-                s += &format!(" {:.1} s {},", e.t_wall_s, e.what);
-            }
-            s.pop();
-            s += if self.events.len() > MAX_LISTED {
-                " …\n\n"
-            } else {
-                "\n\n"
-            };
+            let items = self
+                .events
+                .iter()
+                .map(|e| format!("{:.1} s {}", e.t_wall_s, e.what));
+            s += &listed(&head, items, self.events.len());
         }
         if let Some(stalls) = &self.stalls {
             let longest = stalls.iter().map(|s| s.gap_ms).fold(0.0, f64::max);
-            s += &format!(
+            let head = format!(
                 "Stops of the machine (a thread sleeping 1 ms woke late; s since the watcher's start, \
                  shortly before the recording's first sample): {}, longest {longest:.1} ms",
                 stalls.len()
             );
-            for (k, st) in stalls.iter().take(MAX_LISTED).enumerate() {
-                let sep = if k == 0 { ":" } else { "," };
-                s += &format!("{sep} {:.1} s {:.0} ms", st.t_s, st.gap_ms);
-            }
-            s += if stalls.len() > MAX_LISTED {
-                " …\n\n"
-            } else {
-                "\n\n"
-            };
+            let items = stalls
+                .iter()
+                .map(|st| format!("{:.1} s {:.0} ms", st.t_s, st.gap_ms));
+            s += &listed(&head, items, stalls.len());
         }
         for (line, ok) in self.verdict().lines {
             s += &format!("- {} {line}\n", if ok { "met:" } else { "NOT MET:" });
