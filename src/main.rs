@@ -6,7 +6,7 @@ use anyhow::{Context, Result};
 use appj::data::GenerateSettings;
 #[cfg(feature = "train")]
 use appj::data::{Horizons, Split};
-use appj::nn::{Model, Preset};
+use appj::nn::Preset;
 use appj::node::net::{NodeArgs, Role};
 use appj::pipeline;
 #[cfg(feature = "train")]
@@ -329,8 +329,8 @@ struct ExperimentArgs {
     /// Directory holding `models/` (default: the current directory).
     #[arg(long, default_value = ".")]
     root: PathBuf,
-    /// NPV-DeePC's HyperDNN model directory, to compare another model with the shipped one
-    /// [default: ROOT/models/npv-c3].
+    /// NPV-DeePC's HyperDNN model directory or ensemble, to compare another model with the
+    /// shipped one [default: ROOT/models/npv-c3].
     #[arg(long, value_name = "DIR")]
     model: Option<PathBuf>,
     /// Neural DeePC's plain DNN model directory [default: ROOT/models/neural-dnn].
@@ -385,7 +385,7 @@ impl PlantArg {
 
 #[derive(Args)]
 struct RobustnessArgs {
-    /// NPV-DeePC's model directories [default: models/seeds/c3-seed1 … c3-seed5].
+    /// NPV-DeePC's model directories or ensembles [default: models/seeds/c3-seed1 … c3-seed5].
     models: Vec<PathBuf>,
     /// The baselines to rank against: a comma-separated list of neural, deepc, mpc.
     #[arg(long, default_value = "neural,deepc,mpc")]
@@ -869,6 +869,11 @@ struct TrainArgs {
     /// is the robust choice (docs/results.md, "A jet the models never saw").
     #[arg(long, requires = "init_from")]
     refit: bool,
+    /// Train an ensemble of this many networks (member j from seed SEED + 1000 j, in
+    /// OUT/member-1 …, listed in OUT/ensemble.json), which the controller averages. With
+    /// --init-from an ensemble, each of its members is fine-tuned or refitted.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=16))]
+    members: u32,
     #[command(flatten)]
     gen: DataGenArgs,
     #[command(flatten)]
@@ -877,7 +882,7 @@ struct TrainArgs {
 
 #[derive(Args)]
 struct EvaluateArgs {
-    /// Model directory.
+    /// Model directory (an ensemble: each member's metrics).
     #[arg(long)]
     model: PathBuf,
     /// Time series to evaluate on instead of regenerating the recorded one.
@@ -901,7 +906,7 @@ struct StudyArgs {
 
 #[derive(Args)]
 struct BenchArgs {
-    /// Model directory.
+    /// Model directory (of an ensemble, its first member is timed).
     #[arg(long, default_value = "models/npv-c3")]
     model: PathBuf,
     /// Timed repetitions per call.
@@ -960,12 +965,38 @@ fn train_command(a: TrainArgs) -> Result<()> {
         init_from: a.init_from.clone(),
     };
     let stop = stop_flag()?;
-    let pb = progress(req.settings.epochs, a.config.name());
-    let (model, summary) = pipeline::train_model(&ts, &req, &stop, &mut |r| report(&pb, r))?;
-    pb.finish();
-    model.save(&a.out)?;
-    eprintln!("saved {}", a.out.display());
-    appj::outln!("{}", serde_json::to_string_pretty(&summary)?)?;
+    let mut bar: Option<(usize, ProgressBar)> = None;
+    let done = pipeline::train_and_save(
+        &ts,
+        &req,
+        a.members as usize,
+        &a.out,
+        &stop,
+        &mut |member, r| {
+            if bar.as_ref().is_none_or(|(m, _)| *m != member) {
+                if let Some((_, b)) = bar.take() {
+                    b.finish();
+                }
+                let name = format!("{} #{}", a.config.name(), member + 1);
+                bar = Some((member, progress(req.settings.epochs, &name)));
+            }
+            if let Some((_, b)) = &bar {
+                report(b, r);
+            }
+        },
+    )?;
+    if let Some((_, b)) = bar {
+        b.finish();
+    }
+    for m in &done {
+        eprintln!("saved {} (seed {})", m.dir.display(), m.seed);
+    }
+    if let [one] = done.as_slice() {
+        appj::outln!("{}", serde_json::to_string_pretty(&one.summary)?)?;
+    } else {
+        eprintln!("saved the ensemble {}", a.out.display());
+        appj::outln!("{}", serde_json::to_string_pretty(&done)?)?;
+    }
     Ok(())
 }
 
@@ -1038,8 +1069,19 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Train(a) => train_command(a)?,
         Command::Evaluate(a) => {
-            let m = pipeline::evaluate_model(&a.model, a.data.as_deref())?;
-            appj::outln!("{}", serde_json::to_string_pretty(&m)?)?;
+            let dirs = appj::nn::ensemble::member_dirs(&a.model)?;
+            if let [one] = dirs.as_slice() {
+                let m = pipeline::evaluate_model(one, a.data.as_deref())?;
+                appj::outln!("{}", serde_json::to_string_pretty(&m)?)?;
+            } else {
+                // An ensemble: each member's metrics (the controller averages the networks).
+                let mut members = serde_json::Map::new();
+                for d in &dirs {
+                    let m = pipeline::evaluate_model(d, a.data.as_deref())?;
+                    members.insert(d.display().to_string(), serde_json::to_value(m)?);
+                }
+                appj::outln!("{}", serde_json::to_string_pretty(&members)?)?;
+            }
         }
         Command::Study(a) => study_command(a)?,
         Command::Monitor(a) => monitor(a)?,
@@ -1144,8 +1186,15 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::BenchNn(a) => {
-            let model = Model::load(&a.model)?;
-            let t = pipeline::bench_predictor(&model, a.reps);
+            let mut members = appj::nn::ensemble::load_members(&a.model)?;
+            if members.len() > 1 {
+                eprintln!(
+                    "{} is an ensemble of {}: timing its first member (a step evaluates each)",
+                    a.model.display(),
+                    members.len()
+                );
+            }
+            let t = pipeline::bench_predictor(&members.swap_remove(0), a.reps);
             appj::outln!("| call | mean µs | min µs |\n|---|---|---|")?;
             for (name, x) in [
                 ("set_context (hypernetwork)", t.set_context),

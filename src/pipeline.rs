@@ -6,7 +6,10 @@
 #[cfg(feature = "train")]
 mod training;
 #[cfg(feature = "train")]
-pub use training::{study, study_markdown, train_model, StudyRow, TrainRequest, TrainSummary};
+pub use training::{
+    member_seed, study, study_markdown, train_and_save, train_model, MemberSummary, StudyRow,
+    TrainRequest, TrainSummary, MEMBER_SEED_STRIDE,
+};
 
 use crate::data::{generate, Dataset, GenerateSettings, TimeSeries, TimeSeriesError};
 use crate::nn::metrics::{self, Metrics};

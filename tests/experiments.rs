@@ -41,8 +41,8 @@ fn npv_deepc_tracks_best_at_the_readme_figures() {
         &PlantModel::default(),
     )
     .unwrap();
-    // README: "NPV-DeePC tracks best (0.082 / 0.106 °C noise-free / noisy)".
-    for (variant, figure) in [("noise-free", 0.082), ("noisy", 0.106)] {
+    // README: "NPV-DeePC tracks best (0.054 / 0.089 °C noise-free / noisy)".
+    for (variant, figure) in [("noise-free", 0.054), ("noisy", 0.089)] {
         let npv = rmse(&metrics, "npv", variant);
         assert!(
             npv <= figure + MARGIN_C,
@@ -77,12 +77,12 @@ fn npv_deepc_is_best_at_4mm_and_delivers_the_dose_within_its_bounds() {
     let tracking = appj::control::ObjectiveKind::Tracking;
     let npv = result(ControllerKind::Npv, at_4mm, tracking).rmse_c;
     let deepc = result(ControllerKind::Deepc, at_4mm, tracking).rmse_c;
-    // docs/results.md: 0.027 against DeePC's 0.028 °C at 4 mm.
+    // docs/results.md: 0.025 against DeePC's 0.028 °C at 4 mm.
     assert!(
-        npv <= 0.027 + MARGIN_C && npv < deepc,
+        npv <= 0.025 + MARGIN_C && npv < deepc,
         "npv {npv:.4}, deepc {deepc:.4}"
     );
-    // README: "meets the dose target with Ts ≤ 42.20 °C" (within 2 % of 0.25 min, Ts ≤ 42.5).
+    // README: "meets the dose target with Ts ≤ 42.21 °C" (within 2 % of 0.25 min, Ts ≤ 42.5).
     for spec in RunSpec::for_scenario(ScenarioKind::Dose, true, 7) {
         let m = result(
             ControllerKind::Npv,
@@ -127,7 +127,7 @@ fn npv_deepc_keeps_tg_under_its_bound_at_reference_steps() {
 /// The benchmark times the neural controllers' converged SQP and their real-time iteration (one
 /// QP per sample, its step in full, after a converged first step) side by side, on `tracking`
 /// and on the step references; the RTI tracks within 0.005 °C of the converged SQP
-/// (docs/results.md, "Step time": 0.080 against 0.082 °C).
+/// (docs/results.md, "Step time": 0.053 against 0.054 °C).
 #[test]
 fn the_bench_times_the_converged_sqp_and_the_real_time_iteration() {
     let (config, sources) = shipped();
@@ -160,7 +160,7 @@ fn the_bench_times_the_converged_sqp_and_the_real_time_iteration() {
         "{rti:?}"
     );
     assert!(
-        (converged.rmse_c - 0.082).abs() < 0.005 && (rti.rmse_c - converged.rmse_c).abs() < 0.005,
+        (converged.rmse_c - 0.054).abs() < 0.005 && (rti.rmse_c - converged.rmse_c).abs() < 0.005,
         "converged {:.3} °C, rti {:.3} °C",
         converged.rmse_c,
         rti.rmse_c

@@ -90,7 +90,9 @@ async fn identify_fine_tune_and_control_a_variant_over_zenoh() {
             ..TrainSettings::default()
         },
         split: Split::default(),
-        init_from: Some(root().join("models/npv-c3")),
+        // One member of the shipped ensemble: the loop is what is tested, and a member
+        // fine-tunes in a third of the time (`appj train --init-from` does every member).
+        init_from: Some(root().join("models/npv-c3/member-1")),
     };
     let (tuned, _) = train_model(&ts, &request, &AtomicBool::new(false), &mut |_| {}).unwrap();
     let tuned_dir = dir.join("tuned");

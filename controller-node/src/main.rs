@@ -34,10 +34,11 @@ struct RunArgs {
     /// Which controller.
     #[arg(long, value_enum, default_value_t = ControllerKind::Npv)]
     controller: ControllerKind,
-    /// The HyperDNN model directory (NPV-DeePC).
+    /// The HyperDNN model directory (NPV-DeePC), or an ensemble of them (`appj train
+    /// --members`), whose networks the controller averages.
     #[arg(long, default_value = "models/npv-c3")]
     model: PathBuf,
-    /// The plain DNN model directory (Neural DeePC).
+    /// The plain DNN model directory (Neural DeePC), or an ensemble of them.
     #[arg(long, default_value = "models/neural-dnn")]
     dnn_model: PathBuf,
     /// A recording of the jet (`appj identify`) or any time series: DeePC's Hankel matrices

@@ -37,7 +37,7 @@ fn a_missing_corrupt_or_mismatched_model_stops_the_daemon_at_start() {
     // Corrupt: the shipped model with its weights cut in half.
     let corrupt = dir.join("corrupt");
     std::fs::create_dir_all(&corrupt).unwrap();
-    let shipped = root.join("models/npv-c3");
+    let shipped = root.join("models/npv-c3/member-1");
     std::fs::copy(shipped.join("model.json"), corrupt.join("model.json")).unwrap();
     let weights = std::fs::read(shipped.join("weights.safetensors")).unwrap();
     std::fs::write(

@@ -6,12 +6,13 @@
 
 use super::config::{ControlConfig, ObjectiveKind};
 use super::deepc::DeepcPredictor;
+use super::ensemble::EnsemblePredictor;
 use super::mpc::MpcPredictor;
 use super::neural::NeuralPredictor;
 use super::sqp::SqpController;
 use super::{ControlError, Controller};
 use crate::data::{generate, GenerateSettings, Split, TimeSeries};
-use crate::nn::Model;
+use crate::nn::ensemble::load_members;
 use crate::sysid::SubspaceSettings;
 use std::path::{Path, PathBuf};
 
@@ -79,9 +80,9 @@ impl Default for TrainingSource {
 /// Where the controllers' data and models come from.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ControllerSources {
-    /// The HyperDNN model directory.
+    /// The HyperDNN model directory (or an ensemble of them).
     pub npv_model: PathBuf,
-    /// The plain DNN model directory.
+    /// The plain DNN model directory (or an ensemble of them).
     pub neural_model: PathBuf,
     /// The time series whose training part feeds DeePC and the identification.
     pub data: TrainingSource,
@@ -126,20 +127,22 @@ pub fn build(
     };
     let t_ini = config.horizons.t_ini;
     let n = config.horizon(objective);
-    let load = |dir: &Path| {
-        Model::load(dir).map_err(|e| ControlError::Setup(format!("model {}: {e}", dir.display())))
+    // A model directory or an ensemble of them (`crate::nn::ensemble`); one network keeps
+    // the single predictor, which does no averaging.
+    let neural = |dir: &Path| -> Result<Box<dyn Controller>, ControlError> {
+        let models = load_members(dir)
+            .map_err(|e| ControlError::Setup(format!("model {}: {e}", dir.display())))?;
+        Ok(if let [model] = models.as_slice() {
+            let p = NeuralPredictor::new(model, t_ini, n, &config.neural)?;
+            Box::new(SqpController::new(kind.name(), p, config, objective)?)
+        } else {
+            let p = EnsemblePredictor::new(&models, t_ini, n, &config.neural)?;
+            Box::new(SqpController::new(kind.name(), p, config, objective)?)
+        })
     };
     Ok(match kind {
-        ControllerKind::Npv => {
-            let model = load(&sources.npv_model)?;
-            let p = NeuralPredictor::new(&model, t_ini, n, &config.neural)?;
-            Box::new(SqpController::new(kind.name(), p, config, objective)?)
-        }
-        ControllerKind::Neural => {
-            let model = load(&sources.neural_model)?;
-            let p = NeuralPredictor::new(&model, t_ini, n, &config.neural)?;
-            Box::new(SqpController::new(kind.name(), p, config, objective)?)
-        }
+        ControllerKind::Npv => neural(&sources.npv_model)?,
+        ControllerKind::Neural => neural(&sources.neural_model)?,
         ControllerKind::Deepc => {
             let train = data()?;
             let p = DeepcPredictor::from_series(train, t_ini, n, &config.deepc)?;

@@ -16,6 +16,7 @@
 
 pub mod config;
 pub mod deepc;
+pub mod ensemble;
 pub mod factory;
 pub mod mpc;
 pub mod neural;

@@ -194,7 +194,7 @@ fn mpc_predicts_lti_data() {
 /// shorter than the network's — against central differences of its own prediction.
 #[test]
 fn neural_adapter_jacobian_matches_finite_differences() {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/npv-c3");
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/npv-c3/member-1");
     let model = crate::nn::Model::load(&dir).unwrap();
     for n in [10, 5] {
         let mut p = NeuralPredictor::new(&model, 5, n, &NeuralSettings::default()).unwrap();

@@ -80,6 +80,9 @@ pub enum ModelError {
     /// A tensor or matrix contains NaN or infinity.
     #[error("{0} contains non-finite values")]
     NonFinite(String),
+    /// An ensemble directory's member list is invalid, or its members cannot be averaged.
+    #[error("ensemble: {0}")]
+    Ensemble(String),
 }
 
 /// Where the training data came from: enough to regenerate it when it was simulated.
@@ -272,9 +275,20 @@ impl Model {
     pub fn load(dir: &Path) -> Result<Self, ModelError> {
         let meta_path = dir.join(META_FILE);
         let mp = meta_path.display().to_string();
-        let text = std::fs::read_to_string(&meta_path).map_err(|error| ModelError::Io {
-            path: mp.clone(),
-            error,
+        let text = std::fs::read_to_string(&meta_path).map_err(|error| {
+            if error.kind() == std::io::ErrorKind::NotFound && super::ensemble::is_ensemble(dir) {
+                ModelError::Ensemble(format!(
+                    "{} is an ensemble of models, not one model: pass one of its members \
+                     (listed in its {})",
+                    dir.display(),
+                    super::ensemble::ENSEMBLE_FILE
+                ))
+            } else {
+                ModelError::Io {
+                    path: mp.clone(),
+                    error,
+                }
+            }
         })?;
         let meta: ModelMeta =
             serde_json::from_str(&text).map_err(|error| ModelError::Meta { path: mp, error })?;

@@ -4,9 +4,11 @@
 //!
 //! The controller's entry point: [`Model::load`] then [`Model::network`]; per control step
 //! [`Network::set_context`] once, then [`Network::evaluate_with_jacobian`] per SQP iterate.
-//! `θ_o^LS` and `M` are [`Model::theta_ls`] and [`Model::m`].
+//! `θ_o^LS` and `M` are [`Model::theta_ls`] and [`Model::m`]. A model directory may also be an
+//! [`ensemble`] of several such models, which the controller averages.
 
 mod arch;
+pub mod ensemble;
 mod file;
 mod infer;
 pub mod lifted;

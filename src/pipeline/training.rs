@@ -2,8 +2,9 @@
 
 use super::{bench_predictor, PipelineError};
 use crate::data::{Dataset, Horizons, Scalers, Split, TimeSeries};
+use crate::nn::ensemble::{is_ensemble, member_dir_name, member_dirs, save_manifest};
 use crate::nn::metrics::Metrics;
-use crate::nn::{Architecture, DataProvenance, Model, Preset, Weights};
+use crate::nn::{Architecture, DataProvenance, Model, Preset, Weights, META_FILE};
 use crate::train::{self, EpochReport, StopReason, TrainSettings};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -130,6 +131,104 @@ pub fn train_model(
         finish_time_s: t0.elapsed().as_secs_f64(),
     };
     Ok((model, summary))
+}
+
+/// How far apart the initialisation seeds of an ensemble's members are: member `j` of an
+/// ensemble trained with seed `S` uses `S + 1000 j`, so the ensembles of seeds 1–999 share no
+/// network.
+pub const MEMBER_SEED_STRIDE: u64 = 1000;
+
+/// The initialisation seed of member `index` (0-based) of an ensemble trained with `seed`.
+pub fn member_seed(seed: u64, index: usize) -> u64 {
+    seed + MEMBER_SEED_STRIDE * index as u64
+}
+
+/// What one member of [`train_and_save`] reports.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct MemberSummary {
+    /// The member's model directory.
+    pub dir: PathBuf,
+    /// Its initialisation seed.
+    pub seed: u64,
+    /// Its training summary.
+    pub summary: TrainSummary,
+}
+
+/// `appj train`: trains `req` into `out` — one model, or with `members` > 1 an ensemble of
+/// that many (`crate::nn::ensemble`), member `j` from seed [`member_seed`]. With
+/// `req.init_from` an ensemble, each of its members is fine-tuned (or refitted) into a member
+/// of the same index, and `members` must be 1 or its count. Refuses to write a single model
+/// over an ensemble or an ensemble over a single model (either would hide the other).
+/// `ensemble.json` is written after the last member, so an interrupted run leaves no
+/// ensemble that names a missing member; a stop (Ctrl-C) ends the current member with its
+/// best weights and starts no other, and the ensemble is the members trained so far.
+pub fn train_and_save(
+    ts: &TimeSeries,
+    req: &TrainRequest,
+    members: usize,
+    out: &Path,
+    stop: &AtomicBool,
+    on_epoch: &mut dyn FnMut(usize, &EpochReport),
+) -> Result<Vec<MemberSummary>, PipelineError> {
+    let starts = match &req.init_from {
+        Some(dir) if is_ensemble(dir) => Some(member_dirs(dir)?),
+        Some(dir) => Some(vec![dir.clone()]),
+        None => None,
+    };
+    let count = match &starts {
+        Some(s) if members == 1 || members == s.len() => s.len(),
+        Some(s) => {
+            return Err(PipelineError::Init(format!(
+                "--members {members} with a model of {} member(s); fine-tuning keeps its count",
+                s.len()
+            )))
+        }
+        None if members == 0 => {
+            return Err(PipelineError::Init(
+                "an ensemble needs at least one member".into(),
+            ))
+        }
+        None => members,
+    };
+    let ensemble = count > 1 || req.init_from.as_deref().is_some_and(is_ensemble);
+    if ensemble && out.join(META_FILE).exists() {
+        return Err(PipelineError::Init(format!(
+            "{} holds a single model; write the ensemble to another directory",
+            out.display()
+        )));
+    }
+    if !ensemble && is_ensemble(out) {
+        return Err(PipelineError::Init(format!(
+            "{} holds an ensemble; write the model to another directory",
+            out.display()
+        )));
+    }
+    let mut done = Vec::with_capacity(count);
+    for j in 0..count {
+        if j > 0 && stop.load(std::sync::atomic::Ordering::Relaxed) {
+            break;
+        }
+        let mut member = req.clone();
+        member.settings.seed = member_seed(req.settings.seed, j);
+        member.init_from = starts.as_ref().map(|s| s[j].clone());
+        let dir = if ensemble {
+            out.join(member_dir_name(j))
+        } else {
+            out.to_path_buf()
+        };
+        let (model, summary) = train_model(ts, &member, stop, &mut |r| on_epoch(j, r))?;
+        model.save(&dir)?;
+        done.push(MemberSummary {
+            dir,
+            seed: member.settings.seed,
+            summary,
+        });
+    }
+    if ensemble {
+        let names: Vec<String> = (0..done.len()).map(member_dir_name).collect();
+        save_manifest(out, &names)?;
+    }
+    Ok(done)
 }
 
 /// One row of the network study.
@@ -345,6 +444,76 @@ mod tests {
         std::fs::remove_dir_all(dir).unwrap();
     }
 
+    /// `appj train --members 2`: two members from two seeds, listed after both are written;
+    /// a refit of the ensemble keeps its count and each member's network; writing an ensemble
+    /// over a single model, or a count that does not match the start, is refused.
+    #[test]
+    fn an_ensemble_is_trained_member_by_member_and_refitted_as_one() {
+        use crate::nn::ensemble::{load_members, member_dirs, ENSEMBLE_FILE};
+        let gen = GenerateSettings {
+            samples: 700,
+            seed: 5,
+            ..GenerateSettings::default()
+        };
+        let ts = load_or_generate(None, &gen).unwrap();
+        let req = TrainRequest {
+            arch: Preset::C1.architecture(Horizons::default(), true),
+            settings: TrainSettings {
+                epochs: 2,
+                batch_size: 32,
+                seed: 7,
+                ..TrainSettings::default()
+            },
+            split: Split::default(),
+            init_from: None,
+        };
+        let stop = AtomicBool::new(false);
+        let root = std::env::temp_dir().join(format!("appj-ensemble-train-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let out = root.join("ens");
+        let done = train_and_save(&ts, &req, 2, &out, &stop, &mut |_, _| {}).unwrap();
+        assert_eq!(
+            done.iter().map(|m| m.seed).collect::<Vec<_>>(),
+            vec![7, 7 + MEMBER_SEED_STRIDE]
+        );
+        assert_eq!(
+            member_dirs(&out).unwrap(),
+            vec![out.join("member-1"), out.join("member-2")]
+        );
+        let members = load_members(&out).unwrap();
+        assert_ne!(members[0].weights, members[1].weights);
+        // Member 1 is what a single model of the same seed is.
+        let single = root.join("single");
+        train_and_save(&ts, &req, 1, &single, &stop, &mut |_, _| {}).unwrap();
+        assert!(!single.join(ENSEMBLE_FILE).exists());
+        assert_eq!(Model::load(&single).unwrap().weights, members[0].weights);
+
+        let refit_req = TrainRequest {
+            settings: TrainSettings {
+                epochs: 0,
+                ..req.settings.clone()
+            },
+            init_from: Some(out.clone()),
+            ..req.clone()
+        };
+        let refitted = root.join("refitted");
+        let done = train_and_save(&ts, &refit_req, 1, &refitted, &stop, &mut |_, _| {}).unwrap();
+        assert_eq!(done.len(), 2);
+        for (a, b) in load_members(&refitted).unwrap().iter().zip(&members) {
+            assert_eq!(a.weights.fixed, b.weights.fixed);
+        }
+
+        let e = train_and_save(&ts, &req, 2, &single, &stop, &mut |_, _| {}).unwrap_err();
+        assert!(e.to_string().contains("single model"), "{e}");
+        let e = train_and_save(&ts, &req, 1, &out, &stop, &mut |_, _| {}).unwrap_err();
+        assert!(e.to_string().contains("holds an ensemble"), "{e}");
+        let e =
+            train_and_save(&ts, &refit_req, 3, &root.join("x"), &stop, &mut |_, _| {}).unwrap_err();
+        assert!(e.to_string().contains("2 member"), "{e}");
+        assert!(!root.join("x").exists());
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+
     /// Every shipped model's `model.json` states the metrics that evaluating it on the
     /// regenerated data gives, so the numbers in the docs can be checked from the files; the
     /// κ-regularised C3 meets the HyperDNN targets (BFR ≥ 92.8 %, κ ≤ 3).
@@ -358,14 +527,21 @@ mod tests {
             .chain(seeds)
             .collect();
         // Seed 1 of the robustness models is the default recipe's default seed: the shipped
-        // NPV-DeePC model itself (retraining it reproduces it bit for bit).
-        for file in ["weights.safetensors", "model.json"] {
-            let read = |dir: &str| std::fs::read(root.join(dir).join(file)).unwrap();
+        // NPV-DeePC model itself, an ensemble of three.
+        let members = (1..=3).flat_map(|j| {
+            ["weights.safetensors", "model.json"].map(move |f| format!("member-{j}/{f}"))
+        });
+        for file in std::iter::once("ensemble.json".to_owned()).chain(members) {
+            let read = |dir: &str| std::fs::read(root.join(dir).join(&file)).unwrap();
             assert!(read("npv-c3") == read("seeds/c3-seed1"), "{file} differs");
         }
-        for name in &names {
-            let name = name.as_str();
-            let dir = root.join(name);
+        let dirs = names.iter().flat_map(|name| {
+            let members = crate::nn::ensemble::member_dirs(&root.join(name)).unwrap();
+            let ensemble = name == "npv-c3" || name.starts_with("seeds/");
+            assert_eq!(members.len(), if ensemble { 3 } else { 1 }, "{name}");
+            members.into_iter().map(move |d| (name.as_str(), d))
+        });
+        for (name, dir) in dirs {
             let stored = Model::load(&dir).unwrap().meta.metrics;
             let fresh = serde_json::to_value(evaluate_model(&dir, None).unwrap()).unwrap();
             let stored = stored.as_object().expect("metrics are an object");
