@@ -869,9 +869,9 @@ struct TrainArgs {
     /// is the robust choice (docs/results.md, "A jet the models never saw").
     #[arg(long, requires = "init_from")]
     refit: bool,
-    /// Train an ensemble of this many networks (member j from seed SEED + 1000 j, in
-    /// OUT/member-1 …, listed in OUT/ensemble.json), which the controller averages. With
-    /// --init-from an ensemble, each of its members is fine-tuned or refitted.
+    /// Train an ensemble of this many networks, which the controller averages: member j
+    /// (1-based) from seed SEED + 1000 (j − 1), in OUT/member-j, listed in OUT/ensemble.json.
+    /// With --init-from an ensemble, each of its members is fine-tuned or refitted.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=16))]
     members: u32,
     #[command(flatten)]
@@ -951,6 +951,46 @@ fn report(pb: &ProgressBar, r: &EpochReport) {
     pb.set_message(msg);
 }
 
+/// One progress bar per run of a sequence of trainings (the study's configurations, an
+/// ensemble's members): a new bar when the run's key changes, the last one finished on drop.
+#[cfg(feature = "train")]
+struct RunBars<K: PartialEq> {
+    epochs: usize,
+    current: Option<(K, ProgressBar)>,
+}
+
+#[cfg(feature = "train")]
+impl<K: PartialEq> RunBars<K> {
+    fn new(epochs: usize) -> Self {
+        Self {
+            epochs,
+            current: None,
+        }
+    }
+
+    /// Reports epoch `r` of the run `key`, named `name` on its bar.
+    fn report(&mut self, key: K, name: impl FnOnce() -> String, r: &EpochReport) {
+        if self.current.as_ref().is_none_or(|(k, _)| *k != key) {
+            if let Some((_, b)) = self.current.take() {
+                b.finish();
+            }
+            self.current = Some((key, progress(self.epochs, &name())));
+        }
+        if let Some((_, b)) = &self.current {
+            report(b, r);
+        }
+    }
+}
+
+#[cfg(feature = "train")]
+impl<K: PartialEq> Drop for RunBars<K> {
+    fn drop(&mut self) {
+        if let Some((_, b)) = self.current.take() {
+            b.finish();
+        }
+    }
+}
+
 #[cfg(feature = "train")]
 fn train_command(a: TrainArgs) -> Result<()> {
     let ts = pipeline::load_or_generate(a.data.as_deref(), &a.gen.settings())?;
@@ -965,7 +1005,7 @@ fn train_command(a: TrainArgs) -> Result<()> {
         init_from: a.init_from.clone(),
     };
     let stop = stop_flag()?;
-    let mut bar: Option<(usize, ProgressBar)> = None;
+    let mut bars = RunBars::new(req.settings.epochs);
     let done = pipeline::train_and_save(
         &ts,
         &req,
@@ -973,21 +1013,11 @@ fn train_command(a: TrainArgs) -> Result<()> {
         &a.out,
         &stop,
         &mut |member, r| {
-            if bar.as_ref().is_none_or(|(m, _)| *m != member) {
-                if let Some((_, b)) = bar.take() {
-                    b.finish();
-                }
-                let name = format!("{} #{}", a.config.name(), member + 1);
-                bar = Some((member, progress(req.settings.epochs, &name)));
-            }
-            if let Some((_, b)) = &bar {
-                report(b, r);
-            }
+            let name = || format!("{} #{}", a.config.name(), member + 1);
+            bars.report(member, name, r);
         },
     )?;
-    if let Some((_, b)) = bar {
-        b.finish();
-    }
+    drop(bars);
     for m in &done {
         eprintln!("saved {} (seed {})", m.dir.display(), m.seed);
     }
@@ -1005,28 +1035,16 @@ fn study_command(a: StudyArgs) -> Result<()> {
     let ts = pipeline::load_or_generate(a.data.as_deref(), &a.gen.settings())?;
     let settings = a.training.settings();
     let stop = stop_flag()?;
-    let mut bar: Option<(Preset, ProgressBar)> = None;
+    let mut bars = RunBars::new(settings.epochs);
     let rows = pipeline::study(
         &ts,
         Horizons::default(),
         &settings,
         Split::default(),
         &stop,
-        &mut |p, r| {
-            if bar.as_ref().is_none_or(|(q, _)| *q != p) {
-                if let Some((_, b)) = bar.take() {
-                    b.finish();
-                }
-                bar = Some((p, progress(settings.epochs, p.name())));
-            }
-            if let Some((_, b)) = &bar {
-                report(b, r);
-            }
-        },
+        &mut |p, r| bars.report(p, || p.name().to_owned(), r),
     )?;
-    if let Some((_, b)) = bar {
-        b.finish();
-    }
+    drop(bars);
     appj::outln!("{}", pipeline::study_markdown(&rows))?;
     let json = serde_json::to_string_pretty(&rows)?;
     appj::outln!("{json}")?;
