@@ -190,23 +190,11 @@ mod tests {
         singles[0].predict(&u, &mut y0, None);
         assert!(y.iter().zip(&y0).any(|(a, b)| (a - b).abs() > 1e-3));
 
-        let h = 1e-5;
-        for c in 0..2 * n {
-            let (mut up, mut um) = (u.clone(), u.clone());
-            up[c] += h;
-            um[c] -= h;
-            let (mut yp, mut ym) = (vec![0.0; 2 * n], vec![0.0; 2 * n]);
-            ensemble.predict(&up, &mut yp, None);
-            ensemble.predict(&um, &mut ym, None);
-            for r in 0..2 * n {
-                let fd = (yp[r] - ym[r]) / (2.0 * h);
-                assert!(
-                    (fd - jac[(r, c)]).abs() < 1e-5 * fd.abs().max(1.0),
-                    "J[{r},{c}] = {} vs {fd}",
-                    jac[(r, c)]
-                );
-            }
-        }
+        super::super::predictor_tests::assert_jacobian_matches_central_differences(
+            &mut ensemble,
+            &u,
+            &jac,
+        );
     }
 
     #[test]

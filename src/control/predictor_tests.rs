@@ -190,6 +190,32 @@ fn mpc_predicts_lti_data() {
     }
 }
 
+/// Checks `jac`, the Jacobian `p` gave at `u`, against central differences of `p`'s own
+/// prediction (step 1e-5 W or slm, relative tolerance 1e-5).
+pub(super) fn assert_jacobian_matches_central_differences(
+    p: &mut dyn Predictor,
+    u: &[f64],
+    jac: &DMatrix<f64>,
+) {
+    let (rows, h) = (jac.nrows(), 1e-5);
+    for c in 0..u.len() {
+        let (mut up, mut um) = (u.to_vec(), u.to_vec());
+        up[c] += h;
+        um[c] -= h;
+        let (mut yp, mut ym) = (vec![0.0; rows], vec![0.0; rows]);
+        p.predict(&up, &mut yp, None);
+        p.predict(&um, &mut ym, None);
+        for r in 0..rows {
+            let fd = (yp[r] - ym[r]) / (2.0 * h);
+            assert!(
+                (fd - jac[(r, c)]).abs() < 1e-5 * fd.abs().max(1.0),
+                "{rows} outputs: J[{r},{c}] = {} vs {fd}",
+                jac[(r, c)]
+            );
+        }
+    }
+}
+
 /// The adapter's physical Jacobian — including the held tail when the controller's horizon is
 /// shorter than the network's — against central differences of its own prediction.
 #[test]
@@ -226,23 +252,7 @@ fn neural_adapter_jacobian_matches_finite_differences() {
         let mut y = vec![0.0; 2 * n];
         let mut jac = DMatrix::zeros(2 * n, 2 * n);
         p.predict(&u, &mut y, Some(&mut jac));
-        let h = 1e-5;
-        for c in 0..2 * n {
-            let (mut up, mut um) = (u.clone(), u.clone());
-            up[c] += h;
-            um[c] -= h;
-            let (mut yp, mut ym) = (vec![0.0; 2 * n], vec![0.0; 2 * n]);
-            p.predict(&up, &mut yp, None);
-            p.predict(&um, &mut ym, None);
-            for r in 0..2 * n {
-                let fd = (yp[r] - ym[r]) / (2.0 * h);
-                assert!(
-                    (fd - jac[(r, c)]).abs() < 1e-5 * fd.abs().max(1.0),
-                    "N={n} J[{r},{c}] = {} vs {fd}",
-                    jac[(r, c)]
-                );
-            }
-        }
+        assert_jacobian_matches_central_differences(&mut p, &u, &jac);
         assert!(
             y.iter().all(|v| v.is_finite() && *v > 0.0 && *v < 300.0),
             "{y:?}"

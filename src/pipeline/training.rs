@@ -322,8 +322,9 @@ mod tests {
     use super::*;
     use crate::data::GenerateSettings;
 
-    #[test]
-    fn evaluate_regenerates_the_recorded_data_and_reproduces_the_stored_metrics() {
+    /// The data of a tiny open-loop experiment and a two-epoch C1 training of them from `seed`:
+    /// a training run in a fraction of a second.
+    fn tiny_training(seed: u64) -> (GenerateSettings, TimeSeries, TrainRequest) {
         let gen = GenerateSettings {
             samples: 700,
             seed: 5,
@@ -335,11 +336,18 @@ mod tests {
             settings: TrainSettings {
                 epochs: 2,
                 batch_size: 32,
+                seed,
                 ..TrainSettings::default()
             },
             split: Split::default(),
             init_from: None,
         };
+        (gen, ts, req)
+    }
+
+    #[test]
+    fn evaluate_regenerates_the_recorded_data_and_reproduces_the_stored_metrics() {
+        let (gen, ts, req) = tiny_training(TrainSettings::default().seed);
         let stop = AtomicBool::new(false);
         let (model, summary) = train_model(&ts, &req, &stop, &mut |_| {}).unwrap();
         assert_eq!(summary.epochs_run, 2);
@@ -450,23 +458,7 @@ mod tests {
     #[test]
     fn an_ensemble_is_trained_member_by_member_and_refitted_as_one() {
         use crate::nn::ensemble::{load_members, member_dirs, ENSEMBLE_FILE};
-        let gen = GenerateSettings {
-            samples: 700,
-            seed: 5,
-            ..GenerateSettings::default()
-        };
-        let ts = load_or_generate(None, &gen).unwrap();
-        let req = TrainRequest {
-            arch: Preset::C1.architecture(Horizons::default(), true),
-            settings: TrainSettings {
-                epochs: 2,
-                batch_size: 32,
-                seed: 7,
-                ..TrainSettings::default()
-            },
-            split: Split::default(),
-            init_from: None,
-        };
+        let (_, ts, req) = tiny_training(7);
         let stop = AtomicBool::new(false);
         let root = std::env::temp_dir().join(format!("appj-ensemble-train-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&root);
