@@ -1087,18 +1087,16 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Train(a) => train_command(a)?,
         Command::Evaluate(a) => {
-            let dirs = appj::nn::ensemble::member_dirs(&a.model)?;
-            if let [one] = dirs.as_slice() {
-                let m = pipeline::evaluate_model(one, a.data.as_deref())?;
-                appj::outln!("{}", serde_json::to_string_pretty(&m)?)?;
+            let members = pipeline::evaluate_members(&a.model, a.data.as_deref())?;
+            if let [(_, one)] = members.as_slice() {
+                appj::outln!("{}", serde_json::to_string_pretty(one)?)?;
             } else {
                 // An ensemble: each member's metrics (the controller averages the networks).
-                let mut members = serde_json::Map::new();
-                for d in &dirs {
-                    let m = pipeline::evaluate_model(d, a.data.as_deref())?;
-                    members.insert(d.display().to_string(), serde_json::to_value(m)?);
+                let mut by_member = serde_json::Map::new();
+                for (d, m) in &members {
+                    by_member.insert(d.display().to_string(), serde_json::to_value(m)?);
                 }
-                appj::outln!("{}", serde_json::to_string_pretty(&members)?)?;
+                appj::outln!("{}", serde_json::to_string_pretty(&by_member)?)?;
             }
         }
         Command::Study(a) => study_command(a)?,

@@ -12,13 +12,14 @@ pub use training::{
 };
 
 use crate::data::{generate, Dataset, GenerateSettings, TimeSeries, TimeSeriesError};
+use crate::nn::ensemble::{load_members, member_dirs};
 use crate::nn::metrics::{self, Metrics};
 use crate::nn::{JacobianWrt, Model, ModelError};
 use crate::plant::PlantError;
 #[cfg(feature = "train")]
 use crate::train::TrainError;
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// Why a workflow failed.
@@ -74,15 +75,49 @@ pub fn evaluate_model(dir: &Path, data: Option<&Path>) -> Result<Metrics, Pipeli
         Some(p) => TimeSeries::load(p)?,
         None => generate(&recorded_generator(&model)?)?,
     };
-    // The model's own scalers: its weights work in them. (On its own data they are also the
-    // ones a fit would find; on another jet's recording a fit would find others.)
+    evaluate_on(&model, &ts)
+}
+
+/// `appj evaluate` of a model or an ensemble (`crate::nn::ensemble`): each member's directory
+/// and metrics, on `data` or on the data regenerated from the members' recorded seed, which is
+/// simulated once for all the members that share it.
+pub fn evaluate_members(
+    dir: &Path,
+    data: Option<&Path>,
+) -> Result<Vec<(PathBuf, Metrics)>, PipelineError> {
+    let dirs = member_dirs(dir)?;
+    let models = load_members(dir)?;
+    let mut regenerated: Option<(GenerateSettings, TimeSeries)> = None;
+    let loaded = data.map(TimeSeries::load).transpose()?;
+    let mut out = Vec::with_capacity(models.len());
+    for (d, model) in dirs.into_iter().zip(&models) {
+        let ts = match &loaded {
+            Some(ts) => ts,
+            None => {
+                let gen = recorded_generator(model)?;
+                if regenerated.as_ref().is_none_or(|(g, _)| *g != gen) {
+                    let ts = generate(&gen)?;
+                    regenerated = Some((gen, ts));
+                }
+                &regenerated.as_ref().expect("just generated").1
+            }
+        };
+        out.push((d, evaluate_on(model, ts)?));
+    }
+    Ok(out)
+}
+
+/// The metrics of `model` on `ts`, scaled with the model's own scalers: its weights work in
+/// them. (On its own data they are also the ones a fit would find; on another jet's recording
+/// a fit would find others.)
+fn evaluate_on(model: &Model, ts: &TimeSeries) -> Result<Metrics, PipelineError> {
     let dataset = Dataset::with_scalers(
-        &ts,
+        ts,
         model.meta.architecture.horizons,
         model.meta.data.split,
         model.meta.scalers,
     )?;
-    Ok(metrics::evaluate(&model, &dataset))
+    Ok(metrics::evaluate(model, &dataset))
 }
 
 /// Timing of one predictor call, µs.

@@ -328,3 +328,44 @@ fn experiment_models_default_to_the_root_and_each_can_be_replaced() {
         out.display()
     );
 }
+
+/// `appj evaluate` on an ensemble prints each member's metrics, and they are the metrics its
+/// files store (README "Models", docs/model-format.md "Ensembles"); `bench-nn` times its first
+/// member and says so.
+#[test]
+fn the_evaluate_command_reports_each_member_of_an_ensemble() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = root.join("models/seeds/c3-seed2");
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_appj"))
+        .args(["evaluate", "--model"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let printed: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    let members = printed.as_object().expect("one entry per member");
+    assert_eq!(members.len(), 3, "{printed}");
+    for j in 1..=3 {
+        let member = dir.join(format!("member-{j}"));
+        let fresh = &members[&member.display().to_string()];
+        let stored: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(member.join("model.json")).unwrap())
+                .unwrap();
+        let (a, b) = (
+            fresh["test_bfr_percent"].as_f64().unwrap(),
+            stored["metrics"]["test_bfr_percent"].as_f64().unwrap(),
+        );
+        assert!((a - b).abs() < 1e-9, "member {j}: BFR {a} vs stored {b}");
+    }
+    let bench = std::process::Command::new(env!("CARGO_BIN_EXE_appj"))
+        .args(["bench-nn", "--reps", "10", "--model"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(bench.status.success());
+    assert!(String::from_utf8_lossy(&bench.stderr).contains("ensemble of 3"));
+}

@@ -44,12 +44,12 @@ impl EnsemblePredictor {
             )));
         }
         let k = members.len() as f64;
-        let mut cost = first.extra_cost() * 0.0;
+        let map = first.extra_map();
+        let out = map.nrows();
+        let mut cost = DMatrix::zeros(out, out);
         for m in &members {
             cost += m.extra_cost() / k;
         }
-        let map = first.extra_map();
-        let out = map.nrows();
         Ok(Self {
             y: vec![0.0; out],
             jac: DMatrix::zeros(out, out),
@@ -113,33 +113,17 @@ impl Predictor for EnsemblePredictor {
 
 #[cfg(test)]
 mod tests {
+    use super::super::predictor_tests::{
+        assert_jacobian_matches_central_differences, window_at_5mm,
+    };
     use super::*;
     use crate::nn::ensemble::load_members;
-    use crate::plant::{Inputs, Outputs};
 
     /// The first network of the shipped seed model `seed`.
     fn network_of_seed(seed: u32) -> Model {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
             .join(format!("models/seeds/c3-seed{seed}"));
         load_members(&dir).unwrap().swap_remove(0)
-    }
-
-    fn past() -> PastWindow {
-        PastWindow {
-            u: (0..5)
-                .map(|i| Inputs {
-                    power_w: 3.0 + 0.2 * i as f64,
-                    flow_slm: 3.0,
-                })
-                .collect(),
-            y: (0..5)
-                .map(|i| Outputs {
-                    ts_c: 36.0 + 0.1 * i as f64,
-                    tg_c: 55.0,
-                })
-                .collect(),
-            d: vec![4.0, 4.0, 4.0, 5.0, 5.0],
-        }
     }
 
     /// The ensemble against its members run one by one, and its Jacobian against central
@@ -163,14 +147,14 @@ mod tests {
                 }
             })
             .collect();
-        ensemble.set_context(&past(), 5.0).unwrap();
+        ensemble.set_context(&window_at_5mm(), 5.0).unwrap();
         let (mut y, mut jac) = (vec![0.0; 2 * n], DMatrix::zeros(2 * n, 2 * n));
         ensemble.predict(&u, &mut y, Some(&mut jac));
 
         let (mut y_mean, mut jac_mean) = (vec![0.0; 2 * n], DMatrix::zeros(2 * n, 2 * n));
         let mut cost_mean = DMatrix::zeros(2 * n, 2 * n);
         for s in &mut singles {
-            s.set_context(&past(), 5.0).unwrap();
+            s.set_context(&window_at_5mm(), 5.0).unwrap();
             let (mut ys, mut js) = (vec![0.0; 2 * n], DMatrix::zeros(2 * n, 2 * n));
             s.predict(&u, &mut ys, Some(&mut js));
             for (a, b) in y_mean.iter_mut().zip(&ys) {
@@ -190,11 +174,7 @@ mod tests {
         singles[0].predict(&u, &mut y0, None);
         assert!(y.iter().zip(&y0).any(|(a, b)| (a - b).abs() > 1e-3));
 
-        super::super::predictor_tests::assert_jacobian_matches_central_differences(
-            &mut ensemble,
-            &u,
-            &jac,
-        );
+        assert_jacobian_matches_central_differences(&mut ensemble, &u, &jac);
     }
 
     #[test]

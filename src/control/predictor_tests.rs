@@ -190,6 +190,26 @@ fn mpc_predicts_lti_data() {
     }
 }
 
+/// A past window of five samples with rising power and Ts, its distance stepping from 4 to
+/// 5 mm: a context for the neural predictors' tests.
+pub(super) fn window_at_5mm() -> PastWindow {
+    PastWindow {
+        u: (0..5)
+            .map(|i| Inputs {
+                power_w: 3.0 + 0.2 * i as f64,
+                flow_slm: 3.0,
+            })
+            .collect(),
+        y: (0..5)
+            .map(|i| Outputs {
+                ts_c: 36.0 + 0.1 * i as f64,
+                tg_c: 55.0,
+            })
+            .collect(),
+        d: vec![4.0, 4.0, 4.0, 5.0, 5.0],
+    }
+}
+
 /// Checks `jac`, the Jacobian `p` gave at `u`, against central differences of `p`'s own
 /// prediction (step 1e-5 W or slm, relative tolerance 1e-5).
 pub(super) fn assert_jacobian_matches_central_differences(
@@ -224,22 +244,7 @@ fn neural_adapter_jacobian_matches_finite_differences() {
     let model = crate::nn::Model::load(&dir).unwrap();
     for n in [10, 5] {
         let mut p = NeuralPredictor::new(&model, 5, n, &NeuralSettings::default()).unwrap();
-        let past = PastWindow {
-            u: (0..5)
-                .map(|i| Inputs {
-                    power_w: 3.0 + 0.2 * i as f64,
-                    flow_slm: 3.0,
-                })
-                .collect(),
-            y: (0..5)
-                .map(|i| Outputs {
-                    ts_c: 36.0 + 0.1 * i as f64,
-                    tg_c: 55.0,
-                })
-                .collect(),
-            d: vec![4.0, 4.0, 4.0, 5.0, 5.0],
-        };
-        p.set_context(&past, 5.0).unwrap();
+        p.set_context(&window_at_5mm(), 5.0).unwrap();
         let u: Vec<f64> = (0..2 * n)
             .map(|k| {
                 if k % 2 == 0 {

@@ -170,11 +170,7 @@ pub fn train_and_save(
     stop: &AtomicBool,
     on_epoch: &mut dyn FnMut(usize, &EpochReport),
 ) -> Result<Vec<MemberSummary>, PipelineError> {
-    let starts = match &req.init_from {
-        Some(dir) if is_ensemble(dir) => Some(member_dirs(dir)?),
-        Some(dir) => Some(vec![dir.clone()]),
-        None => None,
-    };
+    let starts = req.init_from.as_deref().map(member_dirs).transpose()?;
     let count = match &starts {
         Some(s) if members == 1 || members == s.len() => s.len(),
         Some(s) => {
@@ -318,7 +314,7 @@ pub fn study_markdown(rows: &[StudyRow]) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::super::{evaluate_model, load_or_generate, recorded_generator};
+    use super::super::{evaluate_members, evaluate_model, load_or_generate, recorded_generator};
     use super::*;
     use crate::data::GenerateSettings;
 
@@ -527,15 +523,16 @@ mod tests {
             let read = |dir: &str| std::fs::read(root.join(dir).join(&file)).unwrap();
             assert!(read("npv-c3") == read("seeds/c3-seed1"), "{file} differs");
         }
-        let dirs = names.iter().flat_map(|name| {
-            let members = crate::nn::ensemble::member_dirs(&root.join(name)).unwrap();
+        let evaluated = names.iter().flat_map(|name| {
+            // The data are regenerated once per directory, not once per member.
+            let members = evaluate_members(&root.join(name), None).unwrap();
             let ensemble = name == "npv-c3" || name.starts_with("seeds/");
             assert_eq!(members.len(), if ensemble { 3 } else { 1 }, "{name}");
-            members.into_iter().map(move |d| (name.as_str(), d))
+            members.into_iter().map(move |(d, m)| (name.as_str(), d, m))
         });
-        for (name, dir) in dirs {
+        for (name, dir, fresh) in evaluated {
             let stored = Model::load(&dir).unwrap().meta.metrics;
-            let fresh = serde_json::to_value(evaluate_model(&dir, None).unwrap()).unwrap();
+            let fresh = serde_json::to_value(fresh).unwrap();
             let stored = stored.as_object().expect("metrics are an object");
             assert!(stored.contains_key("kappa") && stored.contains_key("test_bfr_percent"));
             // Files written before the validation metrics existed lack them; the rest agree.
