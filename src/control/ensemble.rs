@@ -46,7 +46,10 @@ impl EnsemblePredictor {
         let k = members.len() as f64;
         let map = first.extra_map();
         let out = map.nrows();
-        let mut cost = DMatrix::zeros(out, out);
+        // The cost is on g̃, of the network's output size (its horizon, which the controller's
+        // may be shorter than).
+        let w = map.ncols();
+        let mut cost = DMatrix::zeros(w, w);
         for m in &members {
             cost += m.extra_cost() / k;
         }
@@ -175,6 +178,17 @@ mod tests {
         assert!(y.iter().zip(&y0).any(|(a, b)| (a - b).abs() > 1e-3));
 
         assert_jacobian_matches_central_differences(&mut ensemble, &u, &jac);
+    }
+
+    /// The dose's horizon (5) on networks trained for 10: the cost stays on the network's g̃.
+    #[test]
+    fn a_shorter_controller_horizon_keeps_the_networks_cost() {
+        let models = [network_of_seed(1), network_of_seed(2)];
+        let settings = NeuralSettings::default();
+        let ensemble = EnsemblePredictor::new(&models, 5, 5, &settings).unwrap();
+        let single = NeuralPredictor::new(&models[0], 5, 5, &settings).unwrap();
+        assert_eq!(ensemble.extra_cost().shape(), single.extra_cost().shape());
+        assert_eq!(ensemble.extra_map(), single.extra_map());
     }
 
     #[test]
