@@ -157,6 +157,10 @@ pub struct ControllerCore {
     /// As a standby: the measurement `(seq, distance)` whose answer from the active controller
     /// is awaited, the input of the window's next pair.
     awaited_answer: Option<(u64, f64)>,
+    /// As a standby: the active controller's answer to a measurement this node has not read
+    /// yet. The two topics arrive on separate links and are read in either order, so an
+    /// answer may come first; it is the window's next input once its measurement arrives.
+    early_answer: Option<Setpoint>,
     counters: ControllerCounters,
     histogram: Histogram<u64>,
 }
@@ -199,6 +203,7 @@ impl ControllerCore {
             next_setpoint_seq: 0,
             active: true,
             awaited_answer: None,
+            early_answer: None,
             counters: ControllerCounters::default(),
             histogram: Histogram::new_with_bounds(1, 60_000_000, 3).expect("valid bounds"),
         }
@@ -230,6 +235,7 @@ impl ControllerCore {
             return None;
         }
         self.active = active;
+        self.early_answer = None;
         let unanswered = self.awaited_answer.take();
         if !active {
             tracing::info!(ticket = %self.settings.ticket, "standby: not the active controller of the jet (another one is, or none is reachable)");
@@ -244,8 +250,9 @@ impl ControllerCore {
     }
 
     /// As a standby, reads a setpoint seen on the jet's setpoint topic: the active controller's
-    /// answer to the last measurement is the input of the window's next pair. Anything else
-    /// (this node's own setpoints, another run, another measurement, a payload that does not
+    /// answer to the last measurement is the input of the window's next pair, and its answer
+    /// to a measurement not read yet is kept until that measurement arrives. Anything else
+    /// (this node's own setpoints, another run, an older measurement, a payload that does not
     /// decode) is ignored.
     pub fn on_setpoint_seen(&mut self, payload: &[u8]) {
         if self.active {
@@ -254,16 +261,24 @@ impl ControllerCore {
         let Ok(sp) = decode::<Setpoint>(payload) else {
             return;
         };
-        let Some((seq, distance_mm)) = self.awaited_answer else {
-            return;
-        };
-        if sp.controller == self.settings.ticket.id
-            || Some(sp.run_id) != self.run_id
-            || sp.answers_seq != seq
-        {
+        if sp.controller == self.settings.ticket.id || Some(sp.run_id) != self.run_id {
             return;
         }
-        let input = INPUT_BOUNDS.sanitize(setpoint_input(&sp), self.hold);
+        match self.awaited_answer {
+            Some((seq, distance_mm)) if sp.answers_seq == seq => {
+                self.take_active_answer(&sp, distance_mm)
+            }
+            _ if self.last_seq.is_none_or(|last| sp.answers_seq > last) => {
+                self.early_answer = Some(sp);
+            }
+            _ => {}
+        }
+    }
+
+    /// As a standby: the active controller's answer `sp` to the last measurement (taken at
+    /// `distance_mm`) becomes the held input and the input of the window's next pair.
+    fn take_active_answer(&mut self, sp: &Setpoint, distance_mm: f64) {
+        let input = INPUT_BOUNDS.sanitize(setpoint_input(sp), self.hold);
         self.hold = input;
         self.last_sent = Some((input, distance_mm));
         self.awaited_answer = None;
@@ -315,6 +330,7 @@ impl ControllerCore {
             self.reset();
         }
         self.counters.plant_runs += 1;
+        self.early_answer = None;
         self.last_seq = None;
         self.start_seq = None;
         self.last_solved_seq = None;
@@ -417,7 +433,10 @@ impl ControllerCore {
         }
         self.start_seq.get_or_insert(m.seq);
         if !self.active {
-            self.awaited_answer = Some((m.seq, m.distance_mm));
+            match self.early_answer.take() {
+                Some(sp) if sp.answers_seq == m.seq => self.take_active_answer(&sp, m.distance_mm),
+                _ => self.awaited_answer = Some((m.seq, m.distance_mm)),
+            }
             return None;
         }
         Some(self.step(m.seq, m.distance_mm))

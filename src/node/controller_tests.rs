@@ -375,3 +375,58 @@ fn clock_offsets_and_jumps_of_the_plant_are_not_staleness() {
     assert_eq!(late.status, StepStatus::Stale);
     assert!(log.lock().unwrap().len() >= 27);
 }
+
+/// The active controller's answer (controller 7, not this node) to measurement `seq`.
+fn answer_of_another(seq: u64, power_w: f64) -> Vec<u8> {
+    encode(&Setpoint {
+        seq,
+        run_id: RUN,
+        answers_seq: seq,
+        controller: 7,
+        power_w,
+        flow_slm: 2.5,
+    })
+}
+
+#[test]
+fn a_standby_keeps_its_window_whichever_of_a_measurement_and_its_answer_it_reads_first() {
+    let (mut c, log) = core();
+    let _ = c.set_active(false);
+    // Measurements 0–5 answered by another controller with 2 + seq W; from measurement 2 on,
+    // the answer is read before its measurement (the topics come over separate links).
+    for seq in 0..6 {
+        let answer = answer_of_another(seq, 2.0 + seq as f64);
+        if seq >= 2 {
+            c.on_setpoint_seen(&answer);
+        }
+        assert!(c.on_payload(&m(seq, 30.0 + seq as f64), NOW).is_none());
+        if seq < 2 {
+            c.on_setpoint_seen(&answer);
+        }
+    }
+    // An answer to a measurement already read, or of another run, changes nothing.
+    c.on_setpoint_seen(&answer_of_another(3, 1.5));
+    let mut other_run = decode::<Setpoint>(&answer_of_another(6, 1.5)).unwrap();
+    other_run.run_id = RUN + 1;
+    c.on_setpoint_seen(&encode(&other_run));
+    // The active controller goes before answering measurement 6: this node answers it with
+    // the window it kept, a solve and not a wait.
+    assert!(c.on_payload(&m(6, 36.0), NOW).is_none());
+    let reply = c
+        .set_active(true)
+        .expect("the unanswered measurement is answered");
+    assert_eq!(reply.setpoint.answers_seq, 6);
+    assert_eq!(reply.status, StepStatus::Converged);
+    assert_eq!(c.counters().resets, 0);
+    let log = log.lock().unwrap();
+    let past = &log.last().unwrap().past;
+    assert_eq!(
+        past.u.iter().map(|u| u.power_w).collect::<Vec<_>>(),
+        [5.0, 6.0, 7.0]
+    );
+    assert_eq!(
+        past.y.iter().map(|y| y.ts_c).collect::<Vec<_>>(),
+        [34.0, 35.0, 36.0]
+    );
+    assert_eq!(reply.setpoint.power_w, 5.0);
+}
