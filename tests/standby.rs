@@ -117,13 +117,21 @@ async fn the_standby_takes_over_within_a_period_and_no_sample_is_answered_twice(
     let plant = start_plant(&plant_side, &jet, samples);
     // Let the loop settle under the first controller, then kill it: its task dropped where it
     // stands and its session closed, as when its process dies.
+    let mut measured_at_ns = std::collections::HashMap::new();
+    let mut note = |sample: zenoh::sample::Sample| {
+        let m = decode::<Measurement>(&sample.payload().to_bytes()).unwrap();
+        measured_at_ns.insert(m.seq, m.t_valid_ns);
+    };
     for _ in 0..40 {
-        tokio::time::timeout(Duration::from_secs(5), measurements.recv_async())
-            .await
-            .expect("the plant measures")
-            .unwrap();
+        note(
+            tokio::time::timeout(Duration::from_secs(5), measurements.recv_async())
+                .await
+                .expect("the plant measures")
+                .unwrap(),
+        );
     }
     let killed = Instant::now();
+    let killed_ns = appj::node::unix_now_ns();
     a.abort();
     a_side.close().await.unwrap();
     let plant = tokio::time::timeout(Duration::from_secs(30), plant)
@@ -147,9 +155,17 @@ async fn the_standby_takes_over_within_a_period_and_no_sample_is_answered_twice(
         .next_back()
         .expect("the first controller drove the jet");
     let first_b = by(second.id).next().expect("the standby took over");
+    // Its answers reach the test some time after they were sent, so its death shows in what
+    // it answered, not in when that arrived: nothing the plant measured after the kill.
+    while let Ok(Some(sample)) = measurements.try_recv() {
+        note(sample);
+    }
+    let answered_ns = measured_at_ns[&last_a.1.answers_seq];
     assert!(
-        last_a.0 <= killed,
-        "the killed controller published after its death"
+        answered_ns <= killed_ns,
+        "the killed controller answered measurement {}, made {} µs after its death",
+        last_a.1.answers_seq,
+        (answered_ns - killed_ns) / 1000
     );
     let takeover = first_b.0.duration_since(killed);
     println!("takeover: {takeover:?} after the kill (period {PERIOD:?})");
