@@ -66,11 +66,12 @@ impl NetArgs {
                 let mut c = zenoh::Config::default();
                 set(&mut c, "mode", "\"peer\"")?;
                 set(&mut c, "scouting/multicast/enabled", "false")?;
-                // Reconnect quickly when the plant (or bridge) restarts.
+                // Reconnect within 0.1 s when the plant (or bridge) restarts: every 0.1 s, not
+                // backing off, since each node retries on its own clock.
                 set(
                     &mut c,
                     "connect/retry",
-                    "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}",
+                    "{period_init_ms: 100, period_max_ms: 100, period_increase_factor: 1}",
                 )?;
                 let (listen, connect): (&[&str], &[&str]) = match role {
                     Role::Listener => (&[DEFAULT_ENDPOINT], &[]),
