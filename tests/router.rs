@@ -1,7 +1,8 @@
 //! The fleet's router (`appj router`'s engine, from `configs/zenoh/router.json5`) with the plant
 //! node, the controller node and a monitor as its clients (`configs/zenoh/client.json5`).
 //! The router stops: the plant falls to its safe input; it comes back on the same endpoint: the
-//! clients reconnect by themselves and the loop is back in charge within T_ini + 2 samples.
+//! clients reconnect by themselves within 0.5 s and the loop is back in charge within T_ini + 2
+//! samples.
 
 use crate::support::{endpoint, free_port, npv_controller, spawn_plant, start_controller};
 use appj::node::controller::{ControllerCore, ControllerSettings, Reference};
@@ -134,6 +135,12 @@ async fn the_loop_resumes_by_itself_when_the_router_comes_back() {
         first.seq,
         solved.seq,
         solved.seq - first.seq
+    );
+    // The clients retry every 0.1 s (`client.json5`); with a back-off to 1 s they came back
+    // up to a second after the router.
+    assert!(
+        reconnected <= Duration::from_millis(500),
+        "the plant's measurements came back {reconnected:?} after the router"
     );
     assert!(
         solved.seq - first.seq <= T_INI + 2,
