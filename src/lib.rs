@@ -18,11 +18,15 @@
 //! - [`identify`]: learning a jet through its topics (open-loop excitation under a safety
 //!   supervisor, recorded sample by sample);
 //! - [`soak`]: the report of a long run of the separate processes (`launch-scripts/soak.sh`);
+//! - [`app`]: the `appj` program (its arguments and subcommands; not in the unit-test build);
 //! - [`cli`]: what the command-line tools share (standard output that a closed pipe ends
 //!   quietly, the exit code);
 //! - [`node`]: the Zenoh run loops of the plant, bridge, controller, monitor and dashboard, kept here so
 //!   tests can run them in one process.
 
+// Not in the unit-test build: see the module's documentation.
+#[cfg(not(test))]
+pub mod app;
 pub mod cli;
 pub mod control;
 pub mod data;
