@@ -5,7 +5,7 @@
 //!
 //! Why here and not in `main.rs`: a binary crate compiled with optimisation instantiates again
 //! every generic function of the library that it calls (stable rustc shares instantiations only
-//! between unoptimised crates), and that made the `appj` binary 55 s of a fresh build's
+//! between crates at opt-level 0 or 1), and that made the `appj` binary 55 s of a fresh build's
 //! single-core tail; in the library they are compiled once. The module is left out of the
 //! library's unit-test build (`cfg(not(test))` in `lib.rs`): it has no unit tests, the program is
 //! tested through its binary (`tests/`), and compiling it there would lengthen every test build
