@@ -497,6 +497,7 @@ fn identify(a: IdentifyArgs) -> Result<()> {
         .map_err(anyhow::Error::msg)?;
     let meta = TimeSeriesMeta {
         sample_time_s: crate::plant::SAMPLE_TIME_S,
+        outputs: crate::signals::OutputSet::ts_tg(),
         source: format!("appj identify on jet {}", a.node.jet),
         generator: serde_json::json!({
             "kind": "appj identify",

@@ -3,6 +3,7 @@
 //! The core library behind the `appj` tools and the two daemons:
 //! - [`plant`]: the simulated jet (model, integrator, noise, distance profiles, thermal dose);
 //! - [`limits`]: the input and output constraints of the paper's Table I;
+//! - [`signals`]: the outputs a jet measures (Ts; Ts and Tg), declared once;
 //! - [`scenario`]: the fixed experiments of `shared/docs/scenarios.md`;
 //! - [`schedule`]: the `start_s:value,…` syntax of distance profiles and reference schedules;
 //! - [`data`]: recorded time series, the open-loop experiment, scaling and Hankel matrices;
@@ -42,6 +43,7 @@ pub mod plot;
 pub mod records;
 pub mod scenario;
 pub mod schedule;
+pub mod signals;
 pub mod soak;
 pub mod sysid;
 pub mod train;

@@ -34,6 +34,7 @@ fn meta() -> TimeSeriesMeta {
         sample_time_s: 0.5,
         source: "test".into(),
         generator: serde_json::Value::Null,
+        outputs: Default::default(),
     }
 }
 

@@ -69,7 +69,10 @@ impl DeepcPredictor {
             )));
         }
         let starts = data.slice(0, l).window_starts(t_ini + n);
-        Self::from_columns(&data.u, &data.y, &starts, t_ini, n, settings)
+        let y = data
+            .ts_tg_rows("DeePC")
+            .map_err(|e| ControlError::Setup(e.to_string()))?;
+        Self::from_columns(&data.u, &y, &starts, t_ini, n, settings)
     }
 
     /// Builds the Hankel columns starting at `starts` (each a window of T_ini + N samples).

@@ -155,7 +155,10 @@ pub fn build(
         ControllerKind::Mpc => {
             let train = data()?;
             let run = train.longest_segment();
-            let p = MpcPredictor::new(&run.u, &run.y, t_ini, n, &SubspaceSettings::default())?;
+            let y = run
+                .ts_tg_rows("MPC")
+                .map_err(|e| ControlError::Setup(e.to_string()))?;
+            let p = MpcPredictor::new(&run.u, &y, t_ini, n, &SubspaceSettings::default())?;
             tracing::info!(
                 order = p.identified().order,
                 "MPC: identified LTI model (PO-MOESP)"

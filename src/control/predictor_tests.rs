@@ -122,9 +122,10 @@ fn deepc_never_builds_a_column_across_a_gap() {
             sample_time_s: 0.5,
             source: "test".into(),
             generator: serde_json::Value::Null,
+            outputs: Default::default(),
         },
         u: u.clone(),
-        y: y.clone(),
+        y: y.iter().map(|r| r.to_vec()).collect(),
         d: vec![4.0; 400],
         breaks: vec![200],
     };

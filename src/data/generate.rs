@@ -11,6 +11,7 @@
 use super::{TimeSeries, TimeSeriesMeta};
 use crate::limits::{DISTANCE_RANGE_MM, INPUT_BOUNDS};
 use crate::plant::{Inputs, Plant, PlantError, PlantModel, SAMPLE_TIME_S};
+use crate::signals::OutputSet;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -112,7 +113,7 @@ pub fn generate(settings: &GenerateSettings) -> Result<TimeSeries, PlantError> {
         };
         let yi = p.advance(ui, di, SAMPLE_TIME_S)?;
         u.push([ui.power_w, ui.flow_slm]);
-        y.push([yi.ts_c, yi.tg_c]);
+        y.push(vec![yi.ts_c, yi.tg_c]);
         d.push(di);
     }
     Ok(TimeSeries {
@@ -132,6 +133,7 @@ pub fn generate(settings: &GenerateSettings) -> Result<TimeSeries, PlantError> {
                 "hold_distribution": "uniform integer in the inclusive hold ranges, samples",
                 "rng": "rand_chacha::ChaCha8Rng::seed_from_u64(seed), draws in order P, q, d per sample",
             }),
+            outputs: OutputSet::ts_tg(),
         },
         u,
         y,

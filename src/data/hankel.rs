@@ -71,6 +71,10 @@ impl HankelData {
     /// Builds all windows of `ts` (already scaled) that cross no break; fails if there is
     /// none.
     pub fn build(ts: &TimeSeries, h: Horizons) -> Result<Self, TimeSeriesError> {
+        ts.require_outputs(
+            &crate::signals::OutputSet::ts_tg(),
+            "the HyperDNN's Hankel columns",
+        )?;
         let starts = ts.window_starts(h.t_ini + h.n);
         if starts.is_empty() {
             return Err(TimeSeriesError::Invalid(format!(
@@ -143,10 +147,11 @@ mod tests {
                 sample_time_s: 0.5,
                 source: "test".into(),
                 generator: serde_json::Value::Null,
+                outputs: Default::default(),
             },
             u: (0..n).map(|k| [k as f64, 100.0 + k as f64]).collect(),
             y: (0..n)
-                .map(|k| [200.0 + k as f64, 300.0 + k as f64])
+                .map(|k| vec![200.0 + k as f64, 300.0 + k as f64])
                 .collect(),
             d: (0..n).map(|k| 400.0 + k as f64).collect(),
             breaks: vec![],

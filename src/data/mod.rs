@@ -7,6 +7,7 @@
 
 pub mod generate;
 pub mod hankel;
+pub mod lab;
 pub mod recording;
 pub mod scaler;
 pub mod timeseries;
@@ -83,6 +84,10 @@ impl Dataset {
         split: Split,
         scalers: Option<Scalers>,
     ) -> Result<Self, TimeSeriesError> {
+        ts.require_outputs(
+            &crate::signals::OutputSet::ts_tg(),
+            "the HyperDNN's dataset",
+        )?;
         let n = ts.len();
         if !(split.train > 0.0 && split.val >= 0.0 && split.train + split.val < 1.0) {
             return Err(TimeSeriesError::Invalid(format!(

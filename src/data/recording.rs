@@ -102,7 +102,7 @@ pub fn parse(text: &str, origin: &str) -> Result<(TimeSeries, Option<usize>), Ti
         }
         last = Some((sample.run_id, sample.seq));
         ts.u.push(sample.u);
-        ts.y.push(sample.y);
+        ts.y.push(sample.y.to_vec());
         ts.d.push(sample.d);
     }
     Ok((ts, dropped))
@@ -172,6 +172,7 @@ mod tests {
             sample_time_s: 0.5,
             source: "test".into(),
             generator: serde_json::Value::Null,
+            outputs: Default::default(),
         }
     }
 

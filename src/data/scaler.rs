@@ -2,6 +2,7 @@
 //! part only.
 
 use super::{TimeSeries, TimeSeriesError};
+use crate::signals::OutputSet;
 use serde::{Deserialize, Serialize};
 
 /// The range every signal is scaled to, `[−3, 3]`.
@@ -63,7 +64,10 @@ pub struct Scalers {
 
 impl Scalers {
     /// Fits every scaler on `train` (the training part only, to avoid leakage).
+    /// A series that does not measure Ts and Tg is refused: these scalers are the HyperDNN's,
+    /// which models both.
     pub fn fit(train: &TimeSeries) -> Result<Self, TimeSeriesError> {
+        train.require_outputs(&OutputSet::ts_tg(), "the HyperDNN (its scalers)")?;
         Ok(Self {
             power_w: SignalScaler::fit("P", train.u.iter().map(|u| u[0]))?,
             flow_slm: SignalScaler::fit("q", train.u.iter().map(|u| u[1]))?,
@@ -83,7 +87,8 @@ impl Scalers {
         [self.ts_c, self.tg_c]
     }
 
-    /// The whole series in scaled units (metadata kept).
+    /// The whole series in scaled units (metadata kept); `ts` must measure Ts and Tg
+    /// ([`TimeSeries::require_outputs`]), as every series these scalers were fitted on does.
     pub fn scale_series(&self, ts: &TimeSeries) -> TimeSeries {
         let [sp, sq] = self.inputs();
         let [st, sg] = self.outputs();
@@ -97,7 +102,7 @@ impl Scalers {
             y: ts
                 .y
                 .iter()
-                .map(|y| [st.scale(y[0]), sg.scale(y[1])])
+                .map(|y| vec![st.scale(y[0]), sg.scale(y[1])])
                 .collect(),
             d: ts.d.iter().map(|&d| self.d_mm.scale(d)).collect(),
             breaks: ts.breaks.clone(),

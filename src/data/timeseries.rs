@@ -9,12 +9,19 @@
 //! lists the samples that do not follow the one before. Every window built from a series (a
 //! Hankel column, a training window, a DeePC column) lies between two breaks.
 //!
-//! Two file formats, both read by [`TimeSeries::load`] (see `docs/model-format.md`):
+//! The outputs a series holds are named by `meta.outputs` (an [`OutputSet`]: Ts and Tg for the
+//! simulator, Ts only for the lab's real jets); each row of `y` stacks them in that order. Files
+//! written before output sets existed hold Ts and Tg.
+//!
+//! Three file formats, all read by [`TimeSeries::load`] (see `docs/model-format.md`):
 //! - one JSON object `{"meta": TimeSeriesMeta, "u": [[P W, q slm], …], "y": [[Ts °C, Tg °C], …],
 //!   "d": [d mm, …], "breaks": [k, …]}` (`breaks` optional), as `appj gen-data` writes;
 //! - a recording in JSON lines, as `appj identify` writes it sample by sample (see
-//!   [`super::recording`]).
+//!   [`super::recording`]);
+//! - a lab's CSV file (`*.csv`), read with the default column map of [`super::lab`] (the names
+//!   of the lab recordings in `shared/real-appj/`); other maps through [`super::lab::read`].
 
+use crate::signals::{OutputSet, OutputSignal};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -54,6 +61,25 @@ pub struct TimeSeriesMeta {
     /// wants to record.
     #[serde(default)]
     pub generator: serde_json::Value,
+    /// The outputs each row of `y` holds, in order (absent from files written before output
+    /// sets existed, which hold Ts and Tg).
+    #[serde(default)]
+    pub outputs: OutputSet,
+}
+
+impl TimeSeriesMeta {
+    /// Refuses a series whose sample time is not `period_s` (the controller's, or the model's):
+    /// a model or a Hankel matrix of one sample time predicts wrongly at another, silently.
+    pub fn require_sample_time(&self, period_s: f64, user: &str) -> Result<(), TimeSeriesError> {
+        if (self.sample_time_s - period_s).abs() > 1e-9 * period_s.abs().max(1.0) {
+            return Err(TimeSeriesError::Invalid(format!(
+                "{user} runs at a sample time of {period_s} s, but the data are sampled every {} s \
+                 ({}); resample the recording to {period_s} s (a lab CSV file: --resample {period_s})",
+                self.sample_time_s, self.source
+            )));
+        }
+        Ok(())
+    }
 }
 
 /// A time series of inputs, outputs and distances, sampled every `meta.sample_time_s`.
@@ -63,8 +89,9 @@ pub struct TimeSeries {
     pub meta: TimeSeriesMeta,
     /// Inputs `[P W, q slm]` held over each sample interval.
     pub u: Vec<[f64; 2]>,
-    /// Outputs `[Ts °C, Tg °C]` at the end of each sample interval.
-    pub y: Vec<[f64; 2]>,
+    /// Outputs at the end of each sample interval, one row per sample holding the signals of
+    /// `meta.outputs` in order (`[Ts °C, Tg °C]` for the simulator, `[Ts °C]` for a real jet).
+    pub y: Vec<Vec<f64>>,
     /// Tip-to-surface distance over each sample interval, mm.
     pub d: Vec<f64>,
     /// Samples that do not follow the one before (a gap before them), increasing, each in
@@ -100,7 +127,21 @@ impl TimeSeries {
                 self.meta.sample_time_s
             )));
         }
-        let finite = self.u.iter().chain(&self.y).flatten().chain(&self.d);
+        let ny = self.meta.outputs.len();
+        if let Some(k) = self.y.iter().position(|row| row.len() != ny) {
+            return Err(TimeSeriesError::Invalid(format!(
+                "sample {k} holds {} outputs, but the series measures {} ({})",
+                self.y[k].len(),
+                ny,
+                self.meta.outputs
+            )));
+        }
+        let finite = self
+            .u
+            .iter()
+            .flatten()
+            .chain(self.y.iter().flatten())
+            .chain(&self.d);
         if let Some(x) = finite.into_iter().find(|x| !x.is_finite()) {
             return Err(TimeSeriesError::Invalid(format!("non-finite value {x}")));
         }
@@ -113,6 +154,48 @@ impl TimeSeries {
             )));
         }
         Ok(())
+    }
+
+    /// Number of outputs per sample, `n_y`.
+    pub fn ny(&self) -> usize {
+        self.meta.outputs.len()
+    }
+
+    /// Refuses a series that lacks an output `user` needs, naming both: a model of Ts and Tg
+    /// cannot be built from a jet that measures Ts only, and nothing may invent the missing Tg.
+    pub fn require_outputs(&self, needed: &OutputSet, user: &str) -> Result<(), TimeSeriesError> {
+        let missing: Vec<&str> = needed
+            .signals()
+            .iter()
+            .filter(|s| !self.meta.outputs.has(**s))
+            .map(|s| s.name())
+            .collect();
+        if missing.is_empty() && self.meta.outputs == *needed {
+            return Ok(());
+        }
+        Err(TimeSeriesError::Invalid(format!(
+            "{user} needs the outputs {needed}, but the series ({}) measures {}{}",
+            self.meta.source,
+            self.meta.outputs,
+            if missing.is_empty() {
+                String::new()
+            } else {
+                format!(" (no {})", missing.join(", "))
+            }
+        )))
+    }
+
+    /// The outputs as `[Ts, Tg]` pairs, for the code that models both; refused (by
+    /// [`TimeSeries::require_outputs`]) for a series that does not measure exactly Ts and Tg.
+    pub fn ts_tg_rows(&self, user: &str) -> Result<Vec<[f64; 2]>, TimeSeriesError> {
+        self.require_outputs(&OutputSet::ts_tg(), user)?;
+        Ok(self.y.iter().map(|row| [row[0], row[1]]).collect())
+    }
+
+    /// The surface temperature of every sample, °C (every output set has it, first).
+    pub fn ts_c(&self) -> Vec<f64> {
+        let i = self.meta.outputs.index_of(OutputSignal::Ts).unwrap_or(0);
+        self.y.iter().map(|row| row[i]).collect()
     }
 
     /// Samples `start..end` as a new series with the same metadata (and the breaks inside).
@@ -166,9 +249,16 @@ impl TimeSeries {
         self.slice(r.start, r.end)
     }
 
-    /// Reads and validates a time series: a JSON document, or a recording in JSON lines (its
-    /// first line holds only `meta`).
+    /// Reads and validates a time series: a JSON document, a recording in JSON lines (its
+    /// first line holds only `meta`), or a lab CSV file (a name ending in `.csv`, read with
+    /// [`super::lab::LabCsvOptions::default`]).
     pub fn load(path: &Path) -> Result<Self, TimeSeriesError> {
+        if path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("csv"))
+        {
+            return super::lab::read(path, &super::lab::LabCsvOptions::default());
+        }
         let p = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|error| TimeSeriesError::Io {
             path: p.clone(),
@@ -217,9 +307,10 @@ mod tests {
                 sample_time_s: 0.5,
                 source: "test".into(),
                 generator: serde_json::Value::Null,
+                outputs: OutputSet::ts_tg(),
             },
             u: vec![[1.0, 2.0], [3.0, 4.0]],
-            y: vec![[30.0, 40.0], [31.0, 41.0]],
+            y: vec![vec![30.0, 40.0], vec![31.0, 41.0]],
             d: vec![4.0, 5.0],
             breaks: vec![],
         }
@@ -251,11 +342,45 @@ mod tests {
     }
 
     #[test]
+    fn rows_hold_the_declared_outputs() {
+        let mut ts = tiny();
+        ts.meta.outputs = OutputSet::ts_only();
+        assert!(ts.validate().is_err(), "rows of two under a set of one");
+        ts.y = vec![vec![30.0], vec![31.0]];
+        ts.validate().unwrap();
+        assert_eq!(ts.ny(), 1);
+        assert_eq!(ts.ts_c(), vec![30.0, 31.0]);
+        let err = ts.ts_tg_rows("DeePC").unwrap_err().to_string();
+        assert!(
+            err.contains("DeePC needs the outputs ts_c,tg_c") && err.contains("no tg_c"),
+            "{err}"
+        );
+        assert_eq!(
+            tiny().ts_tg_rows("x").unwrap(),
+            vec![[30.0, 40.0], [31.0, 41.0]]
+        );
+    }
+
+    #[test]
+    fn old_files_hold_ts_and_tg_and_sample_times_are_checked() {
+        let text = r#"{"meta":{"sample_time_s":1.0,"source":"old"},"u":[[1,2],[3,4]],"y":[[30,40],[31,41]],"d":[4,4]}"#;
+        let ts: TimeSeries = serde_json::from_str(text).unwrap();
+        assert_eq!(ts.meta.outputs, OutputSet::ts_tg());
+        ts.validate().unwrap();
+        let err = ts
+            .meta
+            .require_sample_time(0.5, "the controller")
+            .unwrap_err();
+        assert!(err.to_string().contains("every 1 s"), "{err}");
+        ts.meta.require_sample_time(1.0, "the controller").unwrap();
+    }
+
+    #[test]
     fn windows_never_cross_a_break() {
         let n = 20;
         let ts = TimeSeries {
             u: vec![[3.0, 3.0]; n],
-            y: vec![[30.0, 50.0]; n],
+            y: vec![vec![30.0, 50.0]; n],
             d: vec![4.0; n],
             breaks: vec![6, 8, 15],
             ..tiny()

@@ -400,6 +400,7 @@ mod tests {
                         sample_time_s: 0.5,
                         source: "test".into(),
                         generator: serde_json::Value::Null,
+                        outputs: Default::default(),
                     },
                     samples: 0,
                     split: Split::default(),
