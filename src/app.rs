@@ -42,6 +42,26 @@ use std::sync::{
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    #[command(flatten)]
+    lab: LabArgs,
+}
+
+/// How lab CSV files (`*.csv` wherever a recording is read) become time series; over the
+/// defaults, which read the recordings of `shared/real-appj/`, and over a `FILE.lab.toml`
+/// beside a file (`appj::data::lab`).
+#[derive(Args)]
+struct LabArgs {
+    /// A TOML map of the lab files' columns, sampling and row convention (instead of any
+    /// FILE.lab.toml beside them).
+    #[arg(long, global = true, value_name = "FILE")]
+    lab_map: Option<PathBuf>,
+    /// Resample lab files to this period, s (inputs held, outputs interpolated linearly);
+    /// needed for irregular sampling.
+    #[arg(long, global = true, value_name = "S")]
+    resample: Option<f64>,
+    /// The tip-to-surface distance of lab files without a distance column, mm.
+    #[arg(long, global = true, value_name = "MM")]
+    distance_mm: Option<f64>,
 }
 
 #[derive(Subcommand)]
@@ -139,6 +159,20 @@ enum Command {
     /// Run the fleet's Zenoh router: the plant, controller and monitor nodes of every jet, on
     /// any host, connect to it as clients (configs/zenoh/client.json5).
     Router(RouterArgs),
+    /// Every predictor class fitted on the first part of each recording and scored on the
+    /// held-out rest and on the other recordings: RMSE of Ts at 1, 5, 10 and 20 steps ahead
+    /// and the free-run best fit rate (markdown; a JSON array with --json).
+    PredictBench {
+        /// The recordings (lab CSV files, or the project's time series).
+        #[arg(long = "data", required = true, num_args = 1..)]
+        files: Vec<PathBuf>,
+        /// The fraction at the end of each file that is held out.
+        #[arg(long, default_value_t = 0.3)]
+        held_out: f64,
+        /// Print the scores as a JSON array instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Args)]
@@ -158,6 +192,33 @@ struct CapacityArgs {
     /// Also print the rows as JSON.
     #[arg(long)]
     json: bool,
+}
+
+fn predict_bench(files: &[PathBuf], held_out: f64, json: bool) -> Result<()> {
+    use crate::predict_bench as pb;
+    let series = files
+        .iter()
+        .map(|f| {
+            let name = f.file_name().map_or_else(
+                || f.display().to_string(),
+                |n| n.to_string_lossy().into_owned(),
+            );
+            Ok((name, crate::data::TimeSeries::load(f)?))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let start = std::time::Instant::now();
+    let scores = pb::run(&series, &pb::classes(), held_out)?;
+    eprintln!(
+        "fitted and scored {} predictors in {:.1} s",
+        scores.len(),
+        start.elapsed().as_secs_f64()
+    );
+    if json {
+        crate::outln!("{}", serde_json::to_string_pretty(&scores)?)?;
+    } else {
+        crate::out!("{}", pb::markdown(&scores))?;
+    }
+    Ok(())
 }
 
 fn floor(files: &[PathBuf], json: bool) -> Result<()> {
@@ -1114,6 +1175,11 @@ fn run(cli: Cli) -> Result<()> {
         Command::Router(a) => router(a)?,
         Command::Capacity(a) => capacity(a)?,
         Command::Floor { files, json } => floor(&files, json)?,
+        Command::PredictBench {
+            files,
+            held_out,
+            json,
+        } => predict_bench(&files, held_out, json)?,
         Command::Dashboard(a) => dashboard(a)?,
         Command::Plot(a) => plot(a)?,
         Command::Summary { file } => {
@@ -1239,5 +1305,11 @@ fn run(cli: Cli) -> Result<()> {
 /// after the error has been printed (a reader that closed standard output early is success).
 pub fn main() -> ExitCode {
     crate::node::init_logging();
-    crate::cli::exit_code("appj", run(Cli::parse()))
+    let cli = Cli::parse();
+    crate::data::lab::set_command_line_options(crate::data::lab::CommandLineOptions {
+        map: cli.lab.lab_map.clone(),
+        resample_s: cli.lab.resample,
+        distance_mm: cli.lab.distance_mm,
+    });
+    crate::cli::exit_code("appj", run(cli))
 }

@@ -14,6 +14,7 @@
 //!   reading CSV records by column name;
 //! - [`pipeline`]: the workflows of the `appj` subcommands (gen-data, train, evaluate, study);
 //! - [`control`]: the predictive controllers; [`sysid`]: subspace identification for MPC;
+//! - [`predict_bench`]: every predictor class scored on recordings of a jet, side by side;
 //! - [`experiment`]: the paper's experiments in lock-step simulation, their metrics and figures;
 //! - [`fuzz`]: structure-aware fuzzing of every decoder (`appj fuzz`);
 //! - [`identify`]: learning a jet through its topics (open-loop excitation under a safety
@@ -40,6 +41,7 @@ pub mod node;
 pub mod pipeline;
 pub mod plant;
 pub mod plot;
+pub mod predict_bench;
 pub mod records;
 pub mod scenario;
 pub mod schedule;

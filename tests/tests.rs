@@ -13,6 +13,7 @@ mod fleet_view;
 mod identify;
 mod monitor;
 mod plant_node;
+mod real_jet;
 mod router;
 mod standby;
 mod support;

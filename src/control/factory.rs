@@ -3,6 +3,10 @@
 //! data, MPC from a model identified on the training part (its longest unbroken run, for a
 //! recording with gaps). The training data are the simulator's, regenerated from their seed,
 //! or a recording of a jet (`--data`).
+//!
+//! Every controller runs at the plant's sample time ([`SAMPLE_TIME_S`]): data and models of
+//! another sample time are refused here, since a Hankel matrix or a network of one sample time
+//! predicts wrongly at another without any other sign.
 
 use super::config::{ControlConfig, ObjectiveKind};
 use super::deepc::DeepcPredictor;
@@ -13,6 +17,7 @@ use super::sqp::SqpController;
 use super::{ControlError, Controller};
 use crate::data::{generate, GenerateSettings, Split, TimeSeries};
 use crate::nn::ensemble::load_members;
+use crate::plant::SAMPLE_TIME_S;
 use crate::sysid::SubspaceSettings;
 use std::path::{Path, PathBuf};
 
@@ -109,6 +114,9 @@ pub fn training_data(source: &TrainingSource) -> Result<TimeSeries, ControlError
         TrainingSource::Recorded(path) => TimeSeries::load(path)
             .map_err(|e| ControlError::Setup(format!("training data: {e}")))?,
     };
+    ts.meta
+        .require_sample_time(SAMPLE_TIME_S, "the controller")
+        .map_err(|e| ControlError::Setup(format!("training data: {e}")))?;
     let end = (ts.len() as f64 * Split::default().train).round() as usize;
     Ok(ts.slice(0, end))
 }
@@ -132,6 +140,13 @@ pub fn build(
     let neural = |dir: &Path| -> Result<Box<dyn Controller>, ControlError> {
         let models = load_members(dir)
             .map_err(|e| ControlError::Setup(format!("model {}: {e}", dir.display())))?;
+        for m in &models {
+            m.meta
+                .data
+                .timeseries
+                .require_sample_time(SAMPLE_TIME_S, "the controller")
+                .map_err(|e| ControlError::Setup(format!("model {}: {e}", dir.display())))?;
+        }
         Ok(if let [model] = models.as_slice() {
             let p = NeuralPredictor::new(model, t_ini, n, &config.neural)?;
             Box::new(SqpController::new(kind.name(), p, config, objective)?)
@@ -166,4 +181,45 @@ pub fn build(
             Box::new(SqpController::new(kind.name(), p, config, objective)?)
         }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::TimeSeriesMeta;
+
+    #[test]
+    fn data_of_another_sample_time_are_refused() {
+        let dir = std::env::temp_dir().join(format!("appj-factory-{}", std::process::id()));
+        let path = dir.join("one-second.json");
+        let ts = TimeSeries {
+            meta: TimeSeriesMeta {
+                sample_time_s: 1.0,
+                source: "a lab recording at 1 s".into(),
+                generator: serde_json::Value::Null,
+                outputs: Default::default(),
+            },
+            u: vec![[3.0, 3.0]; 10],
+            y: vec![vec![35.0, 60.0]; 10],
+            d: vec![4.0; 10],
+            breaks: vec![],
+        };
+        ts.save(&path).unwrap();
+        let err = training_data(&TrainingSource::Recorded(path.clone())).unwrap_err();
+        assert!(
+            err.to_string().contains("sample time of 0.5 s")
+                && err.to_string().contains("every 1 s"),
+            "{err}"
+        );
+        let mut ok = ts;
+        ok.meta.sample_time_s = SAMPLE_TIME_S;
+        ok.save(&path).unwrap();
+        assert_eq!(
+            training_data(&TrainingSource::Recorded(path))
+                .unwrap()
+                .len(),
+            6
+        );
+        std::fs::remove_dir_all(dir).unwrap();
+    }
 }

@@ -251,13 +251,14 @@ impl TimeSeries {
 
     /// Reads and validates a time series: a JSON document, a recording in JSON lines (its
     /// first line holds only `meta`), or a lab CSV file (a name ending in `.csv`, read with
-    /// [`super::lab::LabCsvOptions::default`]).
+    /// [`super::lab::LabCsvOptions::for_file`]: the command line's options, a `.lab.toml`
+    /// beside it, or the defaults).
     pub fn load(path: &Path) -> Result<Self, TimeSeriesError> {
         if path
             .extension()
             .is_some_and(|e| e.eq_ignore_ascii_case("csv"))
         {
-            return super::lab::read(path, &super::lab::LabCsvOptions::default());
+            return super::lab::read(path, &super::lab::LabCsvOptions::for_file(path)?);
         }
         let p = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|error| TimeSeriesError::Io {

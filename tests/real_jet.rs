@@ -1,0 +1,139 @@
+//! The lab's real jet, from its recordings in `shared/real-appj/` (beside the repository; not
+//! copied into it): the lab CSV files read wherever a recording is, and `appj predict-bench`.
+//!
+//! Without the recordings these tests fail in CI (`CI=true`) and, on a user's machine, do not
+//! run and say so on stderr.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+/// Where the recordings come from, for the message when they are missing.
+const SOURCE: &str = "the public repositories kchan45/BO4Policy_Search_Plasma and \
+    kchan45/APPJ_Control (MIT licence), as shared/real-appj/README.md lists them";
+
+/// The directory of the recordings, or `None` (after saying so) where a test may skip.
+fn recordings() -> Option<PathBuf> {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/real-appj");
+    if dir.join("appj_mesbah_2022-09-22_ol.csv").is_file() {
+        return Some(dir);
+    }
+    let msg = format!(
+        "the real-jet recordings are not at {} (from {SOURCE})",
+        dir.display()
+    );
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!("{msg}; CI must have them");
+    }
+    eprintln!("real-jet test NOT RUN: {msg}");
+    None
+}
+
+fn appj(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_appj"))
+        .args(args)
+        .output()
+        .expect("run appj")
+}
+
+#[test]
+fn predict_bench_scores_every_class_on_the_real_files_as_json() {
+    let Some(dir) = recordings() else { return };
+    let f2022 = dir.join("appj_mesbah_2022-09-22_ol.csv");
+    let f2019 = dir.join("appj_mesbah_2019-10-16_ol_glass.csv");
+    let out = appj(&[
+        "predict-bench",
+        "--resample",
+        "0.5",
+        "--distance-mm",
+        "4",
+        "--json",
+        "--data",
+        f2022.to_str().unwrap(),
+        f2019.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rows: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+    // Two classes × two training files × two test files.
+    assert_eq!(rows.len(), 8, "{rows:#?}");
+    for r in &rows {
+        for key in ["model", "train_file", "test_file", "split"] {
+            assert!(r[key].is_string(), "{key} in {r}");
+        }
+        let split = r["split"].as_str().unwrap();
+        assert_eq!(
+            split == "held_out",
+            r["train_file"] == r["test_file"],
+            "{r}"
+        );
+        for h in ["1", "5", "10", "20"] {
+            let e = r["rmse_c"][h].as_f64().unwrap();
+            assert!(e.is_finite() && e > 0.0, "{h} in {r}");
+        }
+        assert!(r["free_run_bfr_percent"].as_f64().unwrap().is_finite());
+        // Errors grow with the horizon on a jet with a slow mode.
+        assert!(
+            r["rmse_c"]["1"].as_f64() < r["rmse_c"]["20"].as_f64(),
+            "{r}"
+        );
+    }
+    // The ARX baseline on the 2022 file's held-out part, as docs/real-jet.md reports it
+    // (0.83 °C at 10 steps): within 0.3 °C of it and well under the spread of Ts.
+    let arx = rows
+        .iter()
+        .find(|r| {
+            r["model"] == "arx3-sat"
+                && r["split"] == "held_out"
+                && r["train_file"] == "appj_mesbah_2022-09-22_ol.csv"
+        })
+        .unwrap();
+    let e10 = arx["rmse_c"]["10"].as_f64().unwrap();
+    assert!((e10 - 0.83).abs() < 0.3, "{arx}");
+}
+
+#[test]
+fn an_irregular_real_file_is_refused_by_line_unless_resampled() {
+    let Some(dir) = recordings() else { return };
+    let f2019 = dir.join("appj_mesbah_2019-10-16_ol_glass.csv");
+    let out = appj(&["predict-bench", "--data", f2019.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("irregular sampling") && err.contains("line 2 (2 s after line 1)"),
+        "{err}"
+    );
+    // A file without a distance column needs one declared, and nothing is invented.
+    let f2020 = dir.join("appj_mesbah_2020-12-07_grid.csv");
+    let out = appj(&["predict-bench", "--data", f2020.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("--distance-mm"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_ts_only_recording_is_refused_by_name_where_tg_is_needed() {
+    let Some(dir) = recordings() else { return };
+    let f2022 = dir.join("appj_mesbah_2022-09-22_ol.csv");
+    // DeePC on the recording (its Hankel predictor models Ts and Tg today).
+    let out = appj(&[
+        "experiment",
+        "tracking",
+        "--controller",
+        "deepc",
+        "--distance-mm",
+        "4",
+        "--data",
+        f2022.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("needs the outputs ts_c,tg_c") && err.contains("no tg_c"),
+        "{err}"
+    );
+}
