@@ -465,6 +465,38 @@ fn recording_verdict(text: &str) -> Verdict {
     }
 }
 
+fn lab_csv(rng: &mut ChaCha8Rng) -> String {
+    let mut text = String::from("t_s,power_w,flow_slm,ts_c,distance_mm\n");
+    let mut t = 0.0;
+    for _ in 0..rng.random_range(0..8) {
+        text += &format!(
+            "{t},{},{},{},{}\n",
+            rng.random_range(1.5..5.0),
+            rng.random_range(1.0..6.0),
+            rng.random_range(20.0..50.0),
+            rng.random_range(2.0..7.0)
+        );
+        t += if rng.random_bool(0.8) { 0.5 } else { 1.0 };
+    }
+    text
+}
+
+fn lab_csv_verdict(text: &str) -> Verdict {
+    let options = crate::data::lab::LabCsvOptions {
+        resample_s: Some(0.5),
+        ..Default::default()
+    };
+    match crate::data::lab::parse(text, "fuzz", &options) {
+        Err(_) => Verdict::Refused,
+        // The reader validates what it returns; an accepted series must hold one Ts per
+        // sample, finite values and a positive sample time.
+        Ok(ts) => match ts.validate() {
+            Ok(()) if ts.y.iter().all(|r| r.len() == 1) => Verdict::Accepted,
+            _ => Verdict::Invalid,
+        },
+    }
+}
+
 /// Runs `binary_cases` mutated inputs through each binary decoder and `text_cases` through
 /// each text decoder, from `seed`.
 pub fn fuzz(binary_cases: u64, text_cases: u64, seed: u64) -> Vec<FuzzReport> {
@@ -511,6 +543,13 @@ pub fn fuzz(binary_cases: u64, text_cases: u64, seed: u64) -> Vec<FuzzReport> {
             text_cases,
             recording,
             recording_verdict,
+        ),
+        fuzz_text(
+            "lab recording (CSV)",
+            &mut rng,
+            text_cases,
+            lab_csv,
+            lab_csv_verdict,
         ),
         fuzz_text(
             "controller configuration (TOML)",
