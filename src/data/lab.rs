@@ -391,7 +391,8 @@ fn convert(
         .sample_time_s
         .unwrap_or_else(|| median_interval(&rows.t));
     // Segments between gaps; irregular intervals inside them.
-    let mut segments = vec![0..0];
+    let mut segments: Vec<std::ops::Range<usize>> = Vec::new();
+    segments.push(0..0);
     let mut irregular = Vec::new();
     for k in 1..rows.t.len() {
         let dt = rows.t[k] - rows.t[k - 1];

@@ -63,7 +63,7 @@ impl RecordingPredictor for LtiPredictor {
         let mut ahead = Vec::new();
         let mut free = Vec::new();
         let mut u_stack = DVector::zeros(2 * horizon);
-        for k in seg.start..seg.end {
+        for (k, &y_k) in y.iter().enumerate().take(seg.end).skip(seg.start) {
             if k >= first && k + horizon <= seg.end {
                 for (i, u) in ts.u[k..k + horizon].iter().enumerate() {
                     u_stack[2 * i] = u[0];
@@ -85,7 +85,7 @@ impl RecordingPredictor for LtiPredictor {
             }
             // The inputs and Ts of a recording are finite (validated on reading).
             filter
-                .update(&ts.u[k], &[y[k]])
+                .update(&ts.u[k], &[y_k])
                 .expect("finite values of the right length");
         }
         SegmentRun { ahead, free }
