@@ -4,25 +4,19 @@
 //! the latency from a measurement's publication to its point on the screen is printed.
 //!
 //! Needs `chromium` and `chromedriver` on the PATH: `launch-scripts/install-browser.sh`
-//! installs them (Debian's packages, with apt; `.ci/run` calls it).
+//! installs them (Debian's packages, with apt; `.ci/run` calls it). Without them the test fails
+//! in CI (`CI=true`) and elsewhere does not run and says so on stderr (`support::tools`).
 
 use crate::dashboard::{spawn_controller, spawn_dashboard, wait_for_reference_in_stats};
 use crate::support::process::free_port;
+use crate::support::tools;
 use crate::support::webdriver::Client;
 use crate::support::{session, spawn_plant, subscriber_to, tempdir, wait_for_token};
 use appj::node::dashboard::feed::Jets;
 use appj::node::plant::PlantSettings;
 use appj_msgs::{JetId, Topic};
+use std::path::Path;
 use std::time::Duration;
-
-/// The path of `program` on the PATH.
-fn which(program: &str) -> Option<std::path::PathBuf> {
-    std::env::var_os("PATH").and_then(|paths| {
-        std::env::split_paths(&paths)
-            .map(|dir| dir.join(program))
-            .find(|p| p.is_file())
-    })
-}
 
 /// chromedriver as a child process, killed when dropped.
 struct Driver(std::process::Child);
@@ -34,11 +28,8 @@ impl Drop for Driver {
     }
 }
 
-async fn browser() -> (Client, Driver) {
-    let hint = "the browser test needs Chromium and chromedriver: run `sudo launch-scripts/install-browser.sh`";
-    let chromium = which("chromium").unwrap_or_else(|| panic!("no chromium on the PATH; {hint}"));
-    let chromedriver =
-        which("chromedriver").unwrap_or_else(|| panic!("no chromedriver on the PATH; {hint}"));
+/// Chromium and chromedriver from the PATH, in a WebDriver session.
+async fn browser(chromium: &Path, chromedriver: &Path) -> (Client, Driver) {
     let port = free_port();
     let driver = Driver(
         std::process::Command::new(chromedriver)
@@ -113,6 +104,14 @@ async fn type_reference(client: &Client, value: &str) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_dashboard_in_chromium_plots_the_loop_and_sets_the_reference() {
+    // Before anything starts: without the browser the test does nothing else (or, in CI, fails).
+    let Some(programs) = tools::require(
+        "the dashboard's browser test",
+        &["chromium", "chromedriver"],
+        "sudo launch-scripts/install-browser.sh",
+    ) else {
+        return;
+    };
     let s = session(None, None).await;
     let jet = JetId::new("dash-web").unwrap();
     let (addr, dash, stop_dash) =
@@ -132,7 +131,7 @@ async fn the_dashboard_in_chromium_plots_the_loop_and_sets_the_reference() {
         },
     );
 
-    let (client, _driver) = browser().await;
+    let (client, _driver) = browser(&programs[0], &programs[1]).await;
     client.goto(&format!("http://{addr}/")).await.unwrap();
     assert_eq!(text_of(&client, "#jet-name").await, "dash-web");
     wait_until(

@@ -4,6 +4,7 @@
 
 pub mod http;
 pub mod process;
+pub mod tools;
 pub mod webdriver;
 
 pub use process::{endpoint, free_port};
