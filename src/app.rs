@@ -188,7 +188,7 @@ fn floor(files: &[PathBuf], json: bool) -> Result<()> {
     }
     let mut rows = Vec::new();
     for (name, model) in plants {
-        eprintln!("floor: {name} ...");
+        crate::note!("floor: {name} ...");
         rows.push((name, crate::experiment::floor::tracking_floors(&model)?));
     }
     crate::out!("{}", crate::experiment::floor::table(&rows))?;
@@ -251,11 +251,12 @@ fn capacity(a: CapacityArgs) -> Result<()> {
             warm_up: 10,
             port,
         };
-        eprintln!("capacity: {n} jets for {} s ...", a.seconds);
+        crate::note!("capacity: {n} jets for {} s ...", a.seconds);
         let row = crate::node::runtime()?.block_on(measure(&settings, n))?;
-        eprintln!(
+        crate::note!(
             "capacity: {n} jets: p99 {:.2} ms, {} deadline misses",
-            row.latency_p99_ms, row.deadline_misses
+            row.latency_p99_ms,
+            row.deadline_misses
         );
         rows.push(row);
     }
@@ -528,7 +529,7 @@ fn identify(a: IdentifyArgs) -> Result<()> {
                         p.ts_c, p.tg_c, c.lowered, c.limited, c.gaps
                     );
                     if pb.is_hidden() && c.recorded % 100 == 0 && c.recorded > 0 {
-                        eprintln!("{}/{} samples [{:.0} s] {msg}", c.recorded, p.target, p.elapsed.as_secs_f64());
+                        crate::note!("{}/{} samples [{:.0} s] {msg}", c.recorded, p.target, p.elapsed.as_secs_f64());
                     }
                     pb.set_position(c.recorded);
                     pb.set_message(msg);
@@ -543,7 +544,7 @@ fn identify(a: IdentifyArgs) -> Result<()> {
         session.close().await.map_err(crate::node::zenoh_error)?;
         let report = outcome?;
         let c = report.counters;
-        eprintln!(
+        crate::note!(
             "{} {} samples to {} in {:.0} s: {} gaps, {} invalid measurements, power lowered {} times, {} heating moves limited; highest Ts {:.2} °C, Tg {:.1} °C",
             if report.complete { "recorded" } else { "stopped after" },
             c.recorded,
@@ -630,7 +631,7 @@ fn dashboard(a: DashboardArgs) -> Result<()> {
             Jets::One(jet) => format!("jet {jet}"),
             Jets::All => "every jet".into(),
         };
-        eprintln!("dashboard of {shown} at http://{}/", listener.local_addr()?);
+        crate::note!("dashboard of {shown} at http://{}/", listener.local_addr()?);
         let result = run_dashboard(
             &session,
             listener,
@@ -668,7 +669,7 @@ fn plot(a: PlotArgs) -> Result<()> {
         rows: &rows,
     }];
     crate::plot::draw(&out, &a.file.display().to_string(), &series, a.dose)?;
-    eprintln!("{} samples drawn to {}", rows.len(), out.display());
+    crate::note!("{} samples drawn to {}", rows.len(), out.display());
     Ok(())
 }
 
@@ -706,7 +707,7 @@ fn experiment(a: ExperimentArgs) -> Result<()> {
     let (traces, metrics) = run_specs(&specs, &kinds, &config, &sources)?;
     crate::experiment::report::write_all(&out, &traces, &metrics)?;
     crate::outln!("{}", crate::experiment::report::markdown_table(&metrics))?;
-    eprintln!("results, traces and figures in {}", out.display());
+    crate::note!("results, traces and figures in {}", out.display());
     Ok(())
 }
 
@@ -928,7 +929,7 @@ fn stop_flag() -> Result<Arc<AtomicBool>> {
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
     ctrlc::set_handler(move || {
-        eprintln!("\ninterrupted: finishing with the best weights so far");
+        crate::note!("\ninterrupted: finishing with the best weights so far");
         s.store(true, Ordering::Relaxed);
     })
     .context("installing the Ctrl-C handler")?;
@@ -954,7 +955,7 @@ fn report(pb: &ProgressBar, r: &EpochReport) {
     );
     if pb.is_hidden() && r.epoch % 10 == 0 {
         // No terminal (e.g. a log file): a plain line every 10 epochs instead of the bar.
-        eprintln!("epoch {} [{:.0} s] {msg}", r.epoch, r.elapsed_s);
+        crate::note!("epoch {} [{:.0} s] {msg}", r.epoch, r.elapsed_s);
     }
     pb.set_position(r.epoch as u64);
     pb.set_message(msg);
@@ -1028,12 +1029,12 @@ fn train_command(a: TrainArgs) -> Result<()> {
     )?;
     drop(bars);
     for m in &done {
-        eprintln!("saved {} (seed {})", m.dir.display(), m.seed);
+        crate::note!("saved {} (seed {})", m.dir.display(), m.seed);
     }
     if let [one] = done.as_slice() {
         crate::outln!("{}", serde_json::to_string_pretty(&one.summary)?)?;
     } else {
-        eprintln!("saved the ensemble {}", a.out.display());
+        crate::note!("saved the ensemble {}", a.out.display());
         crate::outln!("{}", serde_json::to_string_pretty(&done)?)?;
     }
     Ok(())
@@ -1092,7 +1093,7 @@ fn run(cli: Cli) -> Result<()> {
             };
             let ts = crate::data::generate(&settings)?;
             ts.save(&a.out)?;
-            eprintln!("wrote {} samples to {}", ts.len(), a.out.display());
+            crate::note!("wrote {} samples to {}", ts.len(), a.out.display());
         }
         Command::Train(a) => train_command(a)?,
         Command::Evaluate(a) => {
@@ -1164,13 +1165,13 @@ fn run(cli: Cli) -> Result<()> {
             let started = std::time::Instant::now();
             let reports = crate::fuzz::fuzz(cases, text_cases, seed);
             crate::outln!("{}", crate::fuzz::markdown(&reports))?;
-            eprintln!("{:.0} s", started.elapsed().as_secs_f64());
+            crate::note!("{:.0} s", started.elapsed().as_secs_f64());
             let failed: Vec<_> = reports
                 .iter()
                 .filter(|r| r.panics > 0 || r.invalid_accepted > 0)
                 .collect();
             for r in &failed {
-                eprintln!(
+                crate::note!(
                     "{}: first failing input {}",
                     r.decoder,
                     r.first_failure.as_deref().unwrap_or("?")
@@ -1213,7 +1214,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::BenchNn(a) => {
             let mut members = crate::nn::ensemble::load_members(&a.model)?;
             if members.len() > 1 {
-                eprintln!(
+                crate::note!(
                     "{} is an ensemble of {}: timing its first member (a step evaluates each)",
                     a.model.display(),
                     members.len()

@@ -1,10 +1,33 @@
 //! What the command-line tools (`appj`, `plant-node`, `controller-node`) share: writing
-//! their tables to standard output and the exit code.
+//! their tables to standard output, their notes to standard error, and the exit code.
 //!
-//! A reader that stops early (`appj bench | head`) closes the pipe. `println!` then panics
-//! ("failed printing to stdout"), because Rust ignores SIGPIPE; here the write returns
-//! [`StdoutClosed`] instead, and [`exit_code`] ends the tool quietly and successfully, as the
-//! usual Unix tools do: the reader took what it wanted.
+//! A reader that stops early (`appj bench | head`, `plant-node variants | head`, `appj monitor
+//! | head`) closes the pipe. Rust ignores SIGPIPE, so the next write fails with
+//! `io::ErrorKind::BrokenPipe`, and `println!` panics on it ("failed printing to stdout").
+//! The tools end quietly and successfully instead, as the usual Unix tools do (the reader took
+//! what it wanted), by one mechanism:
+//!
+//! - Everything a tool prints on standard output goes through a write that returns an error:
+//!   [`outln!`] and [`out!`] here (they return [`StdoutClosed`] for a closed pipe), or an
+//!   `io::Write` handed to a stream's loop (the monitors, `plant-node simulate`), whose error
+//!   [`closed_stdout_is_quiet`] turns into [`StdoutClosed`]. The error ends the command like
+//!   any other, through `?`, so what it holds is released on the way out (a recording's
+//!   buffer flushed, the Zenoh session closed).
+//! - Each binary's `main` passes its result to [`exit_code`], which exits with success on
+//!   [`StdoutClosed`] and prints any other error.
+//!
+//! Why a marker of its own and not any `BrokenPipe` in the error chain: other pipes break for
+//! real reasons that must fail the command (the bridge's lab program that died and no longer
+//! reads its stdin). Why not the usual C remedy, SIGPIPE back to its default: that needs
+//! `unsafe` (libc's `signal`), which the workspace forbids, and the signal kills the process
+//! with status 141, not 0, without the clean-up above.
+//!
+//! Standard error holds notes (progress, where the results went) and the nodes' logs, never a
+//! command's result: a failure to write there is ignored ([`note!`], and the logger of
+//! [`crate::node::init_logging`]), so that `appj floor 2>&1 | head` ends on its stdout's
+//! closed pipe as above and a node does not stop because its log's reader went away.
+//! `println!` and `eprintln!`, which panic instead, are refused by the workspace's clippy
+//! lints (`print_stdout`, `print_stderr`) outside tests.
 
 use std::fmt::Arguments;
 use std::io::Write as _;
@@ -38,6 +61,21 @@ pub fn closed_stdout_is_quiet(e: anyhow::Error) -> anyhow::Error {
     } else {
         e
     }
+}
+
+/// Writes `args` to standard error, ignoring a failure (a closed or full pipe): a note must
+/// not end the tool (see the module's documentation).
+pub fn write_stderr(args: Arguments<'_>) {
+    let mut err = std::io::stderr().lock();
+    let _ = err.write_fmt(args).and_then(|()| err.flush());
+}
+
+/// `eprintln!` that ignores a failure to write (see [`write_stderr`]) instead of panicking.
+#[macro_export]
+macro_rules! note {
+    ($($arg:tt)*) => {
+        $crate::cli::write_stderr(format_args!("{}\n", format_args!($($arg)*)))
+    };
 }
 
 /// `println!` that returns an `anyhow::Result` (see [`write_stdout`]) instead of panicking.
@@ -81,7 +119,7 @@ pub fn exit_code(tool: &str, result: anyhow::Result<()>) -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) if e.chain().any(|c| c.is::<StdoutClosed>()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("{tool}: error: {e:#}");
+            crate::note!("{tool}: error: {e:#}");
             ExitCode::FAILURE
         }
     }

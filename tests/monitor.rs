@@ -149,6 +149,91 @@ async fn ctrl_c_stops_the_monitor_binary_with_its_recording_whole() {
     assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1), "{seqs:?}");
 }
 
+/// `appj monitor | head -2`: the reader takes the header and a row and goes. The monitor, which
+/// would print a row per measurement for as long as the plant runs, ends at its next row,
+/// with success and without a panic, as the usual Unix tools do; also with its log in the same
+/// pipe (`2>&1`), where its next log line would meet the closed pipe too (src/cli.rs).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_reader_that_closes_the_pipe_ends_the_monitor_quietly() {
+    use std::io::{BufRead, BufReader, Read};
+    use std::process::{Command, Stdio};
+    let ep = endpoint(free_port());
+    let s = session(Some(&ep), None).await;
+    let jet = JetId::new("piped").unwrap();
+    let settings = PlantSettings {
+        jet: jet.clone(),
+        period: Duration::from_millis(40),
+        ..PlantSettings::default()
+    };
+    let (plant, stop_plant) = spawn_plant(&s, settings);
+    let exe = env!("CARGO_BIN_EXE_appj");
+    let args = ["monitor", "--jet", jet.as_str(), "--connect", &ep].map(String::from);
+    tokio::task::spawn_blocking(move || {
+        for log_in_the_pipe in [false, true] {
+            let mut command = if log_in_the_pipe {
+                let mut sh = Command::new("sh");
+                sh.args(["-c", "exec \"$0\" \"$@\" 2>&1", exe]);
+                sh
+            } else {
+                Command::new(exe)
+            };
+            let mut child = command
+                .args(&args)
+                .env("RUST_LOG", "info,zenoh=warn")
+                .stdin(Stdio::null())
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .expect("start appj monitor");
+            let mut out = BufReader::new(child.stdout.take().unwrap());
+            // The header, then one row (log lines may come before them through `2>&1`).
+            let (mut header, mut row, mut seen) = (false, false, Vec::new());
+            while !row {
+                let mut line = String::new();
+                assert!(
+                    out.read_line(&mut line).unwrap() > 0,
+                    "the monitor ended before its first row: {seen:?}"
+                );
+                let line = line.trim_end().to_owned();
+                let seq = line.split_whitespace().next().map(str::parse::<u64>);
+                row = header && matches!(seq, Some(Ok(_)));
+                header |= line == HEADER;
+                seen.push(line);
+            }
+            drop(out);
+            let deadline = std::time::Instant::now() + Duration::from_secs(15);
+            let status = loop {
+                if let Some(status) = child.try_wait().unwrap() {
+                    break status;
+                }
+                if std::time::Instant::now() > deadline {
+                    let _ = child.kill();
+                    panic!("the monitor kept running after its reader closed the pipe");
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            };
+            let mut stderr = String::new();
+            child
+                .stderr
+                .take()
+                .unwrap()
+                .read_to_string(&mut stderr)
+                .unwrap();
+            assert!(
+                status.success(),
+                "log in the pipe {log_in_the_pipe}: {status}: {stderr}"
+            );
+            assert!(!stderr.contains("panicked"), "{stderr}");
+            assert!(!stderr.contains("error"), "{stderr}");
+        }
+    })
+    .await
+    .unwrap();
+    let _ = stop_plant.send(());
+    plant.await.unwrap().unwrap();
+    s.close().await.unwrap();
+}
+
 /// The appj binary run with `args`, to its end.
 fn run_appj(args: &[&std::ffi::OsStr]) -> std::process::Output {
     std::process::Command::new(env!("CARGO_BIN_EXE_appj"))

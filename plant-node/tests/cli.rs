@@ -257,6 +257,42 @@ fn a_reader_that_closes_the_pipe_ends_a_table_quietly() {
 }
 
 #[test]
+fn a_node_whose_log_reader_goes_runs_on_and_ends_with_success() {
+    // As `plant-node run 2>&1 | head -1`: the log's reader takes the first line and goes. The
+    // node's next log lines meet the closed pipe; they are dropped, and the node runs its
+    // samples to the end and exits with success (it panicked in the logger before).
+    use std::io::{BufRead, BufReader};
+    let ep = endpoint(free_port());
+    let mut child = Command::new("sh")
+        .args(["-c", "exec \"$0\" \"$@\" 2>&1"])
+        .arg(env!("CARGO_BIN_EXE_plant-node"))
+        .args(["run", "--jet", "logged", "--listen", &ep])
+        .args(["--period", "0.02", "--samples", "50"])
+        .env("RUST_LOG", "info,zenoh=warn")
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut log = BufReader::new(child.stdout.take().unwrap());
+    let mut first = String::new();
+    log.read_line(&mut first).unwrap();
+    assert!(first.contains("plant node running"), "{first}");
+    drop(log);
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the plant node did not end after its samples"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(status.success(), "{status}");
+}
+
+#[test]
 fn steady_state_takes_a_plant_variant_and_refuses_a_bad_one() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .parent()

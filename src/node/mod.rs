@@ -136,6 +136,10 @@ pub fn init_logging() {
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        // A log line that cannot be written is dropped: by default the logger reports it with
+        // `eprintln!`, which panics when stderr is a closed pipe (`plant-node run 2>&1 | head`),
+        // and a node must not stop because its log's reader went away (crate::cli).
+        .log_internal_errors(false)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .try_init();
 }
