@@ -22,8 +22,12 @@
 #            exit status. For CI, where a debug build of 8 jets shares two cores with other jobs
 #            and the 10 ms is a benchmark's figure, not a test's.
 #
-# Needs root (ip netns, a bridge, veth pairs); everything it creates is named af<pid>-* and is
-# removed when it ends. Addresses: 10.77.0.1 the router, .11–.13 the hosts, .20 the monitors.
+# Needs root (ip netns, a bridge, veth pairs) with the right to create network namespaces (not
+# an unprivileged container), ip (iproute2) and flock (util-linux), and says which is missing
+# before it builds or creates anything. Under sudo it builds as the user who ran sudo, in a
+# login shell of theirs (their cargo and build cache). Everything it creates is named af<pid>-*
+# and is removed when it ends. Addresses: 10.77.0.1 the router, .11–.13 the hosts, .20 the
+# monitors.
 set -euo pipefail
 jets=8
 minutes=5
@@ -41,26 +45,69 @@ while [ $# -gt 0 ]; do
     --out) out="$2"; shift 2 ;;
     --secure) secure=1; shift ;;
     --no-latency-target) latency_target=0; shift ;;
-    -h|--help) sed -n '2,26p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,30p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "fleet.sh: unknown option $1 (try --help)" >&2; exit 2 ;;
   esac
 done
+# What the run needs, checked before anything is built or created.
 if [ "$(id -u)" != 0 ]; then
   echo "fleet.sh: needs root, for ip netns (try sudo)" >&2
   exit 2
 fi
+for tool in ip flock; do
+  command -v "$tool" >/dev/null 2>&1 || {
+    echo "fleet.sh: needs $tool on the PATH (ip: iproute2, flock: util-linux)" >&2
+    exit 2
+  }
+done
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
-out="${out:-runs/fleet-$(date -u +%Y%m%dT%H%M%SZ)}"
-mkdir -p "$out"
-
-echo "fleet.sh: building..." >&2
-if [ "$profile" = release ]; then
-  cargo build --workspace --bins --quiet --release
-else
-  cargo build --workspace --bins --quiet
+# Under sudo, the build (and the run's directory) is the user's who ran sudo, in a login shell
+# of theirs: sudo's PATH has no rustup cargo (~/.cargo/bin), and a build as root would leave
+# root-owned files in the user's build cache and runs/.
+as_user() {
+  if [ -n "${SUDO_USER:-}" ] && [ "$SUDO_USER" != root ]; then
+    runuser -u "$SUDO_USER" -- bash -lc 'cd "$1" && shift && exec "$@"' fleet.sh "$root" "$@"
+  else
+    "$@"
+  fi
+}
+builder="${SUDO_USER:-root}"
+[ "$builder" = root ] || command -v runuser >/dev/null 2>&1 || {
+  echo "fleet.sh: needs runuser (util-linux) to build as $builder, who ran sudo" >&2
+  exit 2
+}
+as_user cargo --version >/dev/null 2>&1 || {
+  if [ "$builder" = root ]; then
+    echo "fleet.sh: no cargo on root's PATH: install a Rust toolchain for root, or run" \
+      "fleet.sh with sudo from the account that has one" >&2
+  else
+    echo "fleet.sh: no cargo in a login shell of $builder, who ran sudo (bash -lc cargo):" \
+      "put the toolchain on that user's PATH in ~/.profile (rustup's installer does)" >&2
+  fi
+  exit 2
+}
+probe="af$$-probe"
+if ! err=$(ip netns add "$probe" 2>&1); then
+  echo "fleet.sh: cannot create a network namespace ($err): needs root with CAP_SYS_ADMIN and" \
+    "CAP_NET_ADMIN, as on a host or a virtual machine, not in an unprivileged container" >&2
+  exit 2
 fi
-target_dir="$(cargo metadata --format-version 1 --no-deps | sed -n 's/.*"target_directory":"\([^"]*\)".*/\1/p')"
+ip netns del "$probe"
+# The addresses are fixed: one run at a time.
+exec 9>/tmp/appj-fleet.lock
+flock -n 9 || { echo "fleet.sh: another fleet run is going on (/tmp/appj-fleet.lock)" >&2; exit 2; }
+
+out="${out:-runs/fleet-$(date -u +%Y%m%dT%H%M%SZ)}"
+as_user mkdir -p "$out"
+
+echo "fleet.sh: building as $builder..." >&2
+if [ "$profile" = release ]; then
+  as_user cargo build --workspace --bins --quiet --release
+else
+  as_user cargo build --workspace --bins --quiet
+fi
+target_dir="$(as_user cargo metadata --format-version 1 --no-deps | sed -n 's/.*"target_directory":"\([^"]*\)".*/\1/p')"
 bin="$target_dir/$profile"
 
 # Names of this run's own (with the script's process id), so that two runs never tear down
@@ -92,9 +139,6 @@ teardown() {
   ip link del "$bridge" 2>/dev/null || true
 }
 trap teardown EXIT
-# The addresses are fixed: one run at a time.
-exec 9>/tmp/appj-fleet.lock
-flock -n 9 || { echo "fleet.sh: another fleet run is going on (/tmp/appj-fleet.lock)" >&2; exit 2; }
 
 ip link add "$bridge" type bridge
 ip link set "$bridge" up
