@@ -208,7 +208,7 @@ fn predict_bench(files: &[PathBuf], held_out: f64, json: bool) -> Result<()> {
         .collect::<Result<Vec<_>>>()?;
     let start = std::time::Instant::now();
     let scores = pb::run(&series, &pb::classes(), held_out)?;
-    eprintln!(
+    crate::note!(
         "fitted and scored {} predictors in {:.1} s",
         scores.len(),
         start.elapsed().as_secs_f64()

@@ -21,10 +21,10 @@ fn recordings() -> Option<PathBuf> {
         "the real-jet recordings are not at {} (from {SOURCE})",
         dir.display()
     );
-    if std::env::var("CI").is_ok_and(|v| v == "true") {
+    if crate::support::tools::in_ci(std::env::var_os("CI").as_deref()) {
         panic!("{msg}; CI must have them");
     }
-    eprintln!("real-jet test NOT RUN: {msg}");
+    crate::support::tools::not_run(&format!("NOT RUN: a real-jet test: {msg}"));
     None
 }
 

@@ -74,12 +74,17 @@ pub fn require(test: &str, programs: &[&str], install: &str) -> Option<Vec<PathB
         Verdict::Run(paths) => Some(paths),
         Verdict::Fail(message) => panic!("{message}"),
         Verdict::Skip(notice) => {
-            // Straight to the process's stderr: `eprintln!` in a test is captured by the test
-            // harness and shown only for a failure, and this test passes.
-            let _ = writeln!(std::io::stderr().lock(), "\n{notice}\n");
+            not_run(&notice);
             None
         }
     }
+}
+
+/// Tells the user that a test did not run, and why. Straight to the process's stderr:
+/// `eprintln!` in a test is captured by the test harness and shown only for a failure, and a
+/// test that did not run passes.
+pub fn not_run(notice: &str) {
+    let _ = writeln!(std::io::stderr().lock(), "\n{notice}\n");
 }
 
 #[cfg(test)]
