@@ -172,6 +172,10 @@ enum Command {
         /// Print the scores as a JSON array instead of the table.
         #[arg(long)]
         json: bool,
+        /// Also train the HyperDNN and the plain DNN (C3) from scratch on each file's training
+        /// part (about 1.5 minutes each in the dev build).
+        #[arg(long)]
+        neural: bool,
     },
 }
 
@@ -194,7 +198,7 @@ struct CapacityArgs {
     json: bool,
 }
 
-fn predict_bench(files: &[PathBuf], held_out: f64, json: bool) -> Result<()> {
+fn predict_bench(files: &[PathBuf], held_out: f64, json: bool, neural: bool) -> Result<()> {
     use crate::predict_bench as pb;
     let series = files
         .iter()
@@ -207,7 +211,7 @@ fn predict_bench(files: &[PathBuf], held_out: f64, json: bool) -> Result<()> {
         })
         .collect::<Result<Vec<_>>>()?;
     let start = std::time::Instant::now();
-    let scores = pb::run(&series, &pb::classes(), held_out)?;
+    let scores = pb::run(&series, &pb::classes(neural), held_out)?;
     crate::note!(
         "fitted and scored {} predictors in {:.1} s",
         scores.len(),
@@ -1180,7 +1184,8 @@ fn run(cli: Cli) -> Result<()> {
             files,
             held_out,
             json,
-        } => predict_bench(&files, held_out, json)?,
+            neural,
+        } => predict_bench(&files, held_out, json, neural)?,
         Command::Dashboard(a) => dashboard(a)?,
         Command::Plot(a) => plot(a)?,
         Command::Summary { file } => {

@@ -164,7 +164,7 @@ fn time_it(reps: usize, mut f: impl FnMut(usize)) -> Timing {
 /// Times the predictor of `model` on `reps` pseudo-random columns (deterministic).
 pub fn bench_predictor(model: &Model, reps: usize) -> PredictorTimings {
     let mut pred = model.network();
-    let h = model.meta.architecture.horizons;
+    let h = model.meta.architecture.dims();
     let cols: Vec<(Vec<f64>, Vec<f64>)> = (0..64)
         .map(|j| {
             let x = (0..h.input_dim())

@@ -222,12 +222,13 @@ fn network_hot_path() {
         power_w: s(1.5, 8.0),
         flow_slm: s(1.0, 6.0),
         ts_c: s(25.0, 60.0),
-        tg_c: s(30.0, 200.0),
+        tg_c: Some(s(30.0, 200.0)),
         d_mm: s(2.0, 7.0),
     };
     for hyper in [true, false] {
         for preset in [Preset::C1, Preset::C3, Preset::C5] {
             let arch = preset.architecture(h, hyper);
+            let h = arch.dims();
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
             let w = Weights::init(&arch, &mut rng);
             let theta = w.trained_theta();

@@ -44,11 +44,17 @@ impl NeuralPredictor {
     ) -> Result<Self, ControlError> {
         let net = model.network();
         let arch = net.architecture().clone();
-        let h = arch.horizons;
+        let h = arch.dims();
         if h.t_ini != t_ini || n == 0 || n > h.n {
             return Err(ControlError::Setup(format!(
                 "model horizons T_ini {} N {} cannot serve T_ini {t_ini} N {n}",
                 h.t_ini, h.n
+            )));
+        }
+        if h.ny != NY {
+            return Err(ControlError::Setup(format!(
+                "the controllers model Ts and Tg; this model predicts {} only",
+                arch.outputs
             )));
         }
         let out = h.output_dim();
@@ -56,10 +62,10 @@ impl NeuralPredictor {
         let cost = DMatrix::identity(out, out) * settings.lambda_g
             + m.transpose() * &m * settings.lambda_s;
         let cost = (&cost + cost.transpose()) * 0.5;
-        let gains = net.scalers().outputs();
+        let scalers = net.scalers();
         let mut map = DMatrix::zeros(NY * n, out);
         for r in 0..NY * n {
-            map[(r, r)] = 1.0 / gains[r % NY].gain();
+            map[(r, r)] = 1.0 / scalers.output(r % NY).gain();
         }
         Ok(Self {
             hyper: arch.has_hyper(),
@@ -97,7 +103,7 @@ impl Predictor for NeuralPredictor {
     fn set_context(&mut self, past: &PastWindow, distance_mm: f64) -> Result<(), ControlError> {
         past.validate(self.t_ini)?;
         let s = self.net.scalers();
-        let (us, ys) = (s.inputs(), s.outputs());
+        let (us, ys) = (s.inputs(), [s.output(0), s.output(1)]);
         for (i, (u, y)) in past.u.iter().zip(&past.y).enumerate() {
             self.u_nn[NU * i] = us[0].scale(u.power_w);
             self.u_nn[NU * i + 1] = us[1].scale(u.flow_slm);

@@ -2,12 +2,13 @@
 //! time series,
 //! - `u_NN = col(u_ini, y_ini, u_f)` with `u_ini = col(u(k−T_ini), …, u(k−1))`,
 //!   `y_ini = col(y(k−T_ini), …, y(k−1))`, `u_f = col(u(k), …, u(k+N−1))`; each sample stacks
-//!   `[P, q]` or `[Ts, Tg]`, so `u_NN` has `(2+2)·T_ini + 2·N` rows;
+//!   `[P, q]` or the series' outputs (`[Ts, Tg]` for the simulator, `[Ts]` for a real jet), so
+//!   `u_NN` has `(2 + n_y)·T_ini + 2·N` rows;
 //! - `p = col(d(k−T_ini+1), …, d(k))` (`T_ini` rows), the hypernetwork's context. The paper
 //!   uses `d(k−T_ini) … d(k−1)`; we shift it by one sample to include `d(k)`, the distance over
 //!   the first predicted interval, which the measurement at time `k` carries: without it every
 //!   distance step is seen by the network only one sample late (see `docs/training.md`);
-//! - `Y_f = col(y(k), …, y(k+N−1))` (`2·N` rows), the targets.
+//! - `Y_f = col(y(k), …, y(k+N−1))` (`n_y·N` rows), the targets.
 //!
 //! Columns are samples (`K = L − T_ini − N + 1` of them, as in the paper, for a series
 //! without gaps); no column spans a break of the series.
@@ -18,8 +19,6 @@ use serde::{Deserialize, Serialize};
 
 /// Number of inputs (P, q).
 pub const N_U: usize = 2;
-/// Number of outputs (Ts, Tg).
-pub const N_Y: usize = 2;
 
 /// Past window and prediction horizon, in samples.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -38,9 +37,33 @@ impl Default for Horizons {
 }
 
 impl Horizons {
+    /// The sizes of the network's vectors for these horizons and `ny` outputs.
+    pub fn dims(&self, ny: usize) -> Dims {
+        Dims {
+            t_ini: self.t_ini,
+            n: self.n,
+            ny,
+        }
+    }
+}
+
+/// The sizes and offsets of `u_NN`, `p` and `Y_f` for a past window, a horizon and a number of
+/// outputs: the one place that knows how samples are stacked, so that no code assumes two
+/// outputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Dims {
+    /// Past window T_ini.
+    pub t_ini: usize,
+    /// Prediction horizon N.
+    pub n: usize,
+    /// Outputs per sample n_y.
+    pub ny: usize,
+}
+
+impl Dims {
     /// Rows of `u_NN`: `(n_u + n_y)·T_ini + n_u·N`.
     pub fn input_dim(&self) -> usize {
-        (N_U + N_Y) * self.t_ini + N_U * self.n
+        (N_U + self.ny) * self.t_ini + N_U * self.n
     }
     /// Rows of `p`: `T_ini` (one distance per past sample).
     pub fn context_dim(&self) -> usize {
@@ -48,11 +71,30 @@ impl Horizons {
     }
     /// Rows of `Y_f`: `n_y·N`.
     pub fn output_dim(&self) -> usize {
-        N_Y * self.n
+        self.ny * self.n
+    }
+    /// Row of `u_NN` where the past outputs `y_ini` start: `n_u·T_ini`.
+    pub fn past_y_offset(&self) -> usize {
+        N_U * self.t_ini
     }
     /// Row of `u_NN` where the future inputs `u_f` start: `(n_u + n_y)·T_ini`.
     pub fn future_offset(&self) -> usize {
-        (N_U + N_Y) * self.t_ini
+        (N_U + self.ny) * self.t_ini
+    }
+    /// Whether row `j` of `u_NN` holds an input (else a past output).
+    pub fn is_input_row(&self, j: usize) -> bool {
+        j < self.past_y_offset() || j >= self.future_offset()
+    }
+    /// Which input (0 = P, 1 = q) or output (its index in the output set) row `j` of `u_NN`
+    /// holds.
+    pub fn signal_of_row(&self, j: usize) -> usize {
+        if j < self.past_y_offset() {
+            j % N_U
+        } else if j < self.future_offset() {
+            (j - self.past_y_offset()) % self.ny
+        } else {
+            (j - self.future_offset()) % N_U
+        }
     }
 }
 
@@ -68,13 +110,11 @@ pub struct HankelData {
 }
 
 impl HankelData {
-    /// Builds all windows of `ts` (already scaled) that cross no break; fails if there is
-    /// none.
-    pub fn build(ts: &TimeSeries, h: Horizons) -> Result<Self, TimeSeriesError> {
-        ts.require_outputs(
-            &crate::signals::OutputSet::ts_tg(),
-            "the HyperDNN's Hankel columns",
-        )?;
+    /// Builds all windows of `ts` (already scaled) that cross no break, with as many outputs
+    /// as the series measures; fails if there is none.
+    pub fn build(ts: &TimeSeries, horizons: Horizons) -> Result<Self, TimeSeriesError> {
+        let h = horizons.dims(ts.ny());
+        let ny = h.ny;
         let starts = ts.window_starts(h.t_ini + h.n);
         if starts.is_empty() {
             return Err(TimeSeriesError::Invalid(format!(
@@ -94,8 +134,9 @@ impl HankelData {
                 let s = k - h.t_ini + i;
                 col[N_U * i] = ts.u[s][0];
                 col[N_U * i + 1] = ts.u[s][1];
-                col[N_U * h.t_ini + N_Y * i] = ts.y[s][0];
-                col[N_U * h.t_ini + N_Y * i + 1] = ts.y[s][1];
+                for c in 0..ny {
+                    col[h.past_y_offset() + ny * i + c] = ts.y[s][c];
+                }
                 // The context ends with d(k), the distance over the first predicted interval:
                 // it is measured at time k (the measurement carries it), so the hypernetwork
                 // can adapt the prediction to a distance change at once.
@@ -105,8 +146,9 @@ impl HankelData {
             for i in 0..h.n {
                 col[off + N_U * i] = ts.u[k + i][0];
                 col[off + N_U * i + 1] = ts.u[k + i][1];
-                y_f[(N_Y * i, j)] = ts.y[k + i][0];
-                y_f[(N_Y * i + 1, j)] = ts.y[k + i][1];
+                for c in 0..ny {
+                    y_f[(ny * i + c, j)] = ts.y[k + i][c];
+                }
             }
         }
         Ok(Self { u_nn, p, y_f })
@@ -183,5 +225,42 @@ mod tests {
         let hd = HankelData::build(&gapped, h).unwrap();
         assert_eq!(hd.len(), 6);
         assert_eq!(hd.y_f[(19, 5)], 319.0);
+    }
+
+    #[test]
+    fn one_output_stacks_ts_alone() {
+        let n = 30;
+        let ts = TimeSeries {
+            meta: TimeSeriesMeta {
+                sample_time_s: 0.5,
+                source: "test".into(),
+                generator: serde_json::Value::Null,
+                outputs: crate::signals::OutputSet::ts_only(),
+            },
+            u: (0..n).map(|k| [k as f64, 100.0 + k as f64]).collect(),
+            y: (0..n).map(|k| vec![200.0 + k as f64]).collect(),
+            d: (0..n).map(|k| 400.0 + k as f64).collect(),
+            breaks: vec![],
+        };
+        let h = Horizons::default();
+        let dims = h.dims(1);
+        let hd = HankelData::build(&ts, h).unwrap();
+        assert_eq!(hd.u_nn.nrows(), dims.input_dim());
+        assert_eq!(dims.input_dim(), 3 * 5 + 2 * 10);
+        assert_eq!(hd.y_f.nrows(), 10);
+        let j = 3; // k = 8
+        let c = hd.u_nn.column(j);
+        assert_eq!(c[9], 107.0); // q(k-1)
+        assert_eq!(c[10], 203.0); // Ts(k-5)
+        assert_eq!(c[14], 207.0); // Ts(k-1)
+        assert_eq!(c[15], 8.0); // P(k)
+        assert_eq!(c[34], 117.0); // q(k+9)
+        assert_eq!(hd.y_f[(0, j)], 208.0);
+        assert_eq!(hd.y_f[(9, j)], 217.0);
+        // The row map: inputs, then outputs, then inputs.
+        assert!(dims.is_input_row(9) && !dims.is_input_row(10) && dims.is_input_row(15));
+        assert_eq!((dims.signal_of_row(14), dims.signal_of_row(16)), (0, 1));
+        let two = h.dims(2);
+        assert_eq!((two.signal_of_row(11), two.signal_of_row(21)), (1, 1));
     }
 }

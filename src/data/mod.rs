@@ -84,10 +84,6 @@ impl Dataset {
         split: Split,
         scalers: Option<Scalers>,
     ) -> Result<Self, TimeSeriesError> {
-        ts.require_outputs(
-            &crate::signals::OutputSet::ts_tg(),
-            "the HyperDNN's dataset",
-        )?;
         let n = ts.len();
         if !(split.train > 0.0 && split.val >= 0.0 && split.train + split.val < 1.0) {
             return Err(TimeSeriesError::Invalid(format!(
@@ -104,6 +100,7 @@ impl Dataset {
             Some(s) => s,
             None => Scalers::fit(&train)?,
         };
+        scalers.check_outputs(ts, "the model")?;
         let build = |part: &TimeSeries| HankelData::build(&scalers.scale_series(part), horizons);
         Ok(Self {
             horizons,

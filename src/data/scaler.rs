@@ -2,7 +2,7 @@
 //! part only.
 
 use super::{TimeSeries, TimeSeriesError};
-use crate::signals::OutputSet;
+use crate::signals::{OutputSet, OutputSignal};
 use serde::{Deserialize, Serialize};
 
 /// The range every signal is scaled to, `[−3, 3]`.
@@ -31,6 +31,26 @@ impl SignalScaler {
         Ok(Self { min, max })
     }
 
+    /// As [`SignalScaler::fit`], but a constant signal `c` (a recording at one distance) maps
+    /// `[c − half_width, c + half_width]` instead of being refused: the hypernetwork's context is
+    /// then the constant 0, and the network learns nothing about the signal (it cannot, from
+    /// such data), which is what a model of that recording should do.
+    pub fn fit_context(
+        name: &str,
+        xs: impl Iterator<Item = f64>,
+        half_width: f64,
+    ) -> Result<Self, TimeSeriesError> {
+        let xs: Vec<f64> = xs.collect();
+        match Self::fit(name, xs.iter().copied()) {
+            Ok(s) => Ok(s),
+            Err(_) if xs.first().is_some_and(|x| x.is_finite()) => Ok(Self {
+                min: xs[0] - half_width,
+                max: xs[0] + half_width,
+            }),
+            Err(e) => Err(e),
+        }
+    }
+
     /// d(scaled)/d(physical): scaled units per physical unit.
     pub fn gain(&self) -> f64 {
         (SCALED_RANGE.1 - SCALED_RANGE.0) / (self.max - self.min)
@@ -47,7 +67,9 @@ impl SignalScaler {
     }
 }
 
-/// The five scalers of the paper: inputs P, q, outputs Ts, Tg, distance d.
+/// The five scalers of the paper: inputs P, q, outputs Ts, Tg, distance d. A model of a jet
+/// that measures Ts only has no Tg scaler (and no `tg_c` in its `model.json`); the number of
+/// outputs a model predicts is the number of its output scalers ([`Scalers::ny`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Scalers {
     /// Power, W.
@@ -56,25 +78,48 @@ pub struct Scalers {
     pub flow_slm: SignalScaler,
     /// Surface temperature, °C.
     pub ts_c: SignalScaler,
-    /// Gas temperature, °C.
-    pub tg_c: SignalScaler,
+    /// Gas temperature, °C, where the data measure it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tg_c: Option<SignalScaler>,
     /// Tip-to-surface distance, mm.
     pub d_mm: SignalScaler,
 }
 
 impl Scalers {
-    /// Fits every scaler on `train` (the training part only, to avoid leakage).
-    /// A series that does not measure Ts and Tg is refused: these scalers are the HyperDNN's,
-    /// which models both.
+    /// Fits every scaler on `train` (the training part only, to avoid leakage): Ts, and Tg
+    /// where the series measures it. Another output (the emission intensity) is refused: no
+    /// model learns it yet.
     pub fn fit(train: &TimeSeries) -> Result<Self, TimeSeriesError> {
-        train.require_outputs(&OutputSet::ts_tg(), "the HyperDNN (its scalers)")?;
+        let outputs = &train.meta.outputs;
+        if *outputs != OutputSet::ts_only() && *outputs != OutputSet::ts_tg() {
+            return Err(TimeSeriesError::Invalid(format!(
+                "the HyperDNN learns ts_c or ts_c,tg_c, not {outputs}"
+            )));
+        }
+        let tg = outputs.index_of(OutputSignal::Tg);
         Ok(Self {
             power_w: SignalScaler::fit("P", train.u.iter().map(|u| u[0]))?,
             flow_slm: SignalScaler::fit("q", train.u.iter().map(|u| u[1]))?,
             ts_c: SignalScaler::fit("Ts", train.y.iter().map(|y| y[0]))?,
-            tg_c: SignalScaler::fit("Tg", train.y.iter().map(|y| y[1]))?,
-            d_mm: SignalScaler::fit("d", train.d.iter().copied())?,
+            tg_c: tg
+                .map(|i| SignalScaler::fit("Tg", train.y.iter().map(|y| y[i])))
+                .transpose()?,
+            d_mm: SignalScaler::fit_context("d", train.d.iter().copied(), 1.0)?,
         })
+    }
+
+    /// The outputs these scalers serve, in stacking order.
+    pub fn output_set(&self) -> OutputSet {
+        if self.tg_c.is_some() {
+            OutputSet::ts_tg()
+        } else {
+            OutputSet::ts_only()
+        }
+    }
+
+    /// Number of outputs `n_y` (1 or 2).
+    pub fn ny(&self) -> usize {
+        1 + usize::from(self.tg_c.is_some())
     }
 
     /// The input scalers `[P, q]`, in the order inputs are stacked in `u_NN`.
@@ -82,16 +127,26 @@ impl Scalers {
         [self.power_w, self.flow_slm]
     }
 
-    /// The output scalers `[Ts, Tg]`, in the order outputs are stacked in `y`.
-    pub fn outputs(&self) -> [SignalScaler; 2] {
-        [self.ts_c, self.tg_c]
+    /// The scaler of output `i` in stacking order (0 = Ts, 1 = Tg where present).
+    ///
+    /// Panics for an output these scalers do not have.
+    pub fn output(&self, i: usize) -> SignalScaler {
+        match (i, self.tg_c) {
+            (0, _) => self.ts_c,
+            (1, Some(tg)) => tg,
+            _ => panic!("no output scaler {i} (the model has {} outputs)", self.ny()),
+        }
     }
 
-    /// The whole series in scaled units (metadata kept); `ts` must measure Ts and Tg
-    /// ([`TimeSeries::require_outputs`]), as every series these scalers were fitted on does.
+    /// Refuses a series whose outputs are not the ones these scalers were fitted on.
+    pub fn check_outputs(&self, ts: &TimeSeries, user: &str) -> Result<(), TimeSeriesError> {
+        ts.require_outputs(&self.output_set(), user)
+    }
+
+    /// The whole series in scaled units (metadata kept); its outputs must be these scalers'
+    /// ([`Scalers::check_outputs`]).
     pub fn scale_series(&self, ts: &TimeSeries) -> TimeSeries {
         let [sp, sq] = self.inputs();
-        let [st, sg] = self.outputs();
         TimeSeries {
             meta: ts.meta.clone(),
             u: ts
@@ -102,7 +157,12 @@ impl Scalers {
             y: ts
                 .y
                 .iter()
-                .map(|y| vec![st.scale(y[0]), sg.scale(y[1])])
+                .map(|y| {
+                    y.iter()
+                        .enumerate()
+                        .map(|(i, &v)| self.output(i).scale(v))
+                        .collect()
+                })
                 .collect(),
             d: ts.d.iter().map(|&d| self.d_mm.scale(d)).collect(),
             breaks: ts.breaks.clone(),
@@ -117,19 +177,20 @@ impl Scalers {
         }
     }
 
-    /// Scales a stacked output vector `[Ts, Tg, Ts, Tg, …]` (°C) in place.
+    /// Scales a stacked output vector `[Ts, Tg, Ts, Tg, …]` (or `[Ts, Ts, …]`), °C, in place.
     pub fn scale_outputs_in_place(&self, y: &mut [f64]) {
-        let s = self.outputs();
+        let ny = self.ny();
         for (i, x) in y.iter_mut().enumerate() {
-            *x = s[i % 2].scale(*x);
+            *x = self.output(i % ny).scale(*x);
         }
     }
 
-    /// Unscales a stacked output vector `[Ts, Tg, …]` from scaled units to °C in place.
+    /// Unscales a stacked output vector (as [`Scalers::scale_outputs_in_place`]) to °C in
+    /// place.
     pub fn unscale_outputs_in_place(&self, y: &mut [f64]) {
-        let s = self.outputs();
+        let ny = self.ny();
         for (i, x) in y.iter_mut().enumerate() {
-            *x = s[i % 2].unscale(*x);
+            *x = self.output(i % ny).unscale(*x);
         }
     }
 
@@ -190,12 +251,20 @@ mod tests {
             power_w: sc(0.0, 6.0),
             flow_slm: sc(0.0, 3.0),
             ts_c: sc(20.0, 26.0),
-            tg_c: sc(0.0, 60.0),
+            tg_c: Some(sc(0.0, 60.0)),
             d_mm: sc(2.0, 7.0),
         };
         let mut out = [0.0; 6];
         s.scale_u_nn_into(&[3.0, 1.5], &[23.0, 60.0], &[6.0, 0.0], &mut out);
         assert_eq!(out, [0.0, 0.0, 0.0, 3.0, 3.0, -3.0]);
+        // Ts only: every output entry is a Ts.
+        let ts_only = Scalers { tg_c: None, ..s };
+        assert_eq!(ts_only.ny(), 1);
+        let mut out = [0.0; 6];
+        ts_only.scale_u_nn_into(&[3.0, 1.5], &[23.0, 26.0], &[6.0, 0.0], &mut out);
+        assert_eq!(out, [0.0, 0.0, 0.0, 3.0, 3.0, -3.0]);
+        let json = serde_json::to_value(ts_only).unwrap();
+        assert!(json.get("tg_c").is_none(), "{json}");
     }
 
     #[test]

@@ -159,7 +159,7 @@ impl Model {
         rows_to_matrix(
             "theta_ls",
             &self.meta.theta_ls,
-            (a.horizons.output_dim(), a.n_l() + 1),
+            (a.dims().output_dim(), a.n_l() + 1),
         )
         .expect("validated on load")
     }
@@ -167,7 +167,7 @@ impl Model {
     /// `M = col(Φ_HL, 1ᵀ) Y_f^†`, `(n_l + 1) × n_y N`, scaled units.
     pub fn m(&self) -> DMatrix<f64> {
         let a = &self.meta.architecture;
-        rows_to_matrix("m", &self.meta.m, (a.n_l() + 1, a.horizons.output_dim()))
+        rows_to_matrix("m", &self.meta.m, (a.n_l() + 1, a.dims().output_dim()))
             .expect("validated on load")
     }
 
@@ -193,9 +193,9 @@ impl Model {
         rows_to_matrix(
             "theta_ls",
             &self.meta.theta_ls,
-            (a.horizons.output_dim(), a.n_l() + 1),
+            (a.dims().output_dim(), a.n_l() + 1),
         )?;
-        rows_to_matrix("m", &self.meta.m, (a.n_l() + 1, a.horizons.output_dim()))?;
+        rows_to_matrix("m", &self.meta.m, (a.n_l() + 1, a.dims().output_dim()))?;
         let shapes = a.tensor_shapes();
         let layers: Vec<&Dense> = self.weights.layers().collect();
         if layers.len() * 2 != shapes.len() {
@@ -392,7 +392,7 @@ mod tests {
                     power_w: s(1.5, 8.0),
                     flow_slm: s(1.0, 6.0),
                     ts_c: s(25.0, 60.0),
-                    tg_c: s(30.0, 200.0),
+                    tg_c: Some(s(30.0, 200.0)),
                     d_mm: s(2.0, 7.0),
                 },
                 data: DataProvenance {

@@ -70,7 +70,7 @@ impl Network {
         theta: DMatrix<f64>,
         scalers: Scalers,
     ) -> Self {
-        let h = arch.horizons;
+        let h = arch.dims();
         assert_eq!(theta.shape(), (h.output_dim(), arch.n_l() + 1), "θ shape");
         let hyper_z = arch
             .hyper_hidden
@@ -125,7 +125,7 @@ impl Network {
     /// `T_ini` values, oldest first) and fixes the generated layer `W_l(p), b_l(p)`. A no-op for
     /// a plain DNN. Call it once per control step, before [`Self::evaluate`].
     pub fn set_context(&mut self, p: &[f64]) {
-        assert_eq!(p.len(), self.arch.horizons.context_dim(), "context length");
+        assert_eq!(p.len(), self.arch.dims().context_dim(), "context length");
         let Some(n_hidden) = self.arch.hyper_hidden.as_ref().map(Vec::len) else {
             return;
         };
@@ -168,7 +168,7 @@ impl Network {
             self.context_set,
             "set_context must be called before evaluate"
         );
-        assert_eq!(u_nn.len(), self.arch.horizons.input_dim(), "u_NN length");
+        assert_eq!(u_nn.len(), self.arch.dims().input_dim(), "u_NN length");
         let n_hidden = self.arch.main_hidden.len();
         for i in 0..n_hidden {
             let (done, rest) = self.z.split_at_mut(i);
@@ -201,7 +201,7 @@ impl Network {
     /// chain rule `J_i = diag(1 − z_i²) W_i J_{i−1}`.
     pub fn evaluate_with_jacobian(&mut self, u_nn: &[f64], wrt: JacobianWrt) {
         self.forward(u_nn);
-        let h = self.arch.horizons;
+        let h = self.arch.dims();
         let (c0, nc) = match wrt {
             JacobianWrt::Future => (h.future_offset(), h.input_dim() - h.future_offset()),
             JacobianWrt::Full => (0, h.input_dim()),
@@ -265,25 +265,22 @@ impl Network {
     /// (`n_y N × columns`): °C per W and per slm for input columns, °C per °C for `y_ini`
     /// columns. Entry `(r, c)` is `∂ŷ_r/∂u_c · g_u(c) / g_y(r)` with `g` the scaler gains.
     pub fn output_jacobian_physical_into(&self, out: &mut DMatrix<f64>) {
-        let h = self.arch.horizons;
+        let h = self.arch.dims();
         let nc = self.jac_cols;
         assert_eq!(out.shape(), (h.output_dim(), nc), "physical Jacobian shape");
         let c0 = h.input_dim() - nc;
-        let ys = self.scalers.outputs();
         let us = self.scalers.inputs();
         let in_gain = |j: usize| {
-            let past_u = 2 * h.t_ini;
-            let past_y = 4 * h.t_ini;
-            if j < past_u || j >= past_y {
-                us[j % 2].gain()
+            if h.is_input_row(j) {
+                us[h.signal_of_row(j)].gain()
             } else {
-                ys[j % 2].gain()
+                self.scalers.output(h.signal_of_row(j)).gain()
             }
         };
         for c in 0..nc {
             let gu = in_gain(c0 + c);
             for r in 0..h.output_dim() {
-                out[(r, c)] = self.dy[(r, c)] * gu / ys[r % 2].gain();
+                out[(r, c)] = self.dy[(r, c)] * gu / self.scalers.output(r % h.ny).gain();
             }
         }
     }
@@ -294,7 +291,7 @@ impl Network {
     pub fn predict_batch(&mut self, data: &HankelData) -> (DMatrix<f64>, DMatrix<f64>) {
         let k = data.len();
         let mut phi = DMatrix::zeros(self.arch.n_l(), k);
-        let mut y = DMatrix::zeros(self.arch.horizons.output_dim(), k);
+        let mut y = DMatrix::zeros(self.arch.dims().output_dim(), k);
         for j in 0..k {
             self.set_context(data.p.column(j).as_slice());
             self.evaluate(data.u_nn.column(j).as_slice());
@@ -324,8 +321,10 @@ impl Network {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::data::hankel::Dims;
     use crate::data::{Horizons, SignalScaler};
     use crate::nn::Preset;
+    use crate::signals::OutputSet;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -335,8 +334,16 @@ mod tests {
             power_w: s(1.5, 8.0),
             flow_slm: s(1.0, 6.0),
             ts_c: s(25.0, 60.0),
-            tg_c: s(30.0, 200.0),
+            tg_c: Some(s(30.0, 200.0)),
             d_mm: s(2.0, 7.0),
+        }
+    }
+
+    /// The architecture of `preset` predicting `outputs`.
+    fn arch_of(preset: Preset, hyper: bool, outputs: OutputSet) -> Architecture {
+        Architecture {
+            outputs,
+            ..preset.architecture(Horizons::default(), hyper)
         }
     }
 
@@ -347,13 +354,17 @@ mod tests {
         if let Some(out) = w.hyper.last_mut() {
             out.w *= 10.0;
         }
-        let theta = DMatrix::from_fn(arch.horizons.output_dim(), arch.n_l() + 1, |_, _| {
+        let theta = DMatrix::from_fn(arch.dims().output_dim(), arch.n_l() + 1, |_, _| {
             rng.random_range(-1.0..1.0)
         });
-        Network::new(arch, w, theta, scalers())
+        let mut s = scalers();
+        if !arch.outputs.has(crate::signals::OutputSignal::Tg) {
+            s.tg_c = None;
+        }
+        Network::new(arch, w, theta, s)
     }
 
-    fn random_column(h: Horizons, rng: &mut ChaCha8Rng) -> (Vec<f64>, Vec<f64>) {
+    fn random_column(h: Dims, rng: &mut ChaCha8Rng) -> (Vec<f64>, Vec<f64>) {
         let x = (0..h.input_dim())
             .map(|_| rng.random_range(-3.0..3.0))
             .collect();
@@ -365,15 +376,18 @@ mod tests {
 
     #[test]
     fn jacobians_match_central_finite_differences() {
-        let h = Horizons::default();
+        let (two, one) = (OutputSet::ts_tg(), OutputSet::ts_only());
         let archs = [
-            Preset::C1.architecture(h, true),
-            Preset::C3.architecture(h, true),
-            Preset::C4.architecture(h, true),
-            Preset::C3.architecture(h, false),
+            arch_of(Preset::C1, true, two.clone()),
+            arch_of(Preset::C3, true, two.clone()),
+            arch_of(Preset::C4, true, two.clone()),
+            arch_of(Preset::C3, false, two),
+            arch_of(Preset::C3, true, one.clone()),
+            arch_of(Preset::C3, false, one),
         ];
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         for arch in &archs {
+            let h = arch.dims();
             let mut pred = random_network(arch, 5);
             let (x, p) = random_column(h, &mut rng);
             pred.set_context(&p);
@@ -407,22 +421,32 @@ mod tests {
 
     #[test]
     fn physical_jacobian_matches_finite_differences_in_physical_units() {
-        let h = Horizons::default();
-        let arch = Preset::C3.architecture(h, true);
-        let mut pred = random_network(&arch, 6);
+        for outputs in [OutputSet::ts_tg(), OutputSet::ts_only()] {
+            physical_jacobian_check(&arch_of(Preset::C3, true, outputs));
+        }
+    }
+
+    fn physical_jacobian_check(arch: &Architecture) {
+        let h = arch.dims();
+        let mut pred = random_network(arch, 6);
         let mut rng = ChaCha8Rng::seed_from_u64(12);
         let (x, p) = random_column(h, &mut rng);
-        let s = scalers();
+        let s = *pred.scalers();
         pred.set_context(&p);
         pred.evaluate_with_jacobian(&x, JacobianWrt::Full);
         let mut jp = DMatrix::zeros(h.output_dim(), h.input_dim());
         pred.output_jacobian_physical_into(&mut jp);
         // Physical column: u_ini (W, slm), y_ini (°C), u_f (W, slm).
+        // Written out here rather than through `Dims::signal_of_row`, which the code under
+        // test uses.
         let scaler_of = |j: usize| {
-            if (2 * h.t_ini..4 * h.t_ini).contains(&j) {
-                s.outputs()[j % 2]
-            } else {
+            let (past_y, future) = (2 * h.t_ini, (2 + h.ny) * h.t_ini);
+            if j < past_y {
                 s.inputs()[j % 2]
+            } else if j < future {
+                s.output((j - past_y) % h.ny)
+            } else {
+                s.inputs()[(j - future) % 2]
             }
         };
         let phys: Vec<f64> = x
@@ -441,7 +465,7 @@ mod tests {
             pred.y_hat_physical_into(&mut out);
             out
         };
-        for c in [0, 3, 12, 25, 39] {
+        for c in [0, 3, 12, 14, 25, h.input_dim() - 1] {
             let eps = 1e-5;
             let mut xp = phys.clone();
             xp[c] += eps;
@@ -463,7 +487,7 @@ mod tests {
     fn context_changes_the_prediction_only_with_a_hypernetwork() {
         let h = Horizons::default();
         let mut rng = ChaCha8Rng::seed_from_u64(13);
-        let (x, p) = random_column(h, &mut rng);
+        let (x, p) = random_column(h.dims(2), &mut rng);
         let p2: Vec<f64> = p.iter().map(|v| -v).collect();
         for (hyper, should_differ) in [(true, true), (false, false)] {
             let mut pred = random_network(&Preset::C3.architecture(h, hyper), 7);

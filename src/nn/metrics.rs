@@ -3,9 +3,10 @@
 //! - `test_mse`: mean over the test split of the squared error of `ŷ = θ_o^LS [φ; 1]`, in
 //!   physical units (°C²), averaged over both outputs and all `N` horizon steps;
 //!   `test_mse_scaled` is the same in scaled units (the training loss's units).
-//! - BFR per output channel `c ∈ {Ts, Tg}`: over all test columns and horizon steps, in °C,
-//!   `BFR_c = max(1 − ‖y_c − ŷ_c‖ / ‖y_c − ȳ_c‖, 0) · 100 %` with `ȳ_c` the mean of the true
-//!   values; `test_bfr_percent` is the mean of the two channels.
+//! - BFR per output channel `c ∈ {Ts, Tg}` (Ts alone for a model of a jet without Tg): over
+//!   all test columns and horizon steps, in °C, `BFR_c = max(1 − ‖y_c − ŷ_c‖ / ‖y_c − ȳ_c‖, 0)
+//!   · 100 %` with `ȳ_c` the mean of the true values; `test_bfr_percent` is the mean over the
+//!   channels.
 //! - `val_mse`, `val_bfr_percent`: the same on the validation split, for choosing settings
 //!   (λ_κ, epochs) without looking at the test split.
 //! - `kappa = ς_max/ς_min` and `sigma_min` of `col(Φ_HL, 1ᵀ)` on the training Hankel, singular
@@ -26,8 +27,9 @@ pub struct Metrics {
     pub test_bfr_percent: f64,
     /// BFR of Ts, %.
     pub test_bfr_ts_percent: f64,
-    /// BFR of Tg, %.
-    pub test_bfr_tg_percent: f64,
+    /// BFR of Tg, %, for a model that predicts it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub test_bfr_tg_percent: Option<f64>,
     /// Validation MSE, °C²: what settings are chosen by, so that the test split stays unseen.
     pub val_mse: f64,
     /// Mean of the per-channel BFRs on the validation split, %.
@@ -56,8 +58,8 @@ pub fn bfr_percent(truth: &[f64], pred: &[f64]) -> f64 {
 }
 
 /// Prediction metrics on `data` (scaled) with `model`'s `θ_o^LS`: `(mse °C², mse scaled,
-/// [BFR Ts, BFR Tg] %)`.
-pub fn prediction_metrics(model: &Model, data: &HankelData) -> (f64, f64, [f64; 2]) {
+/// BFR % of each output in stacking order)`.
+pub fn prediction_metrics(model: &Model, data: &HankelData) -> (f64, f64, Vec<f64>) {
     let mut pred = model.network();
     let (_, y_hat) = pred.predict_batch(data);
     let scalers = model.meta.scalers;
@@ -69,18 +71,23 @@ pub fn prediction_metrics(model: &Model, data: &HankelData) -> (f64, f64, [f64; 
         scalers.unscale_outputs_in_place(est.column_mut(j).as_mut_slice());
     }
     let mse = (&est - &truth).map(|e| e * e).mean();
-    let mut bfr = [0.0; 2];
+    let ny = scalers.ny();
+    let mut bfr = vec![0.0; ny];
     for (c, b) in bfr.iter_mut().enumerate() {
         let pick = |m: &nalgebra::DMatrix<f64>| -> Vec<f64> {
             m.row_iter()
                 .enumerate()
-                .filter(|(r, _)| r % 2 == c)
+                .filter(|(r, _)| r % ny == c)
                 .flat_map(|(_, row)| row.iter().copied().collect::<Vec<_>>())
                 .collect()
         };
         *b = bfr_percent(&pick(&truth), &pick(&est));
     }
     (mse, mse_scaled, bfr)
+}
+
+fn mean(xs: &[f64]) -> f64 {
+    xs.iter().sum::<f64>() / xs.len() as f64
 }
 
 /// All metrics of `model` on `dataset` (computed afresh).
@@ -94,11 +101,11 @@ pub fn evaluate(model: &Model, dataset: &Dataset) -> Metrics {
     Metrics {
         test_mse: mse,
         test_mse_scaled: mse_scaled,
-        test_bfr_percent: 0.5 * (bfr[0] + bfr[1]),
+        test_bfr_percent: mean(&bfr),
         test_bfr_ts_percent: bfr[0],
-        test_bfr_tg_percent: bfr[1],
+        test_bfr_tg_percent: bfr.get(1).copied(),
         val_mse,
-        val_bfr_percent: 0.5 * (val_bfr[0] + val_bfr[1]),
+        val_bfr_percent: mean(&val_bfr),
         kappa: smax / smin,
         sigma_min: smin,
         sigma_max: smax,

@@ -51,7 +51,7 @@ impl Weights {
         }
         let mut hyper = Vec::new();
         if let Some(h) = &arch.hyper_hidden {
-            let mut inp = arch.horizons.context_dim();
+            let mut inp = arch.dims().context_dim();
             for &n in h {
                 hyper.push(Dense::glorot(n, inp, rng));
                 inp = n;
@@ -67,7 +67,7 @@ impl Weights {
             }
             hyper.push(out);
         }
-        let output = Dense::glorot(arch.horizons.output_dim(), arch.n_l(), rng);
+        let output = Dense::glorot(arch.dims().output_dim(), arch.n_l(), rng);
         Self {
             fixed,
             hyper,

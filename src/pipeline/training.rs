@@ -82,13 +82,18 @@ pub fn train_model(
     stop: &AtomicBool,
     on_epoch: &mut dyn FnMut(&EpochReport),
 ) -> Result<(Model, TrainSummary), PipelineError> {
+    // The network predicts what the data measure (Ts and Tg, or Ts alone).
+    let arch = Architecture {
+        outputs: ts.meta.outputs.clone(),
+        ..req.arch.clone()
+    };
     let start = match &req.init_from {
-        Some(dir) => Some(start_from(dir, &req.arch)?),
+        Some(dir) => Some(start_from(dir, &arch)?),
         None => None,
     };
     let data = match &start {
-        Some(s) => Dataset::with_scalers(ts, req.arch.horizons, req.split, s.scalers)?,
-        None => Dataset::from_timeseries(ts, req.arch.horizons, req.split)?,
+        Some(s) => Dataset::with_scalers(ts, arch.horizons, req.split, s.scalers)?,
+        None => Dataset::from_timeseries(ts, arch.horizons, req.split)?,
     };
     let init_record = start.as_ref().map(|s| {
         serde_json::json!({
@@ -97,7 +102,7 @@ pub fn train_model(
         })
     });
     let outcome = train::train(
-        &req.arch,
+        &arch,
         &data,
         &req.settings,
         start.map(|s| s.weights),
@@ -121,7 +126,7 @@ pub fn train_model(
         samples: ts.len(),
         split: req.split,
     };
-    let (model, metrics) = train::finish(&req.arch, &data, outcome.weights, provenance, training)?;
+    let (model, metrics) = train::finish(&arch, &data, outcome.weights, provenance, training)?;
     let summary = TrainSummary {
         metrics,
         best_epoch: outcome.best_epoch,

@@ -15,9 +15,13 @@
 
 mod arx;
 mod lti;
+#[cfg(feature = "train")]
+mod neural;
 
 pub use arx::ArxPredictor;
 pub use lti::LtiPredictor;
+#[cfg(feature = "train")]
+pub use neural::NeuralRecordingPredictor;
 
 use crate::data::TimeSeries;
 use serde::Serialize;
@@ -149,9 +153,10 @@ pub struct PredictorClass {
     pub fit: fn(&TimeSeries) -> Result<Box<dyn RecordingPredictor>, PredictBenchError>,
 }
 
-/// The classes this module knows, in the order of the table.
-pub fn classes() -> Vec<PredictorClass> {
-    vec![
+/// The classes this module knows, in the order of the table; with `neural`, also the HyperDNN
+/// and the DNN trained from scratch (minutes per file, where the others take milliseconds).
+pub fn classes(neural: bool) -> Vec<PredictorClass> {
+    let mut out = vec![
         PredictorClass {
             name: "arx3-sat",
             fit: |ts| Ok(Box::new(ArxPredictor::fit(ts)?)),
@@ -160,7 +165,27 @@ pub fn classes() -> Vec<PredictorClass> {
             name: "subspace-lti",
             fit: |ts| Ok(Box::new(LtiPredictor::fit(ts)?)),
         },
-    ]
+    ];
+    #[cfg(feature = "train")]
+    if neural {
+        out.push(PredictorClass {
+            name: "hyperdnn-c3",
+            fit: |ts| {
+                let s = crate::train::TrainSettings::default();
+                Ok(Box::new(NeuralRecordingPredictor::fit(ts, true, &s)?))
+            },
+        });
+        out.push(PredictorClass {
+            name: "dnn-c3",
+            fit: |ts| {
+                let s = crate::train::TrainSettings::default();
+                Ok(Box::new(NeuralRecordingPredictor::fit(ts, false, &s)?))
+            },
+        });
+    }
+    #[cfg(not(feature = "train"))]
+    let _ = neural;
+    out
 }
 
 /// The first `1 − held_out` of `ts` and the rest.
@@ -318,7 +343,7 @@ pub(crate) mod tests {
         let a = two_mode_series(400, 0.0);
         let mut b = a.clone();
         b.meta.sample_time_s = 1.0;
-        let err = run(&[("a".into(), a), ("b".into(), b)], &classes(), 0.3).unwrap_err();
+        let err = run(&[("a".into(), a), ("b".into(), b)], &classes(false), 0.3).unwrap_err();
         assert!(err.to_string().contains("resample"), "{err}");
     }
 }
