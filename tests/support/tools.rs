@@ -1,11 +1,11 @@
-//! Programs a test needs that the workspace does not build (the browser test's Chromium and
-//! chromedriver), and what the test does when they are missing.
+//! What a test needs that the workspace does not build (the browser test's Chromium and
+//! chromedriver: [`require`]; anything else: [`unavailable`]), and what the test does when it
+//! is missing.
 //!
-//! In CI (`CI=true`; `.ci/run` sets it and installs the programs first) a missing program fails
-//! the test with a clear message, so that CI never passes without having run it. On a user's
-//! machine the test does not run and says so on standard error, with why and how to install
-//! what it needs: the README's test command then passes on a fresh machine without a test
-//! pretending to have run.
+//! In CI (`CI=true`; `.ci/run` sets it and installs the programs first) the test fails with a
+//! clear message, so that CI never passes without having run it. On a user's machine the test
+//! does not run and says so on standard error, with why and how to install what it needs: the
+//! README's test command then passes on a fresh machine without a test pretending to have run.
 
 use std::ffi::OsStr;
 use std::io::Write as _;
@@ -25,44 +25,73 @@ pub fn find_in(program: &str, path: Option<&OsStr>) -> Option<PathBuf> {
         .find(|p| p.is_file())
 }
 
-/// What a test does about the external programs it needs.
+/// What a test does when something it needs is not here.
 #[derive(Debug, PartialEq, Eq)]
-pub enum Verdict {
-    /// Every program was found: their paths, in the order asked for.
-    Run(Vec<PathBuf>),
-    /// Some are missing on a user's machine: the notice that the test did not run.
+pub enum Unavailable {
+    /// On a user's machine: the notice that the test did not run.
     Skip(String),
-    /// Some are missing in CI: the failure.
+    /// In CI: the failure.
     Fail(String),
 }
 
-/// The verdict for `test`, given what was `found` of each program it needs, whether this is a
-/// CI run, and the command that installs the programs.
-pub fn decide(test: &str, found: Vec<(&str, Option<PathBuf>)>, ci: bool, install: &str) -> Verdict {
+/// What `test` does when what it needs is not here (`why`), in CI (`ci`) or not; `install`
+/// says how to get it.
+pub fn unavailable_verdict(test: &str, why: &str, ci: bool, install: &str) -> Unavailable {
+    if ci {
+        Unavailable::Fail(format!(
+            "{test}: {why}, and CI=true requires this test to run: install with `{install}`"
+        ))
+    } else {
+        Unavailable::Skip(format!(
+            "NOT RUN: {test}: {why}; install with `{install}` to run it \
+             (with CI=true this fails the test)"
+        ))
+    }
+}
+
+/// The paths of the programs `test` needs, given what was `found` of each (in the order
+/// asked for), or what the test does without them.
+pub fn decide(
+    test: &str,
+    found: Vec<(&str, Option<PathBuf>)>,
+    ci: bool,
+    install: &str,
+) -> Result<Vec<PathBuf>, Unavailable> {
     let missing: Vec<&str> = found
         .iter()
         .filter(|(_, path)| path.is_none())
         .map(|(name, _)| *name)
         .collect();
     if missing.is_empty() {
-        return Verdict::Run(found.into_iter().filter_map(|(_, p)| p).collect());
+        return Ok(found.into_iter().filter_map(|(_, p)| p).collect());
     }
     let why = format!("no {} on the PATH", missing.join(" and no "));
-    if ci {
-        Verdict::Fail(format!(
-            "{test}: {why}, and CI=true requires this test to run: install with `{install}`"
-        ))
-    } else {
-        Verdict::Skip(format!(
-            "NOT RUN: {test}: {why}; install with `{install}` to run it \
-             (with CI=true a missing program fails the test)"
-        ))
+    Err(unavailable_verdict(test, &why, ci, install))
+}
+
+/// Fails (in CI) or announces the skip (elsewhere).
+fn act(verdict: Unavailable) {
+    match verdict {
+        Unavailable::Fail(message) => panic!("{message}"),
+        Unavailable::Skip(notice) => {
+            // Straight to the process's stderr: `eprintln!` in a test is captured by the test
+            // harness and shown only for a failure, and this test passes.
+            let _ = writeln!(std::io::stderr().lock(), "\n{notice}\n");
+        }
     }
 }
 
-/// The paths of `programs` on the `PATH`, for the test `test`. If one is missing: in CI
-/// (`CI=true`) a panic that names it and `install`; elsewhere `None`, after a notice on
-/// standard error that the test did not run, why, and `install`. The caller returns on `None`.
+/// For a test that cannot run here because of `why` (a program or a recording missing): in CI
+/// (`CI=true`) a panic that says why and `install`; elsewhere a notice on standard error that
+/// the test did not run, why, and `install`. The caller then returns.
+#[allow(dead_code)] // For tests that need more than programs (recordings of a real jet).
+pub fn unavailable(test: &str, why: &str, install: &str) {
+    let ci = in_ci(std::env::var_os("CI").as_deref());
+    act(unavailable_verdict(test, why, ci, install));
+}
+
+/// The paths of `programs` on the `PATH`, for the test `test`. If one is missing, what
+/// [`unavailable`] does, and `None`: the caller returns.
 pub fn require(test: &str, programs: &[&str], install: &str) -> Option<Vec<PathBuf>> {
     let path = std::env::var_os("PATH");
     let found = programs
@@ -70,16 +99,7 @@ pub fn require(test: &str, programs: &[&str], install: &str) -> Option<Vec<PathB
         .map(|&p| (p, find_in(p, path.as_deref())))
         .collect();
     let ci = in_ci(std::env::var_os("CI").as_deref());
-    match decide(test, found, ci, install) {
-        Verdict::Run(paths) => Some(paths),
-        Verdict::Fail(message) => panic!("{message}"),
-        Verdict::Skip(notice) => {
-            // Straight to the process's stderr: `eprintln!` in a test is captured by the test
-            // harness and shown only for a failure, and this test passes.
-            let _ = writeln!(std::io::stderr().lock(), "\n{notice}\n");
-            None
-        }
-    }
+    decide(test, found, ci, install).map_err(act).ok()
 }
 
 #[cfg(test)]
@@ -96,14 +116,16 @@ mod tests {
                 ("chromedriver", None),
             ]
         };
-        let Verdict::Skip(notice) = decide("the browser test", found(), false, INSTALL) else {
+        let Err(Unavailable::Skip(notice)) = decide("the browser test", found(), false, INSTALL)
+        else {
             panic!("a missing program off CI must skip");
         };
         assert!(notice.starts_with("NOT RUN: the browser test"), "{notice}");
         assert!(notice.contains("no chromedriver on the PATH"), "{notice}");
         assert!(!notice.contains("no chromium"), "{notice}");
         assert!(notice.contains(INSTALL), "{notice}");
-        let Verdict::Fail(failure) = decide("the browser test", found(), true, INSTALL) else {
+        let Err(Unavailable::Fail(failure)) = decide("the browser test", found(), true, INSTALL)
+        else {
             panic!("a missing program in CI must fail");
         };
         assert!(failure.contains("no chromedriver on the PATH"), "{failure}");
@@ -119,7 +141,7 @@ mod tests {
             ];
             assert_eq!(
                 decide("t", found, ci, INSTALL),
-                Verdict::Run(vec!["/a/chromium".into(), "/b/chromedriver".into()])
+                Ok(vec!["/a/chromium".into(), "/b/chromedriver".into()])
             );
         }
     }
