@@ -11,20 +11,18 @@ use std::process::Command;
 const SOURCE: &str = "the public repositories kchan45/BO4Policy_Search_Plasma and \
     kchan45/APPJ_Control (MIT licence), as shared/real-appj/README.md lists them";
 
-/// The directory of the recordings, or `None` (after saying so) where a test may skip.
+/// The directory of the recordings, or `None` (after failing in CI, or saying so elsewhere)
+/// where the test cannot run.
 fn recordings() -> Option<PathBuf> {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/real-appj");
     if dir.join("appj_mesbah_2022-09-22_ol.csv").is_file() {
         return Some(dir);
     }
-    let msg = format!(
-        "the real-jet recordings are not at {} (from {SOURCE})",
-        dir.display()
+    crate::support::tools::unavailable(
+        "a real-jet test",
+        &format!("the recordings are not at {}", dir.display()),
+        &format!("put them there, from {SOURCE}"),
     );
-    if crate::support::tools::in_ci(std::env::var_os("CI").as_deref()) {
-        panic!("{msg}; CI must have them");
-    }
-    crate::support::tools::not_run(&format!("NOT RUN: a real-jet test: {msg}"));
     None
 }
 

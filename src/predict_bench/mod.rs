@@ -156,7 +156,7 @@ pub struct PredictorClass {
 /// The classes this module knows, in the order of the table; with `neural`, also the HyperDNN
 /// and the DNN trained from scratch (minutes per file, where the others take milliseconds).
 pub fn classes(neural: bool) -> Vec<PredictorClass> {
-    let mut out = vec![
+    let linear = [
         PredictorClass {
             name: "arx3-sat",
             fit: |ts| Ok(Box::new(ArxPredictor::fit(ts)?)),
@@ -166,26 +166,36 @@ pub fn classes(neural: bool) -> Vec<PredictorClass> {
             fit: |ts| Ok(Box::new(LtiPredictor::fit(ts)?)),
         },
     ];
-    #[cfg(feature = "train")]
-    if neural {
-        out.push(PredictorClass {
+    linear.into_iter().chain(neural_classes(neural)).collect()
+}
+
+#[cfg(feature = "train")]
+fn neural_classes(neural: bool) -> Vec<PredictorClass> {
+    if !neural {
+        return Vec::new();
+    }
+    vec![
+        PredictorClass {
             name: "hyperdnn-c3",
             fit: |ts| {
                 let s = crate::train::TrainSettings::default();
                 Ok(Box::new(NeuralRecordingPredictor::fit(ts, true, &s)?))
             },
-        });
-        out.push(PredictorClass {
+        },
+        PredictorClass {
             name: "dnn-c3",
             fit: |ts| {
                 let s = crate::train::TrainSettings::default();
                 Ok(Box::new(NeuralRecordingPredictor::fit(ts, false, &s)?))
             },
-        });
-    }
-    #[cfg(not(feature = "train"))]
-    let _ = neural;
-    out
+        },
+    ]
+}
+
+/// Without the training stack, no network can be trained here.
+#[cfg(not(feature = "train"))]
+fn neural_classes(_neural: bool) -> Vec<PredictorClass> {
+    Vec::new()
 }
 
 /// The first `1 − held_out` of `ts` and the rest.

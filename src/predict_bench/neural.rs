@@ -44,12 +44,13 @@ impl NeuralRecordingPredictor {
             },
             init_from: None,
         };
-        let (model, _) = train_model(ts, &req, &AtomicBool::new(false), &mut |_| {}).map_err(
-            |e| PredictBenchError::Fit {
-                model: name.into(),
-                reason: e.to_string(),
-            },
-        )?;
+        let (model, _) =
+            train_model(ts, &req, &AtomicBool::new(false), &mut |_| {}).map_err(|e| {
+                PredictBenchError::Fit {
+                    model: name.into(),
+                    reason: e.to_string(),
+                }
+            })?;
         Ok(Self { name, model })
     }
 }
@@ -77,15 +78,22 @@ impl RecordingPredictor for NeuralRecordingPredictor {
             let mut ts_pred = Vec::with_capacity(steps);
             let mut start = k;
             while ts_pred.len() < steps {
-                let u_ini: Vec<f64> = ts.u[start - t_ini..start].iter().flatten().copied().collect();
+                let u_ini: Vec<f64> = ts.u[start - t_ini..start]
+                    .iter()
+                    .flatten()
+                    .copied()
+                    .collect();
                 let y_ini: Vec<f64> = y[start - t_ini..start].iter().flatten().copied().collect();
                 // The inputs after the segment's end are never scored; hold the last one.
                 let u_f: Vec<f64> = (0..n)
                     .flat_map(|i| ts.u[(start + i).min(seg.end - 1)])
                     .collect();
-                let d: Vec<f64> = (0..t_ini).map(|i| ts.d[(start + 1 - t_ini + i).min(seg.end - 1)]).collect();
+                let d: Vec<f64> = (0..t_ini)
+                    .map(|i| ts.d[(start + 1 - t_ini + i).min(seg.end - 1)])
+                    .collect();
                 net.set_context_physical(&d, &mut p_buf);
-                net.scalers().scale_u_nn_into(&u_ini, &y_ini, &u_f, &mut u_nn);
+                net.scalers()
+                    .scale_u_nn_into(&u_ini, &y_ini, &u_f, &mut u_nn);
                 net.evaluate(&u_nn);
                 net.y_hat_physical_into(&mut out);
                 for i in 0..n {
@@ -109,9 +117,8 @@ impl RecordingPredictor for NeuralRecordingPredictor {
             }
             let raw = predict_from(&mut net, &mut y, k, horizon);
             // Restore the measurements the chained blocks overwrote.
-            for j in k..(k + horizon + n).min(seg.end) {
-                y[j].copy_from_slice(&ts.y[j]);
-            }
+            let touched = k..(k + horizon + n).min(seg.end);
+            y[touched.clone()].clone_from_slice(&ts.y[touched]);
             expected = Some(raw[0]);
             if k >= first {
                 ahead.push(raw.iter().map(|v| v + bias).collect());
