@@ -1,5 +1,6 @@
 //! The lab's real jet, from its recordings in `shared/real-appj/` (beside the repository; not
-//! copied into it): the lab CSV files read wherever a recording is, and `appj predict-bench`.
+//! copied into it): the lab CSV files read wherever a recording is, and `appj predict-bench`;
+//! and a jet that measures Ts only (a made-up one, no recordings needed) through training.
 //!
 //! Without the recordings these tests fail in CI (`CI=true`) and, on a user's machine, do not
 //! run and say so on stderr.
@@ -134,4 +135,95 @@ fn a_ts_only_recording_is_refused_by_name_where_tg_is_needed() {
         err.contains("needs the outputs ts_c,tg_c") && err.contains("no tg_c"),
         "{err}"
     );
+}
+
+/// A Ts-only lab file of a made-up jet (a first-order response to a saturating power), with
+/// the lab's row convention, `rows` rows at 0.5 s.
+fn synthetic_lab_csv(rows: usize) -> String {
+    let mut text = String::from("t_s,power_w,flow_slm,ts_c\n");
+    let mut ts = 30.0;
+    for k in 0..rows {
+        let p = 1.5 + 0.5 * ((k / 17) % 6) as f64;
+        let q = 2.0 + ((k / 23) % 4) as f64;
+        text += &format!("{},{p},{q},{ts:.3}\n", k as f64 * 0.5);
+        ts += 0.1 * (25.0 + 6.0 * p.min(3.0) - 0.8 * q - ts);
+    }
+    text
+}
+
+#[test]
+fn a_ts_only_model_is_trained_evaluated_and_refused_by_the_controllers_by_name() {
+    let dir = crate::support::tempdir("ts-only-model");
+    let csv = dir.join("jet.csv");
+    std::fs::write(&csv, synthetic_lab_csv(600)).unwrap();
+    let model = dir.join("model");
+    let out = appj(&[
+        "train",
+        "--config",
+        "c1",
+        "--epochs",
+        "3",
+        "--distance-mm",
+        "4",
+        "--data",
+        csv.to_str().unwrap(),
+        "--out",
+        model.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(model.join("model.json")).unwrap()).unwrap();
+    assert_eq!(meta["architecture"]["outputs"], serde_json::json!(["ts_c"]));
+    assert!(meta["scalers"].get("tg_c").is_none(), "{}", meta["scalers"]);
+    assert_eq!(
+        meta["data"]["timeseries"]["outputs"],
+        serde_json::json!(["ts_c"])
+    );
+    // Ts only: the Hankel columns hold 3 values per past sample, 2 per future one.
+    assert_eq!(
+        meta["theta_ls"].as_array().unwrap().len(),
+        10,
+        "n_y N rows of θ"
+    );
+    let out = appj(&[
+        "evaluate",
+        "--distance-mm",
+        "4",
+        "--model",
+        model.to_str().unwrap(),
+        "--data",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let metrics: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(
+        metrics["test_bfr_ts_percent"].as_f64().is_some(),
+        "{metrics}"
+    );
+    assert!(metrics.get("test_bfr_tg_percent").is_none(), "{metrics}");
+    // The controllers model Ts and Tg today: refused at start, by name.
+    let out = appj(&[
+        "experiment",
+        "tracking",
+        "--controller",
+        "npv",
+        "--model",
+        model.to_str().unwrap(),
+        "--out",
+        dir.join("run").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("predicts ts_c only"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(dir).unwrap();
 }

@@ -136,7 +136,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_ts_only_network_learns_a_known_jet_and_its_correction_helps() {
+    fn a_ts_only_network_learns_a_known_jet() {
         let ts = two_mode_series(1600, 0.02);
         let (train, test) = split(&ts, 0.3);
         let settings = TrainSettings {
