@@ -62,6 +62,9 @@ impl ControllerKind {
 }
 
 /// The data DeePC's Hankel matrices and MPC's identification come from.
+// The settings carry a whole plant variant; a source is made once per run, so its size does
+// not matter and a box would only be noise.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum TrainingSource {
     /// The simulator's open-loop experiment, regenerated from these settings.

@@ -6,8 +6,6 @@
 //! control or pull in far more than a two-state system needs; the method is a dozen lines and is
 //! checked in the tests against a fine-step explicit reference.
 
-use super::model::Coefficients;
-
 /// γ = 1 + 1/√2 makes ROS2 L-stable: the gas temperature, which relaxes in milliseconds, is
 /// damped correctly however long a step the surface temperature allows.
 const GAMMA: f64 = 1.0 + std::f64::consts::FRAC_1_SQRT_2;
@@ -43,14 +41,59 @@ pub struct IntegrationStats {
     pub rejected: u32,
 }
 
-/// Integrates `dx/dt = f(x)` of the model with constant coefficients over `duration_s` seconds,
+/// A stiff system the integrator can step: a state derivative and its Jacobian, constant
+/// over a call of [`integrate`] (the inputs are held).
+pub trait StiffSystem<const N: usize> {
+    /// State derivative in K/s at state `x` (K).
+    fn derivative(&self, x: [f64; N]) -> [f64; N];
+    /// Jacobian of [`Self::derivative`] with respect to the state, row-major, 1/s.
+    fn jacobian(&self, x: [f64; N]) -> [[f64; N]; N];
+    /// Solves `w · z = b` for the step's matrix `w = I − γ h J`. The default is Gaussian
+    /// elimination with partial pivoting; the two-state model keeps its closed-form 2 × 2
+    /// solve (Cramer's rule), so that its trajectories stay what they were bit for bit.
+    fn solve(&self, w: &[[f64; N]; N], b: [f64; N]) -> [f64; N] {
+        gauss_solve(w, b)
+    }
+}
+
+/// Solves `w · z = b` by Gaussian elimination with partial pivoting (`w` is `I − γ h J` of a
+/// well-posed step, so it is not singular).
+pub fn gauss_solve<const N: usize>(w: &[[f64; N]; N], b: [f64; N]) -> [f64; N] {
+    let (mut a, mut z) = (*w, b);
+    for col in 0..N {
+        let pivot = (col..N)
+            .max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))
+            .unwrap_or(col);
+        a.swap(col, pivot);
+        z.swap(col, pivot);
+        let (top, below) = a.split_at_mut(col + 1);
+        let pivot_row = &top[col];
+        for (row, r) in below.iter_mut().enumerate() {
+            let l = r[col] / pivot_row[col];
+            for (x, p) in r[col..].iter_mut().zip(&pivot_row[col..]) {
+                *x -= l * p;
+            }
+            z[col + 1 + row] -= l * z[col];
+        }
+    }
+    for col in (0..N).rev() {
+        let mut s = z[col];
+        for (a_k, z_k) in a[col][col + 1..].iter().zip(&z[col + 1..]) {
+            s -= a_k * z_k;
+        }
+        z[col] = s / a[col][col];
+    }
+    z
+}
+
+/// Integrates `dx/dt = f(x)` of a system with constant coefficients over `duration_s` seconds,
 /// starting from `x` (K), and returns the state at the end.
-pub fn integrate(
-    c: &Coefficients,
-    mut x: [f64; 2],
+pub fn integrate<S: StiffSystem<N>, const N: usize>(
+    c: &S,
+    mut x: [f64; N],
     duration_s: f64,
     tol: &Tolerances,
-) -> ([f64; 2], IntegrationStats) {
+) -> ([f64; N], IntegrationStats) {
     let mut stats = IntegrationStats::default();
     let mut t = 0.0;
     let mut h = tol.first_step_s.min(duration_s);
@@ -58,7 +101,10 @@ pub fn integrate(
         h = h.min(duration_s - t);
         let (x_new, err) = ros2_step(c, x, h);
         let scale = |i: usize| tol.abs_k + tol.rel * x[i].abs().max(x_new[i].abs());
-        let err_norm = (err[0] / scale(0)).abs().max((err[1] / scale(1)).abs());
+        let mut err_norm = (err[0] / scale(0)).abs();
+        for (i, e) in err.iter().enumerate().skip(1) {
+            err_norm = err_norm.max((e / scale(i)).abs());
+        }
         // Order-2 method with an order-1 estimate: the error scales with h², hence the 1/2.
         let factor = if err_norm > 0.0 {
             (0.9 * err_norm.powf(-0.5)).clamp(0.2, 5.0)
@@ -78,48 +124,52 @@ pub fn integrate(
 }
 
 /// One ROS2 step of size `h`; returns the new state and the embedded error estimate.
-fn ros2_step(c: &Coefficients, x: [f64; 2], h: f64) -> ([f64; 2], [f64; 2]) {
+fn ros2_step<S: StiffSystem<N>, const N: usize>(
+    c: &S,
+    x: [f64; N],
+    h: f64,
+) -> ([f64; N], [f64; N]) {
     let j = c.jacobian(x);
-    // W = I − γ h J, solved directly as a 2×2 system.
-    let w = [
-        [1.0 - GAMMA * h * j[0][0], -GAMMA * h * j[0][1]],
-        [-GAMMA * h * j[1][0], 1.0 - GAMMA * h * j[1][1]],
-    ];
-    let det = w[0][0] * w[1][1] - w[0][1] * w[1][0];
-    let solve = |b: [f64; 2]| {
-        [
-            (b[0] * w[1][1] - w[0][1] * b[1]) / det,
-            (w[0][0] * b[1] - w[1][0] * b[0]) / det,
-        ]
-    };
-    let k1 = solve(c.derivative(x));
-    let f2 = c.derivative([x[0] + h * k1[0], x[1] + h * k1[1]]);
-    let k2 = solve([f2[0] - 2.0 * k1[0], f2[1] - 2.0 * k1[1]]);
-    let x_new = [
-        x[0] + h * (1.5 * k1[0] + 0.5 * k2[0]),
-        x[1] + h * (1.5 * k1[1] + 0.5 * k2[1]),
-    ];
-    let err = [0.5 * h * (k1[0] + k2[0]), 0.5 * h * (k1[1] + k2[1])];
+    // W = I − γ h J.
+    let mut w = [[0.0; N]; N];
+    for r in 0..N {
+        for k in 0..N {
+            w[r][k] = if r == k {
+                1.0 - GAMMA * h * j[r][k]
+            } else {
+                -GAMMA * h * j[r][k]
+            };
+        }
+    }
+    let k1 = c.solve(&w, c.derivative(x));
+    let f2 = c.derivative(std::array::from_fn(|i| x[i] + h * k1[i]));
+    let k2 = c.solve(&w, std::array::from_fn(|i| f2[i] - 2.0 * k1[i]));
+    let x_new = std::array::from_fn(|i| x[i] + h * (1.5 * k1[i] + 0.5 * k2[i]));
+    let err = std::array::from_fn(|i| 0.5 * h * (k1[i] + k2[i]));
     (x_new, err)
 }
 
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::plant::model::Constants;
+    use crate::plant::model::{Coefficients, Constants};
     use crate::plant::Inputs;
 
     /// Classical RK4 with a fixed step far below the gas time constant: an independent reference.
-    pub(crate) fn rk4_reference(c: &Coefficients, mut x: [f64; 2], duration_s: f64) -> [f64; 2] {
+    pub(crate) fn rk4_reference<S: StiffSystem<N>, const N: usize>(
+        c: &S,
+        mut x: [f64; N],
+        duration_s: f64,
+    ) -> [f64; N] {
         let n = (duration_s / 2e-6).ceil() as usize;
         let h = duration_s / n as f64;
-        let add = |x: [f64; 2], k: [f64; 2], s: f64| [x[0] + s * k[0], x[1] + s * k[1]];
+        let add = |x: [f64; N], k: [f64; N], s: f64| std::array::from_fn(|i| x[i] + s * k[i]);
         for _ in 0..n {
             let k1 = c.derivative(x);
             let k2 = c.derivative(add(x, k1, h / 2.0));
             let k3 = c.derivative(add(x, k2, h / 2.0));
             let k4 = c.derivative(add(x, k3, h));
-            for i in 0..2 {
+            for i in 0..N {
                 x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
             }
         }

@@ -4,6 +4,12 @@
 //! Inputs are the delivered power P (W) and helium flow q (slm); the scheduling parameter is the
 //! tip-to-surface distance d (mm); the outputs are the surface temperature Ts and the gas
 //! temperature Tg (°C).
+//!
+//! A plant variant ([`PlantModel`]) may add what a real jet has: a command reaches the jet after
+//! a dead time, its power is limited smoothly, the actuators lag, the substrate has a slow bulk
+//! mode and the reported Ts an offset. The chain from a command to the model is dead time →
+//! saturation → lag; each part is off by default, and then the plant computes exactly what the
+//! paper's model does.
 
 mod distance;
 mod dose;
@@ -18,8 +24,9 @@ pub use noise::MeasurementNoise;
 pub use variant::{plant_files_in, PlantFileError, PlantModel, SHIPPED_PLANTS_DIR};
 
 use integrator::{IntegrationStats, Tolerances};
-use model::Coefficients;
+use model::{BulkCoefficients, Coefficients};
 use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
 
 /// The sample time of the paper and of every experiment, s.
 pub const SAMPLE_TIME_S: f64 = 0.5;
@@ -59,6 +66,10 @@ pub enum PlantError {
     /// The duration of a step is not finite or not positive.
     #[error("invalid step duration {0} s (need a finite value > 0)")]
     InvalidDuration(f64),
+    /// A Ts to start from that the model cannot rest at (not finite, or at or below absolute
+    /// zero in the model's state).
+    #[error("cannot start the plant at Ts = {0} °C")]
+    InvalidStart(f64),
 }
 
 fn validate(u: Inputs, d_mm: f64) -> Result<(), PlantError> {
@@ -82,11 +93,46 @@ pub fn steady_state(u: Inputs, d_mm: f64) -> Result<Outputs, PlantError> {
 
 impl PlantModel {
     /// The steady-state outputs of this model for inputs `u` held at distance `d_mm` (closed
-    /// form; an actuator lag does not change it).
+    /// form: the power as the saturation delivers it, the bulk at its equilibrium, the offset
+    /// added; an actuator lag and a dead time do not change it).
     pub fn steady_state(&self, u: Inputs, d_mm: f64) -> Result<Outputs, PlantError> {
         validate(u, d_mm)?;
-        let c = Coefficients::new(&self.constants, u, d_mm);
-        Ok(model::outputs_of(c.equilibrium()))
+        Ok(self.report(self.equilibrium(u, d_mm).0))
+    }
+
+    /// The share of the steady-state rise of Ts over the ambient that the bulk mode carries at
+    /// inputs `u` and distance `d_mm`: the fraction of a step from rest that arrives with
+    /// `bulk_tau_s` (0 without the bulk mode).
+    pub fn slow_share(&self, u: Inputs, d_mm: f64) -> Result<f64, PlantError> {
+        validate(u, d_mm)?;
+        if !self.bulk.is_on() {
+            return Ok(0.0);
+        }
+        let u = self.power_saturation.apply(u);
+        Ok(BulkCoefficients::new(&self.constants, &self.bulk, u, d_mm).slow_share())
+    }
+
+    /// The equilibrium `([T1, Ts], Tb)` in K of commanded inputs `u` at `d_mm` (Tb is T∞
+    /// without the bulk mode).
+    fn equilibrium(&self, u: Inputs, d_mm: f64) -> ([f64; 2], f64) {
+        let u = self.power_saturation.apply(u);
+        if self.bulk.is_on() {
+            let [t1, ts, tb] =
+                BulkCoefficients::new(&self.constants, &self.bulk, u, d_mm).equilibrium();
+            ([t1, ts], tb)
+        } else {
+            let c = Coefficients::new(&self.constants, u, d_mm);
+            (c.equilibrium(), self.constants.T_inf)
+        }
+    }
+
+    /// The outputs reported for the state `[T1, Ts]` (K): the offset added to Ts.
+    fn report(&self, x: [f64; 2]) -> Outputs {
+        let mut y = model::outputs_of(x);
+        if self.ts_offset_c != 0.0 {
+            y.ts_c += self.ts_offset_c;
+        }
+        y
     }
 }
 
@@ -101,14 +147,21 @@ const LAST_SUBSTEP_S: f64 = 0.01;
 /// A simulated jet: the true (noise-free) state and the integrator settings.
 ///
 /// The commanded inputs are held constant over each call of [`Plant::advance`], as a
-/// zero-order hold does; without an actuator lag they are also what the jet receives.
+/// zero-order hold does; without a dead time, a saturation or an actuator lag they are also what
+/// the jet receives.
 #[derive(Debug, Clone)]
 pub struct Plant {
     model: PlantModel,
     tolerances: Tolerances,
     state_k: [f64; 2],
-    /// The inputs the actuators deliver now (equal to the last command without a lag).
+    /// The bulk's temperature Tb, K (T∞, and unused, without the bulk mode).
+    bulk_k: f64,
+    /// The inputs the actuators deliver now (equal to the last command without a dead time,
+    /// a saturation or a lag).
     delivered: Inputs,
+    /// With a dead time: the commands sent over the last `dead_time_s` and not yet delivered,
+    /// oldest first, each with how long it is held, s. They cover exactly the dead time.
+    pending: VecDeque<(Inputs, f64)>,
     last_stats: IntegrationStats,
 }
 
@@ -118,20 +171,68 @@ impl Plant {
         Self::new(&PlantModel::default(), u, d_mm)
     }
 
-    /// A plant of `model` resting at the steady state of `u` at distance `d_mm`.
+    /// A plant of `model` resting at the steady state of `u` at distance `d_mm` (with a dead
+    /// time, `u` has also been commanded over the dead time before now).
     pub fn new(model: &PlantModel, u: Inputs, d_mm: f64) -> Result<Self, PlantError> {
         validate(u, d_mm)?;
-        let state_k = Coefficients::new(&model.constants, u, d_mm).equilibrium();
-        Ok(Self {
+        let (state_k, bulk_k) = model.equilibrium(u, d_mm);
+        Ok(Self::with_state(model, u, state_k, bulk_k))
+    }
+
+    /// A plant of `model` at rest whose Ts reads `ts_c` (°C, as reported, offset included):
+    /// every state's rise over the ambient (gas, surface and bulk) is that of the steady state
+    /// of `u` at `d_mm`, scaled by the one factor that makes Ts read `ts_c`. It is how a
+    /// simulation of a recording starts from the first measured Ts when the jet was not at the
+    /// steady state of its first inputs: a jet just lit, with the surface near the ambient,
+    /// starts with a cold bulk too, and one that ran hotter before with a warmer bulk. Commands
+    /// before now (over a dead time) are `u`, and the actuators deliver `u`.
+    pub fn resting_at(
+        model: &PlantModel,
+        u: Inputs,
+        d_mm: f64,
+        ts_c: f64,
+    ) -> Result<Self, PlantError> {
+        validate(u, d_mm)?;
+        if !ts_c.is_finite() {
+            return Err(PlantError::InvalidStart(ts_c));
+        }
+        let (x, tb) = model.equilibrium(u, d_mm);
+        let t_inf = model.constants.T_inf;
+        let wanted = ts_c - model.ts_offset_c + model::KELVIN_OFFSET;
+        let rise = x[1] - t_inf;
+        let (state_k, bulk_k) = if rise.abs() > 1e-9 {
+            let scale = (wanted - t_inf) / rise;
+            let at = |t: f64| t_inf + scale * (t - t_inf);
+            ([at(x[0]), wanted], at(tb))
+        } else {
+            ([x[0], wanted], tb)
+        };
+        if !(state_k[0] > 0.0 && state_k[1] > 0.0 && bulk_k > 0.0) {
+            return Err(PlantError::InvalidStart(ts_c));
+        }
+        Ok(Self::with_state(model, u, state_k, bulk_k))
+    }
+
+    fn with_state(model: &PlantModel, u: Inputs, state_k: [f64; 2], bulk_k: f64) -> Self {
+        let mut pending = VecDeque::new();
+        if model.dead_time_s > 0.0 {
+            pending.push_back((u, model.dead_time_s));
+        }
+        Self {
             model: *model,
             tolerances: Tolerances::default(),
             state_k,
-            delivered: u,
+            bulk_k,
+            delivered: model.power_saturation.apply(u),
+            pending,
             last_stats: IntegrationStats::default(),
-        })
+        }
     }
 
     /// Holds `u` at distance `d_mm` for `duration_s` seconds and returns the outputs at the end.
+    ///
+    /// With a dead time, what the actuators get over these seconds are the commands sent a
+    /// dead time earlier (piece by piece, as they were held), and `u` waits its turn.
     ///
     /// On an error the state is unchanged.
     pub fn advance(
@@ -144,14 +245,43 @@ impl Plant {
         if !(duration_s.is_finite() && duration_s > 0.0) {
             return Err(PlantError::InvalidDuration(duration_s));
         }
+        if self.model.dead_time_s == 0.0 {
+            self.last_stats = self.hold(u, d_mm, duration_s);
+            return Ok(self.outputs());
+        }
+        self.pending.push_back((u, duration_s));
+        // Deliver the oldest `duration_s` seconds of commands; pieces that differ from a whole
+        // command by float rounding (under a nanosecond) are taken whole.
+        let (mut left, mut stats) = (duration_s, IntegrationStats::default());
+        while left > 1e-9 {
+            let Some(front) = self.pending.front_mut() else {
+                break;
+            };
+            let (command, held) = *front;
+            let take = if held - left <= 1e-9 { held } else { left };
+            if take >= held {
+                self.pending.pop_front();
+            } else {
+                front.1 = held - take;
+            }
+            let s = self.hold(command, d_mm, take);
+            stats.accepted += s.accepted;
+            stats.rejected += s.rejected;
+            left -= take;
+        }
+        self.last_stats = stats;
+        Ok(self.outputs())
+    }
+
+    /// Holds the command `u` as the actuators get it (after the dead time) for `duration_s`:
+    /// saturation, then the lag, then the model.
+    fn hold(&mut self, u: Inputs, d_mm: f64, duration_s: f64) -> IntegrationStats {
+        let u = self.model.power_saturation.apply(u);
         let lag = self.model.actuator_lag_s;
         if lag == 0.0 {
-            let c = Coefficients::new(&self.model.constants, u, d_mm);
-            let (x, stats) = integrator::integrate(&c, self.state_k, duration_s, &self.tolerances);
-            self.state_k = x;
-            self.last_stats = stats;
+            let stats = self.integrate(u, d_mm, duration_s);
             self.delivered = u;
-            return Ok(self.outputs());
+            return stats;
         }
         // First-order lag: delivered(t) = u + (delivered(0) − u) e^(−t/τ). Each sub-step holds
         // the delivered input at its exact mean over the sub-step. The gas temperature follows
@@ -161,7 +291,7 @@ impl Plant {
         let body = ((SUBSTEPS_PER_LAG * (duration_s - tail) / lag).ceil() as usize).clamp(1, 64);
         let steps = std::iter::repeat_n((duration_s - tail) / body as f64, body)
             .chain(std::iter::once(tail));
-        let (mut x, mut stats) = (self.state_k, IntegrationStats::default());
+        let mut stats = IntegrationStats::default();
         let mut delivered = self.delivered;
         for h in steps {
             let decay = (-h / lag).exp();
@@ -170,9 +300,7 @@ impl Plant {
                 power_w: u.power_w + (delivered.power_w - u.power_w) * mean_factor,
                 flow_slm: u.flow_slm + (delivered.flow_slm - u.flow_slm) * mean_factor,
             };
-            let c = Coefficients::new(&self.model.constants, mean, d_mm);
-            let (x_new, s) = integrator::integrate(&c, x, h, &self.tolerances);
-            x = x_new;
+            let s = self.integrate(mean, d_mm, h);
             stats.accepted += s.accepted;
             stats.rejected += s.rejected;
             delivered = Inputs {
@@ -180,21 +308,42 @@ impl Plant {
                 flow_slm: u.flow_slm + (delivered.flow_slm - u.flow_slm) * decay,
             };
         }
-        self.state_k = x;
-        self.last_stats = stats;
         self.delivered = delivered;
-        Ok(self.outputs())
+        stats
+    }
+
+    /// Integrates the model over `h` seconds with the delivered input `u` held.
+    fn integrate(&mut self, u: Inputs, d_mm: f64, h: f64) -> IntegrationStats {
+        let m = &self.model;
+        if m.bulk.is_on() {
+            let c = BulkCoefficients::new(&m.constants, &m.bulk, u, d_mm);
+            let [t1, ts] = self.state_k;
+            let (x, stats) = integrator::integrate(&c, [t1, ts, self.bulk_k], h, &self.tolerances);
+            self.state_k = [x[0], x[1]];
+            self.bulk_k = x[2];
+            stats
+        } else {
+            let c = Coefficients::new(&m.constants, u, d_mm);
+            let (x, stats) = integrator::integrate(&c, self.state_k, h, &self.tolerances);
+            self.state_k = x;
+            stats
+        }
     }
 
     /// The inputs the actuators deliver at the end of the last step (the last command
-    /// without an actuator lag).
+    /// without a dead time, a saturation or an actuator lag).
     pub fn delivered(&self) -> Inputs {
         self.delivered
     }
 
-    /// The true (noise-free) outputs now.
+    /// The true (noise-free) outputs now (with the model's Ts offset).
     pub fn outputs(&self) -> Outputs {
-        model::outputs_of(self.state_k)
+        self.model.report(self.state_k)
+    }
+
+    /// The bulk's temperature now, °C (the ambient without the bulk mode).
+    pub fn bulk_c(&self) -> f64 {
+        self.bulk_k - model::KELVIN_OFFSET
     }
 
     /// Integrator work of the last [`Plant::advance`].
@@ -352,5 +501,259 @@ mod tests {
         assert!(plant.advance(u(3.0, 3.0), 4.0, -1.0).is_err());
         assert_eq!(plant.outputs(), before);
         assert!(steady_state(u(3.0, -1.0), 4.0).is_err());
+    }
+
+    /// The outputs of the code before the real jet's features (commit 52c42fc), bit for bit:
+    /// with every new feature off the plant computes exactly what it did, with and without an
+    /// actuator lag, stepping and at steady state.
+    #[test]
+    fn with_the_new_features_off_the_plant_is_what_it_was_bit_for_bit() {
+        const BEFORE: [u64; 24] = [
+            0x4043dc0c64955af0,
+            0x4057ea267360e3e8,
+            0x40462d3c6822b060,
+            0x4057ea267360e3e8,
+            0x404168e58de1df18,
+            0x403d6a198f49eb50,
+            0x40495683d340f308,
+            0x406d53f8039e642c,
+            0x404201783121e9b8,
+            0x4039a9a4bdf72e10,
+            0x4042b30753f0dd70,
+            0x404b702de6cd3ae8,
+            0x4041c5bd9d2eae60,
+            0x405321fdbf62d668,
+            0x4044401742f9a330,
+            0x405668be0ba4fdec,
+            0x4042f03913f71080,
+            0x4042bf47d8a3d5a8,
+            0x4044a1ba6398d248,
+            0x405c198a59307298,
+            0x4042f59622d4ded8,
+            0x4041002fdfb13ad0,
+            0x4042b30753f0dd70,
+            0x404b702de6cd3ae8,
+        ];
+        let mut now = Vec::new();
+        for lag in [0.0, 0.4] {
+            let model = PlantModel {
+                actuator_lag_s: lag,
+                ..PlantModel::default()
+            };
+            let mut p = Plant::new(&model, u(3.0, 3.0), 4.0).unwrap();
+            let schedule = [
+                (6.0, 2.0, 5.0),
+                (6.0, 2.0, 5.0),
+                (2.0, 5.0, 3.0),
+                (8.0, 1.0, 7.0),
+                (1.5, 6.0, 2.0),
+            ];
+            for (pw, q, d) in schedule {
+                let y = p.advance(u(pw, q), d, SAMPLE_TIME_S).unwrap();
+                now.extend([y.ts_c.to_bits(), y.tg_c.to_bits()]);
+            }
+            let y = model.steady_state(u(4.0, 3.0), 6.0).unwrap();
+            now.extend([y.ts_c.to_bits(), y.tg_c.to_bits()]);
+        }
+        assert_eq!(now, BEFORE);
+    }
+
+    /// A model with every feature of the real jet on (the test cases below take it apart).
+    fn real_like() -> PlantModel {
+        PlantModel {
+            bulk: model::BulkMode {
+                tau_s: 30.0,
+                k_per_w: 4.0,
+                flow_exponent: 0.2,
+            },
+            dead_time_s: 0.5,
+            power_saturation: model::PowerSaturation {
+                power_w: 5.0,
+                slope_w_per_slm: 0.2,
+                width_w: 0.1,
+            },
+            ts_offset_c: 2.0,
+            actuator_lag_s: 0.3,
+            ..PlantModel::default()
+        }
+    }
+
+    /// A dead time of whole samples delivers each command exactly that many samples late: the
+    /// delayed plant's outputs are the undelayed plant's, bit for bit, shifted. A dead time of
+    /// a sample and a half delivers half a sample of each of two commands.
+    #[test]
+    fn a_dead_time_delays_the_commands_exactly() {
+        let commands = [
+            u(6.0, 2.0),
+            u(2.0, 5.0),
+            u(8.0, 1.0),
+            u(1.5, 6.0),
+            u(5.0, 3.0),
+            u(3.0, 3.0),
+        ];
+        let start = u(3.0, 3.0);
+        for base in [PlantModel::default(), real_like()] {
+            let none = PlantModel {
+                dead_time_s: 0.0,
+                ..base
+            };
+            let late = PlantModel {
+                dead_time_s: 2.0 * SAMPLE_TIME_S,
+                ..base
+            };
+            let mut a = Plant::new(&none, start, 4.0).unwrap();
+            let mut b = Plant::new(&late, start, 4.0).unwrap();
+            let mut expected = vec![
+                a.advance(start, 4.0, SAMPLE_TIME_S).unwrap(),
+                a.advance(start, 4.0, SAMPLE_TIME_S).unwrap(),
+            ];
+            for &c in &commands[..commands.len() - 2] {
+                expected.push(a.advance(c, 4.0, SAMPLE_TIME_S).unwrap());
+            }
+            for (k, &c) in commands.iter().enumerate() {
+                assert_eq!(
+                    b.advance(c, 4.0, SAMPLE_TIME_S).unwrap(),
+                    expected[k],
+                    "sample {k}"
+                );
+            }
+            // A sample and a half: each sample holds the tail of one command and the head of
+            // the next (against a plant stepped in quarter samples, to integrator accuracy).
+            let half = PlantModel {
+                dead_time_s: 1.5 * SAMPLE_TIME_S,
+                ..none
+            };
+            let mut c = Plant::new(&half, start, 4.0).unwrap();
+            let mut d = Plant::new(&none, start, 4.0).unwrap();
+            let quarter = SAMPLE_TIME_S / 2.0;
+            let mut delivered = vec![start, start, start];
+            for &cmd in &commands {
+                delivered.extend([cmd, cmd]);
+            }
+            for (k, &cmd) in commands.iter().enumerate() {
+                let y = c.advance(cmd, 4.0, SAMPLE_TIME_S).unwrap();
+                d.advance(delivered[2 * k], 4.0, quarter).unwrap();
+                let y_ref = d.advance(delivered[2 * k + 1], 4.0, quarter).unwrap();
+                assert!(
+                    (y.ts_c - y_ref.ts_c).abs() < 1e-3 && (y.tg_c - y_ref.tg_c).abs() < 1e-2,
+                    "sample {k}: {y:?} vs {y_ref:?}"
+                );
+            }
+        }
+    }
+
+    /// After a power step from rest the bulk mode brings its share of the change with its own
+    /// time constant: Ts follows the closed form of a fast first-order surface (τ_f =
+    /// 1/(b_gs + b_loss)) driven by the gas and by the bulk's exponential.
+    #[test]
+    fn the_bulk_mode_brings_its_share_of_a_step_with_its_time_constant() {
+        let model = PlantModel {
+            bulk: model::BulkMode {
+                tau_s: 30.0,
+                k_per_w: 4.0,
+                flow_exponent: 0.2,
+            },
+            ..PlantModel::default()
+        };
+        let (from, to, d) = (u(2.0, 4.0), u(3.0, 4.0), 4.0);
+        let share = model.slow_share(to, d).unwrap();
+        assert!((0.2..0.8).contains(&share), "{share}");
+        assert_eq!(model.slow_share(from, d).unwrap(), share, "linear in P");
+        assert_eq!(PlantModel::default().slow_share(to, d).unwrap(), 0.0);
+        let c = Coefficients::new(&model.constants, to, d);
+        let tau_f = 1.0 / (c.b_gs + c.b_loss);
+        let tau_b = model.bulk.tau_s;
+        let y0 = model.steady_state(from, d).unwrap().ts_c;
+        let y_end = model.steady_state(to, d).unwrap().ts_c;
+        let mut plant = Plant::new(&model, from, d).unwrap();
+        let mut t = 0.0;
+        for _ in 0..240 {
+            let y = plant.advance(to, d, SAMPLE_TIME_S).unwrap().ts_c;
+            t += SAMPLE_TIME_S;
+            let fast = 1.0 - (-t / tau_f).exp();
+            let slow =
+                1.0 - (tau_b * (-t / tau_b).exp() - tau_f * (-t / tau_f).exp()) / (tau_b - tau_f);
+            let expected = (1.0 - share) * fast + share * slow;
+            let fraction = (y - y0) / (y_end - y0);
+            assert!(
+                (fraction - expected).abs() < 2e-3,
+                "t = {t} s: {fraction} vs {expected}"
+            );
+        }
+        // The bulk from 20 + 4·2 to 20 + 4·3 °C (4 K/W at 4 slm), exponentially.
+        let bulk = 32.0 - 4.0 * (-t / tau_b).exp();
+        assert!(
+            (plant.bulk_c() - bulk).abs() < 1e-4,
+            "{} vs {bulk}",
+            plant.bulk_c()
+        );
+    }
+
+    /// Every feature on: the steady state is where a long hold ends, a plant resting at the
+    /// steady state's Ts is the steady-state plant, and the offset moves Ts only.
+    #[test]
+    fn steady_states_with_every_feature_are_where_the_plant_settles() {
+        let model = real_like();
+        for (p, q, d) in [(3.0, 3.0, 4.0), (7.0, 1.5, 6.0), (1.5, 6.0, 2.0)] {
+            let mut plant = Plant::new(&model, u(2.0, 2.0), 3.0).unwrap();
+            let mut y = plant.outputs();
+            for _ in 0..1200 {
+                y = plant.advance(u(p, q), d, SAMPLE_TIME_S).unwrap();
+            }
+            let ss = model.steady_state(u(p, q), d).unwrap();
+            assert!(
+                (y.ts_c - ss.ts_c).abs() < 1e-4 && (y.tg_c - ss.tg_c).abs() < 1e-3,
+                "{p} W {q} slm {d} mm: {y:?} vs {ss:?}"
+            );
+            let rest = Plant::resting_at(&model, u(p, q), d, ss.ts_c).unwrap();
+            let new = Plant::new(&model, u(p, q), d).unwrap();
+            assert!((rest.outputs().tg_c - new.outputs().tg_c).abs() < 1e-9);
+            assert!((rest.bulk_c() - new.bulk_c()).abs() < 1e-9);
+            let plain = PlantModel {
+                ts_offset_c: 0.0,
+                ..model
+            };
+            let y_plain = plain.steady_state(u(p, q), d).unwrap();
+            assert_eq!(y_plain.tg_c, ss.tg_c);
+            assert!((ss.ts_c - y_plain.ts_c - 2.0).abs() < 1e-12);
+        }
+        // A jet just lit: Ts near the ambient gives a bulk near the ambient.
+        let cold = Plant::resting_at(&model, u(3.0, 3.0), 4.0, 22.5).unwrap();
+        assert!((cold.outputs().ts_c - 22.5).abs() < 1e-12);
+        assert!((cold.bulk_c() - 20.0).abs() < 1.0, "{}", cold.bulk_c());
+        assert!(Plant::resting_at(&model, u(3.0, 3.0), 4.0, f64::NAN).is_err());
+        assert!(Plant::resting_at(&model, u(3.0, 3.0), 4.0, -400.0).is_err());
+    }
+
+    /// The saturation acts on the command as [`model::PowerSaturation::apply`] does: a plant
+    /// commanded above the limit is, bit for bit, a plant without the saturation commanded the
+    /// delivered power.
+    #[test]
+    fn the_saturation_limits_the_delivered_power() {
+        let sat = PlantModel {
+            power_saturation: model::PowerSaturation {
+                power_w: 2.8,
+                slope_w_per_slm: 0.0,
+                width_w: 0.1,
+            },
+            ..PlantModel::default()
+        };
+        let mut a = Plant::new(&sat, u(2.0, 4.0), 4.0).unwrap();
+        let start = sat.power_saturation.apply(u(2.0, 4.0));
+        let mut b = Plant::new(&PlantModel::default(), start, 4.0).unwrap();
+        for p in [5.0, 8.0, 2.0, 2.9] {
+            let delivered = sat.power_saturation.apply(u(p, 4.0));
+            assert_eq!(
+                a.advance(u(p, 4.0), 4.0, SAMPLE_TIME_S).unwrap(),
+                b.advance(delivered, 4.0, SAMPLE_TIME_S).unwrap()
+            );
+            assert_eq!(a.delivered(), delivered);
+        }
+        let hot = sat.steady_state(u(8.0, 4.0), 4.0).unwrap().ts_c;
+        let warm = sat.steady_state(u(3.5, 4.0), 4.0).unwrap().ts_c;
+        assert!(
+            (hot - warm).abs() < 1e-3,
+            "above the limit the power does nothing"
+        );
     }
 }

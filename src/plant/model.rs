@@ -1,11 +1,14 @@
 //! The two-state APPJ model of `shared/docs/plant-model.md` (Gidon, Bonzanini, Mesbah):
 //! constants, the algebraic relations that hold while the inputs are constant, the state
-//! derivative, its Jacobian and the closed-form steady state.
+//! derivative, its Jacobian and the closed-form steady state; and what a real jet adds to it,
+//! each off unless a plant variant turns it on: a slow bulk mode of the substrate (a third state,
+//! [`BulkCoefficients`]) and a smooth saturation of the delivered power ([`PowerSaturation`]).
 //!
 //! Everything here is in SI units with temperatures in kelvin; [`KELVIN_OFFSET`] converts to the
 //! °C reported outside, with the source model's 273 (not 273.15) so the published check points
 //! hold.
 
+use super::integrator::StiffSystem;
 use super::{Inputs, Outputs};
 
 /// Offset between kelvin and the °C the model reports (the source code uses 273, not 273.15).
@@ -148,6 +151,190 @@ impl Coefficients {
     }
 }
 
+impl StiffSystem<2> for Coefficients {
+    fn derivative(&self, x: [f64; 2]) -> [f64; 2] {
+        Coefficients::derivative(self, x)
+    }
+
+    fn jacobian(&self, x: [f64; 2]) -> [[f64; 2]; 2] {
+        Coefficients::jacobian(self, x)
+    }
+
+    /// Cramer's rule, the model's solve since it was written (see the trait).
+    fn solve(&self, w: &[[f64; 2]; 2], b: [f64; 2]) -> [f64; 2] {
+        let det = w[0][0] * w[1][1] - w[0][1] * w[1][0];
+        [
+            (b[0] * w[1][1] - w[0][1] * b[1]) / det,
+            (w[0][0] * b[1] - w[1][0] * b[0]) / det,
+        ]
+    }
+}
+
+/// The flow at which the bulk mode's gain and the saturation power are given, slm (the middle
+/// of the 1.5–7.5 slm the lab's jet is run at).
+pub const REFERENCE_FLOW_SLM: f64 = 4.0;
+
+/// A slow thermal mode of the substrate and its holder: the bulk under the surface spot, at
+/// temperature Tb, that the surface conducts its loss into (instead of the ambient) and that the
+/// jet heats directly with a share of its power.
+///
+/// `τ_b · dTb/dt = T∞ + k_per_w · P · (q / 4 slm)^(−flow_exponent) − Tb`, with P the delivered
+/// power (W) and q the flow (slm); the surface equation's loss term becomes `b_loss (Ts − Tb)`.
+/// At steady state the bulk sits `k_per_w · P · (q / 4 slm)^(−flow_exponent)` kelvin above the
+/// ambient, and the surface carries the share `b_loss / (b_gs + b_loss)` of that rise on top of
+/// its own fast response: that share of the bulk's rise is the part of a step of Ts that
+/// arrives with the time constant `tau_s` ([`BulkCoefficients::slow_share`]). Why this form: on
+/// the lab's recordings the slow part of a step is nearly independent of the flow while the
+/// fast part falls with it, which a bulk fed by the power (the plume's whole enthalpy,
+/// spreading over the substrate) gives and a bulk fed by the surface alone does not.
+///
+/// `tau_s = 0` (the default) turns the mode off: the model is the two-state DAE.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct BulkMode {
+    /// Time constant of the bulk, s (0: no bulk mode).
+    pub tau_s: f64,
+    /// Steady-state rise of the bulk per watt of delivered power at 4 slm, K/W.
+    pub k_per_w: f64,
+    /// How the bulk's gain falls with the flow: the exponent of `(q / 4 slm)^(−e)`
+    /// (dimensionless; 0: independent of the flow).
+    pub flow_exponent: f64,
+}
+
+impl BulkMode {
+    /// Whether the mode is on.
+    pub fn is_on(&self) -> bool {
+        self.tau_s > 0.0
+    }
+}
+
+/// The coefficients of the three-state model (gas, surface, bulk) for one constant input and
+/// distance: the two-state model's, the bulk's time constant and the temperature it relaxes to.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BulkCoefficients {
+    /// The gas and surface equations' coefficients (the surface loses to Tb, not to T∞).
+    pub fast: Coefficients,
+    /// Time constant of the bulk, s.
+    pub tau_s: f64,
+    /// The temperature the bulk relaxes to at this input, K.
+    pub t_target: f64,
+}
+
+impl BulkCoefficients {
+    /// The coefficients for delivered inputs `u` at distance `d_mm` (the caller validates, as
+    /// for [`Coefficients::new`]; `bulk` must be on).
+    pub fn new(c: &Constants, bulk: &BulkMode, u: Inputs, d_mm: f64) -> Self {
+        let gain = bulk.k_per_w * (u.flow_slm / REFERENCE_FLOW_SLM).powf(-bulk.flow_exponent);
+        Self {
+            fast: Coefficients::new(c, u, d_mm),
+            tau_s: bulk.tau_s,
+            t_target: c.T_inf + gain * u.power_w,
+        }
+    }
+
+    /// The equilibrium state `[T1, Ts, Tb]` in K.
+    pub fn equilibrium(&self) -> [f64; 3] {
+        let f = &self.fast;
+        let t1 = f.equilibrium()[0];
+        let tb = self.t_target;
+        let ts = (f.b_gs * t1 + f.b_loss * tb) / (f.b_gs + f.b_loss);
+        [t1, ts, tb]
+    }
+
+    /// The share of the steady-state rise of Ts over the ambient that the bulk carries, that
+    /// is the fraction of a step of Ts from rest that arrives with the bulk's time constant
+    /// (dimensionless, 0–1).
+    pub fn slow_share(&self) -> f64 {
+        let f = &self.fast;
+        let [_, ts, tb] = self.equilibrium();
+        let rise = ts - f.t_inf;
+        if rise.abs() < 1e-12 {
+            return 0.0;
+        }
+        f.b_loss / (f.b_gs + f.b_loss) * (tb - f.t_inf) / rise
+    }
+}
+
+impl StiffSystem<3> for BulkCoefficients {
+    fn derivative(&self, x: [f64; 3]) -> [f64; 3] {
+        let f = &self.fast;
+        let [t1, ts, tb] = x;
+        [
+            t1 * (f.a_in * (f.t_in - t1) - f.a_loss * (t1 - f.t_inf)),
+            f.b_gs * (t1 - ts) - f.b_loss * (ts - tb),
+            (self.t_target - tb) / self.tau_s,
+        ]
+    }
+
+    fn jacobian(&self, x: [f64; 3]) -> [[f64; 3]; 3] {
+        let f = &self.fast;
+        let j = f.jacobian([x[0], x[1]]);
+        [
+            [j[0][0], 0.0, 0.0],
+            [f.b_gs, -(f.b_gs + f.b_loss), f.b_loss],
+            [0.0, 0.0, -1.0 / self.tau_s],
+        ]
+    }
+}
+
+/// A smooth limit of the delivered power: the lab's firmware runs its own power loop on the
+/// applied voltage, and above a power that its voltage limit allows the setpoint no longer
+/// raises what the jet gets.
+///
+/// `P = smin(P_cmd, P_sat) = P_sat − w · ln(1 + e^((P_sat − P_cmd) / w))`, with
+/// `P_sat = power_w + slope_w_per_slm · (q − 4 slm)` (the plasma's resistance, and so the
+/// power at the voltage limit, changes with the flow) and `w` the width of the bend, W: P
+/// follows the command `w` or more below `P_sat` (P_cmd − P < w · e^(−1)) and never exceeds
+/// `P_sat`; it is smooth and increasing in the command, so a fit has gradients everywhere.
+///
+/// `power_w = 0` (the default) turns it off: the jet gets the command.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PowerSaturation {
+    /// The saturation power at 4 slm, W (0: no saturation).
+    pub power_w: f64,
+    /// Change of the saturation power per slm of flow, W/slm.
+    pub slope_w_per_slm: f64,
+    /// Width of the bend, W (> 0).
+    pub width_w: f64,
+}
+
+impl Default for PowerSaturation {
+    fn default() -> Self {
+        Self {
+            power_w: 0.0,
+            slope_w_per_slm: 0.0,
+            width_w: 0.1,
+        }
+    }
+}
+
+impl PowerSaturation {
+    /// Whether the saturation is on.
+    pub fn is_on(&self) -> bool {
+        self.power_w > 0.0
+    }
+
+    /// The saturation power at flow `flow_slm`, W.
+    pub fn limit_w(&self, flow_slm: f64) -> f64 {
+        self.power_w + self.slope_w_per_slm * (flow_slm - REFERENCE_FLOW_SLM)
+    }
+
+    /// The delivered inputs for the commanded `u`: the power limited smoothly, the flow as
+    /// commanded (`u` itself when the saturation is off).
+    pub fn apply(&self, u: Inputs) -> Inputs {
+        if !self.is_on() {
+            return u;
+        }
+        let limit = self.limit_w(u.flow_slm);
+        let x = (limit - u.power_w) / self.width_w;
+        // softplus(x) = ln(1 + e^x), without overflow.
+        let softplus = x.max(0.0) + (-x.abs()).exp().ln_1p();
+        Inputs {
+            power_w: limit - self.width_w * softplus,
+            flow_slm: u.flow_slm,
+        }
+    }
+}
+
 /// Converts a state `[T1, Ts]` in K to the reported outputs in °C.
 pub fn outputs_of(x: [f64; 2]) -> Outputs {
     Outputs {
@@ -210,5 +397,110 @@ mod tests {
         let c = coefficients(4.0, 3.0, 5.0);
         let f = c.derivative(c.equilibrium());
         assert!(f[0].abs() < 1e-6 && f[1].abs() < 1e-9, "{f:?}");
+    }
+
+    fn bulk() -> BulkMode {
+        BulkMode {
+            tau_s: 30.0,
+            k_per_w: 4.0,
+            flow_exponent: 0.2,
+        }
+    }
+
+    #[test]
+    fn bulk_jacobian_matches_central_differences() {
+        for &(p, q, d, x) in &[
+            (3.0, 1.0, 4.0, [340.0, 310.0, 300.0]),
+            (8.0, 6.0, 7.0, [420.0, 330.0, 320.0]),
+        ] {
+            let c = BulkCoefficients::new(
+                &Constants::default(),
+                &bulk(),
+                Inputs {
+                    power_w: p,
+                    flow_slm: q,
+                },
+                d,
+            );
+            let jac = StiffSystem::jacobian(&c, x);
+            for j in 0..3 {
+                let h = 1e-4;
+                let (mut xp, mut xm) = (x, x);
+                xp[j] += h;
+                xm[j] -= h;
+                let (fp, fm) = (c.derivative(xp), c.derivative(xm));
+                for i in 0..3 {
+                    let fd = (fp[i] - fm[i]) / (2.0 * h);
+                    let scale = fd.abs().max(1.0);
+                    assert!(
+                        (jac[i][j] - fd).abs() / scale < 1e-6,
+                        "J[{i}][{j}] = {} but finite difference {fd}",
+                        jac[i][j]
+                    );
+                }
+            }
+            let f = c.derivative(c.equilibrium());
+            assert!(f.iter().all(|v| v.abs() < 1e-6), "{f:?}");
+        }
+    }
+
+    #[test]
+    fn gaussian_elimination_solves_what_cramer_solves() {
+        let w = [[3.0, 0.5, 0.0], [1.0, -2.0, 0.25], [0.0, 4.0, 1.5]];
+        let b = [1.0, 2.0, -3.0];
+        let z = crate::plant::integrator::gauss_solve(&w, b);
+        for r in 0..3 {
+            let lhs: f64 = (0..3).map(|k| w[r][k] * z[k]).sum();
+            assert!((lhs - b[r]).abs() < 1e-12, "row {r}: {lhs} vs {}", b[r]);
+        }
+        let c = coefficients(3.0, 2.0, 4.0);
+        let w2 = [[2.0, 0.0], [0.5, 1.5]];
+        let (zc, zg) = (
+            StiffSystem::solve(&c, &w2, [1.0, 1.0]),
+            crate::plant::integrator::gauss_solve(&w2, [1.0, 1.0]),
+        );
+        assert!((zc[0] - zg[0]).abs() < 1e-15 && (zc[1] - zg[1]).abs() < 1e-15);
+    }
+
+    /// The saturation: the identity when off; smooth, increasing, below the limit and close to
+    /// the command well below it; its derivative in the command (a logistic) matches central
+    /// differences.
+    #[test]
+    fn power_saturation_is_smooth_monotone_and_bounded() {
+        let u = |p: f64, q: f64| Inputs {
+            power_w: p,
+            flow_slm: q,
+        };
+        let off = PowerSaturation::default();
+        assert_eq!(off.apply(u(7.3, 2.0)), u(7.3, 2.0));
+        let sat = PowerSaturation {
+            power_w: 2.8,
+            slope_w_per_slm: 0.1,
+            width_w: 0.1,
+        };
+        for q in [1.5, 4.0, 7.5] {
+            let limit = sat.limit_w(q);
+            let mut last = f64::NEG_INFINITY;
+            for i in 0..=800 {
+                let p = i as f64 * 0.01;
+                let del = sat.apply(u(p, q)).power_w;
+                // Strictly increasing until the bend is spent, then equal to the limit in f64.
+                let rising = p < limit + 1.0;
+                assert!(
+                    del <= limit && (del > last || (!rising && del >= last)),
+                    "{p} W at {q} slm: {del} after {last}"
+                );
+                last = del;
+                let h = 1e-5;
+                let fd =
+                    (sat.apply(u(p + h, q)).power_w - sat.apply(u(p - h, q)).power_w) / (2.0 * h);
+                let exact = 1.0 / (1.0 + ((p - limit) / sat.width_w).exp());
+                assert!((fd - exact).abs() < 1e-6, "slope at {p} W: {fd} vs {exact}");
+            }
+            assert!((sat.apply(u(limit - 1.0, q)).power_w - (limit - 1.0)).abs() < 1e-4);
+            assert!((sat.apply(u(limit + 2.0, q)).power_w - limit).abs() < 1e-8);
+            assert_eq!(sat.apply(u(3.0, q)).flow_slm, q);
+        }
+        assert!((sat.limit_w(6.0) - 3.0).abs() < 1e-12);
     }
 }

@@ -1,12 +1,15 @@
-//! Plant variants: every constant of the model, the two coefficients of the η law and an
-//! optional first-order actuator lag, read from a TOML file, so that the controllers can be
-//! tried on jets that did not produce their training data (`configs/plants/`).
+//! Plant variants: every constant of the model, the two coefficients of the η law, an
+//! optional first-order actuator lag, and what a real jet has that the paper's model lacks (a
+//! slow bulk mode of the substrate, an input dead time, a smooth power saturation and an offset
+//! of the measured Ts; each off by default), read from a TOML file, so that the controllers can
+//! be tried on jets that did not produce their training data (`configs/plants/`) and a plant
+//! can be calibrated to a recording (`appj calibrate`).
 //!
 //! A file names any subset of the keys of [`PlantModel`]'s table (the symbols of
 //! `shared/docs/plant-model.md`); the others keep the built-in values. An unknown key, a value
 //! that is not a number, and a non-physical value are refused with the key's name.
 
-use super::model::Constants;
+use super::model::{BulkMode, Constants, PowerSaturation};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -33,6 +36,20 @@ pub struct PlantModel {
     /// Time constant of a first-order lag between the commanded and the delivered inputs (both
     /// P and q), s; 0 (the default) delivers the command at once, as plant-model.md allows.
     pub actuator_lag_s: f64,
+    /// The slow bulk mode of the substrate (off by default; keys `bulk_tau_s`, `bulk_k_per_w`,
+    /// `bulk_flow_exponent`).
+    pub bulk: BulkMode,
+    /// Input dead time, s: a command reaches the actuators this long after it is sent (a whole
+    /// number of samples in practice; 0, the default, is none). It delays P and q alike, before
+    /// the saturation and the actuator lag.
+    pub dead_time_s: f64,
+    /// The smooth saturation of the delivered power (off by default; keys `power_sat_w`,
+    /// `power_sat_slope_w_per_slm`, `power_sat_width_w`).
+    pub power_saturation: PowerSaturation,
+    /// Offset added to the Ts the jet reports, °C (0 by default): a camera's calibration, or a
+    /// day's difference the constants do not explain. It changes the measurement, not the
+    /// state: the plant's heat balance is that of Ts without it.
+    pub ts_offset_c: f64,
 }
 
 /// Why a plant file was refused.
@@ -89,6 +106,14 @@ struct PlantTable {
     eta_base: f64,
     eta_gain: f64,
     actuator_lag_s: f64,
+    bulk_tau_s: f64,
+    bulk_k_per_w: f64,
+    bulk_flow_exponent: f64,
+    dead_time_s: f64,
+    power_sat_w: f64,
+    power_sat_slope_w_per_slm: f64,
+    power_sat_width_w: f64,
+    ts_offset_c: f64,
 }
 
 impl Default for PlantTable {
@@ -117,6 +142,10 @@ impl TryFrom<PlantTable> for PlantModel {
 /// The distances the model is used at, mm (the operating region's 2–7 mm): η must stay a
 /// fraction over them.
 const DISTANCE_SPAN_MM: (f64, f64) = (2.0, 7.0);
+
+/// The highest flow a jet is run at, slm (Table I's 6, the lab's 7.5, with a margin): the
+/// saturation power must stay positive up to it.
+const FLOW_SPAN_SLM: f64 = 10.0;
 
 impl PlantModel {
     /// Reads a plant file (see the module documentation).
@@ -176,6 +205,14 @@ impl PlantModel {
             eta_base: c.eta_base,
             eta_gain: c.eta_gain,
             actuator_lag_s: self.actuator_lag_s,
+            bulk_tau_s: self.bulk.tau_s,
+            bulk_k_per_w: self.bulk.k_per_w,
+            bulk_flow_exponent: self.bulk.flow_exponent,
+            dead_time_s: self.dead_time_s,
+            power_sat_w: self.power_saturation.power_w,
+            power_sat_slope_w_per_slm: self.power_saturation.slope_w_per_slm,
+            power_sat_width_w: self.power_saturation.width_w,
+            ts_offset_c: self.ts_offset_c,
         }
     }
 
@@ -199,6 +236,18 @@ impl PlantModel {
                 eta_gain: t.eta_gain,
             },
             actuator_lag_s: t.actuator_lag_s,
+            bulk: BulkMode {
+                tau_s: t.bulk_tau_s,
+                k_per_w: t.bulk_k_per_w,
+                flow_exponent: t.bulk_flow_exponent,
+            },
+            dead_time_s: t.dead_time_s,
+            power_saturation: PowerSaturation {
+                power_w: t.power_sat_w,
+                slope_w_per_slm: t.power_sat_slope_w_per_slm,
+                width_w: t.power_sat_width_w,
+            },
+            ts_offset_c: t.ts_offset_c,
         }
     }
 
@@ -249,6 +298,47 @@ impl PlantModel {
         let lag = self.actuator_lag_s;
         if !(lag.is_finite() && (0.0..=60.0).contains(&lag)) {
             return Err(("actuator_lag_s", lag, "must be in [0, 60] s"));
+        }
+        let b = &self.bulk;
+        if !(b.tau_s.is_finite() && (0.0..=3600.0).contains(&b.tau_s)) {
+            return Err((
+                "bulk_tau_s",
+                b.tau_s,
+                "must be in [0, 3600] s (0: no bulk mode)",
+            ));
+        }
+        if !(b.k_per_w.is_finite() && (0.0..=100.0).contains(&b.k_per_w)) {
+            return Err(("bulk_k_per_w", b.k_per_w, "must be in [0, 100] K/W"));
+        }
+        if !(b.flow_exponent.is_finite() && b.flow_exponent.abs() <= 3.0) {
+            return Err(("bulk_flow_exponent", b.flow_exponent, "must be in [-3, 3]"));
+        }
+        let dead = self.dead_time_s;
+        if !(dead.is_finite() && (dead == 0.0 || (1e-3..=10.0).contains(&dead))) {
+            return Err(("dead_time_s", dead, "must be 0 or in [0.001, 10] s"));
+        }
+        let s = &self.power_saturation;
+        if !(s.power_w.is_finite() && (0.0..=100.0).contains(&s.power_w)) {
+            return Err((
+                "power_sat_w",
+                s.power_w,
+                "must be in [0, 100] W (0: no saturation)",
+            ));
+        }
+        if !(s.width_w.is_finite() && s.width_w > 0.0 && s.width_w <= 10.0) {
+            return Err(("power_sat_width_w", s.width_w, "must be in (0, 10] W"));
+        }
+        let slope = s.slope_w_per_slm;
+        let limits_positive = [0.0, FLOW_SPAN_SLM].iter().all(|&q| s.limit_w(q) > 0.0);
+        if !(slope.is_finite() && (!s.is_on() || limits_positive)) {
+            return Err((
+                "power_sat_slope_w_per_slm",
+                slope,
+                "with power_sat_w, the saturation power must stay > 0 over 0-10 slm",
+            ));
+        }
+        if !(self.ts_offset_c.is_finite() && self.ts_offset_c.abs() <= 50.0) {
+            return Err(("ts_offset_c", self.ts_offset_c, "must be in [-50, 50] °C"));
         }
         Ok(())
     }
@@ -304,6 +394,17 @@ mod tests {
             ("T_inf = 20.0\n", "T_inf"),
             ("eta_base = 0.9\neta_gain = 0.2\n", "eta_gain"),
             ("actuator_lag_s = -0.1\n", "actuator_lag_s"),
+            ("bulk_tau_s = -1.0\n", "bulk_tau_s"),
+            ("bulk_k_per_w = -2.0\n", "bulk_k_per_w"),
+            ("bulk_flow_exponent = 9.0\n", "bulk_flow_exponent"),
+            ("dead_time_s = -0.5\n", "dead_time_s"),
+            ("power_sat_w = -3.0\n", "power_sat_w"),
+            ("power_sat_width_w = 0.0\n", "power_sat_width_w"),
+            (
+                "power_sat_w = 2.8\npower_sat_slope_w_per_slm = 1.0\n",
+                "power_sat_slope_w_per_slm",
+            ),
+            ("ts_offset_c = inf\n", "ts_offset_c"),
             ("cp = \"hot\"\n", "cp"),
             ("cp = nan\n", "cp"),
             ("not toml [", "plant"),
