@@ -7,7 +7,7 @@
 //!
 //! A plant variant ([`PlantModel`]) may add what a real jet has: a command reaches the jet after
 //! a dead time, its power is limited smoothly, the actuators lag, the substrate has a slow bulk
-//! mode and the reported Ts an offset. The chain from a command to the model is dead time →
+//! mode (and its holder a slower one) and the reported Ts an offset. The chain from a command to the model is dead time →
 //! saturation → lag; each part is off by default, and then the plant computes exactly what the
 //! paper's model does.
 
@@ -24,7 +24,7 @@ pub use noise::MeasurementNoise;
 pub use variant::{plant_files_in, PlantFileError, PlantModel, SHIPPED_PLANTS_DIR};
 
 use integrator::{IntegrationStats, Tolerances};
-use model::{BulkCoefficients, Coefficients};
+use model::{Coefficients, SlowCoefficients};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 
@@ -109,20 +109,25 @@ impl PlantModel {
             return Ok(0.0);
         }
         let u = self.power_saturation.apply(u);
-        Ok(BulkCoefficients::new(&self.constants, &self.bulk, u, d_mm).slow_share())
+        Ok(self.slow_coefficients(u, d_mm).slow_share())
     }
 
-    /// The equilibrium `([T1, Ts], Tb)` in K of commanded inputs `u` at `d_mm` (Tb is T∞
-    /// without the bulk mode).
-    fn equilibrium(&self, u: Inputs, d_mm: f64) -> ([f64; 2], f64) {
+    /// The coefficients with the slow modes for delivered inputs `u` (the bulk mode on).
+    fn slow_coefficients(&self, u: Inputs, d_mm: f64) -> SlowCoefficients {
+        SlowCoefficients::new(&self.constants, &self.bulk, &self.holder, u, d_mm)
+    }
+
+    /// The equilibrium `([T1, Ts], [Tb, Th])` in K of commanded inputs `u` at `d_mm` (Tb and
+    /// Th are T∞ without the slow modes).
+    fn equilibrium(&self, u: Inputs, d_mm: f64) -> ([f64; 2], [f64; 2]) {
         let u = self.power_saturation.apply(u);
         if self.bulk.is_on() {
-            let [t1, ts, tb] =
-                BulkCoefficients::new(&self.constants, &self.bulk, u, d_mm).equilibrium();
-            ([t1, ts], tb)
+            let [t1, ts, tb, th] = self.slow_coefficients(u, d_mm).equilibrium();
+            ([t1, ts], [tb, th])
         } else {
             let c = Coefficients::new(&self.constants, u, d_mm);
-            (c.equilibrium(), self.constants.T_inf)
+            let t_inf = self.constants.T_inf;
+            (c.equilibrium(), [t_inf, t_inf])
         }
     }
 
@@ -154,8 +159,9 @@ pub struct Plant {
     model: PlantModel,
     tolerances: Tolerances,
     state_k: [f64; 2],
-    /// The bulk's temperature Tb, K (T∞, and unused, without the bulk mode).
-    bulk_k: f64,
+    /// The bulk's and the holder's temperatures `[Tb, Th]`, K (T∞, and unused, without the
+    /// slow modes).
+    slow_k: [f64; 2],
     /// The inputs the actuators deliver now (equal to the last command without a dead time,
     /// a saturation or a lag).
     delivered: Inputs,
@@ -175,8 +181,8 @@ impl Plant {
     /// time, `u` has also been commanded over the dead time before now).
     pub fn new(model: &PlantModel, u: Inputs, d_mm: f64) -> Result<Self, PlantError> {
         validate(u, d_mm)?;
-        let (state_k, bulk_k) = model.equilibrium(u, d_mm);
-        Ok(Self::with_state(model, u, state_k, bulk_k))
+        let (state_k, slow_k) = model.equilibrium(u, d_mm);
+        Ok(Self::with_state(model, u, state_k, slow_k))
     }
 
     /// A plant of `model` at rest whose Ts reads `ts_c` (°C, as reported, offset included):
@@ -196,24 +202,24 @@ impl Plant {
         if !ts_c.is_finite() {
             return Err(PlantError::InvalidStart(ts_c));
         }
-        let (x, tb) = model.equilibrium(u, d_mm);
+        let (x, slow) = model.equilibrium(u, d_mm);
         let t_inf = model.constants.T_inf;
         let wanted = ts_c - model.ts_offset_c + model::KELVIN_OFFSET;
         let rise = x[1] - t_inf;
-        let (state_k, bulk_k) = if rise.abs() > 1e-9 {
+        let (state_k, slow_k) = if rise.abs() > 1e-9 {
             let scale = (wanted - t_inf) / rise;
             let at = |t: f64| t_inf + scale * (t - t_inf);
-            ([at(x[0]), wanted], at(tb))
+            ([at(x[0]), wanted], [at(slow[0]), at(slow[1])])
         } else {
-            ([x[0], wanted], tb)
+            ([x[0], wanted], slow)
         };
-        if !(state_k[0] > 0.0 && state_k[1] > 0.0 && bulk_k > 0.0) {
+        if !state_k.iter().chain(&slow_k).all(|&t| t > 0.0) {
             return Err(PlantError::InvalidStart(ts_c));
         }
-        Ok(Self::with_state(model, u, state_k, bulk_k))
+        Ok(Self::with_state(model, u, state_k, slow_k))
     }
 
-    fn with_state(model: &PlantModel, u: Inputs, state_k: [f64; 2], bulk_k: f64) -> Self {
+    fn with_state(model: &PlantModel, u: Inputs, state_k: [f64; 2], slow_k: [f64; 2]) -> Self {
         let mut pending = VecDeque::new();
         if model.dead_time_s > 0.0 {
             pending.push_back((u, model.dead_time_s));
@@ -222,7 +228,7 @@ impl Plant {
             model: *model,
             tolerances: Tolerances::default(),
             state_k,
-            bulk_k,
+            slow_k,
             delivered: model.power_saturation.apply(u),
             pending,
             last_stats: IntegrationStats::default(),
@@ -316,11 +322,11 @@ impl Plant {
     fn integrate(&mut self, u: Inputs, d_mm: f64, h: f64) -> IntegrationStats {
         let m = &self.model;
         if m.bulk.is_on() {
-            let c = BulkCoefficients::new(&m.constants, &m.bulk, u, d_mm);
-            let [t1, ts] = self.state_k;
-            let (x, stats) = integrator::integrate(&c, [t1, ts, self.bulk_k], h, &self.tolerances);
+            let c = m.slow_coefficients(u, d_mm);
+            let ([t1, ts], [tb, th]) = (self.state_k, self.slow_k);
+            let (x, stats) = integrator::integrate(&c, [t1, ts, tb, th], h, &self.tolerances);
             self.state_k = [x[0], x[1]];
-            self.bulk_k = x[2];
+            self.slow_k = [x[2], x[3]];
             stats
         } else {
             let c = Coefficients::new(&m.constants, u, d_mm);
@@ -343,7 +349,12 @@ impl Plant {
 
     /// The bulk's temperature now, °C (the ambient without the bulk mode).
     pub fn bulk_c(&self) -> f64 {
-        self.bulk_k - model::KELVIN_OFFSET
+        self.slow_k[0] - model::KELVIN_OFFSET
+    }
+
+    /// The holder's temperature now, °C (the ambient without the holder mode).
+    pub fn holder_c(&self) -> f64 {
+        self.slow_k[1] - model::KELVIN_OFFSET
     }
 
     /// Integrator work of the last [`Plant::advance`].
@@ -561,10 +572,15 @@ mod tests {
     /// A model with every feature of the real jet on (the test cases below take it apart).
     fn real_like() -> PlantModel {
         PlantModel {
-            bulk: model::BulkMode {
+            bulk: model::SlowMode {
                 tau_s: 30.0,
                 k_per_w: 4.0,
                 flow_exponent: 0.2,
+            },
+            holder: model::SlowMode {
+                tau_s: 50.0,
+                k_per_w: 1.0,
+                flow_exponent: -0.5,
             },
             dead_time_s: 0.5,
             power_saturation: model::PowerSaturation {
@@ -648,7 +664,7 @@ mod tests {
     #[test]
     fn the_bulk_mode_brings_its_share_of_a_step_with_its_time_constant() {
         let model = PlantModel {
-            bulk: model::BulkMode {
+            bulk: model::SlowMode {
                 tau_s: 30.0,
                 k_per_w: 4.0,
                 flow_exponent: 0.2,
@@ -709,6 +725,12 @@ mod tests {
             let new = Plant::new(&model, u(p, q), d).unwrap();
             assert!((rest.outputs().tg_c - new.outputs().tg_c).abs() < 1e-9);
             assert!((rest.bulk_c() - new.bulk_c()).abs() < 1e-9);
+            assert!((rest.holder_c() - new.holder_c()).abs() < 1e-9);
+            // The holder above the ambient, the bulk above the holder, by their gains.
+            let delivered = model.power_saturation.apply(u(p, q));
+            let holder = 20.0 + model.holder.rise_k(delivered);
+            assert!((new.holder_c() - holder).abs() < 1e-9);
+            assert!((new.bulk_c() - holder - model.bulk.rise_k(delivered)).abs() < 1e-9);
             let plain = PlantModel {
                 ts_offset_c: 0.0,
                 ..model
@@ -721,6 +743,7 @@ mod tests {
         let cold = Plant::resting_at(&model, u(3.0, 3.0), 4.0, 22.5).unwrap();
         assert!((cold.outputs().ts_c - 22.5).abs() < 1e-12);
         assert!((cold.bulk_c() - 20.0).abs() < 1.0, "{}", cold.bulk_c());
+        assert!((cold.holder_c() - 20.0).abs() < 0.5, "{}", cold.holder_c());
         assert!(Plant::resting_at(&model, u(3.0, 3.0), 4.0, f64::NAN).is_err());
         assert!(Plant::resting_at(&model, u(3.0, 3.0), 4.0, -400.0).is_err());
     }

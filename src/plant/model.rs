@@ -1,8 +1,8 @@
 //! The two-state APPJ model of `shared/docs/plant-model.md` (Gidon, Bonzanini, Mesbah):
 //! constants, the algebraic relations that hold while the inputs are constant, the state
 //! derivative, its Jacobian and the closed-form steady state; and what a real jet adds to it,
-//! each off unless a plant variant turns it on: a slow bulk mode of the substrate (a third state,
-//! [`BulkCoefficients`]) and a smooth saturation of the delivered power ([`PowerSaturation`]).
+//! each off unless a plant variant turns it on: slow modes of the substrate and its holder (more
+//! states, [`SlowCoefficients`]) and a smooth saturation of the delivered power ([`PowerSaturation`]).
 //!
 //! Everything here is in SI units with temperatures in kelvin; [`KELVIN_OFFSET`] converts to the
 //! °C reported outside, with the source model's 273 (not 273.15) so the published check points
@@ -174,78 +174,102 @@ impl StiffSystem<2> for Coefficients {
 /// of the 1.5–7.5 slm the lab's jet is run at).
 pub const REFERENCE_FLOW_SLM: f64 = 4.0;
 
-/// A slow thermal mode of the substrate and its holder: the bulk under the surface spot, at
-/// temperature Tb, that the surface conducts its loss into (instead of the ambient) and that the
-/// jet heats directly with a share of its power.
+/// A slow thermal mode: the bulk of the substrate under the surface spot (temperature Tb), or
+/// the holder the substrate sits on (Th). The surface conducts its loss into the bulk (instead
+/// of the ambient), the bulk into the holder (or the ambient when there is no holder mode), the
+/// holder into the ambient; and the jet heats each of them directly with a share of its power:
 ///
-/// `τ_b · dTb/dt = T∞ + k_per_w · P · (q / 4 slm)^(−flow_exponent) − Tb`, with P the delivered
-/// power (W) and q the flow (slm); the surface equation's loss term becomes `b_loss (Ts − Tb)`.
-/// At steady state the bulk sits `k_per_w · P · (q / 4 slm)^(−flow_exponent)` kelvin above the
-/// ambient, and the surface carries the share `b_loss / (b_gs + b_loss)` of that rise on top of
-/// its own fast response: that share of the bulk's rise is the part of a step of Ts that
-/// arrives with the time constant `tau_s` ([`BulkCoefficients::slow_share`]). Why this form: on
-/// the lab's recordings the slow part of a step is nearly independent of the flow while the
-/// fast part falls with it, which a bulk fed by the power (the plume's whole enthalpy,
-/// spreading over the substrate) gives and a bulk fed by the surface alone does not.
+/// - `τ_b · dTb/dt = Th + k_b · P · (q / 4 slm)^(−e_b) − Tb` (Th = T∞ without a holder mode),
+/// - `τ_h · dTh/dt = T∞ + k_h · P · (q / 4 slm)^(−e_h) − Th`,
+/// - and the surface equation's loss term becomes `b_loss (Ts − Tb)`,
 ///
-/// `tau_s = 0` (the default) turns the mode off: the model is the two-state DAE.
+/// with P the delivered power (W) and q the flow (slm). At steady state the holder sits
+/// `k_h P (q/4)^(−e_h)` kelvin above the ambient and the bulk `k_b P (q/4)^(−e_b)` above the
+/// holder; the surface carries the share `b_loss / (b_gs + b_loss)` of the bulk's rise on top
+/// of its own fast response, and that part of a step of Ts arrives with the slow time
+/// constants ([`SlowCoefficients::slow_share`]). Why this form: on the lab's recordings the slow
+/// part of a step depends on the flow otherwise than the fast part (which falls with it), as
+/// a substrate heated by the plume's whole enthalpy (spreading over it) would, and a bulk fed
+/// by the surface alone cannot; the holder is the second, slower mode (minutes) that a jet
+/// lit from cold shows over its first quarter of an hour.
+///
+/// `tau_s = 0` (the default) turns a mode off; with both off the model is the two-state DAE.
+/// A holder mode needs the bulk mode.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct BulkMode {
-    /// Time constant of the bulk, s (0: no bulk mode).
+pub struct SlowMode {
+    /// Time constant, s (0: no such mode).
     pub tau_s: f64,
-    /// Steady-state rise of the bulk per watt of delivered power at 4 slm, K/W.
+    /// Steady-state rise per watt of delivered power at 4 slm, K/W (over the holder for the
+    /// bulk, over the ambient for the holder).
     pub k_per_w: f64,
-    /// How the bulk's gain falls with the flow: the exponent of `(q / 4 slm)^(−e)`
+    /// How the gain falls with the flow: the exponent e of `(q / 4 slm)^(−e)`
     /// (dimensionless; 0: independent of the flow).
     pub flow_exponent: f64,
 }
 
-impl BulkMode {
+impl SlowMode {
     /// Whether the mode is on.
     pub fn is_on(&self) -> bool {
         self.tau_s > 0.0
     }
+
+    /// The steady-state rise this mode adds for delivered inputs `u`, K.
+    pub fn rise_k(&self, u: Inputs) -> f64 {
+        self.k_per_w * (u.flow_slm / REFERENCE_FLOW_SLM).powf(-self.flow_exponent) * u.power_w
+    }
 }
 
-/// The coefficients of the three-state model (gas, surface, bulk) for one constant input and
-/// distance: the two-state model's, the bulk's time constant and the temperature it relaxes to.
+/// The coefficients of the model with its slow modes, states `[T1, Ts, Tb, Th]` (gas,
+/// surface, bulk, holder), for one constant input and distance. Without a holder mode Th stays
+/// at the ambient (its derivative is zero).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct BulkCoefficients {
+pub struct SlowCoefficients {
     /// The gas and surface equations' coefficients (the surface loses to Tb, not to T∞).
     pub fast: Coefficients,
     /// Time constant of the bulk, s.
-    pub tau_s: f64,
-    /// The temperature the bulk relaxes to at this input, K.
-    pub t_target: f64,
+    pub bulk_tau_s: f64,
+    /// The bulk's steady rise over the holder at this input, K.
+    pub bulk_rise_k: f64,
+    /// Time constant of the holder, s (0: no holder mode).
+    pub holder_tau_s: f64,
+    /// The temperature the holder relaxes to at this input, K.
+    pub holder_target_k: f64,
 }
 
-impl BulkCoefficients {
+impl SlowCoefficients {
     /// The coefficients for delivered inputs `u` at distance `d_mm` (the caller validates, as
     /// for [`Coefficients::new`]; `bulk` must be on).
-    pub fn new(c: &Constants, bulk: &BulkMode, u: Inputs, d_mm: f64) -> Self {
-        let gain = bulk.k_per_w * (u.flow_slm / REFERENCE_FLOW_SLM).powf(-bulk.flow_exponent);
+    pub fn new(c: &Constants, bulk: &SlowMode, holder: &SlowMode, u: Inputs, d_mm: f64) -> Self {
+        let (holder_tau_s, holder_target_k) = if holder.is_on() {
+            (holder.tau_s, c.T_inf + holder.rise_k(u))
+        } else {
+            (0.0, c.T_inf)
+        };
         Self {
             fast: Coefficients::new(c, u, d_mm),
-            tau_s: bulk.tau_s,
-            t_target: c.T_inf + gain * u.power_w,
+            bulk_tau_s: bulk.tau_s,
+            bulk_rise_k: bulk.rise_k(u),
+            holder_tau_s,
+            holder_target_k,
         }
     }
 
-    /// The equilibrium state `[T1, Ts, Tb]` in K.
-    pub fn equilibrium(&self) -> [f64; 3] {
+    /// The equilibrium state `[T1, Ts, Tb, Th]` in K.
+    pub fn equilibrium(&self) -> [f64; 4] {
         let f = &self.fast;
         let t1 = f.equilibrium()[0];
-        let tb = self.t_target;
+        let th = self.holder_target_k;
+        let tb = th + self.bulk_rise_k;
         let ts = (f.b_gs * t1 + f.b_loss * tb) / (f.b_gs + f.b_loss);
-        [t1, ts, tb]
+        [t1, ts, tb, th]
     }
 
-    /// The share of the steady-state rise of Ts over the ambient that the bulk carries, that
-    /// is the fraction of a step of Ts from rest that arrives with the bulk's time constant
+    /// The share of the steady-state rise of Ts over the ambient that the slow modes carry,
+    /// that is the fraction of a step of Ts from rest that arrives with their time constants
     /// (dimensionless, 0–1).
     pub fn slow_share(&self) -> f64 {
         let f = &self.fast;
-        let [_, ts, tb] = self.equilibrium();
+        let [_, ts, tb, _] = self.equilibrium();
         let rise = ts - f.t_inf;
         if rise.abs() < 1e-12 {
             return 0.0;
@@ -254,24 +278,37 @@ impl BulkCoefficients {
     }
 }
 
-impl StiffSystem<3> for BulkCoefficients {
-    fn derivative(&self, x: [f64; 3]) -> [f64; 3] {
+impl StiffSystem<4> for SlowCoefficients {
+    fn derivative(&self, x: [f64; 4]) -> [f64; 4] {
         let f = &self.fast;
-        let [t1, ts, tb] = x;
+        let [t1, ts, tb, th] = x;
+        let holder = if self.holder_tau_s > 0.0 {
+            (self.holder_target_k - th) / self.holder_tau_s
+        } else {
+            0.0
+        };
         [
             t1 * (f.a_in * (f.t_in - t1) - f.a_loss * (t1 - f.t_inf)),
             f.b_gs * (t1 - ts) - f.b_loss * (ts - tb),
-            (self.t_target - tb) / self.tau_s,
+            (th + self.bulk_rise_k - tb) / self.bulk_tau_s,
+            holder,
         ]
     }
 
-    fn jacobian(&self, x: [f64; 3]) -> [[f64; 3]; 3] {
+    fn jacobian(&self, x: [f64; 4]) -> [[f64; 4]; 4] {
         let f = &self.fast;
         let j = f.jacobian([x[0], x[1]]);
+        let tb = 1.0 / self.bulk_tau_s;
+        let th = if self.holder_tau_s > 0.0 {
+            -1.0 / self.holder_tau_s
+        } else {
+            0.0
+        };
         [
-            [j[0][0], 0.0, 0.0],
-            [f.b_gs, -(f.b_gs + f.b_loss), f.b_loss],
-            [0.0, 0.0, -1.0 / self.tau_s],
+            [j[0][0], 0.0, 0.0, 0.0],
+            [f.b_gs, -(f.b_gs + f.b_loss), f.b_loss, 0.0],
+            [0.0, 0.0, -tb, tb],
+            [0.0, 0.0, 0.0, th],
         ]
     }
 }
@@ -399,48 +436,51 @@ mod tests {
         assert!(f[0].abs() < 1e-6 && f[1].abs() < 1e-9, "{f:?}");
     }
 
-    fn bulk() -> BulkMode {
-        BulkMode {
-            tau_s: 30.0,
-            k_per_w: 4.0,
-            flow_exponent: 0.2,
+    fn slow(tau_s: f64, k_per_w: f64, flow_exponent: f64) -> SlowMode {
+        SlowMode {
+            tau_s,
+            k_per_w,
+            flow_exponent,
         }
     }
 
     #[test]
-    fn bulk_jacobian_matches_central_differences() {
-        for &(p, q, d, x) in &[
-            (3.0, 1.0, 4.0, [340.0, 310.0, 300.0]),
-            (8.0, 6.0, 7.0, [420.0, 330.0, 320.0]),
-        ] {
-            let c = BulkCoefficients::new(
-                &Constants::default(),
-                &bulk(),
-                Inputs {
-                    power_w: p,
-                    flow_slm: q,
-                },
-                d,
-            );
-            let jac = StiffSystem::jacobian(&c, x);
-            for j in 0..3 {
-                let h = 1e-4;
-                let (mut xp, mut xm) = (x, x);
-                xp[j] += h;
-                xm[j] -= h;
-                let (fp, fm) = (c.derivative(xp), c.derivative(xm));
-                for i in 0..3 {
-                    let fd = (fp[i] - fm[i]) / (2.0 * h);
-                    let scale = fd.abs().max(1.0);
-                    assert!(
-                        (jac[i][j] - fd).abs() / scale < 1e-6,
-                        "J[{i}][{j}] = {} but finite difference {fd}",
-                        jac[i][j]
-                    );
+    fn slow_jacobian_matches_central_differences() {
+        for holder in [slow(0.0, 0.0, 0.0), slow(300.0, 1.5, -0.5)] {
+            for &(p, q, d, x) in &[
+                (3.0, 1.0, 4.0, [340.0, 310.0, 300.0, 295.0]),
+                (8.0, 6.0, 7.0, [420.0, 330.0, 320.0, 310.0]),
+            ] {
+                let c = SlowCoefficients::new(
+                    &Constants::default(),
+                    &slow(30.0, 4.0, 0.2),
+                    &holder,
+                    Inputs {
+                        power_w: p,
+                        flow_slm: q,
+                    },
+                    d,
+                );
+                let jac = StiffSystem::jacobian(&c, x);
+                for j in 0..4 {
+                    let h = 1e-4;
+                    let (mut xp, mut xm) = (x, x);
+                    xp[j] += h;
+                    xm[j] -= h;
+                    let (fp, fm) = (c.derivative(xp), c.derivative(xm));
+                    for i in 0..4 {
+                        let fd = (fp[i] - fm[i]) / (2.0 * h);
+                        let scale = fd.abs().max(1.0);
+                        assert!(
+                            (jac[i][j] - fd).abs() / scale < 1e-6,
+                            "J[{i}][{j}] = {} but finite difference {fd}",
+                            jac[i][j]
+                        );
+                    }
                 }
+                let f = c.derivative(c.equilibrium());
+                assert!(f.iter().all(|v| v.abs() < 1e-6), "{f:?}");
             }
-            let f = c.derivative(c.equilibrium());
-            assert!(f.iter().all(|v| v.abs() < 1e-6), "{f:?}");
         }
     }
 

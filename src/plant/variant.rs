@@ -1,6 +1,6 @@
 //! Plant variants: every constant of the model, the two coefficients of the η law, an
 //! optional first-order actuator lag, and what a real jet has that the paper's model lacks (a
-//! slow bulk mode of the substrate, an input dead time, a smooth power saturation and an offset
+//! slow bulk mode of the substrate and a slower one of its holder, an input dead time, a smooth power saturation and an offset
 //! of the measured Ts; each off by default), read from a TOML file, so that the controllers can
 //! be tried on jets that did not produce their training data (`configs/plants/`) and a plant
 //! can be calibrated to a recording (`appj calibrate`).
@@ -9,7 +9,7 @@
 //! `shared/docs/plant-model.md`); the others keep the built-in values. An unknown key, a value
 //! that is not a number, and a non-physical value are refused with the key's name.
 
-use super::model::{BulkMode, Constants, PowerSaturation};
+use super::model::{Constants, PowerSaturation, SlowMode};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -38,7 +38,10 @@ pub struct PlantModel {
     pub actuator_lag_s: f64,
     /// The slow bulk mode of the substrate (off by default; keys `bulk_tau_s`, `bulk_k_per_w`,
     /// `bulk_flow_exponent`).
-    pub bulk: BulkMode,
+    pub bulk: SlowMode,
+    /// The slower mode of the substrate's holder (off by default, needs the bulk mode; keys
+    /// `holder_tau_s`, `holder_k_per_w`, `holder_flow_exponent`).
+    pub holder: SlowMode,
     /// Input dead time, s: a command reaches the actuators this long after it is sent (a whole
     /// number of samples in practice; 0, the default, is none). It delays P and q alike, before
     /// the saturation and the actuator lag.
@@ -109,6 +112,9 @@ struct PlantTable {
     bulk_tau_s: f64,
     bulk_k_per_w: f64,
     bulk_flow_exponent: f64,
+    holder_tau_s: f64,
+    holder_k_per_w: f64,
+    holder_flow_exponent: f64,
     dead_time_s: f64,
     power_sat_w: f64,
     power_sat_slope_w_per_slm: f64,
@@ -208,6 +214,9 @@ impl PlantModel {
             bulk_tau_s: self.bulk.tau_s,
             bulk_k_per_w: self.bulk.k_per_w,
             bulk_flow_exponent: self.bulk.flow_exponent,
+            holder_tau_s: self.holder.tau_s,
+            holder_k_per_w: self.holder.k_per_w,
+            holder_flow_exponent: self.holder.flow_exponent,
             dead_time_s: self.dead_time_s,
             power_sat_w: self.power_saturation.power_w,
             power_sat_slope_w_per_slm: self.power_saturation.slope_w_per_slm,
@@ -236,10 +245,15 @@ impl PlantModel {
                 eta_gain: t.eta_gain,
             },
             actuator_lag_s: t.actuator_lag_s,
-            bulk: BulkMode {
+            bulk: SlowMode {
                 tau_s: t.bulk_tau_s,
                 k_per_w: t.bulk_k_per_w,
                 flow_exponent: t.bulk_flow_exponent,
+            },
+            holder: SlowMode {
+                tau_s: t.holder_tau_s,
+                k_per_w: t.holder_k_per_w,
+                flow_exponent: t.holder_flow_exponent,
             },
             dead_time_s: t.dead_time_s,
             power_saturation: PowerSaturation {
@@ -299,19 +313,33 @@ impl PlantModel {
         if !(lag.is_finite() && (0.0..=60.0).contains(&lag)) {
             return Err(("actuator_lag_s", lag, "must be in [0, 60] s"));
         }
-        let b = &self.bulk;
-        if !(b.tau_s.is_finite() && (0.0..=3600.0).contains(&b.tau_s)) {
+        let slow = [
+            (
+                &self.bulk,
+                ["bulk_tau_s", "bulk_k_per_w", "bulk_flow_exponent"],
+            ),
+            (
+                &self.holder,
+                ["holder_tau_s", "holder_k_per_w", "holder_flow_exponent"],
+            ),
+        ];
+        for (m, [tau, k, e]) in slow {
+            if !(m.tau_s.is_finite() && (0.0..=36_000.0).contains(&m.tau_s)) {
+                return Err((tau, m.tau_s, "must be in [0, 36000] s (0: no such mode)"));
+            }
+            if !(m.k_per_w.is_finite() && (0.0..=100.0).contains(&m.k_per_w)) {
+                return Err((k, m.k_per_w, "must be in [0, 100] K/W"));
+            }
+            if !(m.flow_exponent.is_finite() && m.flow_exponent.abs() <= 3.0) {
+                return Err((e, m.flow_exponent, "must be in [-3, 3]"));
+            }
+        }
+        if self.holder.is_on() && !self.bulk.is_on() {
             return Err((
-                "bulk_tau_s",
-                b.tau_s,
-                "must be in [0, 3600] s (0: no bulk mode)",
+                "holder_tau_s",
+                self.holder.tau_s,
+                "a holder mode needs the bulk mode (bulk_tau_s > 0)",
             ));
-        }
-        if !(b.k_per_w.is_finite() && (0.0..=100.0).contains(&b.k_per_w)) {
-            return Err(("bulk_k_per_w", b.k_per_w, "must be in [0, 100] K/W"));
-        }
-        if !(b.flow_exponent.is_finite() && b.flow_exponent.abs() <= 3.0) {
-            return Err(("bulk_flow_exponent", b.flow_exponent, "must be in [-3, 3]"));
         }
         let dead = self.dead_time_s;
         if !(dead.is_finite() && (dead == 0.0 || (1e-3..=10.0).contains(&dead))) {
@@ -397,6 +425,8 @@ mod tests {
             ("bulk_tau_s = -1.0\n", "bulk_tau_s"),
             ("bulk_k_per_w = -2.0\n", "bulk_k_per_w"),
             ("bulk_flow_exponent = 9.0\n", "bulk_flow_exponent"),
+            ("holder_tau_s = 300.0\n", "holder_tau_s"),
+            ("bulk_tau_s = 9.0\nholder_k_per_w = nan\n", "holder_k_per_w"),
             ("dead_time_s = -0.5\n", "dead_time_s"),
             ("power_sat_w = -3.0\n", "power_sat_w"),
             ("power_sat_width_w = 0.0\n", "power_sat_width_w"),
