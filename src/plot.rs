@@ -95,6 +95,12 @@ fn draw_svg(
     if dose {
         panels.push(("CEM min", |r| r.cem_min, None));
     }
+    // A signal no run has (Tg of a jet that measures Ts only) gets no panel.
+    panels.retain(|(_, value, _)| {
+        series
+            .iter()
+            .any(|s| s.rows.iter().any(|r| value(r).is_finite()))
+    });
     let root = SVGBackend::new(path, (900, 190 * panels.len() as u32)).into_drawing_area();
     root.fill(&WHITE)?;
     let root = root.titled(title, ("sans-serif", 20))?;
