@@ -136,6 +136,11 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Fit a plant variant to a recording by the free-run simulation error of its Ts (the
+    /// model's constants that shape Ts, a slow bulk mode, the dead time, a power saturation
+    /// and an offset), report the fit on the held-out end of the recording and on other
+    /// recordings, and write the variant (TOML) and a figure of measured against simulated Ts.
+    Calibrate(CalibrateArgs),
     /// Run the fleet's Zenoh router: the plant, controller and monitor nodes of every jet, on
     /// any host, connect to it as clients (configs/zenoh/client.json5).
     Router(RouterArgs),
@@ -645,6 +650,150 @@ fn dashboard(a: DashboardArgs) -> Result<()> {
 }
 
 #[derive(Args)]
+struct CalibrateArgs {
+    /// The recording to fit (a time series as `appj identify` or `appj gen-data` write it).
+    #[arg(long)]
+    data: PathBuf,
+    /// Write the calibrated variant here (TOML, with a comment on its source and fit);
+    /// nothing is written when the calibration fails.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// The fraction at the end of the recording held out of the fit and scored.
+    #[arg(long, default_value_t = 0.3)]
+    held_out: f64,
+    /// Draw measured against simulated Ts (and the inputs) over the whole recording (SVG).
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// Other recordings to score the calibrated variant on (the whole of each).
+    #[arg(long, num_args = 1..)]
+    also: Vec<PathBuf>,
+    /// Samples left out at the start of the recording (before the jet was lit, say).
+    #[arg(long, default_value_t = 0)]
+    skip: usize,
+    /// Also print the calibration and the scores as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+fn calibrate(a: CalibrateArgs) -> Result<()> {
+    use crate::calibrate::{self as cal, CalibrationSettings};
+    use crate::data::TimeSeries;
+    let ts = TimeSeries::load(&a.data)?;
+    // Every file is read before the fit, so that a bad one fails before anything is written.
+    let others = a
+        .also
+        .iter()
+        .map(|p| Ok((p, TimeSeries::load(p)?)))
+        .collect::<Result<Vec<_>>>()?;
+    let settings = CalibrationSettings {
+        held_out: a.held_out,
+        skip: a.skip,
+        ..CalibrationSettings::default()
+    };
+    eprintln!(
+        "calibrate: fitting {} ({} samples at {} s) ...",
+        a.data.display(),
+        ts.len(),
+        ts.meta.sample_time_s
+    );
+    let c = cal::calibrate(&ts, &settings)?;
+    let mut rows = vec![
+        ("fit part".to_owned(), c.fit),
+        (
+            "held-out, continued from the fit part".to_owned(),
+            c.held_out,
+        ),
+        ("held-out, started afresh".to_owned(), c.held_out_restarted),
+    ];
+    for (path, other) in &others {
+        let sim = cal::simulate(&c.model, other, 0..other.len())?;
+        rows.push((path.display().to_string(), sim.score(other, 0..other.len())));
+    }
+    crate::outln!(
+        "{}: fit part samples {}-{}, held-out {}-{}, dead time {} sample(s); {} simulations in {:.1} s",
+        a.data.display(),
+        c.fit_range.start,
+        c.fit_range.end - 1,
+        c.held_out_range.start,
+        c.held_out_range.end - 1,
+        c.dead_samples,
+        c.simulations,
+        c.seconds
+    )?;
+    crate::outln!(
+        "| free run | samples | RMSE °C | BFR % |
+|---|---|---|---|"
+    )?;
+    for (name, s) in &rows {
+        crate::outln!(
+            "| {name} | {} | {:.3} | {:.1} |",
+            s.samples,
+            s.rmse_c,
+            s.bfr_percent
+        )?;
+    }
+    let fitted: Vec<String> = c
+        .fitted
+        .iter()
+        .map(|(k, v)| format!("{k} = {v:.6}"))
+        .collect();
+    crate::outln!("fitted: {}", fitted.join(", "))?;
+    let trials: Vec<String> = c
+        .dead_time_trials
+        .iter()
+        .map(|(n, r)| format!("{n}: {r:.3} °C"))
+        .collect();
+    crate::outln!(
+        "fit part RMSE by dead time (samples): {}",
+        trials.join(", ")
+    )?;
+    if a.json {
+        let json = serde_json::json!({
+            "calibration": &c,
+            "scores": rows.iter().map(|(n, s)| serde_json::json!({"on": n, "score": s})).collect::<Vec<_>>(),
+        });
+        crate::outln!("{}", serde_json::to_string_pretty(&json)?)?;
+    }
+    if let Some(out) = &a.out {
+        let mut header = vec![
+            format!(
+                "Calibrated by `appj calibrate --data {}{}` to that recording ({}, {} samples at {} s).",
+                a.data.display(),
+                if a.skip > 0 { format!(" --skip {}", a.skip) } else { String::new() },
+                ts.meta.source,
+                ts.len(),
+                ts.meta.sample_time_s
+            ),
+        ];
+        for (name, s) in rows.iter().skip(3) {
+            header.push(format!(
+                "On {name}: free-run RMSE {:.3} °C, BFR {:.1} % ({} samples).",
+                s.rmse_c, s.bfr_percent, s.samples
+            ));
+        }
+        if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        std::fs::write(out, cal::variant_toml(&c, &header))
+            .with_context(|| format!("writing {}", out.display()))?;
+        eprintln!("wrote {}", out.display());
+    }
+    if let Some(path) = &a.plot {
+        let sim = cal::simulate(&c.model, &ts, c.fit_range.start..ts.len())?;
+        let title = format!(
+            "{}: fit to {:.0} s, held out after (BFR {:.1} % / {:.1} %)",
+            a.data.display(),
+            c.fit_range.end as f64 * ts.meta.sample_time_s,
+            c.fit.bfr_percent,
+            c.held_out.bfr_percent
+        );
+        cal::plot(path, &title, &ts, &sim)?;
+        eprintln!("drew {}", path.display());
+    }
+    Ok(())
+}
+
+#[derive(Args)]
 struct PlotArgs {
     /// The CSV trace.
     file: PathBuf,
@@ -1115,6 +1264,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Floor { files, json } => floor(&files, json)?,
         Command::Dashboard(a) => dashboard(a)?,
         Command::Plot(a) => plot(a)?,
+        Command::Calibrate(a) => calibrate(a)?,
         Command::Summary { file } => {
             let summary = crate::node::monitor::summarize(&file)?;
             crate::outln!("{}", serde_json::to_string_pretty(&summary)?)?;

@@ -2,6 +2,7 @@
 //!
 //! The core library behind the `appj` tools and the two daemons:
 //! - [`plant`]: the simulated jet (model, integrator, noise, distance profiles, thermal dose);
+//! - [`calibrate`]: a plant variant fitted to a recording by its free-run error (`appj calibrate`);
 //! - [`limits`]: the input and output constraints of the paper's Table I;
 //! - [`scenario`]: the fixed experiments of `shared/docs/scenarios.md`;
 //! - [`schedule`]: the `start_s:value,…` syntax of distance profiles and reference schedules;
@@ -27,6 +28,7 @@
 // Not in the unit-test build: see the module's documentation.
 #[cfg(not(test))]
 pub mod app;
+pub mod calibrate;
 pub mod cli;
 pub mod control;
 pub mod data;

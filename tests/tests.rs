@@ -2,6 +2,7 @@
 
 mod access_control;
 mod bridge;
+mod calibrate;
 mod closed_loop;
 mod dashboard;
 mod dashboard_browser;
