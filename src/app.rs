@@ -137,8 +137,8 @@ enum Command {
         json: bool,
     },
     /// Fit a plant variant to a recording by the free-run simulation error of its Ts (the
-    /// model's constants that shape Ts, a slow bulk mode, the dead time, a power saturation
-    /// and an offset), report the fit on the held-out end of the recording and on other
+    /// model's constants that shape Ts, the substrate's slow bulk and holder modes, the dead
+    /// time, a power saturation and an offset), report the fit on the held-out end of the recording and on other
     /// recordings, and write the variant (TOML) and a figure of measured against simulated Ts.
     Calibrate(CalibrateArgs),
     /// Run the fleet's Zenoh router: the plant, controller and monitor nodes of every jet, on

@@ -368,7 +368,7 @@ pub struct Calibration {
     pub model: PlantModel,
     /// The dead time chosen, samples.
     pub dead_samples: usize,
-    /// The fit part's samples and the held-out part's.
+    /// The fit part's samples (after the skipped ones).
     pub fit_range: Range<usize>,
     /// The held-out samples (the recording's end).
     pub held_out_range: Range<usize>,
@@ -403,7 +403,8 @@ struct Problem<'a> {
     knobs: Vec<Knob>,
     theta: DVector<f64>,
     residuals: Option<DVector<f64>>,
-    simulations: usize,
+    /// Simulations run (a cell: the trait computes the Jacobian through `&self`).
+    simulations: std::cell::Cell<usize>,
 }
 
 /// The forward-difference step of the Jacobian, in the transformed parameters (0.1 % of a
@@ -434,8 +435,8 @@ impl Problem<'_> {
         )
     }
 
-    fn residuals_at(&mut self, theta: &DVector<f64>) -> Option<DVector<f64>> {
-        self.simulations += 1;
+    fn residuals_at(&self, theta: &DVector<f64>) -> Option<DVector<f64>> {
+        self.simulations.set(self.simulations.get() + 1);
         let m = self.model(theta);
         let sim = simulate(&m, self.ts, self.range.clone()).ok()?;
         let r: Vec<f64> = self
@@ -470,31 +471,15 @@ impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_> {
 
     fn jacobian(&self) -> Option<DMatrix<f64>> {
         let r0 = self.residuals.as_ref()?;
-        // The trait takes `&self`; the simulations are counted on a copy of the problem.
-        let mut probe = Problem {
-            ts: self.ts,
-            range: self.range.clone(),
-            base: self.base,
-            knobs: self.knobs.clone(),
-            theta: self.theta.clone(),
-            residuals: None,
-            simulations: 0,
-        };
         let mut jac = DMatrix::zeros(r0.len(), self.theta.len());
         for j in 0..self.theta.len() {
             let mut t = self.theta.clone();
             t[j] += JACOBIAN_STEP;
-            let r = probe.residuals_at(&t)?;
+            let r = self.residuals_at(&t)?;
             jac.set_column(j, &((r - r0) / JACOBIAN_STEP));
         }
-        JACOBIAN_SIMULATIONS.with(|c| c.set(c.get() + probe.simulations));
         Some(jac)
     }
-}
-
-thread_local! {
-    /// Simulations run for Jacobians on this thread (the trait's `&self` cannot count them).
-    static JACOBIAN_SIMULATIONS: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
 }
 
 /// The fit part and the held-out part of a recording of `n` samples.
@@ -529,11 +514,9 @@ fn first_guess(
     flows.sort_by(f64::total_cmp);
     let median = |v: &[f64]| v[v.len() / 2];
     let (p, q) = (median(&powers), median(&flows));
-    let d = median(&{
-        let mut d = ts.d[fit.clone()].to_vec();
-        d.sort_by(f64::total_cmp);
-        d
-    });
+    let mut distances = ts.d[fit.clone()].to_vec();
+    distances.sort_by(f64::total_cmp);
+    let d = median(&distances);
     let mut m = *start;
     m.dead_time_s = dead_samples as f64 * ts.meta.sample_time_s;
     m.power_saturation.power_w = powers[powers.len() * 3 / 4].max(0.1);
@@ -642,11 +625,10 @@ pub fn calibrate(
             theta: Problem::theta_of(&knobs, &start),
             knobs: knobs.clone(),
             residuals: None,
-            simulations: 0,
+            simulations: std::cell::Cell::new(0),
         };
         let theta0 = problem.theta.clone();
         problem.set_params(&theta0);
-        JACOBIAN_SIMULATIONS.with(|c| c.set(0));
         // The crate's patience counts residual evaluations, in units of (knobs + 1).
         let patience = settings.max_iterations.div_ceil(knobs.len() + 1).max(1);
         let (problem, report) = LevenbergMarquardt::new()
@@ -654,7 +636,7 @@ pub fn calibrate(
             .with_xtol(1e-7)
             .with_patience(patience)
             .minimize(problem);
-        simulations += problem.simulations + JACOBIAN_SIMULATIONS.with(|c| c.get());
+        simulations += problem.simulations.get();
         let model = problem.model(&problem.theta);
         let sim = simulate(&model, ts, fit_range.clone())?;
         let rmse = sim.score(ts, fit_range.clone()).rmse_c;

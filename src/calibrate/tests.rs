@@ -57,8 +57,8 @@ fn calibration_recovers_the_variant_it_was_simulated_from() {
     let ts = recording(&truth, 1400, 7);
     let cal = calibrate(&ts, &CalibrationSettings::default()).unwrap();
     eprintln!(
-        "{} simulations in {:.1} s; trials {:?}; {}",
-        cal.simulations, cal.seconds, cal.dead_time_trials, cal.termination
+        "{} simulations in {:.1} s; trials {:?}; {}; fitted {:?}",
+        cal.simulations, cal.seconds, cal.dead_time_trials, cal.termination, cal.fitted
     );
     assert_eq!(cal.dead_samples, 1, "{:?}", cal.dead_time_trials);
     assert_eq!(cal.model.dead_time_s, truth.dead_time_s);
