@@ -227,3 +227,53 @@ fn a_ts_only_model_is_trained_evaluated_and_refused_by_the_controllers_by_name()
     );
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+#[test]
+fn the_shipped_calibrated_variants_free_run_their_recordings_as_their_headers_say() {
+    use appj::data::lab::{self, LabCsvOptions};
+    let Some(dir) = recordings() else { return };
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    // (variant, recording, how it was read, samples skipped, held-out BFR of its header).
+    let cases = [
+        (
+            "mesbah-2022",
+            "appj_mesbah_2022-09-22_ol.csv",
+            None,
+            0,
+            78.8,
+        ),
+        (
+            "mesbah-2020",
+            "appj_mesbah_2020-12-07_grid.csv",
+            None,
+            3,
+            84.0,
+        ),
+        (
+            "mesbah-2019-glass",
+            "appj_mesbah_2019-10-16_ol_glass.csv",
+            Some(1.3),
+            0,
+            69.5,
+        ),
+    ];
+    for (variant, file, resample_s, skip, bfr) in cases {
+        let path = root.join(format!("configs/plants/calibrated/{variant}.toml"));
+        let model = appj::plant::PlantModel::load(&path).unwrap();
+        let options = LabCsvOptions {
+            resample_s,
+            distance_mm: Some(4.0),
+            ..LabCsvOptions::default()
+        };
+        let ts = lab::read(&dir.join(file), &options).unwrap();
+        let n = ts.len();
+        let cut = n - ((n - skip) as f64 * 0.3).round() as usize;
+        let sim = appj::calibrate::simulate(&model, &ts, skip..n).unwrap();
+        let score = sim.score(&ts, cut..n);
+        assert!(
+            (score.bfr_percent - bfr).abs() < 0.15,
+            "{variant}: held-out BFR {:.2} %, its header says {bfr} %",
+            score.bfr_percent
+        );
+    }
+}

@@ -17,11 +17,13 @@ mod arx;
 mod lti;
 #[cfg(feature = "train")]
 mod neural;
+mod plant;
 
 pub use arx::ArxPredictor;
 pub use lti::LtiPredictor;
 #[cfg(feature = "train")]
 pub use neural::NeuralRecordingPredictor;
+pub use plant::CalibratedPlantPredictor;
 
 use crate::data::TimeSeries;
 use serde::Serialize;
@@ -153,10 +155,11 @@ pub struct PredictorClass {
     pub fit: fn(&TimeSeries) -> Result<Box<dyn RecordingPredictor>, PredictBenchError>,
 }
 
-/// The classes this module knows, in the order of the table; with `neural`, also the HyperDNN
-/// and the DNN trained from scratch (minutes per file, where the others take milliseconds).
-pub fn classes(neural: bool) -> Vec<PredictorClass> {
-    let linear = [
+/// The classes this module knows, in the order of the table: the fast ones by default
+/// ([`DEFAULT_CLASSES`]); the calibrated plant and the networks take seconds to minutes per
+/// file.
+pub fn all_classes() -> Vec<PredictorClass> {
+    let mut out = vec![
         PredictorClass {
             name: "arx3-sat",
             fit: |ts| Ok(Box::new(ArxPredictor::fit(ts)?)),
@@ -165,15 +168,43 @@ pub fn classes(neural: bool) -> Vec<PredictorClass> {
             name: "subspace-lti",
             fit: |ts| Ok(Box::new(LtiPredictor::fit(ts)?)),
         },
+        PredictorClass {
+            name: "calibrated-plant",
+            fit: |ts| Ok(Box::new(CalibratedPlantPredictor::fit(ts)?)),
+        },
     ];
-    linear.into_iter().chain(neural_classes(neural)).collect()
+    out.extend(neural_classes());
+    out
+}
+
+/// The classes `appj predict-bench` runs unless told otherwise.
+pub const DEFAULT_CLASSES: [&str; 2] = ["arx3-sat", "subspace-lti"];
+
+/// The classes named in `names` (`all` for every one), in the table's order; an unknown name
+/// is refused with the list of known ones.
+pub fn classes(names: &[String]) -> Result<Vec<PredictorClass>, PredictBenchError> {
+    let all = all_classes();
+    if names.iter().any(|n| n == "all") {
+        return Ok(all);
+    }
+    if let Some(bad) = names
+        .iter()
+        .find(|n| !all.iter().any(|c| c.name == n.as_str()))
+    {
+        let known: Vec<&str> = all.iter().map(|c| c.name).collect();
+        return Err(PredictBenchError::Data(format!(
+            "no predictor class {bad}; known: {}, all",
+            known.join(", ")
+        )));
+    }
+    Ok(all
+        .into_iter()
+        .filter(|c| names.iter().any(|n| n == c.name))
+        .collect())
 }
 
 #[cfg(feature = "train")]
-fn neural_classes(neural: bool) -> Vec<PredictorClass> {
-    if !neural {
-        return Vec::new();
-    }
+fn neural_classes() -> Vec<PredictorClass> {
     vec![
         PredictorClass {
             name: "hyperdnn-c3",
@@ -194,7 +225,7 @@ fn neural_classes(neural: bool) -> Vec<PredictorClass> {
 
 /// Without the training stack, no network can be trained here.
 #[cfg(not(feature = "train"))]
-fn neural_classes(_neural: bool) -> Vec<PredictorClass> {
+fn neural_classes() -> Vec<PredictorClass> {
     Vec::new()
 }
 
@@ -353,7 +384,12 @@ pub(crate) mod tests {
         let a = two_mode_series(400, 0.0);
         let mut b = a.clone();
         b.meta.sample_time_s = 1.0;
-        let err = run(&[("a".into(), a), ("b".into(), b)], &classes(false), 0.3).unwrap_err();
+        let err = run(
+            &[("a".into(), a), ("b".into(), b)],
+            &classes(&["arx3-sat".into()]).unwrap(),
+            0.3,
+        )
+        .unwrap_err();
         assert!(err.to_string().contains("resample"), "{err}");
     }
 }
