@@ -758,7 +758,7 @@ fn calibrate(a: CalibrateArgs) -> Result<()> {
         skip: a.skip,
         ..CalibrationSettings::default()
     };
-    eprintln!(
+    crate::note!(
         "calibrate: fitting {} ({} samples at {} s) ...",
         a.data.display(),
         ts.len(),
@@ -844,7 +844,7 @@ fn calibrate(a: CalibrateArgs) -> Result<()> {
         }
         std::fs::write(out, cal::variant_toml(&c, &header))
             .with_context(|| format!("writing {}", out.display()))?;
-        eprintln!("wrote {}", out.display());
+        crate::note!("wrote {}", out.display());
     }
     if let Some(path) = &a.plot {
         let sim = cal::simulate(&c.model, &ts, c.fit_range.start..ts.len())?;
@@ -856,7 +856,7 @@ fn calibrate(a: CalibrateArgs) -> Result<()> {
             c.held_out.bfr_percent
         );
         cal::plot(path, &title, &ts, &sim)?;
-        eprintln!("drew {}", path.display());
+        crate::note!("drew {}", path.display());
     }
     Ok(())
 }
