@@ -179,25 +179,32 @@ impl HankelData {
 mod tests {
     use super::*;
     use crate::data::TimeSeriesMeta;
+    use crate::signals::OutputSet;
 
-    #[test]
-    fn columns_hold_the_right_samples() {
-        // Encode the sample index in every signal so each entry names its source.
-        let n = 30;
-        let ts = TimeSeries {
+    /// `n` samples with the sample index encoded in every signal, so that each entry of a
+    /// column names its source: P = k, q = 100 + k, Ts = 200 + k, Tg = 300 + k, d = 400 + k.
+    fn indexed(n: usize, outputs: OutputSet) -> TimeSeries {
+        let ny = outputs.len();
+        TimeSeries {
             meta: TimeSeriesMeta {
                 sample_time_s: 0.5,
                 source: "test".into(),
                 generator: serde_json::Value::Null,
-                outputs: Default::default(),
+                outputs,
             },
             u: (0..n).map(|k| [k as f64, 100.0 + k as f64]).collect(),
             y: (0..n)
-                .map(|k| vec![200.0 + k as f64, 300.0 + k as f64])
+                .map(|k| vec![200.0 + k as f64, 300.0 + k as f64][..ny].to_vec())
                 .collect(),
             d: (0..n).map(|k| 400.0 + k as f64).collect(),
             breaks: vec![],
-        };
+        }
+    }
+
+    #[test]
+    fn columns_hold_the_right_samples() {
+        let n = 30;
+        let ts = indexed(n, OutputSet::ts_tg());
         let h = Horizons::default();
         let hd = HankelData::build(&ts, h).unwrap();
         assert_eq!(hd.len(), n - 5 - 10 + 1);
@@ -229,19 +236,7 @@ mod tests {
 
     #[test]
     fn one_output_stacks_ts_alone() {
-        let n = 30;
-        let ts = TimeSeries {
-            meta: TimeSeriesMeta {
-                sample_time_s: 0.5,
-                source: "test".into(),
-                generator: serde_json::Value::Null,
-                outputs: crate::signals::OutputSet::ts_only(),
-            },
-            u: (0..n).map(|k| [k as f64, 100.0 + k as f64]).collect(),
-            y: (0..n).map(|k| vec![200.0 + k as f64]).collect(),
-            d: (0..n).map(|k| 400.0 + k as f64).collect(),
-            breaks: vec![],
-        };
+        let ts = indexed(30, OutputSet::ts_only());
         let h = Horizons::default();
         let dims = h.dims(1);
         let hd = HankelData::build(&ts, h).unwrap();

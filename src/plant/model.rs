@@ -408,23 +408,30 @@ mod tests {
             (1.5, 2.5, 2.0, [300.0, 296.0]),
         ] {
             let c = coefficients(p, q, d);
-            let jac = c.jacobian(x);
-            for j in 0..2 {
-                let h = 1e-4;
-                let mut xp = x;
-                let mut xm = x;
-                xp[j] += h;
-                xm[j] -= h;
-                let (fp, fm) = (c.derivative(xp), c.derivative(xm));
-                for i in 0..2 {
-                    let fd = (fp[i] - fm[i]) / (2.0 * h);
-                    let scale = fd.abs().max(1.0);
-                    assert!(
-                        (jac[i][j] - fd).abs() / scale < 1e-6,
-                        "J[{i}][{j}] = {} but finite difference {fd}",
-                        jac[i][j]
-                    );
-                }
+            assert_jacobian_matches(|x| c.derivative(x), c.jacobian(x), x);
+        }
+    }
+
+    /// `jac` against central differences of `f` at `x` (step 1e-4 K, relative 1e-6).
+    fn assert_jacobian_matches<const N: usize>(
+        f: impl Fn([f64; N]) -> [f64; N],
+        jac: [[f64; N]; N],
+        x: [f64; N],
+    ) {
+        for j in 0..N {
+            let h = 1e-4;
+            let (mut xp, mut xm) = (x, x);
+            xp[j] += h;
+            xm[j] -= h;
+            let (fp, fm) = (f(xp), f(xm));
+            for i in 0..N {
+                let fd = (fp[i] - fm[i]) / (2.0 * h);
+                let scale = fd.abs().max(1.0);
+                assert!(
+                    (jac[i][j] - fd).abs() / scale < 1e-6,
+                    "J[{i}][{j}] = {} but finite difference {fd}",
+                    jac[i][j]
+                );
             }
         }
     }
@@ -461,23 +468,7 @@ mod tests {
                     },
                     d,
                 );
-                let jac = StiffSystem::jacobian(&c, x);
-                for j in 0..4 {
-                    let h = 1e-4;
-                    let (mut xp, mut xm) = (x, x);
-                    xp[j] += h;
-                    xm[j] -= h;
-                    let (fp, fm) = (c.derivative(xp), c.derivative(xm));
-                    for i in 0..4 {
-                        let fd = (fp[i] - fm[i]) / (2.0 * h);
-                        let scale = fd.abs().max(1.0);
-                        assert!(
-                            (jac[i][j] - fd).abs() / scale < 1e-6,
-                            "J[{i}][{j}] = {} but finite difference {fd}",
-                            jac[i][j]
-                        );
-                    }
-                }
+                assert_jacobian_matches(|x| c.derivative(x), StiffSystem::jacobian(&c, x), x);
                 let f = c.derivative(c.equilibrium());
                 assert!(f.iter().all(|v| v.abs() < 1e-6), "{f:?}");
             }
