@@ -179,7 +179,7 @@ enum Command {
         json: bool,
         /// The predictor classes, comma-separated: arx3-sat, subspace-lti, calibrated-plant
         /// (`appj calibrate` on the training part, about 30 s per file), hyperdnn-c3 and dnn-c3
-        /// (trained from scratch, about 1.5 minutes per file), or all.
+        /// (trained from scratch, about 15 s each per file), or all.
         #[arg(long, value_delimiter = ',', default_values_t = crate::predict_bench::DEFAULT_CLASSES.map(String::from))]
         classes: Vec<String>,
     },

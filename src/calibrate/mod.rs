@@ -289,16 +289,17 @@ impl Simulation {
                 bfr_percent: f64::NAN,
             };
         }
-        let mean = ks.iter().map(|&k| ts.y[k][0]).sum::<f64>() / n as f64;
-        let err: f64 = ks
+        let measured: Vec<f64> = ks.iter().map(|&k| ts.y[k][0]).collect();
+        let simulated: Vec<f64> = ks.iter().map(|&k| self.ts_c[k]).collect();
+        let err: f64 = measured
             .iter()
-            .map(|&k| (ts.y[k][0] - self.ts_c[k]).powi(2))
+            .zip(&simulated)
+            .map(|(y, s)| (y - s).powi(2))
             .sum();
-        let spread: f64 = ks.iter().map(|&k| (ts.y[k][0] - mean).powi(2)).sum();
         Score {
             samples: n,
             rmse_c: (err / n as f64).sqrt(),
-            bfr_percent: 100.0 * (1.0 - (err / spread).sqrt()),
+            bfr_percent: crate::nn::metrics::fit_rate_percent(&measured, &simulated),
         }
     }
 }

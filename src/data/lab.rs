@@ -644,4 +644,30 @@ mod tests {
         let bad: Result<LabCsvOptions, _> = toml::from_str("resample = 0.5");
         assert!(bad.unwrap_err().to_string().contains("resample"));
     }
+
+    #[test]
+    fn a_map_beside_the_file_is_read_wherever_a_recording_is() {
+        let dir = std::env::temp_dir().join(format!("appj-lab-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let csv = dir.join("rec.csv");
+        std::fs::write(&csv, REGULAR).unwrap();
+        // Without a map: no distance column, none declared.
+        let err = TimeSeries::load(&csv).unwrap_err().to_string();
+        assert!(err.contains("declare the recording's distance"), "{err}");
+        std::fs::write(
+            dir.join("rec.lab.toml"),
+            "distance_mm = 3.0\n[columns]\nts = \"ts_c\"\n",
+        )
+        .unwrap();
+        let ts = TimeSeries::load(&csv).unwrap();
+        assert_eq!(ts.d, vec![3.0; 3]);
+        assert_eq!(ts.meta.outputs, OutputSet::ts_only());
+        std::fs::write(dir.join("rec.lab.toml"), "distance = 3.0\n").unwrap();
+        let err = TimeSeries::load(&csv).unwrap_err().to_string();
+        assert!(
+            err.contains("rec.lab.toml") && err.contains("distance"),
+            "{err}"
+        );
+        std::fs::remove_dir_all(dir).unwrap();
+    }
 }

@@ -46,15 +46,22 @@ pub struct Metrics {
     pub test_columns: usize,
 }
 
-/// Best fit rate of `pred` against `truth`, %.
+/// Best fit rate of `pred` against `truth`, % (0 for a prediction no better than the mean of
+/// `truth`, or for a constant `truth`): the metrics of the paper, which clip it at 0.
 pub fn bfr_percent(truth: &[f64], pred: &[f64]) -> f64 {
+    fit_rate_percent(truth, pred).max(0.0)
+}
+
+/// `100 (1 − ‖truth − pred‖ / ‖truth − mean(truth)‖)`, %, not clipped: a free run worse than
+/// the mean is negative, and by how much is worth reporting (0 for a constant `truth`).
+pub fn fit_rate_percent(truth: &[f64], pred: &[f64]) -> f64 {
     let mean = truth.iter().sum::<f64>() / truth.len().max(1) as f64;
     let err: f64 = truth.iter().zip(pred).map(|(y, p)| (y - p).powi(2)).sum();
     let var: f64 = truth.iter().map(|y| (y - mean).powi(2)).sum();
     if var == 0.0 {
         return 0.0;
     }
-    (1.0 - (err / var).sqrt()).max(0.0) * 100.0
+    (1.0 - (err / var).sqrt()) * 100.0
 }
 
 /// Prediction metrics on `data` (scaled) with `model`'s `θ_o^LS`: `(mse °C², mse scaled,

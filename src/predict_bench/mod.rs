@@ -26,6 +26,7 @@ pub use neural::NeuralRecordingPredictor;
 pub use plant::CalibratedPlantPredictor;
 
 use crate::data::TimeSeries;
+use crate::nn::metrics::fit_rate_percent;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::ops::Range;
@@ -91,14 +92,6 @@ pub struct Score {
     pub samples: usize,
 }
 
-/// The best fit rate of `sim` against `measured`, % (100 is perfect, 0 the mean's).
-pub fn bfr_percent(measured: &[f64], sim: &[f64]) -> f64 {
-    let mean = measured.iter().sum::<f64>() / measured.len() as f64;
-    let err: f64 = measured.iter().zip(sim).map(|(y, s)| (y - s).powi(2)).sum();
-    let spread: f64 = measured.iter().map(|y| (y - mean).powi(2)).sum();
-    100.0 * (1.0 - (err / spread).sqrt())
-}
-
 /// The segments of `ts` long enough to score.
 fn scored_segments(ts: &TimeSeries) -> Vec<Range<usize>> {
     let longest = *HORIZONS.iter().max().expect("non-empty");
@@ -144,7 +137,7 @@ pub fn score(
         .zip(sq)
         .map(|(h, s)| (h.to_string(), (s / count as f64).sqrt()))
         .collect();
-    Ok((rmse, bfr_percent(&measured, &free), count))
+    Ok((rmse, fit_rate_percent(&measured, &free), count))
 }
 
 /// A predictor class: its name and how it is fitted on a training part.
@@ -376,7 +369,7 @@ pub(crate) mod tests {
         assert!(rmse.values().all(|&e| e == 0.0) && bfr == 100.0);
         let y = ts.ts_c();
         let mean = y.iter().sum::<f64>() / y.len() as f64;
-        assert!(bfr_percent(&y, &vec![mean; y.len()]).abs() < 1e-12);
+        assert!(fit_rate_percent(&y, &vec![mean; y.len()]).abs() < 1e-12);
     }
 
     #[test]
