@@ -37,6 +37,7 @@ pub mod data;
 pub mod experiment;
 pub mod fuzz;
 pub mod identify;
+pub mod jet;
 pub mod limits;
 pub mod nn;
 pub mod node;

@@ -1,7 +1,9 @@
-//! The constraints of the paper's Table I, in one place: hard input bounds and soft output
-//! bounds.
+//! The constraints of a jet, in one place: hard input bounds and soft output bounds. The
+//! paper's Table I is the default ([`JetLimits::paper`]); a jet file (`crate::jet`) gives a
+//! real jet its own (the lab's jet takes 1.5–5 W, not 1.5–8 W).
 
 use crate::plant::{Inputs, Outputs};
+use crate::signals::OutputSignal;
 use serde::{Deserialize, Serialize};
 
 /// A closed interval `[min, max]`.
@@ -93,6 +95,72 @@ impl OutputBounds {
     }
 }
 
+/// The limits of one jet: what it may be sent and where its outputs should stay. Handed to
+/// whatever drives or plans for the jet (gate, controllers, identification, dashboard) at
+/// construction, so that no part of the system holds a jet's bounds as a constant of its own.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct JetLimits {
+    /// Hard input bounds.
+    pub inputs: InputBounds,
+    /// Soft output bounds; Tg's applies only where the jet or a model has Tg.
+    pub outputs: OutputBounds,
+}
+
+impl Default for JetLimits {
+    /// Table I.
+    fn default() -> Self {
+        Self::paper()
+    }
+}
+
+impl JetLimits {
+    /// The paper's Table I: 1.5–8 W, 1–6 slm, 25–42.5 °C Ts, 20–80 °C Tg.
+    pub const fn paper() -> Self {
+        Self {
+            inputs: INPUT_BOUNDS,
+            outputs: OUTPUT_BOUNDS,
+        }
+    }
+
+    /// The bound of one output signal, if the jet has one for it (the emission intensity has
+    /// none).
+    pub fn output(&self, signal: OutputSignal) -> Option<Interval> {
+        match signal {
+            OutputSignal::Ts => Some(self.outputs.ts_c),
+            OutputSignal::Tg => Some(self.outputs.tg_c),
+            OutputSignal::Intensity => None,
+        }
+    }
+
+    /// Checks every interval is finite and not empty, and that the inputs stay physical
+    /// (power and flow positive); the error names the bound.
+    pub fn validate(&self) -> Result<(), String> {
+        let named = [
+            ("power_w", self.inputs.power_w),
+            ("flow_slm", self.inputs.flow_slm),
+            ("ts_c", self.outputs.ts_c),
+            ("tg_c", self.outputs.tg_c),
+        ];
+        for (name, i) in named {
+            if !(i.min.is_finite() && i.max.is_finite() && i.min < i.max) {
+                return Err(format!(
+                    "{name} = [{}, {}] must be two finite numbers, the first below the second",
+                    i.min, i.max
+                ));
+            }
+        }
+        for (name, i) in &named[..2] {
+            if i.min <= 0.0 {
+                return Err(format!(
+                    "{name} = [{}, {}] must stay above 0 (a jet runs at a positive power and flow)",
+                    i.min, i.max
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Distances the HyperDNN was trained on (scenarios.md, "Data for training"), mm.
 pub const DISTANCE_RANGE_MM: Interval = Interval { min: 2.0, max: 7.0 };
 
@@ -129,5 +197,21 @@ mod tests {
         );
         assert_eq!((v.power_w, v.flow_slm), (8.0, 2.0));
         assert!(INPUT_BOUNDS.contains(u) && INPUT_BOUNDS.contains(v));
+    }
+
+    #[test]
+    fn jet_limits_validate_names_the_bad_bound() {
+        assert!(JetLimits::paper().validate().is_ok());
+        let mut l = JetLimits::paper();
+        l.inputs.power_w.max = 1.0;
+        assert!(l.validate().unwrap_err().starts_with("power_w"));
+        let mut l = JetLimits::paper();
+        l.outputs.tg_c.max = f64::NAN;
+        assert!(l.validate().unwrap_err().starts_with("tg_c"));
+        let mut l = JetLimits::paper();
+        l.inputs.flow_slm = Interval { min: 0.0, max: 5.0 };
+        assert!(l.validate().unwrap_err().contains("above 0"));
+        assert_eq!(l.output(OutputSignal::Intensity), None);
+        assert_eq!(l.output(OutputSignal::Tg), Some(OUTPUT_BOUNDS.tg_c));
     }
 }

@@ -166,10 +166,14 @@ impl PlantModel {
 
     /// Reads the TOML text of a plant file; `origin` names it in errors.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, PlantFileError> {
-        let table: PlantTable = toml::from_str(text).map_err(|e| PlantFileError::Syntax {
+        let syntax = |e: toml::de::Error| PlantFileError::Syntax {
             path: origin.to_owned(),
             reason: e.to_string(),
-        })?;
+        };
+        // The jet's own keys (its outputs and limits) are `JetSpec`'s to read.
+        let mut all: toml::Table = toml::from_str(text).map_err(syntax)?;
+        all.retain(|k, _| !crate::jet::JET_KEYS.contains(&k.as_ref()));
+        let table: PlantTable = all.try_into().map_err(syntax)?;
         let model = Self::from_table(&table);
         model
             .validate()
