@@ -913,6 +913,13 @@ fn experiment(a: ExperimentArgs) -> Result<()> {
         a.reference.is_none() || a.scenario != crate::experiment::ScenarioKind::Dose,
         "--reference: the dose experiment tracks a dose, not a Ts reference"
     );
+    if let Some(reference) = &a.reference {
+        // The experiments run the paper's jet: its Ts bounds are Table I's.
+        let ts_bounds = crate::limits::JetLimits::paper().outputs.ts_c;
+        reference
+            .check_within(ts_bounds)
+            .map_err(|e| anyhow::anyhow!("--reference: {e}"))?;
+    }
     let mut specs = crate::experiment::RunSpec::for_scenario(a.scenario, a.noise, 7);
     for spec in &mut specs {
         spec.plant = plant;

@@ -94,11 +94,24 @@ pub enum Reference {
     Tracking,
 }
 
-/// References the node accepts, °C: the soft Ts bounds of Table I, since a reference outside
-/// them asks the controller to violate a constraint.
+/// References the paper's jet accepts, °C: the soft Ts bounds of Table I, since a reference
+/// outside them asks the controller to violate a constraint. Another jet's are its own Ts
+/// bounds (`JetLimits::outputs.ts_c`).
 pub const REFERENCE_RANGE_C: crate::limits::Interval = OUTPUT_BOUNDS.ts_c;
 
 impl Reference {
+    /// Checks every value the reference takes lies in `range` (the jet's Ts bounds), °C.
+    pub fn check_within(&self, range: crate::limits::Interval) -> Result<(), String> {
+        let values: Vec<f64> = match self {
+            Self::Constant(r) => vec![*r],
+            Self::Steps(steps) => steps.iter().map(|&(_, r)| r).collect(),
+            Self::Tracking => TRACKING_REFERENCE.iter().map(|&(_, r)| r).collect(),
+        };
+        values
+            .into_iter()
+            .try_for_each(|r| check_reference_c(r, range).map(|_| ()))
+    }
+
     /// The Ts reference at model time `t_s`, °C.
     pub fn at(&self, t_s: f64) -> f64 {
         match self {
@@ -109,14 +122,14 @@ impl Reference {
     }
 }
 
-/// Checks that a reference value is one the node may track.
-pub fn check_reference_c(ts_c: f64) -> Result<f64, String> {
-    if REFERENCE_RANGE_C.contains(ts_c) {
+/// Checks that a reference value is one a jet of Ts bounds `range` may track, °C.
+pub fn check_reference_c(ts_c: f64, range: crate::limits::Interval) -> Result<f64, String> {
+    if range.contains(ts_c) {
         Ok(ts_c)
     } else {
         Err(format!(
-            "reference {ts_c} °C is outside {}–{} °C (the Ts bounds)",
-            REFERENCE_RANGE_C.min, REFERENCE_RANGE_C.max
+            "reference {ts_c} °C is outside {}–{} °C (the jet's Ts bounds)",
+            range.min, range.max
         ))
     }
 }
@@ -124,7 +137,8 @@ pub fn check_reference_c(ts_c: f64) -> Result<f64, String> {
 impl std::str::FromStr for Reference {
     type Err = String;
     /// Reads `tracking`, a constant such as `39.5`, or steps `start_s:ts_c,…` such as
-    /// `0:37,30:40`.
+    /// `0:37,30:40`; each value within the range a Ts sensor can report (the jet's own bounds
+    /// are checked by [`Reference::check_within`] once the jet is known).
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         let s = s.trim();
         if s == "tracking" {
@@ -141,15 +155,23 @@ impl std::str::FromStr for Reference {
                 return Err(context("step times must be finite and increasing".into()));
             }
             for &(_, r) in &steps {
-                check_reference_c(r).map_err(context)?;
+                check_reference_c(r, plausible_ts_c()).map_err(context)?;
             }
             return Ok(Self::Steps(steps));
         }
         let r = s
             .parse::<f64>()
             .map_err(|_| context(format!("{s:?} is not a number")))?;
-        check_reference_c(r).map(Self::Constant).map_err(context)
+        check_reference_c(r, plausible_ts_c())
+            .map(Self::Constant)
+            .map_err(context)
     }
+}
+
+/// What a Ts reference can be before the jet is known, °C: what a Ts sensor can report.
+fn plausible_ts_c() -> crate::limits::Interval {
+    let (min, max) = crate::signals::OutputSignal::Ts.plausible_range();
+    crate::limits::Interval { min, max }
 }
 
 #[cfg(test)]

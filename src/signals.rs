@@ -9,6 +9,9 @@
 
 use serde::{Deserialize, Serialize};
 
+/// The most outputs a jet can have: one of each [`OutputSignal`].
+pub const MAX_OUTPUTS: usize = 3;
+
 /// One measured output of a jet.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum OutputSignal {
@@ -39,6 +42,17 @@ impl OutputSignal {
             Self::Ts => "Ts",
             Self::Tg => "Tg",
             Self::Intensity => "I",
+        }
+    }
+
+    /// The range a sensor of this signal can plausibly report; a value outside is a sensor
+    /// fault (°C for the temperatures, from a cold room to far above any plasma on skin; the
+    /// intensity is non-negative).
+    pub fn plausible_range(self) -> (f64, f64) {
+        match self {
+            Self::Ts => (-20.0, 200.0),
+            Self::Tg => (-20.0, 400.0),
+            Self::Intensity => (0.0, f64::MAX),
         }
     }
 

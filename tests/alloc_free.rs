@@ -48,7 +48,7 @@ fn control_step() {
     use appj::control::{
         ControlConfig, Objective, ObjectiveKind, PastWindow, StepRequest, StepStatus,
     };
-    use appj::plant::{Inputs, Outputs};
+    use appj::plant::Inputs;
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let config = ControlConfig::load(&root.join("configs/control.toml")).unwrap();
     let sources = ControllerSources::shipped(root);
@@ -61,23 +61,18 @@ fn control_step() {
     )
     .unwrap();
     let request = |ts_ref_c: f64| StepRequest {
-        past: PastWindow {
-            u: vec![
+        past: PastWindow::from_parts(
+            vec![
                 Inputs {
                     power_w: 3.0,
                     flow_slm: 3.0
                 };
                 5
             ],
-            y: vec![
-                Outputs {
-                    ts_c: 36.0,
-                    tg_c: 55.0
-                };
-                5
-            ],
-            d: vec![4.0; 5],
-        },
+            [36.0, 55.0].repeat(5),
+            vec![4.0; 5],
+            2,
+        ),
         objective: Objective::Tracking {
             ts_ref_c: vec![ts_ref_c; 10],
         },

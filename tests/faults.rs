@@ -327,6 +327,11 @@ impl appj::control::Controller for FailingSolver {
     fn name(&self) -> &'static str {
         "failing"
     }
+    fn outputs(&self) -> &appj::signals::OutputSet {
+        static TS_TG: std::sync::LazyLock<appj::signals::OutputSet> =
+            std::sync::LazyLock::new(appj::signals::OutputSet::ts_tg);
+        &TS_TG
+    }
     fn t_ini(&self) -> usize {
         5
     }

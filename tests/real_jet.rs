@@ -114,27 +114,39 @@ fn an_irregular_real_file_is_refused_by_line_unless_resampled() {
     );
 }
 
+/// DeePC's Hankel predictor and MPC's identified model are built from a real jet's recording,
+/// which has no Tg: they predict Ts alone and run the tracking experiment (on the simulator,
+/// another jet than the recording's: the point is the path, not the figure).
 #[test]
-fn a_ts_only_recording_is_refused_by_name_where_tg_is_needed() {
+fn deepc_and_mpc_are_built_from_a_ts_only_recording() {
     let Some(dir) = recordings() else { return };
     let f2022 = dir.join("appj_mesbah_2022-09-22_ol.csv");
-    // DeePC on the recording (its Hankel predictor models Ts and Tg today).
-    let out = appj(&[
-        "experiment",
-        "tracking",
-        "--controller",
-        "deepc",
-        "--distance-mm",
-        "4",
-        "--data",
-        f2022.to_str().unwrap(),
-    ]);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "{err}");
-    assert!(
-        err.contains("needs the outputs ts_c,tg_c") && err.contains("no tg_c"),
-        "{err}"
-    );
+    let out_dir = crate::support::tempdir("ts-only-deepc");
+    for controller in ["deepc", "mpc"] {
+        let run = out_dir.join(controller);
+        let out = appj(&[
+            "experiment",
+            "tracking",
+            "--controller",
+            controller,
+            "--distance-mm",
+            "4",
+            "--data",
+            f2022.to_str().unwrap(),
+            "--out",
+            run.to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{controller}: {err}");
+        let results: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join("results.json")).unwrap())
+                .unwrap();
+        let r = &results[0];
+        assert_eq!(r["controller"], controller);
+        assert!(r["rmse_c"].as_f64().is_some_and(f64::is_finite), "{r}");
+        assert_eq!(r["fallbacks"], 0, "{r}");
+    }
+    std::fs::remove_dir_all(out_dir).unwrap();
 }
 
 /// A Ts-only lab file of a made-up jet (a first-order response to a saturating power), with
@@ -152,7 +164,7 @@ fn synthetic_lab_csv(rows: usize) -> String {
 }
 
 #[test]
-fn a_ts_only_model_is_trained_evaluated_and_refused_by_the_controllers_by_name() {
+fn a_ts_only_model_is_trained_evaluated_and_controls() {
     let dir = crate::support::tempdir("ts-only-model");
     let csv = dir.join("jet.csv");
     std::fs::write(&csv, synthetic_lab_csv(600)).unwrap();
@@ -209,7 +221,9 @@ fn a_ts_only_model_is_trained_evaluated_and_refused_by_the_controllers_by_name()
         "{metrics}"
     );
     assert!(metrics.get("test_bfr_tg_percent").is_none(), "{metrics}");
-    // The controllers model Ts and Tg today: refused at start, by name.
+    // NPV-DeePC on the model of Ts alone: its window and its QP hold Ts alone, and it keeps
+    // the bounds on the simulator (another jet than the one it learnt, three epochs).
+    let run = dir.join("run");
     let out = appj(&[
         "experiment",
         "tracking",
@@ -218,12 +232,15 @@ fn a_ts_only_model_is_trained_evaluated_and_refused_by_the_controllers_by_name()
         "--model",
         model.to_str().unwrap(),
         "--out",
-        dir.join("run").to_str().unwrap(),
+        run.to_str().unwrap(),
     ]);
     let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("results.json")).unwrap()).unwrap();
     assert!(
-        !out.status.success() && err.contains("predicts ts_c only"),
-        "{err}"
+        results[0]["rmse_c"].as_f64().is_some_and(f64::is_finite),
+        "{results}"
     );
     std::fs::remove_dir_all(dir).unwrap();
 }

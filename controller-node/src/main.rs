@@ -6,7 +6,10 @@ use appj::control::factory::{
     build, training_data, ControllerKind, ControllerSources, TrainingSource,
 };
 use appj::control::{ControlConfig, ObjectiveKind};
-use appj::node::controller::{run_controller, ControllerCore, ControllerSettings, Reference};
+use appj::jet::JetSpec;
+use appj::node::controller::{
+    check_jet, run_controller, ControllerCore, ControllerSettings, Reference,
+};
 use appj::node::net::{NodeArgs, Role};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -48,9 +51,15 @@ struct RunArgs {
     /// Controller configuration (TOML); the built-in defaults if absent.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// The jet's outputs and limits: a jet file or a plant variant with `outputs` and
+    /// `[limits]` (src/jet.rs). The controller plans within these input bounds and needs a
+    /// model of outputs the jet measures. The paper's jet (Ts and Tg, Table I) if absent.
+    #[arg(long, value_name = "FILE")]
+    jet_file: Option<PathBuf>,
     /// Ts reference until a change arrives on appj/{jet}/reference: `tracking` (the
     /// experiment's schedule), a constant in °C (`39.5`), or steps `start_s:ts_c,…` in model
-    /// seconds (`0:37,30:40`); every value within the Ts bounds, 25–42.5 °C.
+    /// seconds (`0:37,30:40`); every value within the jet's Ts bounds (25–42.5 °C on the
+    /// paper's jet, see --jet-file).
     #[arg(long, default_value = "tracking")]
     reference: Reference,
     /// Period of the measurements, s (a step slower than this is a deadline miss).
@@ -68,6 +77,14 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
         Some(p) => ControlConfig::load(p)?,
         None => ControlConfig::default(),
     };
+    let jet_spec = match &args.jet_file {
+        Some(p) => JetSpec::load(p)?,
+        None => JetSpec::paper(),
+    };
+    config.limits = jet_spec.limits;
+    args.reference
+        .check_within(jet_spec.limits.outputs.ts_c)
+        .map_err(|e| anyhow::anyhow!("--reference: {e}"))?;
     let period = Duration::try_from_secs_f64(args.period)
         .ok()
         .filter(|p| !p.is_zero())
@@ -119,11 +136,14 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
             &sources,
             train.as_ref(),
         )?;
+        let plan = check_jet(controller.as_ref(), &jet_spec).map_err(anyhow::Error::msg)?;
+        tracing::info!(jet = %jet, "{plan}");
         let settings = ControllerSettings {
             jet,
             period,
             max_age: period * 2,
             reference: args.reference.clone(),
+            limits: jet_spec.limits,
             ..ControllerSettings::default()
         };
         cores.push(ControllerCore::new(settings, controller));

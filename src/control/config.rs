@@ -3,6 +3,7 @@
 //! field has a documented default (`configs/control.toml` spells them out).
 
 use super::ControlError;
+use crate::limits::JetLimits;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -227,6 +228,11 @@ pub struct ControlConfig {
     pub sqp: SqpSettings,
     /// Offset-free prediction.
     pub disturbance: DisturbanceSettings,
+    /// The limits of the jet controlled: its hard input bounds and the soft output bounds
+    /// planned with. Not read from the control file: they are the jet's (its jet file,
+    /// `crate::jet`), set by whoever builds the controller; Table I by default.
+    #[serde(skip)]
+    pub limits: JetLimits,
 }
 
 impl ControlConfig {
@@ -255,6 +261,9 @@ impl ControlConfig {
 
     /// Checks horizons are positive and weights finite and non-negative.
     pub fn validate(&self) -> Result<(), ControlError> {
+        self.limits
+            .validate()
+            .map_err(|e| ControlError::BadConfig(format!("jet limits: {e}")))?;
         let h = &self.horizons;
         if h.t_ini == 0 || h.n == 0 || h.n_dose == 0 {
             return Err(ControlError::BadConfig("horizons must be >= 1".into()));

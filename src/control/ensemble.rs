@@ -5,8 +5,9 @@
 use super::config::NeuralSettings;
 use super::neural::NeuralPredictor;
 use super::sqp::Predictor;
-use super::{ControlError, PastWindow};
+use super::{ControlError, PastWindow, NU};
 use crate::nn::Model;
+use crate::signals::OutputSet;
 use nalgebra::DMatrix;
 
 /// Several networks averaged, with their buffers allocated once (a step allocates nothing).
@@ -55,7 +56,7 @@ impl EnsemblePredictor {
         }
         Ok(Self {
             y: vec![0.0; out],
-            jac: DMatrix::zeros(out, out),
+            jac: DMatrix::zeros(out, NU * n),
             cost,
             map,
             members,
@@ -64,6 +65,10 @@ impl EnsemblePredictor {
 }
 
 impl Predictor for EnsemblePredictor {
+    fn outputs(&self) -> &OutputSet {
+        self.members[0].outputs()
+    }
+
     fn t_ini(&self) -> usize {
         self.members[0].t_ini()
     }
@@ -151,14 +156,14 @@ mod tests {
             })
             .collect();
         ensemble.set_context(&window_at_5mm(), 5.0).unwrap();
-        let (mut y, mut jac) = (vec![0.0; 2 * n], DMatrix::zeros(2 * n, 2 * n));
+        let (mut y, mut jac) = (vec![0.0; 2 * n], DMatrix::zeros(2 * n, NU * n));
         ensemble.predict(&u, &mut y, Some(&mut jac));
 
-        let (mut y_mean, mut jac_mean) = (vec![0.0; 2 * n], DMatrix::zeros(2 * n, 2 * n));
+        let (mut y_mean, mut jac_mean) = (vec![0.0; 2 * n], DMatrix::zeros(2 * n, NU * n));
         let mut cost_mean = DMatrix::zeros(2 * n, 2 * n);
         for s in &mut singles {
             s.set_context(&window_at_5mm(), 5.0).unwrap();
-            let (mut ys, mut js) = (vec![0.0; 2 * n], DMatrix::zeros(2 * n, 2 * n));
+            let (mut ys, mut js) = (vec![0.0; 2 * n], DMatrix::zeros(2 * n, NU * n));
             s.predict(&u, &mut ys, Some(&mut js));
             for (a, b) in y_mean.iter_mut().zip(&ys) {
                 *a += b / 2.0;

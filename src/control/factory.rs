@@ -173,10 +173,9 @@ pub fn build(
         ControllerKind::Mpc => {
             let train = data()?;
             let run = train.longest_segment();
-            let y = run
-                .ts_tg_rows("MPC")
-                .map_err(|e| ControlError::Setup(e.to_string()))?;
-            let p = MpcPredictor::new(&run.u, &y, t_ini, n, &SubspaceSettings::default())?;
+            let outputs = run.meta.outputs.clone();
+            let settings = SubspaceSettings::default();
+            let p = MpcPredictor::new(&run.u, &run.y, outputs, t_ini, n, &settings)?;
             tracing::info!(
                 order = p.identified().order,
                 "MPC: identified LTI model (PO-MOESP)"

@@ -8,7 +8,10 @@
 //! `y(k) … y(k+N−1)`, i.e. the outputs at the ends of the next `N` intervals.
 //!
 //! All quantities here are physical: W, slm, °C, mm. Stacked vectors interleave the channels:
-//! `u = [P_0, q_0, P_1, q_1, …]`, `y = [Ts_0, Tg_0, Ts_1, Tg_1, …]`.
+//! `u = [P_0, q_0, P_1, q_1, …]`, and `y` the outputs of the controller's [`OutputSet`] sample by
+//! sample, Ts first: `[Ts_0, Tg_0, Ts_1, Tg_1, …]` on the paper's simulator, `[Ts_0, Ts_1, …]`
+//! on a jet that measures Ts only. The number of outputs `n_y` is the model's or the data's,
+//! never a constant.
 
 // The matrix assembly indexes several arrays by the same (mathematical) index; iterator chains
 // would hide the formulas.
@@ -26,48 +29,90 @@ pub mod sqp;
 pub use config::{ControlConfig, ObjectiveKind};
 
 use crate::plant::{Inputs, Outputs};
+use crate::signals::OutputSet;
 use std::time::Duration;
 
 /// Number of inputs (P, q).
 pub const NU: usize = 2;
-/// Number of outputs (Ts, Tg).
-pub const NY: usize = 2;
 
 /// The measured past window: the last `T_ini` sample pairs and distances, oldest first.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PastWindow {
     /// Inputs held over each past interval.
     pub u: Vec<Inputs>,
-    /// Outputs at the end of each past interval.
-    pub y: Vec<Outputs>,
+    /// Outputs at the end of each past interval, `ny` per interval in the order of the
+    /// controller's [`OutputSet`] (Ts first).
+    pub y: Vec<f64>,
     /// Distance over each past interval, mm.
     pub d: Vec<f64>,
+    /// Outputs per interval.
+    ny: usize,
 }
 
 impl PastWindow {
-    /// An empty window with room for `t_ini` pairs, so that [`PastWindow::push_keeping`] with
-    /// that `t_ini` never allocates.
-    pub fn with_capacity(t_ini: usize) -> Self {
+    /// An empty window of `ny` outputs per sample with room for `t_ini` pairs, so that
+    /// [`PastWindow::push_keeping`] with that `t_ini` never allocates.
+    pub fn with_capacity(t_ini: usize, ny: usize) -> Self {
         Self {
             u: Vec::with_capacity(t_ini),
-            y: Vec::with_capacity(t_ini),
+            y: Vec::with_capacity(t_ini * ny),
             d: Vec::with_capacity(t_ini),
+            ny,
         }
     }
 
-    /// Appends the pair `(u, y)` and the distance `d` of the newest interval and drops the
-    /// oldest pairs beyond the newest `keep`: the window of a stream of samples.
-    pub fn push_keeping(&mut self, keep: usize, u: Inputs, y: Outputs, d: f64) {
+    /// A window of the given pairs, outputs stacked `ny` per interval.
+    pub fn from_parts(u: Vec<Inputs>, y: Vec<f64>, d: Vec<f64>, ny: usize) -> Self {
+        Self { u, y, d, ny }
+    }
+
+    /// Outputs per interval.
+    pub fn ny(&self) -> usize {
+        self.ny
+    }
+
+    /// The outputs at the end of past interval `i` (oldest first).
+    pub fn outputs_at(&self, i: usize) -> &[f64] {
+        &self.y[self.ny * i..self.ny * (i + 1)]
+    }
+
+    /// The newest outputs, if any.
+    pub fn last_outputs(&self) -> Option<&[f64]> {
+        self.len().checked_sub(1).map(|i| self.outputs_at(i))
+    }
+
+    /// Appends the pair `(u, y)` (`ny` outputs) and the distance `d` of the newest interval and
+    /// drops the oldest pairs beyond the newest `keep`: the window of a stream of samples.
+    pub fn push_keeping(&mut self, keep: usize, u: Inputs, y: &[f64], d: f64) {
+        debug_assert_eq!(y.len(), self.ny, "outputs per sample");
         // The oldest go first, so that a window that holds `keep` pairs never grows past them.
         let drop = (self.len() + 1).saturating_sub(keep).min(self.len());
         self.u.drain(..drop);
-        self.y.drain(..drop);
+        self.y.drain(..drop * self.ny);
         self.d.drain(..drop);
         if keep > 0 {
             self.u.push(u);
-            self.y.push(y);
+            self.y.extend_from_slice(y);
             self.d.push(d);
         }
+    }
+
+    /// [`PastWindow::push_keeping`] with the plant's outputs `y`, of which the window keeps
+    /// those of `set` (the simulator has Ts and Tg; a Ts-only controller keeps Ts).
+    pub fn push_plant_keeping(
+        &mut self,
+        keep: usize,
+        set: &OutputSet,
+        u: Inputs,
+        y: Outputs,
+        d: f64,
+    ) {
+        let mut picked = [0.0; crate::signals::MAX_OUTPUTS];
+        let ny = set.len();
+        for (slot, &signal) in picked.iter_mut().zip(set.signals()) {
+            *slot = y.get(signal).unwrap_or(f64::NAN);
+        }
+        self.push_keeping(keep, u, &picked[..ny], d);
     }
 
     /// Empties the window (after a gap in the samples), keeping its room.
@@ -89,9 +134,11 @@ impl PastWindow {
 
     /// Checks the three sequences have `t_ini` finite entries each.
     pub fn validate(&self, t_ini: usize) -> Result<(), ControlError> {
-        if self.u.len() != t_ini || self.y.len() != t_ini || self.d.len() != t_ini {
+        if self.u.len() != t_ini || self.y.len() != t_ini * self.ny || self.d.len() != t_ini {
             return Err(ControlError::BadWindow(format!(
-                "need {t_ini} inputs, outputs and distances, got {}, {}, {}",
+                "need {t_ini} inputs, {} outputs ({} per sample) and {t_ini} distances, got {}, {}, {}",
+                t_ini * self.ny,
+                self.ny,
                 self.u.len(),
                 self.y.len(),
                 self.d.len()
@@ -101,10 +148,7 @@ impl PastWindow {
             .u
             .iter()
             .all(|u| u.power_w.is_finite() && u.flow_slm.is_finite())
-            && self
-                .y
-                .iter()
-                .all(|y| y.ts_c.is_finite() && y.tg_c.is_finite())
+            && self.y.iter().all(|y| y.is_finite())
             && self.d.iter().all(|d| d.is_finite());
         if !finite {
             return Err(ControlError::BadWindow(
@@ -210,6 +254,9 @@ pub enum ControlError {
 pub trait Controller: Send {
     /// Short name used in results (`npv`, `neural`, `deepc`, `mpc`).
     fn name(&self) -> &'static str;
+    /// The outputs its model predicts and its past window holds (Ts first): a jet must
+    /// measure each of them.
+    fn outputs(&self) -> &OutputSet;
     /// The past horizon T_ini the controller needs.
     fn t_ini(&self) -> usize;
     /// The prediction horizon N.

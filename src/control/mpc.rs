@@ -3,7 +3,8 @@
 //! gives integral action) and the same QP as every other controller.
 
 use super::sqp::Predictor;
-use super::{ControlError, PastWindow, NU, NY};
+use super::{ControlError, PastWindow, NU};
+use crate::signals::OutputSet;
 use crate::sysid::{
     identify, Identified, KalmanFilter, NoiseCovariances, PredictionMatrices, SubspaceSettings,
 };
@@ -12,6 +13,7 @@ use nalgebra::{DMatrix, DVector};
 /// The identified model, its filter and prediction matrices.
 #[derive(Debug, Clone)]
 pub struct MpcPredictor {
+    outputs: OutputSet,
     t_ini: usize,
     n: usize,
     identified: Identified,
@@ -23,18 +25,28 @@ pub struct MpcPredictor {
 }
 
 impl MpcPredictor {
-    /// Identifies the model from `u` (W, slm) and `y` (°C) pairs (`y[j]` at the end of the
-    /// interval of `u[j]`) and prepares predictions over `n` steps.
+    /// Identifies the model from `u` (W, slm) and `y` (°C, the outputs of `outputs` in its
+    /// order) pairs (`y[j]` at the end of the interval of `u[j]`) and prepares predictions over
+    /// `n` steps.
     pub fn new(
         u: &[[f64; NU]],
-        y: &[[f64; NY]],
+        y: &[Vec<f64>],
+        outputs: OutputSet,
         t_ini: usize,
         n: usize,
         settings: &SubspaceSettings,
     ) -> Result<Self, ControlError> {
         let setup = |e: crate::sysid::SysIdError| ControlError::Setup(format!("MPC: {e}"));
+        let ny = outputs.len();
+        if let Some(row) = y.iter().find(|row| row.len() != ny) {
+            return Err(ControlError::Setup(format!(
+                "MPC data: a sample of {} outputs where {ny} ({}) are declared",
+                row.len(),
+                outputs.describe()
+            )));
+        }
         let um = DMatrix::from_fn(u.len(), NU, |r, c| u[r][c]);
-        let ym = DMatrix::from_fn(y.len(), NY, |r, c| y[r][c]);
+        let ym = DMatrix::from_fn(y.len(), ny, |r, c| y[r][c]);
         let identified = identify(&um, &ym, settings).map_err(setup)?;
         let model = &identified.model;
         let order = model.order();
@@ -42,12 +54,13 @@ impl MpcPredictor {
         // sensor, and a random-walk output disturbance that absorbs the plant–model mismatch.
         let noise = NoiseCovariances {
             process: DMatrix::identity(order, order) * 1e-2,
-            measurement: DMatrix::identity(NY, NY) * 0.04,
+            measurement: DMatrix::identity(ny, ny) * 0.04,
         };
-        let disturbance = DMatrix::identity(NY, NY) * 1e-1;
+        let disturbance = DMatrix::identity(ny, ny) * 1e-1;
         let filter = KalmanFilter::offset_free(model, &noise, &disturbance).map_err(setup)?;
         let prediction = PredictionMatrices::new(filter.model(), n).map_err(setup)?;
         Ok(Self {
+            outputs,
             t_ini,
             n,
             identified,
@@ -55,7 +68,7 @@ impl MpcPredictor {
             filter: None,
             prediction,
             u_stack: DVector::zeros(NU * n),
-            y_stack: DVector::zeros(NY * n),
+            y_stack: DVector::zeros(ny * n),
         })
     }
 
@@ -66,6 +79,10 @@ impl MpcPredictor {
 }
 
 impl Predictor for MpcPredictor {
+    fn outputs(&self) -> &OutputSet {
+        &self.outputs
+    }
+
     fn t_ini(&self) -> usize {
         self.t_ini
     }
@@ -77,6 +94,14 @@ impl Predictor for MpcPredictor {
     /// Feeds the newest pair to the filter; on the first call of a run, the whole window.
     fn set_context(&mut self, past: &PastWindow, _distance_mm: f64) -> Result<(), ControlError> {
         past.validate(self.t_ini)?;
+        if past.ny() != self.outputs.len() {
+            return Err(ControlError::BadWindow(format!(
+                "MPC predicts {} outputs ({}), the window holds {}",
+                self.outputs.len(),
+                self.outputs.describe(),
+                past.ny()
+            )));
+        }
         let fresh = self.filter.is_none();
         let filter = self
             .filter
@@ -87,9 +112,9 @@ impl Predictor for MpcPredictor {
             past.len() - 1..past.len()
         };
         for i in pairs {
-            let (u, y) = (past.u[i], past.y[i]);
+            let u = past.u[i];
             filter
-                .update(&[u.power_w, u.flow_slm], &[y.ts_c, y.tg_c])
+                .update(&[u.power_w, u.flow_slm], past.outputs_at(i))
                 .map_err(|e| ControlError::BadWindow(format!("MPC state estimate: {e}")))?;
         }
         Ok(())
@@ -120,7 +145,7 @@ impl Predictor for MpcPredictor {
     }
 
     fn extra_map(&self) -> DMatrix<f64> {
-        DMatrix::zeros(NY * self.n, 0)
+        DMatrix::zeros(self.outputs.len() * self.n, 0)
     }
 
     fn reset(&mut self) {

@@ -13,14 +13,17 @@
 
 use super::config::NeuralSettings;
 use super::sqp::Predictor;
-use super::{ControlError, PastWindow, NU, NY};
+use super::{ControlError, PastWindow, NU};
 use crate::nn::{JacobianWrt, Model, Network};
+use crate::signals::OutputSet;
 use nalgebra::DMatrix;
 
 /// The HyperDNN (or plain DNN) and its buffers, allocated once.
 #[derive(Debug, Clone)]
 pub struct NeuralPredictor {
     net: Network,
+    /// The outputs the network predicts (its architecture's).
+    outputs: OutputSet,
     t_ini: usize,
     n: usize,
     n_model: usize,
@@ -51,23 +54,19 @@ impl NeuralPredictor {
                 h.t_ini, h.n
             )));
         }
-        if h.ny != NY {
-            return Err(ControlError::Setup(format!(
-                "the controllers model Ts and Tg; this model predicts {} only",
-                arch.outputs
-            )));
-        }
+        let ny = h.ny;
         let out = h.output_dim();
         let m = model.m();
         let cost = DMatrix::identity(out, out) * settings.lambda_g
             + m.transpose() * &m * settings.lambda_s;
         let cost = (&cost + cost.transpose()) * 0.5;
         let scalers = net.scalers();
-        let mut map = DMatrix::zeros(NY * n, out);
-        for r in 0..NY * n {
-            map[(r, r)] = 1.0 / scalers.output(r % NY).gain();
+        let mut map = DMatrix::zeros(ny * n, out);
+        for r in 0..ny * n {
+            map[(r, r)] = 1.0 / scalers.output(r % ny).gain();
         }
         Ok(Self {
+            outputs: arch.outputs.clone(),
             hyper: arch.has_hyper(),
             t_ini,
             n,
@@ -90,6 +89,10 @@ impl NeuralPredictor {
 }
 
 impl Predictor for NeuralPredictor {
+    fn outputs(&self) -> &OutputSet {
+        &self.outputs
+    }
+
     fn t_ini(&self) -> usize {
         self.t_ini
     }
@@ -102,14 +105,23 @@ impl Predictor for NeuralPredictor {
     /// coming interval (see `crate::data::hankel`).
     fn set_context(&mut self, past: &PastWindow, distance_mm: f64) -> Result<(), ControlError> {
         past.validate(self.t_ini)?;
+        let ny = self.outputs.len();
+        if past.ny() != ny {
+            return Err(ControlError::BadWindow(format!(
+                "the network predicts {ny} outputs ({}), the window holds {}",
+                self.outputs.describe(),
+                past.ny()
+            )));
+        }
         let s = self.net.scalers();
-        let (us, ys) = (s.inputs(), [s.output(0), s.output(1)]);
-        for (i, (u, y)) in past.u.iter().zip(&past.y).enumerate() {
+        let us = s.inputs();
+        for (i, u) in past.u.iter().enumerate() {
             self.u_nn[NU * i] = us[0].scale(u.power_w);
             self.u_nn[NU * i + 1] = us[1].scale(u.flow_slm);
-            let o = NU * self.t_ini + NY * i;
-            self.u_nn[o] = ys[0].scale(y.ts_c);
-            self.u_nn[o + 1] = ys[1].scale(y.tg_c);
+        }
+        let past_y = NU * self.t_ini;
+        for (k, y) in past.y.iter().enumerate() {
+            self.u_nn[past_y + k] = s.output(k % ny).scale(*y);
         }
         if self.hyper {
             let t = self.t_ini;
@@ -122,7 +134,8 @@ impl Predictor for NeuralPredictor {
 
     fn predict(&mut self, u: &[f64], y: &mut [f64], jacobian: Option<&mut DMatrix<f64>>) {
         let us = self.net.scalers().inputs();
-        let f0 = (NU + NY) * self.t_ini;
+        let ny = self.outputs.len();
+        let f0 = (NU + ny) * self.t_ini;
         for i in 0..self.n_model {
             let src = NU * i.min(self.n - 1);
             for c in 0..NU {
@@ -135,7 +148,7 @@ impl Predictor for NeuralPredictor {
                 self.net
                     .evaluate_with_jacobian(&self.u_nn, JacobianWrt::Future);
                 self.net.output_jacobian_physical_into(&mut self.jac_model);
-                let (rows, last) = (NY * self.n, NU * (self.n - 1));
+                let (rows, last) = (ny * self.n, NU * (self.n - 1));
                 for r in 0..rows {
                     for c in 0..NU * self.n {
                         jac[(r, c)] = self.jac_model[(r, c)];
@@ -148,7 +161,7 @@ impl Predictor for NeuralPredictor {
             }
         }
         self.net.y_hat_physical_into(&mut self.y_model);
-        y.copy_from_slice(&self.y_model[..NY * self.n]);
+        y.copy_from_slice(&self.y_model[..ny * self.n]);
     }
 
     fn is_linear(&self) -> bool {

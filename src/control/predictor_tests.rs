@@ -8,7 +8,8 @@ use super::mpc::MpcPredictor;
 use super::neural::NeuralPredictor;
 use super::sqp::Predictor;
 use super::PastWindow;
-use crate::plant::{Inputs, Outputs};
+use crate::plant::Inputs;
+use crate::signals::OutputSet;
 use crate::sysid::{StateSpace, SubspaceSettings};
 use nalgebra::{DMatrix, DVector};
 use rand::SeedableRng;
@@ -17,6 +18,11 @@ use rand_distr::{Distribution, StandardNormal};
 
 /// A stable order-3 system with feedthrough around (4 W, 3 slm) → (35 °C, 50 °C).
 fn lti() -> StateSpace {
+    lti_of(2)
+}
+
+/// [`lti`] measured by its first `ny` outputs: `lti_of(1)` is a jet that measures Ts only.
+fn lti_of(ny: usize) -> StateSpace {
     let a = DMatrix::from_row_slice(3, 3, &[0.7, 0.1, 0.0, -0.1, 0.6, 0.05, 0.0, 0.0, 0.3]);
     let b = DMatrix::from_row_slice(3, 2, &[0.5, -0.2, 0.1, 0.3, 0.4, 0.0]);
     let c = DMatrix::from_row_slice(2, 3, &[1.0, 0.5, 0.2, 0.3, -0.4, 1.0]);
@@ -24,82 +30,99 @@ fn lti() -> StateSpace {
     StateSpace::new(
         a,
         b,
-        c,
-        d,
+        c.rows(0, ny).into_owned(),
+        d.rows(0, ny).into_owned(),
         DVector::from_vec(vec![4.0, 3.0]),
-        DVector::from_vec(vec![35.0, 50.0]),
+        DVector::from_vec(vec![35.0, 50.0][..ny].to_vec()),
     )
     .unwrap()
 }
 
-fn record(model: &StateSpace, samples: usize, seed: u64) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
+/// The output set of a model of `ny` outputs.
+fn set_of(ny: usize) -> OutputSet {
+    if ny == 1 {
+        OutputSet::ts_only()
+    } else {
+        OutputSet::ts_tg()
+    }
+}
+
+fn record(model: &StateSpace, samples: usize, seed: u64) -> (Vec<[f64; 2]>, Vec<Vec<f64>>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let u = DMatrix::from_fn(samples, 2, |_, c| {
         let x: f64 = StandardNormal.sample(&mut rng);
         [4.0, 3.0][c] + x
     });
     let y = model.simulate(&DVector::zeros(3), &u).unwrap();
-    let rows = |m: &DMatrix<f64>| (0..m.nrows()).map(|r| [m[(r, 0)], m[(r, 1)]]).collect();
-    (rows(&u), rows(&y))
+    let u_rows = (0..u.nrows()).map(|r| [u[(r, 0)], u[(r, 1)]]).collect();
+    let y_rows = (0..y.nrows())
+        .map(|r| y.row(r).iter().copied().collect())
+        .collect();
+    (u_rows, y_rows)
 }
 
-fn window(u: &[[f64; 2]], y: &[[f64; 2]], start: usize, t_ini: usize) -> PastWindow {
-    PastWindow {
-        u: (start..start + t_ini)
-            .map(|j| Inputs {
-                power_w: u[j][0],
-                flow_slm: u[j][1],
-            })
-            .collect(),
-        y: (start..start + t_ini)
-            .map(|j| Outputs {
-                ts_c: y[j][0],
-                tg_c: y[j][1],
-            })
-            .collect(),
-        d: vec![4.0; t_ini],
-    }
+fn window(u: &[[f64; 2]], y: &[Vec<f64>], start: usize, t_ini: usize) -> PastWindow {
+    let inputs = (start..start + t_ini)
+        .map(|j| Inputs {
+            power_w: u[j][0],
+            flow_slm: u[j][1],
+        })
+        .collect();
+    let outputs = (start..start + t_ini).flat_map(|j| y[j].clone()).collect();
+    PastWindow::from_parts(inputs, outputs, vec![4.0; t_ini], y[start].len())
 }
 
 /// On exact data of an LTI system whose order is at most T_ini, DeePC predicts a fresh
 /// trajectory exactly (Willems' fundamental lemma), and its Jacobian is the constant map.
+/// With Ts and Tg, and with Ts only (a real jet's data): the number of outputs is the data's.
 #[test]
 fn deepc_is_exact_on_lti_data() {
-    let model = lti();
-    let (u, y) = record(&model, 400, 1);
-    let (t_ini, n) = (5, 6);
-    let settings = DeepcSettings {
-        samples: 300,
-        ..DeepcSettings::default()
-    };
-    let mut p = DeepcPredictor::new(&u, &y, t_ini, n, &settings).unwrap();
-    // A window from the unused tail of the record, and its true continuation.
-    let start = 350;
-    p.set_context(&window(&u, &y, start, t_ini), 4.0).unwrap();
-    let uf: Vec<f64> = (0..n).flat_map(|i| u[start + t_ini + i]).collect();
-    let mut pred = vec![0.0; 2 * n];
-    let mut jac = DMatrix::zeros(2 * n, 2 * n);
-    p.predict(&uf, &mut pred, Some(&mut jac));
-    for i in 0..n {
-        for c in 0..2 {
-            let truth = y[start + t_ini + i][c];
-            assert!(
-                (pred[2 * i + c] - truth).abs() < 1e-6,
-                "y[{i}][{c}] {} vs {truth}",
-                pred[2 * i + c]
-            );
-        }
-    }
-    // Causality: no output depends on a later input.
-    for r in 0..2 * n {
-        for c in 0..2 * n {
-            if c / 2 > r / 2 {
-                assert!(jac[(r, c)].abs() < 1e-6, "J[{r},{c}] = {}", jac[(r, c)]);
+    for ny in [2, 1] {
+        let model = lti_of(ny);
+        let (u, y) = record(&model, 400, 1);
+        let (t_ini, n) = (5, 6);
+        let settings = DeepcSettings {
+            samples: 300,
+            ..DeepcSettings::default()
+        };
+        let mut p = DeepcPredictor::new(&u, &y, set_of(ny), t_ini, n, &settings).unwrap();
+        assert_eq!(p.outputs().len(), ny);
+        assert_eq!(p.extra_map().nrows(), ny * n);
+        // A window from the unused tail of the record, and its true continuation.
+        let start = 350;
+        p.set_context(&window(&u, &y, start, t_ini), 4.0).unwrap();
+        let uf: Vec<f64> = (0..n).flat_map(|i| u[start + t_ini + i]).collect();
+        let mut pred = vec![0.0; ny * n];
+        let mut jac = DMatrix::zeros(ny * n, 2 * n);
+        p.predict(&uf, &mut pred, Some(&mut jac));
+        for i in 0..n {
+            for c in 0..ny {
+                let truth = y[start + t_ini + i][c];
+                assert!(
+                    (pred[ny * i + c] - truth).abs() < 1e-6,
+                    "ny {ny}: y[{i}][{c}] {} vs {truth}",
+                    pred[ny * i + c]
+                );
             }
         }
+        // Causality: no output depends on a later input.
+        for r in 0..ny * n {
+            for c in 0..2 * n {
+                if c / 2 > r / ny {
+                    assert!(jac[(r, c)].abs() < 1e-6, "J[{r},{c}] = {}", jac[(r, c)]);
+                }
+            }
+        }
+        // Too little data is refused clearly, and so is a window of other outputs.
+        let short = DeepcPredictor::new(&u[..50], &y[..50], set_of(ny), t_ini, n, &settings);
+        assert!(short.is_err());
+        let (_, other) = record(&lti_of(3 - ny), 400, 1);
+        let err = p.set_context(&window(&u, &other, start, t_ini), 4.0);
+        assert!(
+            matches!(err, Err(super::ControlError::BadWindow(_))),
+            "{err:?}"
+        );
     }
-    // Too little data is refused clearly.
-    assert!(DeepcPredictor::new(&u[..50], &y[..50], t_ini, n, &settings).is_err());
 }
 
 /// Two records joined end to end are no trajectory across the joint: DeePC built over the joint
@@ -125,7 +148,7 @@ fn deepc_never_builds_a_column_across_a_gap() {
             outputs: Default::default(),
         },
         u: u.clone(),
-        y: y.iter().map(|r| r.to_vec()).collect(),
+        y: y.clone(),
         d: vec![4.0; 400],
         breaks: vec![200],
     };
@@ -140,7 +163,7 @@ fn deepc_never_builds_a_column_across_a_gap() {
             .map(|r| (pred[r] - fresh_y[start + t_ini + r / 2][r % 2]).abs())
             .fold(0.0, f64::max)
     };
-    let mut joined = DeepcPredictor::new(&u, &y, t_ini, n, &settings).unwrap();
+    let mut joined = DeepcPredictor::new(&u, &y, set_of(2), t_ini, n, &settings).unwrap();
     let mut split = DeepcPredictor::from_series(&series, t_ini, n, &settings).unwrap();
     assert!(
         worst_error(&mut split) < 1e-6,
@@ -156,37 +179,35 @@ fn deepc_never_builds_a_column_across_a_gap() {
 
 /// MPC identifies the system from its data and predicts a fresh trajectory after its filter has
 /// seen the past.
+/// With Ts and Tg, and with Ts only.
 #[test]
 fn mpc_predicts_lti_data() {
-    let model = lti();
-    let (u, y) = record(&model, 1500, 2);
-    let (t_ini, n) = (5, 6);
-    let mut p = MpcPredictor::new(
-        &u[..1200],
-        &y[..1200],
-        t_ini,
-        n,
-        &SubspaceSettings::default(),
-    )
-    .unwrap();
-    assert_eq!(p.identified().order, 3);
-    // Feed the filter a long stretch, then predict.
-    let start = 1300;
-    for k in (1200..start).step_by(1) {
-        p.set_context(&window(&u, &y, k - t_ini + 1, t_ini), 4.0)
-            .unwrap();
-    }
-    let uf: Vec<f64> = (0..n).flat_map(|i| u[start + i]).collect();
-    let mut pred = vec![0.0; 2 * n];
-    p.predict(&uf, &mut pred, None);
-    for i in 0..n {
-        for c in 0..2 {
-            let truth = y[start + i][c];
-            assert!(
-                (pred[2 * i + c] - truth).abs() < 1e-3,
-                "y[{i}][{c}] {} vs {truth}",
-                pred[2 * i + c]
-            );
+    for ny in [2, 1] {
+        let model = lti_of(ny);
+        let (u, y) = record(&model, 1500, 2);
+        let (t_ini, n) = (5, 6);
+        let settings = SubspaceSettings::default();
+        let mut p =
+            MpcPredictor::new(&u[..1200], &y[..1200], set_of(ny), t_ini, n, &settings).unwrap();
+        assert_eq!(p.identified().order, 3, "ny {ny}");
+        // Feed the filter a long stretch, then predict.
+        let start = 1300;
+        for k in (1200..start).step_by(1) {
+            p.set_context(&window(&u, &y, k - t_ini + 1, t_ini), 4.0)
+                .unwrap();
+        }
+        let uf: Vec<f64> = (0..n).flat_map(|i| u[start + i]).collect();
+        let mut pred = vec![0.0; ny * n];
+        p.predict(&uf, &mut pred, None);
+        for i in 0..n {
+            for c in 0..ny {
+                let truth = y[start + i][c];
+                assert!(
+                    (pred[ny * i + c] - truth).abs() < 1e-3,
+                    "ny {ny}: y[{i}][{c}] {} vs {truth}",
+                    pred[ny * i + c]
+                );
+            }
         }
     }
 }
@@ -194,21 +215,14 @@ fn mpc_predicts_lti_data() {
 /// A past window of five samples with rising power and Ts, its distance stepping from 4 to
 /// 5 mm: a context for the neural predictors' tests.
 pub(super) fn window_at_5mm() -> PastWindow {
-    PastWindow {
-        u: (0..5)
-            .map(|i| Inputs {
-                power_w: 3.0 + 0.2 * i as f64,
-                flow_slm: 3.0,
-            })
-            .collect(),
-        y: (0..5)
-            .map(|i| Outputs {
-                ts_c: 36.0 + 0.1 * i as f64,
-                tg_c: 55.0,
-            })
-            .collect(),
-        d: vec![4.0, 4.0, 4.0, 5.0, 5.0],
-    }
+    let u = (0..5)
+        .map(|i| Inputs {
+            power_w: 3.0 + 0.2 * i as f64,
+            flow_slm: 3.0,
+        })
+        .collect();
+    let y = (0..5).flat_map(|i| [36.0 + 0.1 * i as f64, 55.0]).collect();
+    PastWindow::from_parts(u, y, vec![4.0, 4.0, 4.0, 5.0, 5.0], 2)
 }
 
 /// Checks `jac`, the Jacobian `p` gave at `u`, against central differences of `p`'s own

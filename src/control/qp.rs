@@ -1,9 +1,12 @@
 //! The quadratic programme every controller solves (once per step for the linear predictors,
 //! once per SQP iteration for the neural ones), on Clarabel.
 //!
-//! Decision variables `x = [u (2N) | y (2N) | w (n_w) | s (2N)]`: future inputs, predicted
-//! outputs, the predictor's extra variables (g̃ for NPV-DeePC, σ and the projected g for DeePC)
-//! and the slacks of the soft output bounds. Keeping `y` as a variable keeps the problem sparse.
+//! Decision variables `x = [u (n_u·N) | y (n_y·N) | w (n_w) | s (n_y·N)]`: future inputs,
+//! predicted outputs, the predictor's extra variables (g̃ for NPV-DeePC, σ and the projected g
+//! for DeePC) and the slacks of the soft output bounds; [`QpLayout`] names where each block
+//! and each block of constraints sits. `n_y` is the predictor's (Ts only on a real jet, Ts and
+//! Tg on the paper's simulator); Ts is output 0 of every sample. Keeping `y` as a variable
+//! keeps the problem sparse.
 //!
 //! - equality: `y − J u − E w = f − J u⁰` (the prediction, linearised at `u⁰`);
 //! - hard input bounds; soft output bounds `y_min − s ≤ y ≤ y_max + s`, `s ≥ 0`;
@@ -28,8 +31,8 @@
 
 #![allow(non_snake_case)]
 
-use super::{ControlError, NU, NY};
-use crate::limits::{INPUT_BOUNDS, OUTPUT_BOUNDS};
+use super::{ControlError, NU};
+use crate::limits::{InputBounds, Interval};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
@@ -62,6 +65,87 @@ pub enum QpError {
     NotFinite,
 }
 
+/// Where the variables and the constraint rows of a QP sit, for `nu` inputs, `ny` outputs, a
+/// horizon of `n` samples and `n_w` extra variables. Every offset is named here, so that no
+/// code reads `2·N` for "the outputs" because the paper's jet happens to have two of each.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct QpLayout {
+    /// Inputs per sample.
+    pub nu: usize,
+    /// Outputs per sample (Ts first).
+    pub ny: usize,
+    /// Horizon N, samples.
+    pub n: usize,
+    /// Extra variables of the predictor.
+    pub n_w: usize,
+}
+
+impl QpLayout {
+    /// Number of input variables, `nu·N`.
+    pub fn n_inputs(&self) -> usize {
+        self.nu * self.n
+    }
+    /// Number of predicted outputs (and of slacks), `ny·N`.
+    pub fn n_outputs(&self) -> usize {
+        self.ny * self.n
+    }
+    /// First output variable.
+    pub fn y(&self) -> usize {
+        self.n_inputs()
+    }
+    /// First extra variable.
+    pub fn w(&self) -> usize {
+        self.n_inputs() + self.n_outputs()
+    }
+    /// First slack variable.
+    pub fn s(&self) -> usize {
+        self.w() + self.n_w
+    }
+    /// Number of variables.
+    pub fn variables(&self) -> usize {
+        self.s() + self.n_outputs()
+    }
+    /// The output variable of Ts at sample `i`.
+    pub fn ts(&self, i: usize) -> usize {
+        self.y() + self.ny * i
+    }
+    /// First row of the upper input bounds (the prediction's equalities come first, `ny·N`).
+    pub fn upper_u(&self) -> usize {
+        self.n_outputs()
+    }
+    /// First row of the lower input bounds.
+    pub fn lower_u(&self) -> usize {
+        self.upper_u() + self.n_inputs()
+    }
+    /// First row of the upper output bounds.
+    pub fn upper_y(&self) -> usize {
+        self.lower_u() + self.n_inputs()
+    }
+    /// First row of the lower output bounds.
+    pub fn lower_y(&self) -> usize {
+        self.upper_y() + self.n_outputs()
+    }
+    /// First row of the slacks' non-negativity.
+    pub fn slack_rows(&self) -> usize {
+        self.lower_y() + self.n_outputs()
+    }
+    /// Number of constraint rows.
+    pub fn rows(&self) -> usize {
+        self.slack_rows() + self.n_outputs()
+    }
+}
+
+/// The bounds a QP plans with: the jet's hard input bounds and, per output of the predictor,
+/// the soft bound (Table I's or the jet's, less the back-off for the model's error).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanBounds {
+    /// Hard input bounds.
+    pub inputs: InputBounds,
+    /// Soft bound of each output, in the predictor's order (Ts first), °C (or the output's
+    /// unit).
+    pub outputs: Vec<Interval>,
+}
+
 /// The cost terms of the QP that do not come from the predictor.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CostWeights {
@@ -75,11 +159,17 @@ pub struct CostWeights {
     pub slack_quadratic: f64,
     /// Linear slack penalty, 1/°C.
     pub slack_linear: f64,
-    /// The Ts upper bound the controllers plan with, °C: Table I's 42.5 °C less a back-off for
-    /// the model's error (the bound is soft, so only a margin keeps the true Ts below it).
-    pub ts_max_c: f64,
-    /// The Tg upper bound the controllers plan with, °C: Table I's 80 °C less a back-off.
-    pub tg_max_c: f64,
+    /// The bounds planned with. Ts's upper bound is the jet's (Table I's 42.5 °C) less a
+    /// back-off for the model's error: the bound is soft, so only a margin keeps the true Ts
+    /// below it. An output the predictor does not predict (Tg on a real jet) has no bound.
+    pub bounds: PlanBounds,
+}
+
+impl CostWeights {
+    /// The Ts upper bound planned with, °C.
+    pub fn ts_max_c(&self) -> f64 {
+        self.bounds.outputs[0].max
+    }
 }
 
 /// The objective's data for one QP.
@@ -99,11 +189,11 @@ pub enum QpObjective<'a> {
 /// The data of one QP.
 #[derive(Debug, Clone, Copy)]
 pub struct QpData<'a> {
-    /// Predicted outputs at the linearisation point, °C (2N).
+    /// Predicted outputs at the linearisation point, °C (`ny·N`).
     pub f: &'a [f64],
-    /// Jacobian of the prediction with respect to the inputs, °C/(W|slm) (2N × 2N).
+    /// Jacobian of the prediction with respect to the inputs, °C/(W|slm) (`ny·N × nu·N`).
     pub J: &'a DMatrix<f64>,
-    /// Linearisation point of the inputs (2N).
+    /// Linearisation point of the inputs (`nu·N`).
     pub u0: &'a [f64],
     /// Current iterate of the extra variables (n_w): with `u0` it fixes the point the QP is
     /// centred on.
@@ -117,9 +207,9 @@ pub struct QpData<'a> {
 /// The solution of one QP, written by [`PredictiveQp::solve`] into vectors allocated once.
 #[derive(Debug, Clone, PartialEq)]
 pub struct QpSolution {
-    /// Inputs (2N).
+    /// Inputs (`nu·N`).
     pub u: Vec<f64>,
-    /// Outputs (2N).
+    /// Outputs (`ny·N`).
     pub y: Vec<f64>,
     /// Extra variables (n_w).
     pub w: Vec<f64>,
@@ -129,8 +219,7 @@ pub struct QpSolution {
 
 /// The QP of one horizon and predictor shape, with its Clarabel solver built once.
 pub struct PredictiveQp {
-    n: usize,
-    n_w: usize,
+    layout: QpLayout,
     weights: CostWeights,
     /// `wᵀ C w`, the cost of the extra variables.
     C: DMatrix<f64>,
@@ -161,16 +250,16 @@ pub struct PredictiveQp {
 impl std::fmt::Debug for PredictiveQp {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("PredictiveQp")
-            .field("n", &self.n)
-            .field("n_w", &self.n_w)
+            .field("layout", &self.layout)
             .finish_non_exhaustive()
     }
 }
 
 impl PredictiveQp {
     /// A QP for horizon `n` with extra variables of cost `C` (n_w × n_w, symmetric PSD) entering
-    /// the prediction through `E` (2N × n_w); `dose` makes room for the dose objective's dense
-    /// Ts block, which a tracking QP does not need.
+    /// the prediction through `E` (`ny·N` × n_w), for as many outputs as `weights.bounds`
+    /// bounds; `dose` makes room for the dose objective's dense Ts block, which a tracking QP
+    /// does not need.
     pub fn new(
         n: usize,
         weights: CostWeights,
@@ -178,10 +267,22 @@ impl PredictiveQp {
         E: DMatrix<f64>,
         dose: bool,
     ) -> Result<Self, ControlError> {
-        let n_w = C.nrows();
-        if weights.ts.len() != n || C.ncols() != n_w || E.nrows() != NY * n || E.ncols() != n_w {
+        let layout = QpLayout {
+            nu: NU,
+            ny: weights.bounds.outputs.len(),
+            n,
+            n_w: C.nrows(),
+        };
+        let n_w = layout.n_w;
+        if layout.ny == 0
+            || weights.ts.len() != n
+            || C.ncols() != n_w
+            || E.nrows() != layout.n_outputs()
+            || E.ncols() != n_w
+        {
             return Err(ControlError::Setup(format!(
-                "QP shapes: horizon {n}, {} Ts weights, C {}×{}, E {}×{}",
+                "QP shapes: horizon {n}, {} outputs, {} Ts weights, C {}×{}, E {}×{}",
+                layout.ny,
                 weights.ts.len(),
                 C.nrows(),
                 C.ncols(),
@@ -189,11 +290,11 @@ impl PredictiveQp {
                 E.ncols()
             )));
         }
-        let nx = 6 * n + n_w;
-        let rows = 12 * n;
-        let (iu, iy, iw, is) = (0, 2 * n, 4 * n, 4 * n + n_w);
+        let L = layout;
+        let (nx, rows) = (L.variables(), L.rows());
+        let (iy, iw, is) = (L.y(), L.w(), L.s());
         // The pattern of P (upper triangle): Δu couplings, the Ts block (dense: the dose term),
-        // Tg diagonal, the extra block, slack diagonal.
+        // the other outputs' diagonal, the extra block, slack diagonal.
         let mut P_entries = Vec::new();
         for j in 0..nx {
             for i in 0..=j {
@@ -201,7 +302,7 @@ impl PredictiveQp {
                     i == j || (j >= NU && i == j - NU)
                 } else if j < iw {
                     let (yi, yj) = (i.wrapping_sub(iy), j - iy);
-                    i >= iy && (yi == yj || (dose && yi % NY == 0 && yj % NY == 0))
+                    i >= iy && (yi == yj || (dose && yi % L.ny == 0 && yj % L.ny == 0))
                 } else if j < is {
                     i >= iw && C[(i - iw, j - iw)] != 0.0
                 } else {
@@ -215,42 +316,39 @@ impl PredictiveQp {
         // The pattern of A, column by column.
         let mut A_entries = Vec::new();
         let eq = 0;
-        let (ub_u, lb_u, ub_y, lb_y, s_nn) = (2 * n, 4 * n, 6 * n, 8 * n, 10 * n);
         for c in 0..nx {
             if c < iy {
-                let k = c - iu;
-                for r in 0..2 * n {
+                for r in 0..L.n_outputs() {
                     A_entries.push((eq + r, c));
                 }
-                A_entries.push((ub_u + k, c));
-                A_entries.push((lb_u + k, c));
+                A_entries.push((L.upper_u() + c, c));
+                A_entries.push((L.lower_u() + c, c));
             } else if c < iw {
                 let k = c - iy;
                 A_entries.push((eq + k, c));
-                A_entries.push((ub_y + k, c));
-                A_entries.push((lb_y + k, c));
+                A_entries.push((L.upper_y() + k, c));
+                A_entries.push((L.lower_y() + k, c));
             } else if c < is {
-                for r in 0..2 * n {
+                for r in 0..L.n_outputs() {
                     if E[(r, c - iw)] != 0.0 {
                         A_entries.push((eq + r, c));
                     }
                 }
             } else {
                 let k = c - is;
-                A_entries.push((ub_y + k, c));
-                A_entries.push((lb_y + k, c));
-                A_entries.push((s_nn + k, c));
+                A_entries.push((L.upper_y() + k, c));
+                A_entries.push((L.lower_y() + k, c));
+                A_entries.push((L.slack_rows() + k, c));
             }
         }
         let P = csc_from_entries(nx, nx, &P_entries);
         let A = csc_from_entries(rows, nx, &A_entries);
         let cones = vec![
-            SupportedConeT::ZeroConeT(2 * n),
-            SupportedConeT::NonnegativeConeT(10 * n),
+            SupportedConeT::ZeroConeT(L.n_outputs()),
+            SupportedConeT::NonnegativeConeT(rows - L.n_outputs()),
         ];
         let mut qp = Self {
-            n,
-            n_w,
+            layout,
             weights,
             C,
             E,
@@ -267,8 +365,8 @@ impl PredictiveQp {
             cones,
             solver: None,
             solution: QpSolution {
-                u: vec![0.0; 2 * n],
-                y: vec![0.0; 2 * n],
+                u: vec![0.0; L.n_inputs()],
+                y: vec![0.0; L.n_outputs()],
                 w: vec![0.0; n_w],
                 iterations: 0,
             },
@@ -279,9 +377,14 @@ impl PredictiveQp {
         Ok(qp)
     }
 
+    /// Where the QP's variables and rows sit.
+    pub fn layout(&self) -> QpLayout {
+        self.layout
+    }
+
     /// The horizon N.
     pub fn horizon(&self) -> usize {
-        self.n
+        self.layout.n
     }
 
     /// The map `E` of the extra variables into the prediction.
@@ -301,45 +404,43 @@ impl PredictiveQp {
 
     /// Moves the Ts upper bound the QP plans with (°C) from the next solve on.
     pub fn set_ts_max(&mut self, ts_max_c: f64) {
-        self.weights.ts_max_c = ts_max_c;
-        let ub_y = 6 * self.n;
-        for i in 0..self.n {
-            self.b_abs[ub_y + NY * i] = ts_max_c;
+        self.weights.bounds.outputs[0].max = ts_max_c;
+        let L = self.layout;
+        for i in 0..L.n {
+            self.b_abs[L.upper_y() + L.ny * i] = ts_max_c;
         }
     }
 
     /// Entries of A and b that never change: bounds and slack structure.
     fn fill_constant_parts(&mut self) {
-        let n = self.n;
-        let (iy, iw, is) = (2 * n, 4 * n, 4 * n + self.n_w);
-        let (ub_u, lb_u, ub_y, lb_y, s_nn) = (2 * n, 4 * n, 6 * n, 8 * n, 10 * n);
+        let L = self.layout;
+        let (iy, iw, is) = (L.y(), L.w(), L.s());
         let A = &mut self.dense_A;
-        for k in 0..2 * n {
-            let (umin, umax) = if k % NU == 0 {
-                (INPUT_BOUNDS.power_w.min, INPUT_BOUNDS.power_w.max)
+        let inputs = &self.weights.bounds.inputs;
+        for k in 0..L.n_inputs() {
+            let u = if k % NU == 0 {
+                inputs.power_w
             } else {
-                (INPUT_BOUNDS.flow_slm.min, INPUT_BOUNDS.flow_slm.max)
+                inputs.flow_slm
             };
-            let (ymin, ymax) = if k % NY == 0 {
-                (OUTPUT_BOUNDS.ts_c.min, self.weights.ts_max_c)
-            } else {
-                (OUTPUT_BOUNDS.tg_c.min, self.weights.tg_max_c)
-            };
-            A[(k, iy + k)] = 1.0;
-            A[(ub_u + k, k)] = 1.0;
-            self.b_abs[ub_u + k] = umax;
-            A[(lb_u + k, k)] = -1.0;
-            self.b_abs[lb_u + k] = -umin;
-            A[(ub_y + k, iy + k)] = 1.0;
-            A[(ub_y + k, is + k)] = -1.0;
-            self.b_abs[ub_y + k] = ymax;
-            A[(lb_y + k, iy + k)] = -1.0;
-            A[(lb_y + k, is + k)] = -1.0;
-            self.b_abs[lb_y + k] = -ymin;
-            A[(s_nn + k, is + k)] = -1.0;
+            A[(L.upper_u() + k, k)] = 1.0;
+            self.b_abs[L.upper_u() + k] = u.max;
+            A[(L.lower_u() + k, k)] = -1.0;
+            self.b_abs[L.lower_u() + k] = -u.min;
         }
-        for r in 0..2 * n {
-            for c in 0..self.n_w {
+        for k in 0..L.n_outputs() {
+            let y = self.weights.bounds.outputs[k % L.ny];
+            A[(k, iy + k)] = 1.0;
+            A[(L.upper_y() + k, iy + k)] = 1.0;
+            A[(L.upper_y() + k, is + k)] = -1.0;
+            self.b_abs[L.upper_y() + k] = y.max;
+            A[(L.lower_y() + k, iy + k)] = -1.0;
+            A[(L.lower_y() + k, is + k)] = -1.0;
+            self.b_abs[L.lower_y() + k] = -y.min;
+            A[(L.slack_rows() + k, is + k)] = -1.0;
+        }
+        for r in 0..L.n_outputs() {
+            for c in 0..L.n_w {
                 A[(r, iw + c)] = -self.E[(r, c)];
             }
         }
@@ -347,8 +448,9 @@ impl PredictiveQp {
 
     /// Writes P, q, A, b for `data`.
     fn assemble(&mut self, data: &QpData<'_>) {
-        let n = self.n;
-        let (iy, iw, is) = (2 * n, 4 * n, 4 * n + self.n_w);
+        let L = self.layout;
+        let n = L.n;
+        let (iw, is) = (L.w(), L.s());
         let P = &mut self.dense_P;
         P.fill(0.0);
         self.q.fill(0.0);
@@ -371,7 +473,7 @@ impl PredictiveQp {
         match data.objective {
             QpObjective::Tracking(r) => {
                 for i in 0..n {
-                    let k = iy + NY * i;
+                    let k = L.ts(i);
                     P[(k, k)] += 2.0 * w.ts[i];
                     self.q[k] -= 2.0 * w.ts[i] * r[i];
                 }
@@ -382,26 +484,25 @@ impl PredictiveQp {
             } => {
                 for i in 0..n {
                     for j in i..n {
-                        P[(iy + NY * i, iy + NY * j)] +=
-                            2.0 * w.dose * sensitivity[i] * sensitivity[j];
+                        P[(L.ts(i), L.ts(j))] += 2.0 * w.dose * sensitivity[i] * sensitivity[j];
                     }
-                    self.q[iy + NY * i] -= 2.0 * w.dose * residual_offset * sensitivity[i];
+                    self.q[L.ts(i)] -= 2.0 * w.dose * residual_offset * sensitivity[i];
                 }
             }
         }
-        for j in 0..self.n_w {
+        for j in 0..L.n_w {
             for i in 0..=j {
                 P[(iw + i, iw + j)] += 2.0 * self.C[(i, j)];
             }
         }
-        for k in 0..2 * n {
+        for k in 0..L.n_outputs() {
             P[(is + k, is + k)] += 2.0 * w.slack_quadratic;
             self.q[is + k] = w.slack_linear;
         }
         // Prediction: y − J u − E w = f − J u⁰.
-        for r in 0..2 * n {
+        for r in 0..L.n_outputs() {
             let mut rhs = data.f[r];
-            for c in 0..2 * n {
+            for c in 0..L.n_inputs() {
                 let j = data.J[(r, c)];
                 self.dense_A[(r, c)] = -j;
                 rhs -= j * data.u0[c];
@@ -424,12 +525,12 @@ impl PredictiveQp {
     /// cost itself; uncentred, the objective is of the order of −Σ q_i r_i² (about −10⁵) and its
     /// relative gap of 10⁻⁸ would allow an absolute error of 10⁻³ in the cost.
     fn centre(&mut self, data: &QpData<'_>) {
-        let n = self.n;
-        let (iy, iw, is) = (2 * n, 4 * n, 4 * n + self.n_w);
+        let L = self.layout;
+        let (iy, iw, is) = (L.y(), L.w(), L.s());
         self.x0[..iy].copy_from_slice(data.u0);
-        for r in 0..2 * n {
+        for r in 0..L.n_outputs() {
             let mut y = data.f[r];
-            for c in 0..self.n_w {
+            for c in 0..L.n_w {
                 y += self.E[(r, c)] * data.w0[c];
             }
             self.x0[iy + r] = y;
@@ -463,11 +564,12 @@ impl PredictiveQp {
     /// place afterwards; the solution is the QP's own, overwritten by the next solve, so a
     /// solve allocates nothing after the first.
     pub fn solve(&mut self, data: &QpData<'_>, deadline: Instant) -> Result<&QpSolution, QpError> {
-        let n2 = 2 * self.n;
-        if data.f.len() != n2
-            || data.u0.len() != n2
-            || data.w0.len() != self.n_w
-            || data.J.shape() != (n2, n2)
+        let L = self.layout;
+        let (n_u, n_y) = (L.n_inputs(), L.n_outputs());
+        if data.f.len() != n_y
+            || data.u0.len() != n_u
+            || data.w0.len() != L.n_w
+            || data.J.shape() != (n_y, n_u)
         {
             return Err(QpError::WrongShape);
         }
@@ -512,13 +614,15 @@ impl PredictiveQp {
         if sol.x.iter().any(|v| !v.is_finite()) {
             return Err(QpError::NotFinite);
         }
-        let (iy, iw) = (n2, 2 * n2);
+        let (iy, iw) = (L.y(), L.w());
         let out = &mut self.solution;
-        for k in 0..n2 {
+        for k in 0..n_u {
             out.u[k] = self.x0[k] + sol.x[k];
+        }
+        for k in 0..n_y {
             out.y[k] = self.x0[iy + k] + sol.x[iy + k];
         }
-        for k in 0..self.n_w {
+        for k in 0..L.n_w {
             out.w[k] = self.x0[iw + k] + sol.x[iw + k];
         }
         out.iterations = sol.iterations;

@@ -185,13 +185,6 @@ impl TimeSeries {
         )))
     }
 
-    /// The outputs as `[Ts, Tg]` pairs, for the code that models both; refused (by
-    /// [`TimeSeries::require_outputs`]) for a series that does not measure exactly Ts and Tg.
-    pub fn ts_tg_rows(&self, user: &str) -> Result<Vec<[f64; 2]>, TimeSeriesError> {
-        self.require_outputs(&OutputSet::ts_tg(), user)?;
-        Ok(self.y.iter().map(|row| [row[0], row[1]]).collect())
-    }
-
     /// The surface temperature of every sample, °C (every output set has it, first).
     pub fn ts_c(&self) -> Vec<f64> {
         let i = self.meta.outputs.index_of(OutputSignal::Ts).unwrap_or(0);
@@ -351,15 +344,15 @@ mod tests {
         ts.validate().unwrap();
         assert_eq!(ts.ny(), 1);
         assert_eq!(ts.ts_c(), vec![30.0, 31.0]);
-        let err = ts.ts_tg_rows("DeePC").unwrap_err().to_string();
+        let err = ts
+            .require_outputs(&OutputSet::ts_tg(), "DeePC")
+            .unwrap_err()
+            .to_string();
         assert!(
             err.contains("DeePC needs the outputs ts_c,tg_c") && err.contains("no tg_c"),
             "{err}"
         );
-        assert_eq!(
-            tiny().ts_tg_rows("x").unwrap(),
-            vec![[30.0, 40.0], [31.0, 41.0]]
-        );
+        assert!(tiny().require_outputs(&OutputSet::ts_tg(), "x").is_ok());
     }
 
     #[test]

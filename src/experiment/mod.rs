@@ -192,6 +192,8 @@ pub fn run_closed_loop(
     controller.reset();
     let t_ini = controller.t_ini();
     let n = controller.horizon();
+    // The controller sees the outputs its model has (Ts only for a real jet's model).
+    let outputs = controller.outputs().clone();
     let u0 = scenario::INITIAL_INPUT;
     let d0 = spec.distance.at(0.0);
     let mut plant = Plant::new(&spec.plant, u0, d0)?;
@@ -199,7 +201,7 @@ pub fn run_closed_loop(
         .ok_or(RunError::Noise(spec.noise_std_c))?;
     // The question of each step, rewritten in place as the run goes.
     let mut request = StepRequest {
-        past: PastWindow::with_capacity(t_ini),
+        past: PastWindow::with_capacity(t_ini, outputs.len()),
         objective: Objective::Tracking {
             ts_ref_c: Vec::with_capacity(n),
         },
@@ -209,7 +211,8 @@ pub fn run_closed_loop(
     };
     for _ in 0..t_ini {
         let y = plant.advance(u0, d0, SAMPLE_TIME_S)?;
-        request.past.push_keeping(t_ini, u0, noise.measure(y), d0);
+        let y = noise.measure(y);
+        request.past.push_plant_keeping(t_ini, &outputs, u0, y, d0);
     }
     let mut last = u0;
     let mut true_dose = ThermalDose::default();
@@ -221,7 +224,7 @@ pub fn run_closed_loop(
         let t = k as f64 * SAMPLE_TIME_S;
         // The dose of interval k accrues at the Ts at its start (plant-model.md).
         true_dose.accumulate(ts_true_now, SAMPLE_TIME_S);
-        let ts_meas_now = request.past.y.last().map_or(ts_true_now, |y| y.ts_c);
+        let ts_meas_now = request.past.last_outputs().map_or(ts_true_now, |y| y[0]);
         measured_dose.accumulate(ts_meas_now, SAMPLE_TIME_S);
         if spec.is_dose() {
             request.objective = Objective::Dose {
@@ -243,7 +246,9 @@ pub fn run_closed_loop(
         let y_true = plant.advance(outcome.input, d, SAMPLE_TIME_S)?;
         let y_meas = noise.measure(y_true);
         ts_true_now = y_true.ts_c;
-        request.past.push_keeping(t_ini, outcome.input, y_meas, d);
+        request
+            .past
+            .push_plant_keeping(t_ini, &outputs, outcome.input, y_meas, d);
         last = outcome.input;
         let t_end = t + SAMPLE_TIME_S;
         rows.push(TraceRow {

@@ -16,9 +16,10 @@
 //! once the active controller's ticket goes.
 
 use crate::control::{Controller, Objective, PastWindow, StepRequest, StepStatus};
-use crate::limits::INPUT_BOUNDS;
-use crate::plant::{Inputs, Outputs, SAMPLE_TIME_S};
+use crate::limits::JetLimits;
+use crate::plant::{Inputs, SAMPLE_TIME_S};
 use crate::scenario;
+use crate::signals::{OutputSet, OutputSignal, MAX_OUTPUTS};
 use appj_msgs::{
     decode, encode, topic_key, ControllerStats, ControllerTicket, JetId, Measurement,
     ReferenceChange, RunId, Setpoint, Topic, STATS_SCHEMA_VERSION,
@@ -47,6 +48,9 @@ pub struct ControllerSettings {
     pub hold_input: Inputs,
     /// This controller's place among the jet's controllers, and the id in its setpoints.
     pub ticket: ControllerTicket,
+    /// The jet's limits: no setpoint leaves its input bounds (Table I by default; the jet
+    /// file's, the same the controller was built with).
+    pub limits: JetLimits,
 }
 
 impl Default for ControllerSettings {
@@ -58,6 +62,7 @@ impl Default for ControllerSettings {
             reference: Reference::Tracking,
             hold_input: scenario::INITIAL_INPUT,
             ticket: super::election::new_ticket(),
+            limits: JetLimits::paper(),
         }
     }
 }
@@ -75,8 +80,11 @@ pub struct ControllerCounters {
     pub stale: u64,
     /// Jumps of the publisher's clock (its time of validity moved unlike its arrival).
     pub clock_jumps: u64,
-    /// NaN or implausible measurements.
+    /// NaN or implausible measurements, and those without an output the model needs.
     pub invalid: u64,
+    /// Measurements without an output the controller's model needs (a Ts-only jet under a
+    /// model of Ts and Tg); counted in `invalid` as well.
+    pub unmeasured: u64,
     /// Duplicates, out-of-order samples and samples of an earlier plant run, dropped.
     pub dropped: u64,
     /// Plant runs the node has followed: 1 after the first measurement, +1 for each restart of
@@ -111,16 +119,78 @@ pub struct StepReply {
     pub ts_ref_c: f64,
 }
 
-/// Plausible ranges of the measured signals: values outside are sensor faults.
-const TS_PLAUSIBLE_C: (f64, f64) = (-20.0, 200.0);
-const TG_PLAUSIBLE_C: (f64, f64) = (-20.0, 400.0);
+/// Plausible range of the measured distance, mm: values outside are sensor faults.
 const DISTANCE_PLAUSIBLE_MM: (f64, f64) = (0.1, 50.0);
 
-fn plausible(m: &Measurement<&str>) -> bool {
+/// The value of `signal` a measurement carries, if the jet measures it.
+fn measured(m: &Measurement<&str>, signal: OutputSignal) -> Option<f64> {
+    match signal {
+        OutputSignal::Ts => Some(m.ts_c),
+        OutputSignal::Tg => Some(m.tg_c),
+        OutputSignal::Intensity => None,
+    }
+}
+
+/// Why a measurement cannot feed the controller's window.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Unusable {
+    /// The jet does not measure an output the controller's model needs.
+    NotMeasured(OutputSignal),
+    /// A value is NaN, infinite or outside its plausible range (a sensor fault).
+    Implausible,
+}
+
+/// The controller's outputs `set` read from `m` into `out` (the first `set.len()` entries), or
+/// why they cannot be. What the jet measures beyond the set is not read.
+fn read_outputs(
+    m: &Measurement<&str>,
+    set: &OutputSet,
+    out: &mut [f64; MAX_OUTPUTS],
+) -> Result<(), Unusable> {
     let within = |x: f64, (lo, hi): (f64, f64)| x.is_finite() && x >= lo && x <= hi;
-    within(m.ts_c, TS_PLAUSIBLE_C)
-        && within(m.tg_c, TG_PLAUSIBLE_C)
-        && within(m.distance_mm, DISTANCE_PLAUSIBLE_MM)
+    if !within(m.distance_mm, DISTANCE_PLAUSIBLE_MM) {
+        return Err(Unusable::Implausible);
+    }
+    for (slot, &signal) in out.iter_mut().zip(set.signals()) {
+        let x = measured(m, signal).ok_or(Unusable::NotMeasured(signal))?;
+        if !within(x, signal.plausible_range()) {
+            return Err(Unusable::Implausible);
+        }
+        *slot = x;
+    }
+    Ok(())
+}
+
+/// Checks that the jet measures every output `controller`'s model needs, and says at start
+/// which output bounds the controller enforces: Tg's only where the model predicts Tg (a model
+/// of Ts alone on a jet that measures Tg plans without it). The error names both sets.
+pub fn check_jet(controller: &dyn Controller, jet: &crate::jet::JetSpec) -> Result<String, String> {
+    let needs = controller.outputs();
+    if let Some(missing) = needs.signals().iter().find(|&&s| !jet.outputs.has(s)) {
+        return Err(format!(
+            "the {} controller's model predicts {}, but the jet measures {} only (no {}): \
+             use a model trained on the jet's own outputs (`appj train --data` on its recording)",
+            controller.name(),
+            needs.describe(),
+            jet.outputs.describe(),
+            missing.name()
+        ));
+    }
+    let o = &jet.limits.outputs;
+    let tg = if needs.has(OutputSignal::Tg) {
+        format!("Tg ≤ {} °C enforced (the model predicts Tg)", o.tg_c.max)
+    } else if jet.outputs.has(OutputSignal::Tg) {
+        "Tg not enforced: the model does not predict Tg, though the jet measures it".to_owned()
+    } else {
+        "Tg not enforced: the jet does not measure it and the model does not predict it".to_owned()
+    };
+    Ok(format!(
+        "{} on outputs {}; jet {}; Ts ≤ {} °C enforced, {tg}",
+        controller.name(),
+        needs.describe(),
+        jet.describe(),
+        o.ts_c.max
+    ))
 }
 
 /// How many earlier plant runs the node remembers, to drop their late samples rather than take
@@ -177,9 +247,9 @@ impl std::fmt::Debug for ControllerCore {
 impl ControllerCore {
     /// A core around `controller`.
     pub fn new(settings: ControllerSettings, controller: Box<dyn Controller>) -> Self {
-        let hold = INPUT_BOUNDS.clamp(settings.hold_input);
+        let hold = settings.limits.inputs.clamp(settings.hold_input);
         let request = StepRequest {
-            past: PastWindow::with_capacity(controller.t_ini()),
+            past: PastWindow::with_capacity(controller.t_ini(), controller.outputs().len()),
             objective: Objective::Tracking {
                 ts_ref_c: Vec::with_capacity(controller.horizon()),
             },
@@ -278,7 +348,11 @@ impl ControllerCore {
     /// As a standby: the active controller's answer `sp` to the last measurement (taken at
     /// `distance_mm`) becomes the held input and the input of the window's next pair.
     fn take_active_answer(&mut self, sp: &Setpoint, distance_mm: f64) {
-        let input = INPUT_BOUNDS.sanitize(setpoint_input(sp), self.hold);
+        let input = self
+            .settings
+            .limits
+            .inputs
+            .sanitize(setpoint_input(sp), self.hold);
         self.hold = input;
         self.last_sent = Some((input, distance_mm));
         self.awaited_answer = None;
@@ -289,7 +363,7 @@ impl ControllerCore {
     pub fn on_reference(&mut self, payload: &[u8]) -> Result<f64, String> {
         let applied = decode::<ReferenceChange>(payload)
             .map_err(|e| e.to_string())
-            .and_then(|r| check_reference_c(r.ts_ref_c));
+            .and_then(|r| check_reference_c(r.ts_ref_c, self.settings.limits.outputs.ts_c));
         match applied {
             Ok(r) => {
                 self.live_reference = Some(r);
@@ -339,11 +413,12 @@ impl ControllerCore {
     }
 
     fn reply(&mut self, answers: u64, input: Inputs, status: StepStatus) -> StepReply {
+        let bounds = &self.settings.limits.inputs;
         let fallback = Inputs {
-            power_w: INPUT_BOUNDS.power_w.min,
+            power_w: bounds.power_w.min,
             flow_slm: self.hold.flow_slm,
         };
-        let input = INPUT_BOUNDS.sanitize(input, fallback);
+        let input = bounds.sanitize(input, fallback);
         let setpoint = Setpoint {
             seq: self.next_setpoint_seq,
             run_id: self
@@ -399,7 +474,19 @@ impl ControllerCore {
             self.reset();
         }
         self.last_seq = Some(m.seq);
-        if !plausible(&m) {
+        let mut y = [0.0; MAX_OUTPUTS];
+        if let Err(why) = read_outputs(&m, self.controller.outputs(), &mut y) {
+            if let Unusable::NotMeasured(signal) = why {
+                if self.counters.unmeasured == 0 {
+                    tracing::error!(
+                        seq = m.seq,
+                        "the jet does not measure {}, which this controller's model needs: \
+                         every measurement is refused (use a model of the jet's outputs)",
+                        signal.symbol()
+                    );
+                }
+                self.counters.unmeasured += 1;
+            }
             self.counters.invalid += 1;
             self.reset();
             return self.answer(m.seq, StepStatus::Invalid);
@@ -420,13 +507,10 @@ impl ControllerCore {
             return self.answer(m.seq, StepStatus::Stale);
         }
         self.counters.accepted += 1;
-        let y = Outputs {
-            ts_c: m.ts_c,
-            tg_c: m.tg_c,
-        };
         let t_ini = self.controller.t_ini();
+        let ny = self.request.past.ny();
         match self.last_sent.take() {
-            Some((u, d)) => self.request.past.push_keeping(t_ini, u, y, d),
+            Some((u, d)) => self.request.past.push_keeping(t_ini, u, &y[..ny], d),
             // The input over the last interval is not known (a standby that missed the active
             // controller's answer): the window would not be one run of pairs.
             None => self.request.past.clear(),
@@ -462,7 +546,7 @@ impl ControllerCore {
         self.request.continues = self.last_solved_seq.is_some_and(|s| s + 1 == seq);
         self.last_solved_seq = Some(seq);
         let reply = match self.controller.step(&self.request) {
-            Ok(out) if !INPUT_BOUNDS.contains(out.input) => {
+            Ok(out) if !self.settings.limits.inputs.contains(out.input) => {
                 // A controller must not answer outside the bounds; if one does, its answer is
                 // not used.
                 tracing::warn!(input = ?out.input, "controller answered outside the input bounds: holding the input");

@@ -3,16 +3,31 @@
 use super::controller::*;
 use crate::control::{ControlError, Controller, StepOutcome, StepRequest, StepStatus};
 use crate::plant::Inputs;
+use crate::signals::OutputSet;
 use appj_msgs::{decode, encode, Measurement, Setpoint};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-/// Answers 5 W / 2 slm and records every past window it is given.
-struct Recorder(Arc<Mutex<Vec<StepRequest>>>);
+/// Answers 5 W / 2 slm and records every past window it is given; a controller of Ts and Tg
+/// unless made with [`Recorder::ts_only`].
+struct Recorder(Arc<Mutex<Vec<StepRequest>>>, OutputSet);
+
+impl Recorder {
+    fn new(log: Arc<Mutex<Vec<StepRequest>>>) -> Self {
+        Recorder(log, OutputSet::ts_tg())
+    }
+
+    fn ts_only(log: Arc<Mutex<Vec<StepRequest>>>) -> Self {
+        Recorder(log, OutputSet::ts_only())
+    }
+}
 
 impl Controller for Recorder {
     fn name(&self) -> &'static str {
         "recorder"
+    }
+    fn outputs(&self) -> &OutputSet {
+        &self.1
     }
     fn t_ini(&self) -> usize {
         3
@@ -34,6 +49,11 @@ impl Controller for Recorder {
         })
     }
     fn reset(&mut self) {}
+}
+
+/// The measured Ts of each sample of a window.
+fn ts_of(w: &crate::control::PastWindow) -> Vec<f64> {
+    (0..w.len()).map(|i| w.outputs_at(i)[0]).collect()
 }
 
 const NOW: u64 = 1_000_000_000_000;
@@ -64,9 +84,35 @@ fn core() -> (ControllerCore, Arc<Mutex<Vec<StepRequest>>>) {
         ..ControllerSettings::default()
     };
     (
-        ControllerCore::new(settings, Box::new(Recorder(log.clone()))),
+        ControllerCore::new(settings, Box::new(Recorder::new(log.clone()))),
         log,
     )
+}
+
+/// A controller of Ts alone gets a window of Ts alone from measurements of Ts and Tg; the jet's
+/// own input bounds hold for what it publishes.
+#[test]
+fn a_ts_only_controller_gets_a_window_of_ts_within_the_jets_bounds() {
+    let log = Arc::new(Mutex::new(Vec::new()));
+    let mut settings = ControllerSettings {
+        reference: Reference::Constant(38.0),
+        ..ControllerSettings::default()
+    };
+    settings.limits.inputs.power_w.max = 4.5;
+    let mut c = ControllerCore::new(settings, Box::new(Recorder::ts_only(log.clone())));
+    let mut replies = vec![];
+    for seq in 0..5 {
+        replies.push(c.on_payload(&m(seq, 30.0 + seq as f64), NOW).unwrap());
+    }
+    // The recorder answers 5 W: above this jet's 4.5 W, so the node holds its input instead.
+    assert_eq!(replies[3].status, StepStatus::Fallback);
+    assert_eq!(replies[3].setpoint.power_w, replies[2].setpoint.power_w);
+    assert!(replies.iter().all(|r| r.setpoint.power_w <= 4.5));
+    assert_eq!(c.counters().fallbacks, 2);
+    let log = log.lock().unwrap();
+    let past = &log[0].past;
+    assert_eq!(past.ny(), 1);
+    assert_eq!(past.y, [31.0, 32.0, 33.0]);
 }
 
 #[test]
@@ -102,10 +148,7 @@ fn waits_for_t_ini_pairs_then_solves_with_the_sent_inputs() {
             3
         ]
     );
-    assert_eq!(
-        first.past.y.iter().map(|y| y.ts_c).collect::<Vec<_>>(),
-        [31.0, 32.0, 33.0]
-    );
+    assert_eq!(ts_of(&first.past), [31.0, 32.0, 33.0]);
     // After the first solve the window carries the controller's own inputs.
     assert_eq!(log[2].past.u.last().unwrap().power_w, 5.0);
     assert_eq!(
@@ -173,7 +216,7 @@ fn faults_reset_the_window_and_never_reach_the_solver() {
     );
     let log = log.lock().unwrap();
     for s in log.iter() {
-        assert!(s.past.y.iter().all(|y| y.ts_c == 35.0));
+        assert!(ts_of(&s.past).iter().all(|&y| y == 35.0));
     }
     // The first solve after the refill does not continue the window before the faults; the
     // next one continues it.
@@ -211,17 +254,22 @@ fn reference_schedules_parse_and_refuse_what_cannot_be_tracked() {
     assert_eq!((r.at(0.0), r.at(29.5), r.at(30.0)), (37.0, 37.0, 40.0));
     assert_eq!("39.5".parse::<Reference>(), Ok(Reference::Constant(39.5)));
     assert_eq!("tracking".parse::<Reference>(), Ok(Reference::Tracking));
-    for bad in [
-        "",
-        "hot",
-        "50",
-        "nan",
-        "0:37,0:38",
-        "0:37,10:43",
-        "0:37;5:38",
-    ] {
+    for bad in ["", "hot", "nan", "250", "0:37,0:38", "0:37;5:38"] {
         assert!(bad.parse::<Reference>().is_err(), "{bad:?} accepted");
     }
+    // Values a Ts sensor can report parse; whether the jet may track them is its bounds'.
+    let paper = crate::limits::JetLimits::paper().outputs.ts_c;
+    let hot_jet = crate::limits::Interval {
+        min: 25.0,
+        max: 60.0,
+    };
+    for beyond_table_one in ["50", "0:37,10:43"] {
+        let r: Reference = beyond_table_one.parse().unwrap();
+        let err = r.check_within(paper).unwrap_err();
+        assert!(err.contains("outside 25–42.5 °C"), "{err}");
+        assert!(r.check_within(hot_jet).is_ok());
+    }
+    assert!(Reference::Tracking.check_within(paper).is_ok());
 }
 
 #[test]
@@ -259,7 +307,7 @@ fn a_schedule_runs_on_model_time_from_the_first_valid_measurement() {
         reference: "0:37,3:39".parse().unwrap(),
         ..ControllerSettings::default()
     };
-    let mut c = ControllerCore::new(settings, Box::new(Recorder(log.clone())));
+    let mut c = ControllerCore::new(settings, Box::new(Recorder::new(log.clone())));
     // Sequence numbers start at 100: time 0 is the first measurement, whatever its number.
     for seq in 100..104 {
         c.on_payload(&m(seq, 35.0), NOW).unwrap();
@@ -275,7 +323,7 @@ fn a_restarted_plant_is_followed_from_its_first_sample_and_the_old_run_is_droppe
         reference: "0:37,3:39".parse().unwrap(),
         ..ControllerSettings::default()
     };
-    let mut c = ControllerCore::new(settings, Box::new(Recorder(log.clone())));
+    let mut c = ControllerCore::new(settings, Box::new(Recorder::new(log.clone())));
     for seq in 0..60 {
         let r = c.on_payload(&m(seq, 35.0), NOW).unwrap();
         assert_eq!(r.setpoint.run_id, RUN);
@@ -305,7 +353,7 @@ fn a_restarted_plant_is_followed_from_its_first_sample_and_the_old_run_is_droppe
     let log = log.lock().unwrap();
     let first_new = &log[solved];
     assert!(
-        first_new.past.y.iter().all(|y| y.ts_c == 36.0),
+        ts_of(&first_new.past).iter().all(|&y| y == 36.0),
         "the old run's samples reached the new window"
     );
     // The schedule starts again from the new run's first sample (t = 1.5 s at seq 3).
@@ -424,9 +472,36 @@ fn a_standby_keeps_its_window_whichever_of_a_measurement_and_its_answer_it_reads
         past.u.iter().map(|u| u.power_w).collect::<Vec<_>>(),
         [5.0, 6.0, 7.0]
     );
-    assert_eq!(
-        past.y.iter().map(|y| y.ts_c).collect::<Vec<_>>(),
-        [34.0, 35.0, 36.0]
-    );
+    assert_eq!(ts_of(past), [34.0, 35.0, 36.0]);
     assert_eq!(reply.setpoint.power_w, 5.0);
+}
+
+/// At start the node refuses a model of outputs the jet does not measure, by name, and says
+/// which bounds it enforces: Tg's only where the model predicts Tg.
+#[test]
+fn the_start_check_names_the_missing_output_and_the_enforced_bounds() {
+    use crate::jet::JetSpec;
+    let log = Arc::new(Mutex::new(Vec::new()));
+    let ts_only_jet = JetSpec {
+        outputs: OutputSet::ts_only(),
+        ..JetSpec::paper()
+    };
+    let err = check_jet(&Recorder::new(log.clone()), &ts_only_jet).unwrap_err();
+    assert!(
+        err.contains("predicts ts_c,tg_c") && err.contains("no tg_c"),
+        "{err}"
+    );
+    let said = check_jet(&Recorder::ts_only(log.clone()), &ts_only_jet).unwrap();
+    assert!(
+        said.contains("Ts ≤ 42.5 °C enforced")
+            && said.contains("Tg not enforced: the jet does not measure it"),
+        "{said}"
+    );
+    let said = check_jet(&Recorder::ts_only(log.clone()), &JetSpec::paper()).unwrap();
+    assert!(
+        said.contains("the model does not predict Tg, though the jet measures it"),
+        "{said}"
+    );
+    let said = check_jet(&Recorder::new(log), &JetSpec::paper()).unwrap();
+    assert!(said.contains("Tg ≤ 80 °C enforced"), "{said}");
 }

@@ -49,6 +49,18 @@ pub struct Outputs {
     pub tg_c: f64,
 }
 
+impl Outputs {
+    /// The simulated value of `signal`: Ts and Tg; the simulator has no emission intensity.
+    pub fn get(&self, signal: crate::signals::OutputSignal) -> Option<f64> {
+        use crate::signals::OutputSignal;
+        match signal {
+            OutputSignal::Ts => Some(self.ts_c),
+            OutputSignal::Tg => Some(self.tg_c),
+            OutputSignal::Intensity => None,
+        }
+    }
+}
+
 /// Why the plant refused to take a step.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlantError {

@@ -331,7 +331,10 @@ fn select_order(sv: &[f64], rule: OrderSelection, max_order: usize) -> Result<us
         }
         OrderSelection::Gap { max_order: cap } => {
             let top = cap.min(max_order);
-            let floor = f64::MIN_POSITIVE;
+            // Below 1e-13 of the largest (where `identify` refuses an order) every singular
+            // value is rounding: a gap between two of them, or down to an exact zero (exact
+            // data of one output give those), is no gap.
+            let floor = (1e-13 * sv[0]).max(f64::MIN_POSITIVE);
             let mut best = (1, f64::NEG_INFINITY);
             for n in 1..=top {
                 let ratio = sv[n - 1].max(floor).ln() - sv[n].max(floor).ln();

@@ -9,17 +9,21 @@ mod step;
 
 use self::step::{true_cost, CostModel};
 use super::config::{ControlConfig, ObjectiveKind};
-use super::qp::{CostWeights, PredictiveQp};
+use super::qp::{CostWeights, PlanBounds, PredictiveQp};
 use super::{
-    ControlError, Controller, Objective, PastWindow, StepOutcome, StepRequest, StepStatus, NU, NY,
+    ControlError, Controller, Objective, PastWindow, StepOutcome, StepRequest, StepStatus, NU,
 };
-use crate::limits::{INPUT_BOUNDS, OUTPUT_BOUNDS};
-use crate::plant::{Inputs, Outputs, SAMPLE_TIME_S};
+use crate::limits::{InputBounds, Interval};
+use crate::plant::{Inputs, SAMPLE_TIME_S};
+use crate::signals::{OutputSet, OutputSignal};
 use nalgebra::DMatrix;
 use std::time::{Duration, Instant};
 
 /// A multi-step output predictor: `y = f(u) + E w` over the horizon, in physical units.
 pub trait Predictor: Send {
+    /// The outputs it predicts, in the order of every stacked output vector (Ts first): the
+    /// ones its model or data has, `n_y` of them.
+    fn outputs(&self) -> &OutputSet;
     /// The past horizon it needs.
     fn t_ini(&self) -> usize;
     /// The prediction horizon N.
@@ -27,14 +31,14 @@ pub trait Predictor: Send {
     /// Fixes the per-step context (the past window and the distance over the coming interval,
     /// mm) before [`Predictor::predict`] is called.
     fn set_context(&mut self, past: &PastWindow, distance_mm: f64) -> Result<(), ControlError>;
-    /// Writes `f(u)` (2N outputs, °C) for future inputs `u` (2N, W and slm) and, if asked,
-    /// the Jacobian `∂f/∂u` (2N × 2N, °C per W or slm).
+    /// Writes `f(u)` (`n_y·N` outputs, °C) for future inputs `u` (`n_u·N`, W and slm) and, if
+    /// asked, the Jacobian `∂f/∂u` (`n_y·N × n_u·N`, °C per W or slm).
     fn predict(&mut self, u: &[f64], y: &mut [f64], jacobian: Option<&mut DMatrix<f64>>);
     /// Whether `f` is affine in `u` (one QP then solves a tracking step exactly).
     fn is_linear(&self) -> bool;
     /// The cost `wᵀ C w` of the extra variables (n_w × n_w).
     fn extra_cost(&self) -> DMatrix<f64>;
-    /// How the extra variables enter the prediction, `E` (2N × n_w).
+    /// How the extra variables enter the prediction, `E` (`n_y·N × n_w`).
     fn extra_map(&self) -> DMatrix<f64>;
     /// Whether the prediction already corrects its own steady offset (MPC's offset-free
     /// Kalman filter); the SQP then adds no output-disturbance estimate of its own.
@@ -58,8 +62,9 @@ pub struct SqpController<P: Predictor> {
     /// The last plan, for the warm start and the fallback.
     plan: Option<Vec<f64>>,
     /// The predictor's output (without the bias and the extra variables) for the sample the
-    /// next measurement will be, from the last step, °C.
-    expected: Option<[f64; NY]>,
+    /// next measurement will be, from the last step, °C (`n_y`; valid if `has_expected`).
+    expected: Vec<f64>,
+    has_expected: bool,
     /// Exponentially weighted mean square of the Ts one-step error the disturbance estimate did
     /// not explain, °C², for the error back-off.
     innovation_ms: f64,
@@ -70,7 +75,7 @@ pub struct SqpController<P: Predictor> {
     f: Vec<f64>,
     jac: DMatrix<f64>,
     y_trial: Vec<f64>,
-    /// The linearisation of a second-order correction (2N), °C.
+    /// The linearisation of a second-order correction (`n_y·N`), °C.
     f_soc: Vec<f64>,
     u_trial: Vec<f64>,
     w_trial: Vec<f64>,
@@ -89,7 +94,7 @@ pub struct SqpController<P: Predictor> {
     qp_w: Vec<f64>,
     /// The plan made safe to apply.
     planned: Vec<f64>,
-    /// The outputs predicted for the last plan (2N, °C), unless the last step fell back.
+    /// The outputs predicted for the last plan (`n_y·N`, °C), unless the last step fell back.
     predicted: Vec<f64>,
     has_prediction: bool,
 }
@@ -136,14 +141,14 @@ impl<P: Predictor> SqpController<P> {
         let w = &config.weights;
         let mut ts = vec![w.q_ts; n];
         ts[n - 1] = w.p_ts;
+        let ny = predictor.outputs().len();
         let weights = CostWeights {
             ts,
             r: [w.r_power, w.r_flow],
             dose: w.dose,
             slack_quadratic: w.slack_quadratic,
             slack_linear: w.slack_linear,
-            ts_max_c: OUTPUT_BOUNDS.ts_c.max - w.ts_backoff_c,
-            tg_max_c: OUTPUT_BOUNDS.tg_c.max - w.tg_backoff_c,
+            bounds: plan_bounds(config, predictor.outputs()),
         };
         let (extra_cost, extra_map) = (predictor.extra_cost(), predictor.extra_map());
         let qp = PredictiveQp::new(
@@ -164,18 +169,19 @@ impl<P: Predictor> SqpController<P> {
                 weights,
                 extra_cost,
                 extra_map,
-                bias: [0.0; NY],
+                bias: vec![0.0; ny],
             },
             plan: None,
             innovation_ms: 0.0,
-            expected: None,
+            expected: vec![0.0; ny],
+            has_expected: false,
             fallbacks: 0,
             u: vec![0.0; NU * n],
             w: vec![0.0; n_w],
-            f: vec![0.0; NY * n],
-            jac: DMatrix::zeros(NY * n, NU * n),
-            y_trial: vec![0.0; NY * n],
-            f_soc: vec![0.0; NY * n],
+            f: vec![0.0; ny * n],
+            jac: DMatrix::zeros(ny * n, NU * n),
+            y_trial: vec![0.0; ny * n],
+            f_soc: vec![0.0; ny * n],
             u_trial: vec![0.0; NU * n],
             w_trial: vec![0.0; n_w],
             sensitivity: vec![0.0; n],
@@ -183,12 +189,12 @@ impl<P: Predictor> SqpController<P> {
             du: vec![0.0; NU * n],
             dw: vec![0.0; n_w],
             du_previous: vec![0.0; NU * n],
-            y_jump: vec![0.0; NY * n],
+            y_jump: vec![0.0; ny * n],
             qp_u: vec![0.0; NU * n],
-            qp_y: vec![0.0; NY * n],
+            qp_y: vec![0.0; ny * n],
             qp_w: vec![0.0; n_w],
             planned: vec![0.0; NU * n],
-            predicted: vec![0.0; NY * n],
+            predicted: vec![0.0; ny * n],
             has_prediction: false,
         })
     }
@@ -204,8 +210,9 @@ impl<P: Predictor> SqpController<P> {
         let mut y = vec![0.0; self.f.len()];
         self.predictor.predict(u, &mut y, None);
         let e = self.qp.extra_map().clone();
+        let ny = self.model.bias.len();
         for r in 0..y.len() {
-            y[r] += self.model.bias[r % NY];
+            y[r] += self.model.bias[r % ny];
             for c in 0..w.len() {
                 y[r] += e[(r, c)] * w[c];
             }
@@ -227,23 +234,21 @@ impl<P: Predictor> SqpController<P> {
         &self.w
     }
 
-    /// The full input plan of the last solution (2N).
+    /// The full input plan of the last solution (`n_u·N`).
     pub fn plan(&self) -> Option<&[f64]> {
         self.plan.as_deref()
     }
 
-    /// The outputs predicted for the last plan over the horizon (empty after a fallback, which
-    /// predicts nothing). Allocates: for diagnostics and tests, not for the control loop.
-    pub fn predicted_outputs(&self) -> Vec<Outputs> {
+    /// The outputs predicted for the last plan over the horizon, one vector of the predictor's
+    /// outputs per sample (empty after a fallback, which predicts nothing). Allocates: for
+    /// diagnostics and tests, not for the control loop.
+    pub fn predicted_outputs(&self) -> Vec<Vec<f64>> {
         if !self.has_prediction {
             return Vec::new();
         }
         self.predicted
-            .chunks(NY)
-            .map(|c| Outputs {
-                ts_c: c[0],
-                tg_c: c[1],
-            })
+            .chunks(self.model.bias.len())
+            .map(<[f64]>::to_vec)
             .collect()
     }
 
@@ -293,14 +298,14 @@ impl<P: Predictor> SqpController<P> {
             }
             None => {
                 for i in 0..n {
-                    self.planned[NU * i] = INPUT_BOUNDS.power_w.min;
+                    self.planned[NU * i] = self.config.limits.inputs.power_w.min;
                     self.planned[NU * i + 1] = request.last_input.flow_slm;
                 }
             }
         }
-        clamp_plan_in_place(&mut self.planned);
+        clamp_plan_in_place(&self.config.limits.inputs, &mut self.planned);
         self.keep_plan();
-        let input = INPUT_BOUNDS.clamp(Inputs {
+        let input = self.config.limits.inputs.clamp(Inputs {
             power_w: self.planned[0],
             flow_slm: self.planned[1],
         });
@@ -322,19 +327,47 @@ impl<P: Predictor> SqpController<P> {
     }
 }
 
+/// The bounds the QP of a predictor of `outputs` plans with: the jet's input bounds, and each
+/// predicted output's bound from the jet's limits, Ts's and Tg's upper bounds less their
+/// back-offs. An output without a bound of the jet's (the emission intensity) gets an interval
+/// wide enough never to bind (±10⁶), which keeps every row of the QP finite.
+fn plan_bounds(config: &ControlConfig, outputs: &OutputSet) -> PlanBounds {
+    let w = &config.weights;
+    let outputs = outputs
+        .signals()
+        .iter()
+        .map(|&signal| {
+            let mut bound = config.limits.output(signal).unwrap_or(Interval {
+                min: -1e6,
+                max: 1e6,
+            });
+            bound.max -= match signal {
+                OutputSignal::Ts => w.ts_backoff_c,
+                OutputSignal::Tg => w.tg_backoff_c,
+                OutputSignal::Intensity => 0.0,
+            };
+            bound
+        })
+        .collect();
+    PlanBounds {
+        inputs: config.limits.inputs,
+        outputs,
+    }
+}
+
 /// Makes the plan `u` safe to apply, in place: non-finite entries become the lowest input,
-/// then all are clamped into the bounds.
-fn clamp_plan_in_place(u: &mut [f64]) {
+/// then all are clamped into `bounds`.
+fn clamp_plan_in_place(bounds: &InputBounds, u: &mut [f64]) {
     let lowest = Inputs {
-        power_w: INPUT_BOUNDS.power_w.min,
-        flow_slm: INPUT_BOUNDS.flow_slm.min,
+        power_w: bounds.power_w.min,
+        flow_slm: bounds.flow_slm.min,
     };
     for c in u.chunks_mut(NU) {
         let wanted = Inputs {
             power_w: c[0],
             flow_slm: c[1],
         };
-        let safe = INPUT_BOUNDS.sanitize(wanted, lowest);
+        let safe = bounds.sanitize(wanted, lowest);
         c[0] = safe.power_w;
         c[1] = safe.flow_slm;
     }
@@ -343,6 +376,10 @@ fn clamp_plan_in_place(u: &mut [f64]) {
 impl<P: Predictor> Controller for SqpController<P> {
     fn name(&self) -> &'static str {
         self.name
+    }
+
+    fn outputs(&self) -> &OutputSet {
+        self.predictor.outputs()
     }
 
     fn t_ini(&self) -> usize {
@@ -355,9 +392,9 @@ impl<P: Predictor> Controller for SqpController<P> {
 
     fn reset(&mut self) {
         self.plan = None;
-        self.model.bias = [0.0; NY];
+        self.model.bias.fill(0.0);
         self.innovation_ms = 0.0;
-        self.expected = None;
+        self.has_expected = false;
         self.predictor.reset();
     }
 

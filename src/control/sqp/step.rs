@@ -5,8 +5,7 @@
 use super::{clamp_plan_in_place, planned_dose_increment_min, Predictor, SqpController};
 use crate::control::config::{ObjectiveKind, SqpSettings};
 use crate::control::qp::{CostWeights, QpData, QpError, QpObjective};
-use crate::control::{ControlError, Objective, StepOutcome, StepRequest, StepStatus, NU, NY};
-use crate::limits::OUTPUT_BOUNDS;
+use crate::control::{ControlError, Objective, StepOutcome, StepRequest, StepStatus, NU};
 use crate::plant::Inputs;
 use nalgebra::DMatrix;
 use std::time::Instant;
@@ -22,11 +21,12 @@ pub(super) fn true_cost(
     c: &DMatrix<f64>,
 ) -> f64 {
     let n = weights.ts.len();
+    let ny = weights.bounds.outputs.len();
     let mut cost = 0.0;
     match objective {
         Objective::Tracking { ts_ref_c } => {
             for i in 0..n {
-                cost += weights.ts[i] * (y[NY * i] - ts_ref_c[i]).powi(2);
+                cost += weights.ts[i] * (y[ny * i] - ts_ref_c[i]).powi(2);
             }
         }
         Objective::Dose {
@@ -35,7 +35,7 @@ pub(super) fn true_cost(
         } => {
             let final_dose = delivered_cem_min
                 + (0..n)
-                    .map(|i| planned_dose_increment_min(y[NY * i]))
+                    .map(|i| planned_dose_increment_min(y[ny * i]))
                     .sum::<f64>();
             cost += weights.dose * (target_cem_min - final_dose).powi(2);
         }
@@ -55,19 +55,10 @@ pub(super) fn true_cost(
             cost += w[i] * c[(i, j)] * w[j];
         }
     }
-    let ts_bound = crate::limits::Interval {
-        min: OUTPUT_BOUNDS.ts_c.min,
-        max: weights.ts_max_c,
-    };
-    for i in 0..n {
-        let tg_bound = crate::limits::Interval {
-            min: OUTPUT_BOUNDS.tg_c.min,
-            max: weights.tg_max_c,
-        };
-        for (k, b) in [(NY * i, ts_bound), (NY * i + 1, tg_bound)] {
-            let s = (y[k] - b.max).max(b.min - y[k]).max(0.0);
-            cost += weights.slack_quadratic * s * s + weights.slack_linear * s;
-        }
+    for (k, &yk) in y.iter().enumerate().take(ny * n) {
+        let b = weights.bounds.outputs[k % ny];
+        let s = (yk - b.max).max(b.min - yk).max(0.0);
+        cost += weights.slack_quadratic * s * s + weights.slack_linear * s;
     }
     cost
 }
@@ -146,45 +137,42 @@ impl<P: Predictor> SqpController<P> {
         if !request.continues {
             // The newest sample does not follow the last step's window: its expectation
             // says nothing about it.
-            self.expected = None;
+            self.has_expected = false;
         }
         if gain > 0.0 && !self.predictor.is_offset_free() {
-            if let Some(y) = request.past.y.last() {
-                let measured = [y.ts_c, y.tg_c];
+            if let Some(measured) = request.past.last_outputs() {
                 let bias = &mut self.model.bias;
-                match self.expected {
-                    Some(expected) => {
-                        let innovation = measured[0] - expected[0] - bias[0];
-                        self.innovation_ms +=
-                            INNOVATION_RATE * (innovation * innovation - self.innovation_ms);
-                        for i in 0..NY {
-                            bias[i] += gain * (measured[i] - expected[i] - bias[i]);
-                        }
+                let expected = &self.expected;
+                if self.has_expected {
+                    let innovation = measured[0] - expected[0] - bias[0];
+                    self.innovation_ms +=
+                        INNOVATION_RATE * (innovation * innovation - self.innovation_ms);
+                    for i in 0..bias.len() {
+                        bias[i] += gain * (measured[i] - expected[i] - bias[i]);
                     }
+                } else {
                     // The first step after a start or a reset: the window was filled under a
                     // held input, so the jet is near the steady state of that input, and the
                     // model's error there is the first estimate.
-                    None => {
-                        for i in 0..n {
-                            self.u_trial[NU * i] = last.power_w;
-                            self.u_trial[NU * i + 1] = last.flow_slm;
-                        }
-                        self.predictor.predict(&self.u_trial, &mut self.f, None);
-                        for i in 0..NY {
-                            bias[i] = measured[i] - self.f[i];
-                        }
+                    for i in 0..n {
+                        self.u_trial[NU * i] = last.power_w;
+                        self.u_trial[NU * i + 1] = last.flow_slm;
+                    }
+                    self.predictor.predict(&self.u_trial, &mut self.f, None);
+                    for i in 0..bias.len() {
+                        bias[i] = measured[i] - self.f[i];
                     }
                 }
             }
         }
-        self.expected = None;
+        self.has_expected = false;
         let error_backoff = self.config.disturbance.error_backoff;
         if gain > 0.0 && error_backoff > 0.0 {
             let planned = self.config.weights.ts_backoff_c;
-            let ts_max =
-                OUTPUT_BOUNDS.ts_c.max - planned - error_backoff * self.innovation_ms.sqrt();
-            let ts_max = ts_max.max(OUTPUT_BOUNDS.ts_c.min + 1.0);
-            self.model.weights.ts_max_c = ts_max;
+            let ts_bound = self.config.limits.outputs.ts_c;
+            let ts_max = ts_bound.max - planned - error_backoff * self.innovation_ms.sqrt();
+            let ts_max = ts_max.max(ts_bound.min + 1.0);
+            self.model.weights.bounds.outputs[0].max = ts_max;
             self.qp.set_ts_max(ts_max);
         }
     }
@@ -205,7 +193,7 @@ impl<P: Predictor> SqpController<P> {
                 }
             }
         }
-        clamp_plan_in_place(&mut self.u);
+        clamp_plan_in_place(&self.config.limits.inputs, &mut self.u);
         self.w.fill(0.0);
     }
 
@@ -325,8 +313,9 @@ impl<P: Predictor> SqpController<P> {
     fn linearise(&mut self, request: &StepRequest) {
         self.predictor
             .predict(&self.u, &mut self.f, Some(&mut self.jac));
+        let ny = self.model.bias.len();
         for r in 0..self.f.len() {
-            self.f[r] += self.model.bias[r % NY];
+            self.f[r] += self.model.bias[r % ny];
         }
         if let Objective::Dose {
             delivered_cem_min, ..
@@ -334,7 +323,7 @@ impl<P: Predictor> SqpController<P> {
         {
             let mut a = delivered_cem_min;
             for i in 0..self.qp.horizon() {
-                let ts = self.y_trial[NY * i];
+                let ts = self.y_trial[ny * i];
                 let inc = planned_dose_increment_min(ts);
                 self.sensitivity[i] = inc * std::f64::consts::LN_2;
                 a += inc - self.sensitivity[i] * ts;
@@ -511,7 +500,7 @@ impl<P: Predictor> SqpController<P> {
         for k in 0..self.u.len() {
             self.u_trial[k] = self.u[k] + factor * self.du[k];
         }
-        clamp_plan_in_place(&mut self.u_trial);
+        clamp_plan_in_place(&self.config.limits.inputs, &mut self.u_trial);
         for k in 0..self.w.len() {
             self.w_trial[k] = self.w[k] + factor * self.dw[k];
         }
@@ -554,7 +543,7 @@ impl<P: Predictor> SqpController<P> {
             &mut self.y_trial,
         );
         self.planned.copy_from_slice(&self.u);
-        clamp_plan_in_place(&mut self.planned);
+        clamp_plan_in_place(&self.config.limits.inputs, &mut self.planned);
         if self
             .planned
             .iter()
@@ -578,7 +567,9 @@ impl<P: Predictor> SqpController<P> {
         );
         if self.config.disturbance.gain > 0.0 && !self.predictor.is_offset_free() {
             self.predictor.predict(&self.planned, &mut self.f, None);
-            self.expected = Some([self.f[0], self.f[1]]);
+            let ny = self.expected.len();
+            self.expected.copy_from_slice(&self.f[..ny]);
+            self.has_expected = true;
         }
         self.keep_plan();
         self.predicted.copy_from_slice(&self.y_trial);
@@ -604,8 +595,9 @@ pub(super) struct CostModel {
     /// The predictor's cost `C` of its extra variables and their map `E` into the outputs.
     pub(super) extra_cost: DMatrix<f64>,
     pub(super) extra_map: DMatrix<f64>,
-    /// The output-disturbance estimate added to every predicted output (Ts, Tg), °C.
-    pub(super) bias: [f64; NY],
+    /// The output-disturbance estimate added to every predicted output, one per output of the
+    /// predictor (Ts first), °C.
+    pub(super) bias: Vec<f64>,
 }
 
 /// Scores candidates `(u, w)` of one step on the controller's (nonlinear) cost.
@@ -629,8 +621,9 @@ impl<'a> Scorer<'a> {
     fn outputs<P: Predictor>(&self, predictor: &mut P, u: &[f64], w: &[f64], y: &mut [f64]) {
         predictor.predict(u, y, None);
         let e = &self.model.extra_map;
+        let ny = self.model.bias.len();
         for r in 0..y.len() {
-            y[r] += self.model.bias[r % NY];
+            y[r] += self.model.bias[r % ny];
             for k in 0..w.len() {
                 y[r] += e[(r, k)] * w[k];
             }

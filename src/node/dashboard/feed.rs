@@ -217,7 +217,8 @@ impl Dashboard {
                 "jet {jet} is not shown by this dashboard"
             )));
         }
-        let ts_ref_c = check_reference_c(ts_ref_c).map_err(Refusal::Invalid)?;
+        let ts_ref_c = check_reference_c(ts_ref_c, crate::scenario::REFERENCE_RANGE_C)
+            .map_err(Refusal::Invalid)?;
         if !self.controller_alive(&jet) {
             return Err(Refusal::Conflict(format!(
                 "no controller of jet {jet} is alive: nothing would apply the reference"
