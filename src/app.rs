@@ -535,20 +535,31 @@ struct IdentifyArgs {
     #[arg(long, value_parser = crate::cli::parse_hold)]
     input_hold: Option<(usize, usize)>,
     /// The power is lowered when the measured Ts, or the level it is heading for, comes within
-    /// this of its bound (42.5 °C), °C.
+    /// this of its bound (the jet's; Table I's 42.5 °C by default), °C.
     #[arg(long, default_value_t = crate::identify::SupervisorSettings::default().ts_margin_c)]
     ts_margin: f64,
-    /// The power is lowered when the measured Tg comes within this of its bound (80 °C), °C.
+    /// The power is lowered when the measured Tg comes within this of its bound (the jet's;
+    /// Table I's 80 °C by default), °C; unused for a jet that measures Ts only.
     #[arg(long, default_value_t = crate::identify::SupervisorSettings::default().tg_margin_c)]
     tg_margin: f64,
     /// How long to wait for the jet's plant node or bridge to be alive, s.
     #[arg(long, default_value_t = 5.0)]
     wait_for_plant: f64,
+    /// The jet's file (its `outputs` and `[limits]`, src/jet.rs; a plant variant holds them):
+    /// what the recording holds (Ts only for the lab's jets), the excitation's input ranges and
+    /// the supervisor's bounds. Without it, the paper's jet: Ts and Tg, Table I.
+    #[arg(long, value_name = "FILE")]
+    jet_file: Option<PathBuf>,
 }
 
 fn identify(a: IdentifyArgs) -> Result<()> {
     use crate::data::TimeSeriesMeta;
     use crate::identify::{run_identify, IdentifyCore, IdentifySettings, SupervisorSettings};
+    let spec = match &a.jet_file {
+        Some(path) => crate::jet::JetSpec::load(path)?,
+        None => crate::jet::JetSpec::paper(),
+    };
+    crate::note!("identifying jet {}: {}", a.node.jet, spec.describe());
     let settings = IdentifySettings {
         jet: a.node.jet.clone(),
         samples: a.samples,
@@ -561,6 +572,8 @@ fn identify(a: IdentifyArgs) -> Result<()> {
             tg_margin_c: a.tg_margin,
             ..SupervisorSettings::default()
         },
+        outputs: spec.outputs.clone(),
+        limits: spec.limits,
     };
     anyhow::ensure!(a.samples > 0, "--samples must be at least 1");
     let wait = std::time::Duration::try_from_secs_f64(a.wait_for_plant)
@@ -569,13 +582,13 @@ fn identify(a: IdentifyArgs) -> Result<()> {
         .map_err(anyhow::Error::msg)?;
     let meta = TimeSeriesMeta {
         sample_time_s: crate::plant::SAMPLE_TIME_S,
-        outputs: crate::signals::OutputSet::ts_tg(),
+        outputs: spec.outputs.clone(),
         source: format!("appj identify on jet {}", a.node.jet),
         generator: serde_json::json!({
             "kind": "appj identify",
             "settings": settings,
             "started_unix_s": crate::node::unix_now_ns() / 1_000_000_000,
-            "input_distribution": "gen-data's: uniform levels in INPUT_BOUNDS held for uniform holds, then the safety supervisor",
+            "input_distribution": "gen-data's: uniform levels in the jet's input bounds (settings.limits) held for uniform holds, then the safety supervisor",
         }),
     };
     crate::node::runtime()?.block_on(async {
@@ -596,9 +609,10 @@ fn identify(a: IdentifyArgs) -> Result<()> {
                 wait,
                 |p| {
                     let c = p.counters;
+                    let tg = p.tg_c.map_or_else(String::new, |tg| format!(" Tg {tg:.1} °C"));
                     let msg = format!(
-                        "Ts {:.2} °C Tg {:.1} °C · power lowered {} · moves limited {} · gaps {}",
-                        p.ts_c, p.tg_c, c.lowered, c.limited, c.gaps
+                        "Ts {:.2} °C{tg} · power lowered {} · moves limited {} · gaps {}",
+                        p.ts_c, c.lowered, c.limited, c.gaps
                     );
                     if pb.is_hidden() && c.recorded % 100 == 0 && c.recorded > 0 {
                         crate::note!("{}/{} samples [{:.0} s] {msg}", c.recorded, p.target, p.elapsed.as_secs_f64());
@@ -616,8 +630,11 @@ fn identify(a: IdentifyArgs) -> Result<()> {
         session.close().await.map_err(crate::node::zenoh_error)?;
         let report = outcome?;
         let c = report.counters;
+        let max_tg = report
+            .max_tg_c
+            .map_or_else(|| " (no Tg measured)".to_owned(), |tg| format!(", Tg {tg:.1} °C"));
         crate::note!(
-            "{} {} samples to {} in {:.0} s: {} gaps, {} invalid measurements, power lowered {} times, {} heating moves limited; highest Ts {:.2} °C, Tg {:.1} °C",
+            "{} {} samples to {} in {:.0} s: {} gaps, {} invalid measurements, power lowered {} times, {} heating moves limited; highest Ts {:.2} °C{max_tg}",
             if report.complete { "recorded" } else { "stopped after" },
             c.recorded,
             a.out.display(),
@@ -627,7 +644,6 @@ fn identify(a: IdentifyArgs) -> Result<()> {
             c.lowered,
             c.limited,
             report.max_ts_c,
-            report.max_tg_c
         );
         crate::outln!("{}", serde_json::to_string_pretty(&report)?)?;
         Ok(())
@@ -704,10 +720,12 @@ fn dashboard(a: DashboardArgs) -> Result<()> {
             Jets::All => "every jet".into(),
         };
         crate::note!("dashboard of {shown} at http://{}/", listener.local_addr()?);
+        // The paper's jet for now: the bounds drawn, and Tg shown for jets that send it.
         let result = run_dashboard(
             &session,
             listener,
             jets,
+            crate::jet::JetSpec::paper(),
             a.record_dir,
             crate::node::shutdown_signal(),
         )

@@ -7,8 +7,10 @@
 //!
 //! - binary messages: an accepted payload re-encodes to exactly its bytes (the layout of
 //!   `msgs/README.md` allows one encoding of each message) and its jet id is valid;
-//! - the bridge's measurement lines: an accepted line has finite values and becomes a
-//!   measurement that round-trips the wire;
+//! - the bridge's measurement lines, for a Ts+Tg jet and for a Ts-only one: an accepted line
+//!   has finite values, carries a Tg exactly when the jet measures Tg (never one the jet does
+//!   not measure, never a stand-in for a missing one) and becomes a measurement that
+//!   round-trips the wire;
 //! - statistics records: an accepted record has this build's version and a valid jet id, and
 //!   round-trips;
 //! - the controller and plant configurations and the recordings: what is accepted passes its
@@ -20,6 +22,7 @@ use crate::control::ControlConfig;
 use crate::data::TimeSeries;
 use crate::node::bridge::parse_measurement;
 use crate::plant::PlantModel;
+use crate::signals::{OutputSet, OutputSignal};
 use appj_msgs::{
     decode, encode, ControllerStats, JetId, Measurement, Message, ReferenceChange, Setpoint,
     STATS_SCHEMA_VERSION,
@@ -110,7 +113,8 @@ fn valid_binary(rng: &mut ChaCha8Rng, kind: u8) -> Vec<u8> {
             seq: rng.random(),
             t_valid_ns: rng.random(),
             ts_c: random_f64(rng),
-            tg_c: random_f64(rng),
+            // Half of them from a Ts-only jet.
+            tg_c: rng.random::<bool>().then(|| random_f64(rng)),
             distance_mm: random_f64(rng),
         }),
         Setpoint::KIND => encode(&Setpoint {
@@ -337,10 +341,15 @@ fn fuzz_text(
 }
 
 fn bridge_line(rng: &mut ChaCha8Rng) -> String {
+    // A Tg in three lines of four (a Ts-only jet's program may send one, or not).
+    let tg = if rng.random_range(0..4) > 0 {
+        format!(", \"tg_c\": {}", rng.random_range(20.0..90.0))
+    } else {
+        String::new()
+    };
     let mut line = format!(
-        "{{\"ts_c\": {}, \"tg_c\": {}, \"distance_mm\": {}",
+        "{{\"ts_c\": {}{tg}, \"distance_mm\": {}",
         rng.random_range(20.0..50.0),
-        rng.random_range(20.0..90.0),
         rng.random_range(2.0..7.0)
     );
     if rng.random() {
@@ -349,19 +358,24 @@ fn bridge_line(rng: &mut ChaCha8Rng) -> String {
     line + "}"
 }
 
-fn bridge_verdict(line: &str) -> Verdict {
+fn bridge_verdict(line: &str, outputs: &OutputSet) -> Verdict {
     let jet = JetId::default();
-    match parse_measurement(line, &jet, 7, 3, 1) {
+    match parse_measurement(line, outputs, &jet, 7, 3, 1) {
         Err(_) => Verdict::Refused,
-        Ok(m) => {
-            let finite = m.ts_c.is_finite() && m.tg_c.is_finite() && m.distance_mm.is_finite();
-            let wire = decode::<Measurement>(&encode(&m)).is_ok_and(|back| back == m);
-            if finite && wire {
-                Verdict::Accepted
-            } else {
-                Verdict::Invalid
-            }
-        }
+        Ok(parsed) => bridge_contract(&parsed.measurement, outputs),
+    }
+}
+
+/// The bridge's contract on a measurement it accepted for a jet with `outputs`.
+fn bridge_contract(m: &Measurement, outputs: &OutputSet) -> Verdict {
+    let finite =
+        m.ts_c.is_finite() && m.tg_c.is_none_or(f64::is_finite) && m.distance_mm.is_finite();
+    let tg_as_measured = m.tg_c.is_some() == outputs.has(OutputSignal::Tg);
+    let wire = decode::<Measurement>(&encode(m)).is_ok_and(|back| &back == m);
+    if finite && tg_as_measured && wire {
+        Verdict::Accepted
+    } else {
+        Verdict::Invalid
     }
 }
 
@@ -524,11 +538,18 @@ pub fn fuzz(binary_cases: u64, text_cases: u64, seed: u64) -> Vec<FuzzReport> {
             binary_verdict::<ReferenceChange>,
         ),
         fuzz_text(
-            "bridge measurement line (JSON)",
+            "bridge measurement line, Ts+Tg jet (JSON)",
             &mut rng,
             text_cases,
             bridge_line,
-            bridge_verdict,
+            |line| bridge_verdict(line, &OutputSet::ts_tg()),
+        ),
+        fuzz_text(
+            "bridge measurement line, Ts-only jet (JSON)",
+            &mut rng,
+            text_cases,
+            bridge_line,
+            |line| bridge_verdict(line, &OutputSet::ts_only()),
         ),
         fuzz_text(
             "statistics record (JSON)",
@@ -607,7 +628,7 @@ mod tests {
             seq: 2,
             t_valid_ns: 3,
             ts_c: 4.0,
-            tg_c: 5.0,
+            tg_c: Some(5.0),
             distance_mm: 6.0,
         });
         let long = [&good[..2], &[0x84, 0x00], &good[3..]].concat();
@@ -623,5 +644,35 @@ mod tests {
         run_case(&mut report, &long, lax);
         assert_eq!(report.invalid_accepted, 1);
         assert!(report.first_failure.is_some());
+    }
+
+    /// The bridge's oracle can fail: a Tg on a Ts-only jet's measurement (a copy of Ts, say)
+    /// or none on a Ts+Tg jet's is caught; the measurement as it should be passes.
+    #[test]
+    fn the_bridge_oracle_catches_an_invented_or_a_missing_tg() {
+        let m = Measurement {
+            jet: "jet0".to_string(),
+            run_id: 7,
+            seq: 3,
+            t_valid_ns: 1,
+            ts_c: 37.0,
+            tg_c: None,
+            distance_mm: 4.0,
+        };
+        let invented = Measurement {
+            tg_c: Some(m.ts_c),
+            ..m.clone()
+        };
+        let ts_only = OutputSet::ts_only();
+        let both = OutputSet::ts_tg();
+        assert!(matches!(bridge_contract(&m, &ts_only), Verdict::Accepted));
+        assert!(matches!(bridge_contract(&invented, &ts_only), Verdict::Invalid));
+        assert!(matches!(bridge_contract(&m, &both), Verdict::Invalid));
+        assert!(matches!(bridge_contract(&invented, &both), Verdict::Accepted));
+        let nan = Measurement {
+            tg_c: Some(f64::NAN),
+            ..m
+        };
+        assert!(matches!(bridge_contract(&nan, &both), Verdict::Invalid));
     }
 }

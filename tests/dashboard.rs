@@ -23,12 +23,26 @@ pub async fn spawn_dashboard(
     tokio::task::JoinHandle<anyhow::Result<()>>,
     tokio::sync::oneshot::Sender<()>,
 ) {
+    spawn_dashboard_of(session, jets, appj::jet::JetSpec::paper(), record_dir).await
+}
+
+/// [`spawn_dashboard`] for jets with the outputs and limits `spec`.
+pub async fn spawn_dashboard_of(
+    session: &zenoh::Session,
+    jets: Jets,
+    spec: appj::jet::JetSpec,
+    record_dir: std::path::PathBuf,
+) -> (
+    SocketAddr,
+    tokio::task::JoinHandle<anyhow::Result<()>>,
+    tokio::sync::oneshot::Sender<()>,
+) {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let s = session.clone();
     let task = tokio::spawn(async move {
-        run_dashboard(&s, listener, jets, record_dir, async {
+        run_dashboard(&s, listener, jets, spec, record_dir, async {
             let _ = stopped.await;
         })
         .await

@@ -17,10 +17,11 @@ pub use stats::{ControllerStats, StepStatus, STATS_SCHEMA_VERSION};
 
 use serde::{Deserialize, Serialize};
 
-/// Version of the binary layouts; bumped on any change of a layout. Version 3 added the
+/// Version of the binary layouts; bumped on any change of a layout. Version 4 made the
+/// measurement's Tg optional (a jet that measures Ts only sends none), version 3 added the
 /// publishing controller's id to the setpoint, version 2 the plant run id to the measurement
-/// and the setpoint; versions 1 and 2 are refused.
-pub const SCHEMA_VERSION: u8 = 3;
+/// and the setpoint; versions 1 to 3 are refused.
+pub const SCHEMA_VERSION: u8 = 4;
 
 /// Identifies one run of a plant node or bridge: drawn at random when it starts, carried by
 /// every measurement it publishes and echoed by every setpoint that answers one. Sequence
@@ -69,8 +70,10 @@ pub struct Measurement<J = String> {
     pub t_valid_ns: u64,
     /// Surface temperature Ts, °C.
     pub ts_c: f64,
-    /// Gas temperature Tg, °C.
-    pub tg_c: f64,
+    /// Gas temperature Tg, °C; `None` when the jet does not measure Tg (the lab's jets measure
+    /// Ts only). A receiver never stands a number in for a missing Tg. On the wire: one byte
+    /// `0` for `None`, or `1` then the 8-byte f64.
+    pub tg_c: Option<f64>,
     /// Tip-to-surface distance d, mm.
     pub distance_mm: f64,
 }
@@ -186,13 +189,15 @@ fn version_hint(found: u8) -> &'static str {
     match found {
         1 => " (version 1 has no plant run id: update the publisher to the layouts of msgs/README.md)",
         2 => " (version 2 has no controller id in the setpoint: update the publisher to the layouts of msgs/README.md)",
+        3 => " (version 3 has a mandatory Tg in the measurement, version 4 an optional one: update the publisher to the layouts of msgs/README.md)",
         _ => "",
     }
 }
 
 /// Encodes a message: version byte, kind byte, postcard body.
 pub fn encode<M: Message>(message: &M) -> Vec<u8> {
-    // Room for the longest message (a measurement with a 64-character jet id is 111 bytes):
+    // Room for the longest message (a measurement with a 64-character jet id and a Tg is 112
+    // bytes):
     // one allocation.
     let mut bytes = Vec::with_capacity(128);
     encode_into(message, &mut bytes);

@@ -8,8 +8,16 @@ fn measurement() -> Measurement {
         seq: 1,
         t_valid_ns: 2,
         ts_c: 1.0,
-        tg_c: -2.0,
+        tg_c: Some(-2.0),
         distance_mm: 4.0,
+    }
+}
+
+/// The same measurement from a jet that measures Ts only.
+fn ts_only_measurement() -> Measurement {
+    Measurement {
+        tg_c: None,
+        ..measurement()
     }
 }
 
@@ -18,18 +26,75 @@ fn measurement() -> Measurement {
 #[test]
 fn measurement_golden_bytes() {
     let golden: Vec<u8> = [
-        &[3u8, 1][..],
+        &[4u8, 1][..],
         &[4, b'j', b'e', b't', b'0'],
         &[0x0D, 0x0C, 0x0B, 0x0A],
         &[1, 0, 0, 0, 0, 0, 0, 0],
         &[2, 0, 0, 0, 0, 0, 0, 0],
         &[0, 0, 0, 0, 0, 0, 0xF0, 0x3F],
+        &[1],
         &[0, 0, 0, 0, 0, 0, 0, 0xC0],
         &[0, 0, 0, 0, 0, 0, 0x10, 0x40],
     ]
     .concat();
+    assert_eq!(golden.len(), 48 + 4);
     assert_eq!(encode(&measurement()), golden);
     assert_eq!(decode::<Measurement>(&golden).unwrap(), measurement());
+}
+
+/// A jet that measures Ts only: Tg is the single byte `0`, the payload 9 bytes shorter.
+#[test]
+fn ts_only_measurement_golden_bytes() {
+    let golden: Vec<u8> = [
+        &[4u8, 1][..],
+        &[4, b'j', b'e', b't', b'0'],
+        &[0x0D, 0x0C, 0x0B, 0x0A],
+        &[1, 0, 0, 0, 0, 0, 0, 0],
+        &[2, 0, 0, 0, 0, 0, 0, 0],
+        &[0, 0, 0, 0, 0, 0, 0xF0, 0x3F],
+        &[0],
+        &[0, 0, 0, 0, 0, 0, 0x10, 0x40],
+    ]
+    .concat();
+    assert_eq!(golden.len(), 40 + 4);
+    assert_eq!(encode(&ts_only_measurement()), golden);
+    let back = decode::<Measurement>(&golden).unwrap();
+    assert_eq!(back, ts_only_measurement());
+    assert_eq!(back.tg_c, None);
+    // The borrowed decoding reads no Tg either.
+    assert_eq!(decode::<Measurement<&str>>(&golden).unwrap().tg_c, None);
+}
+
+/// The Tg tag byte is `0` or `1` and nothing else; a `0` tag followed by a Tg, or a `1` tag
+/// without one, does not follow the layout.
+#[test]
+fn a_bad_tg_tag_is_refused() {
+    let some = encode(&measurement());
+    let none = encode(&ts_only_measurement());
+    let tag = 2 + 1 + 4 + 4 + 8 + 8 + 8;
+    assert_eq!((some[tag], none[tag]), (1, 0));
+    for bad in [2u8, 0x80, 0xFF] {
+        let mut b = some.clone();
+        b[tag] = bad;
+        assert!(
+            matches!(decode::<Measurement>(&b), Err(DecodeError::Malformed { .. })),
+            "tag {bad:#x} accepted"
+        );
+    }
+    // Tag 0 with the Tg's 8 bytes still there: 8 trailing bytes.
+    let mut b = some.clone();
+    b[tag] = 0;
+    assert!(matches!(
+        decode::<Measurement>(&b),
+        Err(DecodeError::TrailingBytes { extra: 8, .. })
+    ));
+    // Tag 1 without a Tg: the distance is read as Tg and the body ends early.
+    let mut b = none.clone();
+    b[tag] = 1;
+    assert!(matches!(
+        decode::<Measurement>(&b),
+        Err(DecodeError::Malformed { .. })
+    ));
 }
 
 /// The borrowed decoding the controller node uses reads the same measurement as the owned one,
@@ -71,7 +136,7 @@ fn setpoint_golden_bytes() {
         flow_slm: 2.0,
     };
     let golden: Vec<u8> = [
-        &[3u8, 2][..],
+        &[4u8, 2][..],
         &[7, 0, 0, 0, 0, 0, 0, 0],
         &[0x0D, 0x0C, 0x0B, 0x0A],
         &[6, 0, 0, 0, 0, 0, 0, 0],
@@ -87,7 +152,7 @@ fn setpoint_golden_bytes() {
 #[test]
 fn reference_golden_bytes() {
     let r = ReferenceChange { ts_ref_c: 40.0 };
-    let golden: Vec<u8> = [&[3u8, 3][..], &[0, 0, 0, 0, 0, 0, 0x44, 0x40]].concat();
+    let golden: Vec<u8> = [&[4u8, 3][..], &[0, 0, 0, 0, 0, 0, 0x44, 0x40]].concat();
     assert_eq!(encode(&r), golden);
     assert_eq!(decode::<ReferenceChange>(&golden).unwrap(), r);
     assert!(matches!(
@@ -148,6 +213,17 @@ fn wrong_version_kind_truncation_and_trailing_bytes_are_errors() {
     let text = decode::<Measurement>(&v1).unwrap_err().to_string();
     assert!(
         text.contains("schema version 1") && text.contains("no plant run id"),
+        "{text}"
+    );
+    // A version-3 measurement (Tg mandatory): refused with a hint at the optional Tg.
+    let mut v3 = good.clone();
+    v3[0] = 3;
+    let text = decode::<Measurement>(&v3).unwrap_err().to_string();
+    assert!(
+        text.contains("schema version 3")
+            && text.contains("version 4")
+            && text.contains("optional")
+            && text.contains("Tg"),
         "{text}"
     );
     // A version-2 setpoint (no controller id) is refused with the same kind of hint.
@@ -308,7 +384,7 @@ proptest! {
     #[test]
     fn measurements_round_trip(
         jet in "[A-Za-z0-9_-]{1,64}",
-        run_id: u32, seq: u64, t: u64, ts: f64, tg: f64, d: f64,
+        run_id: u32, seq: u64, t: u64, ts: f64, tg: Option<f64>, d: f64,
     ) {
         let m = Measurement { jet, run_id, seq, t_valid_ns: t, ts_c: ts, tg_c: tg, distance_mm: d };
         let back: Measurement = decode(&encode(&m)).unwrap();
@@ -316,7 +392,7 @@ proptest! {
         prop_assert_eq!(back.jet, m.jet);
         prop_assert_eq!((back.run_id, back.seq, back.t_valid_ns), (m.run_id, m.seq, m.t_valid_ns));
         prop_assert_eq!(back.ts_c.to_bits(), m.ts_c.to_bits());
-        prop_assert_eq!(back.tg_c.to_bits(), m.tg_c.to_bits());
+        prop_assert_eq!(back.tg_c.map(f64::to_bits), m.tg_c.map(f64::to_bits));
         prop_assert_eq!(back.distance_mm.to_bits(), m.distance_mm.to_bits());
     }
 

@@ -4,6 +4,7 @@ mod simulate;
 mod variants;
 
 use anyhow::Context;
+use appj::jet::JetSpec;
 use appj::node::net::{NodeArgs, Role};
 use appj::node::plant::{run_plant, PlantSettings};
 use appj::plant::{DistanceProfile, Inputs, MeasurementNoise, PlantModel};
@@ -47,7 +48,8 @@ enum Command {
         files: Vec<std::path::PathBuf>,
     },
     /// Simulate CSV rows `power_w,flow_slm,distance_mm` (one per 0.5 s sample) from stdin and
-    /// write `ts_c,tg_c` rows to stdout.
+    /// write rows of the outputs the jet measures to stdout: `ts_c,tg_c` for the paper's jet,
+    /// `ts_c` for a plant file with `outputs = ["ts_c"]`.
     Simulate {
         #[command(flatten)]
         plant: PlantArg,
@@ -64,7 +66,8 @@ enum Command {
 #[derive(Debug, Clone, clap::Args)]
 struct PlantArg {
     /// A plant variant (TOML, such as configs/plants/warm-lab.toml) instead of the built-in
-    /// model of shared/docs/plant-model.md.
+    /// model of shared/docs/plant-model.md; its `outputs` and `[limits]` (src/jet.rs) are the
+    /// jet's, the paper's jet (Ts and Tg, Table I) when it has none or without a file.
     #[arg(long, value_name = "FILE")]
     plant: Option<std::path::PathBuf>,
 }
@@ -74,6 +77,14 @@ impl PlantArg {
         Ok(match &self.plant {
             Some(path) => PlantModel::load(path)?,
             None => PlantModel::default(),
+        })
+    }
+
+    /// The jet's outputs and limits, from the plant file's jet keys.
+    fn jet_spec(&self) -> anyhow::Result<JetSpec> {
+        Ok(match &self.plant {
+            Some(path) => JetSpec::load(path)?,
+            None => JetSpec::paper(),
         })
     }
 }
@@ -128,6 +139,11 @@ struct BridgeArgs {
     /// (minimum power).
     #[arg(long, default_value_t = 2.0)]
     watchdog: f64,
+    /// The real jet's file (its `outputs` and `[limits]`, src/jet.rs): whether the program's
+    /// lines carry `tg_c`, and the input bounds setpoints are clamped into. Without it, the
+    /// paper's jet: Ts and Tg, Table I.
+    #[arg(long, value_name = "FILE")]
+    jet_file: Option<std::path::PathBuf>,
     /// The lab program and its arguments, after `--`.
     #[arg(last = true, required = true, value_name = "COMMAND")]
     command: Vec<String>,
@@ -135,8 +151,13 @@ struct BridgeArgs {
 
 async fn bridge(args: BridgeArgs) -> anyhow::Result<()> {
     use appj::node::bridge::{run_bridge, BridgeSettings};
+    let jet_spec = match &args.jet_file {
+        Some(path) => JetSpec::load(path)?,
+        None => JetSpec::paper(),
+    };
     let settings = BridgeSettings {
         jet: args.node.jet,
+        jet_spec,
         command: args.command,
         watchdog: seconds(args.watchdog, "watchdog")?,
         ..BridgeSettings::default()
@@ -158,6 +179,7 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
     let settings = PlantSettings {
         jet: args.node.jet,
         model: args.plant.model()?,
+        jet_spec: args.plant.jet_spec()?,
         period,
         distance: args.distance,
         noise_std_c: args.noise_std,
@@ -218,10 +240,17 @@ fn main() -> ExitCode {
             seed,
         } => (|| {
             let model = plant.model()?;
+            let spec = plant.jet_spec()?;
             let noise = MeasurementNoise::new(noise_std, seed)
                 .with_context(|| format!("--noise-std must be finite and >= 0, got {noise_std}"))?;
             let rows = simulate::read_rows(std::io::stdin().lock())?;
-            simulate::simulate(&model, &rows, noise, std::io::stdout().lock())
+            simulate::simulate(
+                &model,
+                &spec.outputs,
+                &rows,
+                noise,
+                std::io::stdout().lock(),
+            )
                 .map_err(appj::cli::closed_stdout_is_quiet)
         })(),
     };

@@ -367,3 +367,45 @@ fn simulate_aligns_each_output_row_with_its_input_row() {
     );
     assert!(ts[5] > ts[4], "{ts:?}");
 }
+
+/// A Ts-only plant file (a calibrated lab jet): `simulate` writes the `ts_c` column alone,
+/// never the model's Tg, and the same Ts as the model gives without the jet keys.
+#[test]
+fn simulate_writes_only_ts_for_a_ts_only_plant() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap();
+    let lab = root.join("configs/plants/calibrated/mesbah-2020.toml");
+    let csv = "power_w,flow_slm,distance_mm\n3,3,4\n4,3,4\n4,3,4\n";
+    let out = plant_node(&["simulate", "--plant", lab.to_str().unwrap()], csv);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines[0], "ts_c", "{text}");
+    assert_eq!(lines.len(), 4, "{text}");
+    // The same variant without its jet keys: Ts then Tg, with the same Ts.
+    let dir = std::env::temp_dir().join(format!("appj-plant-cli-ts-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let constants: String = std::fs::read_to_string(&lab)
+        .unwrap()
+        .lines()
+        .take_while(|l| !l.starts_with("outputs"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let both = dir.join("both.toml");
+    std::fs::write(&both, constants).unwrap();
+    let out = plant_node(&["simulate", "--plant", both.to_str().unwrap()], csv);
+    let text_both = String::from_utf8(out.stdout).unwrap();
+    let both_lines: Vec<&str> = text_both.lines().collect();
+    assert_eq!(both_lines[0], "ts_c,tg_c", "{text_both}");
+    for (t, b) in lines[1..].iter().zip(&both_lines[1..]) {
+        let ts: f64 = t.parse().expect("one number per row");
+        let (ts_b, _) = b.split_once(',').unwrap();
+        assert_eq!(ts, ts_b.parse::<f64>().unwrap());
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

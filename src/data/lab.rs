@@ -34,7 +34,9 @@
 //! resample_s = 0.5           # resample to this period (irregular files)
 //! distance_mm = 4.0          # when the file has no distance column
 //! inputs_act = "next_row"    # or "same_row"
-//! outputs = ["ts_c"]         # otherwise Ts, and Tg where the file has its column
+//! outputs = ["ts_c"]         # otherwise Ts, and Tg where the file has its column with a
+//!                            # value in it (`appj monitor --record` of a Ts-only jet leaves
+//!                            # every tg_c cell empty: Ts only)
 //! start_s = 30.0             # rows before this time are left out (e.g. before ignition)
 //! [columns]
 //! time = "t_s"
@@ -274,10 +276,28 @@ pub fn parse(
             ))
         })
     };
+    let records = reader
+        .records()
+        .enumerate()
+        .map(|(k, r)| r.map_err(|e| invalid(format!("line {}: {e}", k + 2))))
+        .collect::<Result<Vec<_>, _>>()?;
+    // A Tg column with no value in any row (a monitor's recording of a Ts-only jet) is no Tg.
+    let tg_column = find(&c.tg).filter(|&i| {
+        records
+            .iter()
+            .any(|r| r.get(i).is_some_and(|cell| !cell.is_empty()))
+    });
     let outputs = match &options.outputs {
         Some(set) => set.clone(),
-        None if find(&c.tg).is_some() => OutputSet::ts_tg(),
+        None if tg_column.is_some() => OutputSet::ts_tg(),
         None => OutputSet::ts_only(),
+    };
+    let mixed_hint = |name: &str, s: &str| {
+        if options.outputs.is_none() && name == c.tg && s.is_empty() {
+            " (the file mixes rows with and without Tg: a recording of one jet has Tg in every row or in none)"
+        } else {
+            ""
+        }
     };
     let power = require("power", &c.power)?;
     let flow = require("flow", &c.flow)?;
@@ -315,15 +335,15 @@ pub fn parse(
         y: Vec::new(),
         d: Vec::new(),
     };
-    for (k, record) in reader.records().enumerate() {
-        let record = record.map_err(|e| invalid(format!("line {}: {e}", k + 2)))?;
+    for (k, record) in records.iter().enumerate() {
         let line = record.position().map_or(k as u64 + 2, |p| p.line());
         let cell = |i: usize, name: &str| -> Result<f64, TimeSeriesError> {
             let s = record.get(i).unwrap_or("");
             match s.parse::<f64>() {
                 Ok(x) if x.is_finite() => Ok(x),
                 _ => Err(invalid(format!(
-                    "line {line}, column {name}: \"{s}\" is not a finite number"
+                    "line {line}, column {name}: \"{s}\" is not a finite number{}",
+                    mixed_hint(name, s)
                 ))),
             }
         };

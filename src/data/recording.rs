@@ -3,7 +3,8 @@
 //! measured so far. `appj identify` writes it; [`super::TimeSeries::load`] reads it.
 //!
 //! - Line 1: `{"meta": {"sample_time_s": 0.5, "source": …, "generator": …}}`.
-//! - Then one line per sample: `{"run_id": 7, "seq": 12, "u": [P, q], "y": [Ts, Tg], "d": d}`,
+//! - Then one line per sample: `{"run_id": 7, "seq": 12, "u": [P, q], "y": [Ts, Tg], "d": d}`
+//!   (`"y": [Ts]` when the header's `meta.outputs` is `["ts_c"]`),
 //!   optionally with `"supervisor": "…"` when the safety supervisor changed the input.
 //!   `seq` is the sequence number of the measurement at the start of the sample's interval
 //!   (`u` is the answer to it, `y` the next measurement); a sample whose `seq` does not follow
@@ -33,8 +34,9 @@ pub struct RecordedSample {
     pub seq: u64,
     /// Input held over the interval, `[P W, q slm]`.
     pub u: [f64; 2],
-    /// Output measured at its end, `[Ts °C, Tg °C]`.
-    pub y: [f64; 2],
+    /// Outputs measured at its end, °C, in the order of the recording's `meta.outputs`:
+    /// `[Ts, Tg]`, or `[Ts]` for a jet that measures Ts only.
+    pub y: Vec<f64>,
     /// Distance over the interval, mm.
     pub d: f64,
     /// What the safety supervisor did to the input, if anything.
@@ -102,7 +104,7 @@ pub fn parse(text: &str, origin: &str) -> Result<(TimeSeries, Option<usize>), Ti
         }
         last = Some((sample.run_id, sample.seq));
         ts.u.push(sample.u);
-        ts.y.push(sample.y.to_vec());
+        ts.y.push(sample.y);
         ts.d.push(sample.d);
     }
     Ok((ts, dropped))
@@ -181,7 +183,7 @@ mod tests {
             run_id: Some(run),
             seq,
             u: [3.0, 3.0],
-            y: [30.0 + seq as f64, 50.0],
+            y: vec![30.0 + seq as f64, 50.0],
             d: 4.0,
             supervisor: None,
         }
@@ -230,5 +232,38 @@ mod tests {
         assert!(parse(&backwards, "backwards").is_err());
         let unknown = format!("{head}\n{}\n", a.replace("\"seq\"", "\"extra\":1,\"seq\""));
         assert!(parse(&unknown, "unknown").is_err());
+    }
+
+    /// A recording of a Ts-only jet: one output per sample, read back as a Ts-only series;
+    /// a sample with two outputs under a Ts-only header is refused.
+    #[test]
+    fn a_ts_only_recording_reads_back_with_one_output() {
+        let dir = std::env::temp_dir().join(format!("appj-rec-ts-{}", std::process::id()));
+        let path = dir.join("rec.jsonl");
+        let ts_meta = TimeSeriesMeta {
+            outputs: crate::signals::OutputSet::ts_only(),
+            ..meta()
+        };
+        let mut w = RecordingWriter::create(&path, &ts_meta).unwrap();
+        for seq in 0..3 {
+            let s = RecordedSample {
+                y: vec![30.0 + seq as f64],
+                ..sample(1, seq)
+            };
+            w.append(&s).unwrap();
+        }
+        w.finish().unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.contains("\"outputs\":[\"ts_c\"]"), "{text}");
+        assert!(text.contains("\"y\":[31.0]"), "{text}");
+        let ts = TimeSeries::load(&path).unwrap();
+        assert_eq!(ts.meta.outputs, crate::signals::OutputSet::ts_only());
+        assert_eq!(ts.y, vec![vec![30.0], vec![31.0], vec![32.0]]);
+        let mut w = RecordingWriter::create(&path, &ts_meta).unwrap();
+        w.append(&sample(1, 0)).unwrap();
+        w.finish().unwrap();
+        let err = TimeSeries::load(&path).unwrap_err().to_string();
+        assert!(err.contains("2 outputs") && err.contains("ts_c"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

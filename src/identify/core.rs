@@ -1,11 +1,12 @@
 //! The identification run's logic without the network: one measurement in, the setpoint to
 //! publish and the recorded sample out.
 
-use super::supervisor::{Intervention, Supervisor, SupervisorSettings};
+use super::supervisor::{Intervention, Measured, Supervisor, SupervisorSettings};
 use crate::data::generate::HeldUniform;
 use crate::data::RecordedSample;
-use crate::limits::INPUT_BOUNDS;
-use crate::plant::{Inputs, Outputs};
+use crate::limits::JetLimits;
+use crate::plant::Inputs;
+use crate::signals::{OutputSet, OutputSignal};
 use appj_msgs::{JetId, Measurement, RunId, Setpoint};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -25,6 +26,14 @@ pub struct IdentifySettings {
     pub input_hold: (usize, usize),
     /// The safety supervisor.
     pub supervisor: SupervisorSettings,
+    /// What the jet measures (the recording's outputs): Ts and Tg by default, Ts only for the
+    /// lab's jets (a jet file's `outputs`).
+    #[serde(default)]
+    pub outputs: OutputSet,
+    /// The jet's limits (a jet file's `[limits]`; Table I by default): the excitation's input
+    /// ranges and the supervisor's bounds.
+    #[serde(default)]
+    pub limits: JetLimits,
 }
 
 mod jet_text {
@@ -47,6 +56,8 @@ impl Default for IdentifySettings {
             seed: 1,
             input_hold: crate::data::GenerateSettings::default().input_hold,
             supervisor: SupervisorSettings::default(),
+            outputs: OutputSet::ts_tg(),
+            limits: JetLimits::paper(),
         }
     }
 }
@@ -58,8 +69,12 @@ pub struct IdentifyCounters {
     pub recorded: u64,
     /// Gaps in the recording (a lost measurement, or a restart of the plant).
     pub gaps: u64,
-    /// Measurements that were NaN or implausible (not recorded; the power was lowered).
+    /// Measurements that were NaN or implausible, or lacked a Tg the jet measures (not
+    /// recorded; the power was lowered).
     pub invalid: u64,
+    /// Measurements that carried a Tg the jet (its jet file) does not measure: recorded
+    /// without it.
+    pub ignored_tg: u64,
     /// Duplicates and out-of-order measurements, ignored.
     pub dropped: u64,
     /// Times the supervisor lowered the power.
@@ -84,7 +99,7 @@ pub struct IdentifyStep {
 struct Previous {
     run_id: RunId,
     seq: u64,
-    y: Outputs,
+    y: Measured,
     d_mm: f64,
     sent: Inputs,
     note: Option<Intervention>,
@@ -114,12 +129,23 @@ const PLAUSIBLE_C: (f64, f64) = (-20.0, 400.0);
 impl IdentifyCore {
     /// A run with `settings`; the jet is assumed to be at `initial` until the first answer.
     pub fn new(settings: IdentifySettings, initial: Inputs) -> Result<Self, String> {
-        let supervisor = Supervisor::new(settings.supervisor)?;
+        let supervisor = Supervisor::new(settings.supervisor, settings.limits)?;
         let (lo, hi) = settings.input_hold;
         if lo == 0 || hi < lo {
             return Err(format!("input hold {lo}:{hi}: need 1 ≤ MIN ≤ MAX"));
         }
-        let b = INPUT_BOUNDS;
+        if let Some(other) = settings
+            .outputs
+            .signals()
+            .iter()
+            .find(|s| !matches!(s, OutputSignal::Ts | OutputSignal::Tg))
+        {
+            return Err(format!(
+                "the jet measures {}, which a measurement cannot carry (Ts and Tg only)",
+                other.name()
+            ));
+        }
+        let b = settings.limits.inputs;
         Ok(Self {
             rng: ChaCha8Rng::seed_from_u64(settings.seed),
             power: HeldUniform::new(b.power_w.min, b.power_w.max, settings.input_hold),
@@ -127,7 +153,7 @@ impl IdentifyCore {
             supervisor,
             settings,
             previous: None,
-            initial: INPUT_BOUNDS.clamp(initial),
+            initial: b.clamp(initial),
             next_setpoint_seq: 0,
             ticket: crate::node::election::new_ticket(),
             counters: IdentifyCounters::default(),
@@ -168,18 +194,21 @@ impl IdentifyCore {
             self.counters.gaps += 1;
         }
         let in_force = self.previous.map_or(self.initial, |p| p.sent);
-        let y = Outputs {
-            ts_c: m.ts_c,
-            tg_c: m.tg_c,
-        };
+        let measures_tg = self.settings.outputs.has(OutputSignal::Tg);
+        // Only what the jet measures: a Tg it does not measure is left out (never recorded,
+        // never used); one it measures but that is missing makes the sample invalid.
+        let tg_c = if measures_tg { m.tg_c } else { None };
+        self.counters.ignored_tg += u64::from(!measures_tg && m.tg_c.is_some());
+        let y = Measured { ts_c: m.ts_c, tg_c };
         let plausible = |x: f64| x.is_finite() && x >= PLAUSIBLE_C.0 && x <= PLAUSIBLE_C.1;
         let distance_ok = m.distance_mm.is_finite() && m.distance_mm > 0.0;
-        if !(plausible(m.ts_c) && plausible(m.tg_c) && distance_ok) {
+        let tg_ok = !measures_tg || tg_c.is_some_and(plausible);
+        if !(plausible(m.ts_c) && tg_ok && distance_ok) {
             // Blind: nothing is recorded across this sample, and the jet gets the safe input.
             self.counters.invalid += 1;
             self.previous = None;
             let safe = Inputs {
-                power_w: INPUT_BOUNDS.power_w.min,
+                power_w: self.settings.limits.inputs.power_w.min,
                 flow_slm: in_force.flow_slm,
             };
             let setpoint = self.setpoint(m, safe);
@@ -194,7 +223,8 @@ impl IdentifyCore {
             run_id: Some(p.run_id),
             seq: p.seq,
             u: [p.sent.power_w, p.sent.flow_slm],
-            y: [y.ts_c, y.tg_c],
+            // In the order of the jet's outputs: Ts, then Tg where it is measured.
+            y: std::iter::once(y.ts_c).chain(y.tg_c).collect(),
             d: p.d_mm,
             supervisor: p.note.map(|n| n.describe()),
         });
@@ -234,7 +264,7 @@ impl IdentifyCore {
     pub fn parking_setpoint(&mut self) -> Option<Setpoint> {
         let p = self.previous?;
         let safe = Inputs {
-            power_w: INPUT_BOUNDS.power_w.min,
+            power_w: self.settings.limits.inputs.power_w.min,
             flow_slm: p.sent.flow_slm,
         };
         let sp = Setpoint {
@@ -250,7 +280,7 @@ impl IdentifyCore {
     }
 
     fn setpoint(&mut self, m: &Measurement, u: Inputs) -> Setpoint {
-        debug_assert!(INPUT_BOUNDS.contains(u));
+        debug_assert!(self.settings.limits.inputs.contains(u));
         let sp = Setpoint {
             seq: self.next_setpoint_seq,
             run_id: m.run_id,

@@ -18,8 +18,8 @@ pub struct IdentifyProgress {
     pub elapsed: Duration,
     /// The newest measured Ts, °C.
     pub ts_c: f64,
-    /// The newest measured Tg, °C.
-    pub tg_c: f64,
+    /// The newest measured Tg, °C; `None` for a jet that does not measure it.
+    pub tg_c: Option<f64>,
 }
 
 /// How the run ended.
@@ -31,10 +31,10 @@ pub struct IdentifyReport {
     pub complete: bool,
     /// Wall time from the first measurement to the end, s.
     pub elapsed_s: f64,
-    /// The highest measured Ts and Tg, °C.
+    /// The highest measured Ts, °C.
     pub max_ts_c: f64,
-    /// See `max_ts_c`.
-    pub max_tg_c: f64,
+    /// The highest measured Tg, °C; `None` (JSON `null`) for a jet that does not measure it.
+    pub max_tg_c: Option<f64>,
     /// Measurements that did not decode.
     pub malformed: u64,
 }
@@ -73,7 +73,10 @@ async fn comes_alive(
 /// Runs the identification of `core`'s jet on `session`, recording to `out` (created with
 /// `meta` once the checks pass), until the requested samples are recorded or `shutdown`
 /// completes. Refuses to start, with an error that says why and no file written, when no plant
-/// node or bridge is alive on the jet within `wait`, or when a controller already drives it.
+/// node or bridge is alive on the jet within `wait`, or when a controller already drives it;
+/// stops with an error when the jet's first measurement lacks a Tg that its outputs
+/// (`meta.outputs`, the jet file's) include, so that a Ts-only jet identified as the paper's
+/// jet says so instead of refusing every sample.
 /// While it runs it holds a controller ticket of the jet (it is the jet's controller, and the
 /// oldest: a controller node started meanwhile waits as a standby).
 /// At the end it leaves the jet at minimum power.
@@ -101,12 +104,20 @@ pub async fn run_identify(
             controllers_key(&jet)
         );
     }
+    anyhow::ensure!(
+        meta.outputs == core.settings().outputs,
+        "the recording's outputs ({}) are not the jet's ({})",
+        meta.outputs,
+        core.settings().outputs
+    );
+    let measures_tg = meta.outputs.has(crate::signals::OutputSignal::Tg);
     let mut recording = RecordingWriter::create(out, meta)?;
     let (measurements, setpoints) = crate::node::declare_driver(session, &jet).await?;
     let token = crate::node::election::declare_ticket(session, &jet, core.ticket()).await?;
     tracing::info!(%jet, samples = core.settings().samples, "identification running");
     let mut started: Option<Instant> = None;
-    let (mut max_ts, mut max_tg) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
+    let mut max_ts = f64::NEG_INFINITY;
+    let mut max_tg: Option<f64> = None;
     let mut malformed = 0u64;
     tokio::pin!(shutdown);
     let outcome: anyhow::Result<()> = async {
@@ -123,22 +134,34 @@ pub async fn run_identify(
                             continue;
                         }
                     };
+                    if started.is_none() && measures_tg && m.tg_c.is_none() {
+                        anyhow::bail!(
+                            "jet {jet} measures no Tg (its measurements carry none), but the jet identified measures {}: give the jet's file with --jet-file (outputs = [\"ts_c\"])",
+                            meta.outputs
+                        );
+                    }
+                    if started.is_none() && !measures_tg && m.tg_c.is_some() {
+                        tracing::warn!("jet {jet} sends a Tg, but the jet file (--jet-file) says it measures Ts only: recording Ts alone");
+                    }
                     let Some(step) = core.on_measurement(&m) else { continue };
                     setpoints.put(encode(&step.setpoint)).await.map_err(zerr)?;
                     if let Some(s) = &step.sample {
                         recording.append(s)?;
                     }
                     let t0 = *started.get_or_insert_with(Instant::now);
-                    if m.ts_c.is_finite() && m.tg_c.is_finite() {
+                    let tg = m.tg_c.filter(|_| measures_tg);
+                    if m.ts_c.is_finite() && tg.is_none_or(f64::is_finite) {
                         max_ts = max_ts.max(m.ts_c);
-                        max_tg = max_tg.max(m.tg_c);
+                        if let Some(tg) = tg {
+                            max_tg = Some(max_tg.map_or(tg, |t| t.max(tg)));
+                        }
                     }
                     on_progress(&IdentifyProgress {
                         counters: core.counters(),
                         target: core.settings().samples as u64,
                         elapsed: t0.elapsed(),
                         ts_c: m.ts_c,
-                        tg_c: m.tg_c,
+                        tg_c: tg,
                     });
                 }
             }

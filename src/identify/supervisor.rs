@@ -13,18 +13,23 @@
 //!   below the bound less half the margin, with conservative sensitivities of the steady state
 //!   to the inputs (about 1.5 times the largest the simulator has where Ts ≤ 43 °C and
 //!   Tg ≤ 80 °C) and the fastest plausible decay. Cooling moves pass unchanged.
+//!
+//! The bounds are the jet's ([`JetLimits`], from its jet file; Table I by default). Tg's bound
+//! is enforced only on a measurement that has a Tg: a jet that measures Ts only is kept below
+//! its Ts bound alone.
 
-use crate::limits::{INPUT_BOUNDS, OUTPUT_BOUNDS};
-use crate::plant::{Inputs, Outputs};
+use crate::limits::JetLimits;
+use crate::plant::Inputs;
 use serde::{Deserialize, Serialize};
 
 /// How cautious the supervisor is.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SupervisorSettings {
     /// The power is lowered when the measured Ts, or the level it is heading for, is within
-    /// this of the Ts bound (42.5 °C), °C.
+    /// this of the jet's Ts bound (Table I's 42.5 °C by default), °C.
     pub ts_margin_c: f64,
-    /// The power is lowered when the measured Tg is within this of the Tg bound (80 °C), °C.
+    /// The power is lowered when the measured Tg is within this of the jet's Tg bound (Table
+    /// I's 80 °C by default), °C; unused for a jet that does not measure Tg.
     pub tg_margin_c: f64,
     /// Sensitivity of the steady Ts to power assumed for a heating move, °C/W.
     pub ts_per_w: f64,
@@ -56,8 +61,9 @@ impl Default for SupervisorSettings {
 }
 
 impl SupervisorSettings {
-    /// Checks that every setting is a finite number in its range.
-    pub fn validate(&self) -> Result<(), String> {
+    /// Checks that every setting is a finite number in its range, and that the margins leave
+    /// room below the bounds of `limits`.
+    pub fn validate(&self, limits: &JetLimits) -> Result<(), String> {
         let positive = [
             ("ts_margin_c", self.ts_margin_c),
             ("tg_margin_c", self.tg_margin_c),
@@ -72,8 +78,9 @@ impl SupervisorSettings {
                 return Err(format!("supervisor {name} must be > 0, got {v}"));
             }
         }
-        let ts_span = OUTPUT_BOUNDS.ts_c.max - OUTPUT_BOUNDS.ts_c.min;
-        let tg_span = OUTPUT_BOUNDS.tg_c.max - OUTPUT_BOUNDS.tg_c.min;
+        let bounds = &limits.outputs;
+        let ts_span = bounds.ts_c.max - bounds.ts_c.min;
+        let tg_span = bounds.tg_c.max - bounds.tg_c.min;
         if self.ts_margin_c >= ts_span || self.tg_margin_c >= tg_span {
             return Err(format!(
                 "supervisor margins {} / {} °C leave no room below the bounds",
@@ -90,6 +97,15 @@ impl SupervisorSettings {
     }
 }
 
+/// What the supervisor sees of one measurement.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measured {
+    /// Surface temperature Ts, °C.
+    pub ts_c: f64,
+    /// Gas temperature Tg, °C; `None` for a jet that does not measure it.
+    pub tg_c: Option<f64>,
+}
+
 /// What the supervisor did to an input.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Intervention {
@@ -99,8 +115,8 @@ pub enum Intervention {
         ts_c: f64,
         /// Where Ts was heading, °C.
         heading_c: f64,
-        /// The measured Tg, °C.
-        tg_c: f64,
+        /// The measured Tg, °C, if the jet measures it.
+        tg_c: Option<f64>,
     },
     /// A heating move shortened to this fraction, so that the next sample stays below the
     /// bound.
@@ -118,9 +134,14 @@ impl Intervention {
                 ts_c,
                 heading_c,
                 tg_c,
-            } => format!(
-                "power lowered: Ts {ts_c:.2} °C heading for {heading_c:.2} °C, Tg {tg_c:.2} °C"
-            ),
+            } => {
+                let mut line =
+                    format!("power lowered: Ts {ts_c:.2} °C heading for {heading_c:.2} °C");
+                if let Some(tg) = tg_c {
+                    line += &format!(", Tg {tg:.2} °C");
+                }
+                line
+            }
             Self::Limited { fraction } => {
                 format!("heating move limited to {:.0} %", fraction * 100.0)
             }
@@ -132,13 +153,21 @@ impl Intervention {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Supervisor {
     settings: SupervisorSettings,
+    /// The jet's bounds: inputs kept inside, outputs kept below.
+    limits: JetLimits,
 }
 
 impl Supervisor {
-    /// A supervisor with `settings` (validated).
-    pub fn new(settings: SupervisorSettings) -> Result<Self, String> {
-        settings.validate()?;
-        Ok(Self { settings })
+    /// A supervisor with `settings` (validated) for a jet with the limits `limits`.
+    pub fn new(settings: SupervisorSettings, limits: JetLimits) -> Result<Self, String> {
+        limits.validate()?;
+        settings.validate(&limits)?;
+        Ok(Self { settings, limits })
+    }
+
+    /// The jet's limits it keeps to.
+    pub fn limits(&self) -> &JetLimits {
+        &self.limits
     }
 
     /// The settings.
@@ -147,25 +176,27 @@ impl Supervisor {
     }
 
     /// The input to send instead of `wish`, given the input in force `last`, the newest
-    /// measurement `y` and the one before it if it is consecutive; always within the input
-    /// bounds.
+    /// measurement `y` and the one before it if it is consecutive; always within the jet's
+    /// input bounds. Tg's bound is kept only when `y` has a Tg.
     pub fn filter(
         &self,
         wish: Inputs,
         last: Inputs,
-        y: Outputs,
-        y_before: Option<Outputs>,
+        y: Measured,
+        y_before: Option<Measured>,
     ) -> (Inputs, Option<Intervention>) {
         let s = &self.settings;
-        let wish = INPUT_BOUNDS.clamp(wish);
-        let last = INPUT_BOUNDS.clamp(last);
-        let (ts_max, tg_max) = (OUTPUT_BOUNDS.ts_c.max, OUTPUT_BOUNDS.tg_c.max);
+        let bounds = &self.limits.inputs;
+        let wish = bounds.clamp(wish);
+        let last = bounds.clamp(last);
+        let (ts_max, tg_max) = (self.limits.outputs.ts_c.max, self.limits.outputs.tg_c.max);
         let trend = y_before.map_or(0.0, |p| y.ts_c - p.ts_c);
         let heading = y.ts_c + s.heading_factor * trend;
         let ts_limit = ts_max - s.ts_margin_c;
-        if y.ts_c >= ts_limit || heading >= ts_limit || y.tg_c >= tg_max - s.tg_margin_c {
+        let tg_near = y.tg_c.is_some_and(|tg| tg >= tg_max - s.tg_margin_c);
+        if y.ts_c >= ts_limit || heading >= ts_limit || tg_near {
             let lowered = Inputs {
-                power_w: INPUT_BOUNDS.power_w.min,
+                power_w: bounds.power_w.min,
                 flow_slm: wish.flow_slm.max(last.flow_slm),
             };
             let why = Intervention::Lowered {
@@ -183,16 +214,19 @@ impl Supervisor {
         let ts_target = ts_max - 0.5 * s.ts_margin_c;
         let s_max = (ts_target - rho * y.ts_c) / (1.0 - rho);
         let ts_room = (s_max - heading).max(0.0);
-        let tg_room = (tg_max - 0.5 * s.tg_margin_c - y.tg_c).max(0.0);
         let ts_rise = s.ts_per_w * more_power + s.ts_per_slm * less_flow;
         let tg_rise = s.tg_per_w * more_power + s.tg_per_slm * less_flow;
-        let fraction = [(ts_room, ts_rise), (tg_room, tg_rise)]
-            .into_iter()
+        // Tg's room only where Tg is measured.
+        let tg = y
+            .tg_c
+            .map(|tg| ((tg_max - 0.5 * s.tg_margin_c - tg).max(0.0), tg_rise));
+        let fraction = std::iter::once((ts_room, ts_rise))
+            .chain(tg)
             .filter(|&(_, rise)| rise > 0.0)
             .map(|(room, rise)| (room / rise).min(1.0))
             .fold(1.0, f64::min);
         let apply = |w: f64, l: f64, heats: bool| if heats { l + fraction * (w - l) } else { w };
-        let sent = INPUT_BOUNDS.clamp(Inputs {
+        let sent = bounds.clamp(Inputs {
             power_w: apply(wish.power_w, last.power_w, more_power > 0.0),
             flow_slm: apply(wish.flow_slm, last.flow_slm, less_flow > 0.0),
         });

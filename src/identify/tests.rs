@@ -3,7 +3,7 @@
 
 use super::*;
 use crate::data::recording::RecordedSample;
-use crate::limits::INPUT_BOUNDS;
+use crate::limits::{JetLimits, INPUT_BOUNDS};
 use crate::plant::{DistanceProfile, Inputs, MeasurementNoise, Plant, PlantModel, SAMPLE_TIME_S};
 use appj_msgs::Measurement;
 
@@ -48,13 +48,29 @@ fn identify_lock_step_with(
     supervisor: SupervisorSettings,
     noise_seed: u64,
 ) -> Outcome {
-    let initial = crate::scenario::INITIAL_INPUT;
     let settings = IdentifySettings {
         samples: samples as usize,
         seed: 4,
         supervisor,
         ..IdentifySettings::default()
     };
+    identify_lock_step_of(model, settings, noise, distance, lose, noise_seed)
+}
+
+/// The lock-step run with any settings (the jet's outputs and limits among them): the plant's
+/// measurements carry a Tg only where `settings.outputs` has one.
+fn identify_lock_step_of(
+    model: &PlantModel,
+    settings: IdentifySettings,
+    noise: f64,
+    distance: &DistanceProfile,
+    lose: &[u64],
+    noise_seed: u64,
+) -> Outcome {
+    let initial = crate::scenario::INITIAL_INPUT;
+    let samples = settings.samples as u64;
+    let bounds = settings.limits.inputs;
+    let measures_tg = settings.outputs.has(crate::signals::OutputSignal::Tg);
     let mut core = IdentifyCore::new(settings, initial).unwrap();
     let mut plant = Plant::new(model, initial, distance.at(0.0)).unwrap();
     let mut noise = MeasurementNoise::new(noise, noise_seed).unwrap();
@@ -86,7 +102,7 @@ fn identify_lock_step_with(
             seq,
             t_valid_ns: 0,
             ts_c: y.ts_c,
-            tg_c: y.tg_c,
+            tg_c: measures_tg.then_some(y.tg_c),
             distance_mm: distance.at(t),
         };
         let step = core
@@ -97,7 +113,7 @@ fn identify_lock_step_with(
             power_w: sp.power_w,
             flow_slm: sp.flow_slm,
         };
-        assert!(INPUT_BOUNDS.contains(u), "setpoint out of bounds: {sp:?}");
+        assert!(bounds.contains(u), "setpoint out of bounds: {sp:?}");
         assert_eq!((sp.run_id, sp.answers_seq), (RUN, seq));
         input = u;
         out.samples.extend(step.sample);
@@ -192,7 +208,7 @@ fn a_bad_measurement_lowers_the_power_and_is_never_recorded() {
         seq,
         t_valid_ns: 0,
         ts_c: ts,
-        tg_c: 50.0,
+        tg_c: Some(50.0),
         distance_mm: 4.0,
     };
     core.on_measurement(&m(0, 35.0)).unwrap();
@@ -212,12 +228,15 @@ fn a_bad_measurement_lowers_the_power_and_is_never_recorded() {
 /// when the next sample would come too close, and leaves cooling moves alone.
 #[test]
 fn the_supervisor_lowers_limits_and_lets_cooling_pass() {
-    let s = Supervisor::new(SupervisorSettings::default()).unwrap();
+    let s = Supervisor::new(SupervisorSettings::default(), JetLimits::paper()).unwrap();
     let u = |p, q| Inputs {
         power_w: p,
         flow_slm: q,
     };
-    let y = |ts, tg| crate::plant::Outputs { ts_c: ts, tg_c: tg };
+    let y = |ts, tg| Measured {
+        ts_c: ts,
+        tg_c: Some(tg),
+    };
     // Near the Ts bound: minimum power, the flow not lowered.
     let (sent, why) = s.filter(u(6.0, 2.0), u(5.0, 3.0), y(42.1, 60.0), None);
     assert_eq!(sent, u(1.5, 3.0));
@@ -247,6 +266,6 @@ fn the_supervisor_lowers_limits_and_lets_cooling_pass() {
             ..SupervisorSettings::default()
         },
     ] {
-        assert!(Supervisor::new(bad).is_err());
+        assert!(Supervisor::new(bad, JetLimits::paper()).is_err());
     }
 }

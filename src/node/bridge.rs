@@ -3,7 +3,11 @@
 //!
 //! - it writes one measurement per sample to its stdout,
 //!   `{"ts_c": 37.2, "tg_c": 55.1, "distance_mm": 4.0}` (optionally with `"t_valid_ns"`, the
-//!   sampling time in ns since the Unix epoch; the time the line arrives otherwise);
+//!   sampling time in ns since the Unix epoch; the time the line arrives otherwise). `tg_c` is
+//!   there exactly when the jet measures Tg: the bridge's jet file (`--jet-file`, the paper's jet
+//!   with Ts and Tg by default) says which. A line of a Ts+Tg jet without `tg_c` (or with
+//!   `null`) is not a valid measurement; a Ts-only jet's line that carries one has it ignored,
+//!   with one warning for the run, and its measurement carries no Tg;
 //! - it reads inputs to apply from its stdin,
 //!   `{"answers_seq": 12, "power_w": 3.5, "flow_slm": 2.0, "source": "controller"}`, where
 //!   `source` is `controller`, `watchdog` (the safe input after the controller went silent) or
@@ -14,11 +18,13 @@
 //! The bridge numbers the lines 0, 1, 2, … as the measurements' sequence numbers. A line that
 //! is not a valid measurement keeps its number but is not published, so the controller sees
 //! the gap and does not mistake the next sample for a consecutive one. Setpoints pass the same
-//! [`SetpointGate`] as in the plant node: only finite inputs, clamped into the bounds, reach
-//! the program.
+//! [`SetpointGate`] as in the plant node: only finite inputs, clamped into the jet's input
+//! bounds (its jet file's `[limits]`, Table I by default), reach the program.
 
 use super::gate::{log_outcome, safe_input, SetpointCounters, SetpointGate, SetpointOutcome};
+use crate::jet::JetSpec;
 use crate::plant::Inputs;
+use crate::signals::{OutputSet, OutputSignal};
 use anyhow::Context;
 use appj_msgs::{encode, JetId, Measurement, RunId};
 use serde::{Deserialize, Serialize};
@@ -32,6 +38,9 @@ use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
 pub struct BridgeSettings {
     /// The jet the program drives.
     pub jet: JetId,
+    /// What the jet measures (whether its lines carry Tg) and its limits (the gate's bounds);
+    /// the paper's jet by default.
+    pub jet_spec: JetSpec,
     /// The lab program and its arguments.
     pub command: Vec<String>,
     /// With no valid setpoint for this long, the program is sent the safe input.
@@ -47,6 +56,7 @@ impl Default for BridgeSettings {
     fn default() -> Self {
         Self {
             jet: JetId::default(),
+            jet_spec: JetSpec::paper(),
             command: Vec::new(),
             watchdog: Duration::from_secs(2),
             initial_input: crate::scenario::INITIAL_INPUT,
@@ -61,8 +71,10 @@ impl Default for BridgeSettings {
 pub struct MeasurementLine {
     /// Surface temperature, °C.
     pub ts_c: f64,
-    /// Gas temperature, °C.
-    pub tg_c: f64,
+    /// Gas temperature, °C, if the program sends one (`null` is none); required of a jet that
+    /// measures Tg, ignored for one that does not.
+    #[serde(default)]
+    pub tg_c: Option<f64>,
     /// Tip-to-surface distance, mm.
     pub distance_mm: f64,
     /// Sampling time, ns since the Unix epoch.
@@ -108,33 +120,55 @@ impl InputLine {
     }
 }
 
-/// Reads one line of the program as the measurement number `seq` of `jet` in the bridge's run
-/// `run_id`, received at `now_ns`; the error says what is wrong with the line.
+/// A measurement line read for a jet.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParsedLine {
+    /// The measurement to publish.
+    pub measurement: Measurement,
+    /// The line carried a `tg_c` that a Ts-only jet does not measure: left out of the
+    /// measurement (the bridge warns once).
+    pub ignored_tg: bool,
+}
+
+/// Reads one line of the program as the measurement number `seq` of `jet`, whose outputs are
+/// `outputs`, in the bridge's run `run_id`, received at `now_ns`; the error says what is wrong
+/// with the line. A jet that measures Tg needs a finite `tg_c`; one that does not gets a
+/// measurement without Tg whatever the line holds.
 pub fn parse_measurement(
     line: &str,
+    outputs: &OutputSet,
     jet: &JetId,
     run_id: RunId,
     seq: u64,
     now_ns: u64,
-) -> Result<Measurement, String> {
+) -> Result<ParsedLine, String> {
     let m: MeasurementLine = serde_json::from_str(line).map_err(|e| e.to_string())?;
+    let measures_tg = outputs.has(OutputSignal::Tg);
+    let tg_c = match (measures_tg, m.tg_c) {
+        (true, Some(tg)) => Some(tg),
+        (true, None) => return Err("no tg_c, and this jet measures Tg".into()),
+        (false, _) => None,
+    };
     for (name, v) in [
-        ("ts_c", m.ts_c),
-        ("tg_c", m.tg_c),
-        ("distance_mm", m.distance_mm),
+        ("ts_c", Some(m.ts_c)),
+        ("tg_c", tg_c),
+        ("distance_mm", Some(m.distance_mm)),
     ] {
-        if !v.is_finite() {
+        if v.is_some_and(|v| !v.is_finite()) {
             return Err(format!("{name} is not a finite number"));
         }
     }
-    Ok(Measurement {
-        jet: jet.to_string(),
-        run_id,
-        seq,
-        t_valid_ns: m.t_valid_ns.unwrap_or(now_ns),
-        ts_c: m.ts_c,
-        tg_c: m.tg_c,
-        distance_mm: m.distance_mm,
+    Ok(ParsedLine {
+        measurement: Measurement {
+            jet: jet.to_string(),
+            run_id,
+            seq,
+            t_valid_ns: m.t_valid_ns.unwrap_or(now_ns),
+            ts_c: m.ts_c,
+            tg_c,
+            distance_mm: m.distance_mm,
+        },
+        ignored_tg: !measures_tg && m.tg_c.is_some(),
     })
 }
 
@@ -145,6 +179,8 @@ pub struct BridgeCounters {
     pub measurements: u64,
     /// Lines of the program that were not valid measurements (not published).
     pub bad_lines: u64,
+    /// Published lines of a Ts-only jet whose `tg_c` was ignored.
+    pub ignored_tg: u64,
     /// Input lines written to the program.
     pub inputs_written: u64,
     /// What happened to the setpoints.
@@ -178,7 +214,9 @@ pub async fn run_bridge(
     let mut stdin = child.stdin.take().context("the program's stdin")?;
     let mut lines = BufReader::new(child.stdout.take().context("the program's stdout")?).lines();
 
+    super::check_jet_for_the_wire(&settings.jet_spec)?;
     let jet = settings.jet.clone();
+    let outputs = settings.jet_spec.outputs.clone();
     let zerr = super::zenoh_error;
     let super::plant::PlantSide {
         publisher,
@@ -188,10 +226,11 @@ pub async fn run_bridge(
     } = super::plant::PlantSide::declare(session, &jet).await?;
     let mut election = super::election::Election::default();
     let run_id = super::new_run_id();
-    tracing::info!(%jet, run_id, ?program, "bridge running");
+    tracing::info!(%jet, run_id, ?program, jet_spec = %settings.jet_spec.describe(), "bridge running");
 
     let mut gate = SetpointGate::new(
         run_id,
+        &settings.jet_spec.limits,
         settings.initial_input,
         settings.watchdog,
         Instant::now(),
@@ -212,8 +251,14 @@ pub async fn run_bridge(
                     };
                     let seq = next_seq;
                     next_seq += 1;
-                    match parse_measurement(&line, &jet, run_id, seq, super::unix_now_ns()) {
-                        Ok(m) => {
+                    match parse_measurement(&line, &outputs, &jet, run_id, seq, super::unix_now_ns()) {
+                        Ok(ParsedLine { measurement: m, ignored_tg }) => {
+                            if ignored_tg {
+                                if counters.ignored_tg == 0 {
+                                    tracing::warn!(seq, "the program sends tg_c, but the jet file (--jet-file) says the jet measures Ts only: ignoring it");
+                                }
+                                counters.ignored_tg += 1;
+                            }
                             publisher.put(encode(&m)).await.map_err(zerr)?;
                             gate.published(seq);
                             counters.measurements += 1;
@@ -254,7 +299,7 @@ pub async fn run_bridge(
     // Leave the jet at the safe input whatever happened, then let the program finish.
     let last = InputLine::new(
         next_seq.checked_sub(1),
-        safe_input(gate.commanded()),
+        safe_input(gate.bounds(), gate.commanded()),
         InputSource::Shutdown,
     );
     if write_line(&mut stdin, &last).await.is_ok() {
@@ -316,30 +361,28 @@ async fn write_line(
 mod tests {
     use super::*;
 
+    fn parse(line: &str, outputs: &OutputSet, seq: u64, now: u64) -> Result<ParsedLine, String> {
+        parse_measurement(line, outputs, &JetId::new("lab").unwrap(), 3, seq, now)
+    }
+
     #[test]
     fn measurement_lines_are_checked_and_numbered() {
-        let jet = JetId::new("lab").unwrap();
-        let m = parse_measurement(
-            r#"{"ts_c": 37.5, "tg_c": 55, "distance_mm": 4.0}"#,
-            &jet,
-            3,
-            7,
-            99,
-        )
-        .unwrap();
+        let both = OutputSet::ts_tg();
+        let p = parse(r#"{"ts_c": 37.5, "tg_c": 55, "distance_mm": 4.0}"#, &both, 7, 99).unwrap();
+        let m = p.measurement;
         assert_eq!(
             (m.run_id, m.seq, m.t_valid_ns, m.ts_c, m.jet.as_str()),
             (3, 7, 99, 37.5, "lab")
         );
-        let stamped = parse_measurement(
+        assert_eq!((m.tg_c, p.ignored_tg), (Some(55.0), false));
+        let stamped = parse(
             r#"{"ts_c": 1, "tg_c": 2, "distance_mm": 3, "t_valid_ns": 5}"#,
-            &jet,
-            3,
+            &both,
             0,
             99,
         )
         .unwrap();
-        assert_eq!(stamped.t_valid_ns, 5);
+        assert_eq!(stamped.measurement.t_valid_ns, 5);
         for bad in [
             "",
             "37.5",
@@ -347,11 +390,40 @@ mod tests {
             r#"{"ts_c": null, "tg_c": 55, "distance_mm": 4}"#,
             r#"{"ts_c": 1e999, "tg_c": 55, "distance_mm": 4}"#,
             r#"{"ts_c": 37.5, "tg_c": 55, "distance_mm": 4, "power": 3}"#,
+            // A jet that measures Tg: a line without it, or with null, is no measurement.
+            r#"{"ts_c": 37.5, "distance_mm": 4}"#,
+            r#"{"ts_c": 37.5, "tg_c": null, "distance_mm": 4}"#,
         ] {
-            assert!(
-                parse_measurement(bad, &jet, 3, 0, 0).is_err(),
-                "{bad:?} accepted"
-            );
+            assert!(parse(bad, &both, 0, 0).is_err(), "{bad:?} accepted");
+        }
+        let err = parse(r#"{"ts_c": 37.5, "distance_mm": 4}"#, &both, 0, 0).unwrap_err();
+        assert!(err.contains("tg_c"), "{err}");
+    }
+
+    /// A Ts-only jet: `tg_c` may be absent or null; one that is sent is ignored (flagged for the
+    /// warning), never published, whatever its value; the other checks still hold.
+    #[test]
+    fn a_ts_only_jets_lines_publish_no_tg() {
+        let ts = OutputSet::ts_only();
+        for (line, ignored) in [
+            (r#"{"ts_c": 37.5, "distance_mm": 4.0}"#, false),
+            (r#"{"ts_c": 37.5, "tg_c": null, "distance_mm": 4.0}"#, false),
+            (r#"{"ts_c": 37.5, "tg_c": 55.0, "distance_mm": 4.0}"#, true),
+            (r#"{"ts_c": 37.5, "tg_c": -1.0e6, "distance_mm": 4.0}"#, true),
+        ] {
+            let p = parse(line, &ts, 2, 9).unwrap_or_else(|e| panic!("{line}: {e}"));
+            assert_eq!(p.measurement.tg_c, None, "{line}");
+            assert_eq!(p.ignored_tg, ignored, "{line}");
+            assert_eq!((p.measurement.ts_c, p.measurement.seq), (37.5, 2));
+            let back: Measurement = appj_msgs::decode(&encode(&p.measurement)).unwrap();
+            assert_eq!(back.tg_c, None);
+        }
+        for bad in [
+            r#"{"ts_c": 37.5}"#,
+            r#"{"ts_c": 1e999, "distance_mm": 4}"#,
+            r#"{"ts_c": 37.5, "distance_mm": 4, "tg": 3}"#,
+        ] {
+            assert!(parse(bad, &ts, 0, 0).is_err(), "{bad:?} accepted");
         }
     }
 

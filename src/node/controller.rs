@@ -116,11 +116,24 @@ const TS_PLAUSIBLE_C: (f64, f64) = (-20.0, 200.0);
 const TG_PLAUSIBLE_C: (f64, f64) = (-20.0, 400.0);
 const DISTANCE_PLAUSIBLE_MM: (f64, f64) = (0.1, 50.0);
 
-fn plausible(m: &Measurement<&str>) -> bool {
+/// Why a measurement without Tg is invalid to this node (its models predict Ts and Tg).
+pub const NO_TG_REASON: &str = "no Tg measured; this controller's model needs Tg";
+
+/// The outputs of a plausible measurement, or why it is not one.
+fn plausible_outputs(m: &Measurement<&str>) -> Result<Outputs, &'static str> {
     let within = |x: f64, (lo, hi): (f64, f64)| x.is_finite() && x >= lo && x <= hi;
-    within(m.ts_c, TS_PLAUSIBLE_C)
-        && within(m.tg_c, TG_PLAUSIBLE_C)
+    let tg_c = m.tg_c.ok_or(NO_TG_REASON)?;
+    if within(m.ts_c, TS_PLAUSIBLE_C)
+        && within(tg_c, TG_PLAUSIBLE_C)
         && within(m.distance_mm, DISTANCE_PLAUSIBLE_MM)
+    {
+        Ok(Outputs {
+            ts_c: m.ts_c,
+            tg_c,
+        })
+    } else {
+        Err("a NaN or implausible value")
+    }
 }
 
 /// How many earlier plant runs the node remembers, to drop their late samples rather than take
@@ -399,11 +412,19 @@ impl ControllerCore {
             self.reset();
         }
         self.last_seq = Some(m.seq);
-        if !plausible(&m) {
-            self.counters.invalid += 1;
-            self.reset();
-            return self.answer(m.seq, StepStatus::Invalid);
-        }
+        let y = match plausible_outputs(&m) {
+            Ok(y) => y,
+            Err(reason) => {
+                self.counters.invalid += 1;
+                if self.counters.invalid == 1 {
+                    tracing::warn!(seq = m.seq, reason, "invalid measurement");
+                } else {
+                    tracing::debug!(seq = m.seq, reason, "invalid measurement");
+                }
+                self.reset();
+                return self.answer(m.seq, StepStatus::Invalid);
+            }
+        };
         let age = self
             .sample_age
             .observe(m.t_valid_ns, now_ns, consecutive, self.settings.max_age);
@@ -420,10 +441,6 @@ impl ControllerCore {
             return self.answer(m.seq, StepStatus::Stale);
         }
         self.counters.accepted += 1;
-        let y = Outputs {
-            ts_c: m.ts_c,
-            tg_c: m.tg_c,
-        };
         let t_ini = self.controller.t_ini();
         match self.last_sent.take() {
             Some((u, d)) => self.request.past.push_keeping(t_ini, u, y, d),

@@ -52,7 +52,7 @@ fn m_of_run(run_id: u32, seq: u64, ts: f64) -> Vec<u8> {
         seq,
         t_valid_ns: NOW,
         ts_c: ts,
-        tg_c: 50.0,
+        tg_c: Some(50.0),
         distance_mm: 4.0,
     })
 }
@@ -114,6 +114,37 @@ fn waits_for_t_ini_pairs_then_solves_with_the_sent_inputs() {
             ts_ref_c: vec![38.0; 4]
         }
     );
+}
+
+/// A measurement of a Ts-only jet (no Tg) is invalid to this controller, whose model needs
+/// Tg: counted as invalid, the window reset, the input held, nothing solved.
+#[test]
+fn a_measurement_without_tg_is_invalid() {
+    let (mut c, log) = core();
+    for seq in 0..5 {
+        c.on_payload(&m(seq, 35.0), NOW);
+    }
+    let solved = log.lock().unwrap().len();
+    assert!(solved > 0, "the window never filled");
+    let ts_only = encode(&Measurement {
+        jet: "jet0".to_string(),
+        run_id: RUN,
+        seq: 5,
+        t_valid_ns: NOW,
+        ts_c: 35.0,
+        tg_c: None,
+        distance_mm: 4.0,
+    });
+    let r = c.on_payload(&ts_only, NOW).unwrap();
+    assert_eq!(r.status, StepStatus::Invalid);
+    assert_eq!(log.lock().unwrap().len(), solved, "a Ts-only sample was solved");
+    assert_eq!(c.counters().invalid, 1);
+    // The next good sample starts a fresh window: waiting, not solving.
+    assert_eq!(
+        c.on_payload(&m(6, 35.0), NOW).unwrap().status,
+        StepStatus::Waiting
+    );
+    assert!(NO_TG_REASON.contains("no Tg measured"));
 }
 
 #[test]
@@ -334,7 +365,7 @@ fn m_at(seq: u64, t_valid_ns: u64) -> Vec<u8> {
         seq,
         t_valid_ns,
         ts_c: 35.0,
-        tg_c: 50.0,
+        tg_c: Some(50.0),
         distance_mm: 4.0,
     })
 }

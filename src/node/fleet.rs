@@ -230,7 +230,7 @@ mod tests {
             seq: 3,
             t_valid_ns: 0,
             ts_c: 37.25,
-            tg_c: 50.0,
+            tg_c: Some(50.0),
             distance_mm: 4.0,
         };
         v.on_measurement("appj/lab-1/measurement", &encode(&m));

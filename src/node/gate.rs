@@ -2,19 +2,20 @@
 //! reaches the jet is always a finite input inside the bounds, from the controller that is
 //! active in the plant's view (see [`super::election`]), answering a measurement of this run
 //! that has been published and is not older than one already applied, and the safe input once
-//! the controller has gone silent.
+//! the controller has gone silent. The bounds are the jet's ([`JetLimits`], from its jet file;
+//! Table I by default), given at construction.
 
-use crate::limits::INPUT_BOUNDS;
+use crate::limits::{InputBounds, JetLimits};
 use crate::plant::Inputs;
 use appj_msgs::{decode, ControllerId, RunId, Setpoint};
 use serde::Serialize;
 use std::time::{Duration, Instant};
 
-/// The safe input the watchdog applies: minimum power, the flow left as it was (stopping the
-/// helium flow would let air into the jet).
-pub fn safe_input(current: Inputs) -> Inputs {
+/// The safe input the watchdog applies: the jet's minimum power (`bounds.power_w.min`, W), the
+/// flow left as it was (stopping the helium flow would let air into the jet).
+pub fn safe_input(bounds: &InputBounds, current: Inputs) -> Inputs {
     Inputs {
-        power_w: INPUT_BOUNDS.power_w.min,
+        power_w: bounds.power_w.min,
         flow_slm: current.flow_slm,
     }
 }
@@ -84,6 +85,8 @@ pub struct SetpointCounters {
 #[derive(Debug, Clone)]
 pub struct SetpointGate {
     run_id: RunId,
+    /// The jet's hard input bounds: every commanded input lies in them.
+    bounds: InputBounds,
     /// The controller whose setpoints are applied, if one is alive.
     active_controller: Option<ControllerId>,
     /// The newest setpoint refused because its controller was not the active one.
@@ -99,16 +102,25 @@ pub struct SetpointGate {
 }
 
 impl SetpointGate {
-    /// A gate for the plant run `run_id`, commanding `initial` (which must be within the
-    /// bounds), whose watchdog expires `watchdog` after the last valid setpoint, counting from
-    /// `now`.
-    pub fn new(run_id: RunId, initial: Inputs, watchdog: Duration, now: Instant) -> Self {
+    /// A gate for the plant run `run_id` of a jet with the limits `limits` (its input bounds
+    /// clamp every setpoint and set the safe input's power), commanding `initial` (clamped into
+    /// the bounds), whose watchdog expires `watchdog` after the last valid setpoint, counting
+    /// from `now`.
+    pub fn new(
+        run_id: RunId,
+        limits: &JetLimits,
+        initial: Inputs,
+        watchdog: Duration,
+        now: Instant,
+    ) -> Self {
+        let bounds = limits.inputs;
         Self {
             run_id,
+            bounds,
             active_controller: None,
             held_back: None,
             last_published_seq: None,
-            commanded: INPUT_BOUNDS.clamp(initial),
+            commanded: bounds.clamp(initial),
             last_answered_seq: None,
             last_valid: now,
             watchdog,
@@ -199,7 +211,7 @@ impl SetpointGate {
             power_w: sp.power_w,
             flow_slm: sp.flow_slm,
         };
-        let input = INPUT_BOUNDS.clamp(wanted);
+        let input = self.bounds.clamp(wanted);
         let clamped = input != wanted;
         self.counters.accepted += 1;
         self.counters.clamped += u64::from(clamped);
@@ -223,12 +235,17 @@ impl SetpointGate {
         }
         self.tripped = true;
         self.counters.watchdog_trips += 1;
-        self.commanded = safe_input(self.commanded);
+        self.commanded = safe_input(&self.bounds, self.commanded);
         tracing::warn!(
             silent_ms = silent.as_millis() as u64,
             "no valid setpoint within the watchdog time: applying the safe input"
         );
         true
+    }
+
+    /// The jet's input bounds this gate holds the inputs to.
+    pub fn bounds(&self) -> &InputBounds {
+        &self.bounds
     }
 
     /// The input to apply now.

@@ -24,6 +24,27 @@ pub fn new_run_id() -> appj_msgs::RunId {
     rand::random()
 }
 
+/// Checks that a jet can be published as [`appj_msgs::Measurement`]s, for the plant node and the
+/// bridge: its outputs are Ts and possibly Tg (the measurement has no field for the emission
+/// intensity), and its limits are valid.
+pub fn check_jet_for_the_wire(spec: &crate::jet::JetSpec) -> anyhow::Result<()> {
+    use crate::signals::OutputSignal;
+    if let Some(other) = spec
+        .outputs
+        .signals()
+        .iter()
+        .find(|s| !matches!(s, OutputSignal::Ts | OutputSignal::Tg))
+    {
+        anyhow::bail!(
+            "the jet measures {}, which a measurement cannot carry (Ts and Tg only)",
+            other.name()
+        );
+    }
+    spec.limits
+        .validate()
+        .map_err(|e| anyhow::anyhow!("the jet's limits: {e}"))
+}
+
 /// Nanoseconds since the Unix epoch now, for times of validity.
 pub fn unix_now_ns() -> u64 {
     SystemTime::now()

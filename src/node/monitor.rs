@@ -1,8 +1,15 @@
 //! `appj monitor`: subscribes to a jet's topics and prints one line per control step (the
 //! measurement joined with the setpoint and the statistics record that answer it, by plant run
 //! and sequence number), optionally recording the same rows as CSV.
+//!
+//! A jet that measures Ts only sends measurements without Tg: the table shows `-` and the CSV
+//! leaves the `tg_c` cell empty (never a number). Such a recording reads as a Ts-only time
+//! series (`crate::data::lab`: a `tg_c` column with every cell empty is no Tg); the monitor
+//! flags a recording whose measurements mix the two forms ([`MonitorCounts::mixed_outputs`]),
+//! which no time series can hold.
 
 use crate::plant::SAMPLE_TIME_S;
+use crate::signals::OutputSet;
 use appj_msgs::{decode, topic_key, ControllerStats, JetId, Measurement, RunId, Setpoint, Topic};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -21,6 +28,44 @@ pub struct MonitorCounts {
     pub stats: u64,
     /// Payloads that did not decode.
     pub malformed: u64,
+    /// Measurements that carried no Tg (a Ts-only jet).
+    pub without_tg: u64,
+    /// Measurements whose outputs differ from those of the first measurement seen (Tg present
+    /// in one, absent in the other): the recording mixes two jets' forms.
+    pub mixed_outputs: u64,
+}
+
+/// The outputs a measurement carries: Ts, and Tg when it has one.
+pub fn measurement_outputs<J>(m: &Measurement<J>) -> OutputSet {
+    if m.tg_c.is_some() {
+        OutputSet::ts_tg()
+    } else {
+        OutputSet::ts_only()
+    }
+}
+
+/// The outputs of a recording's measurements, as they arrive: fixed by the first, and every
+/// later one that differs flagged.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct OutputsSeen {
+    first: Option<OutputSet>,
+    mixed: u64,
+}
+
+impl OutputsSeen {
+    /// Notes a measurement; `false` if its outputs differ from the first measurement's.
+    pub fn observe<J>(&mut self, m: &Measurement<J>) -> bool {
+        let set = measurement_outputs(m);
+        let first = self.first.get_or_insert_with(|| set.clone());
+        let same = *first == set;
+        self.mixed += u64::from(!same);
+        same
+    }
+
+    /// The outputs of the recording: `None` before any measurement, or when it mixes them.
+    pub fn outputs(&self) -> Option<&OutputSet> {
+        self.first.as_ref().filter(|_| self.mixed == 0)
+    }
 }
 
 impl MonitorCounts {
@@ -70,10 +115,10 @@ impl StepRow {
             )
         };
         let mut line = format!(
-            "{:>7} {:>8.3} {:>8.3} {:>6.2} {} {} {} {}",
+            "{:>7} {:>8.3} {} {:>6.2} {} {} {} {}",
             m.seq,
             m.ts_c,
-            m.tg_c,
+            opt(m.tg_c, 8, 3),
             m.distance_mm,
             opt(self.setpoint.as_ref().map(|s| s.power_w), 7, 3),
             opt(self.setpoint.as_ref().map(|s| s.flow_slm), 7, 3),
@@ -88,7 +133,8 @@ impl StepRow {
         line
     }
 
-    /// The row as a CSV record (see [`CSV_HEADER`]); what did not arrive is left empty.
+    /// The row as a CSV record (see [`CSV_HEADER`]); what did not arrive is left empty, and so
+    /// is `tg_c` for a jet that does not measure Tg.
     pub fn csv_line(&self) -> String {
         let m = &self.measurement;
         let sp = self.setpoint.as_ref();
@@ -101,7 +147,7 @@ impl StepRow {
             self.t_s,
             format_args!("{:.6}", self.t_wall_s),
             m.ts_c,
-            m.tg_c,
+            opt(m.tg_c.map(|tg| tg.to_string())),
             m.distance_mm,
             opt(sp.map(|s| s.power_w.to_string())),
             opt(sp.map(|s| s.flow_slm.to_string())),
@@ -313,6 +359,7 @@ pub async fn run_monitor(
         .await
         .map_err(zerr)?;
     let mut counts = MonitorCounts::default();
+    let mut seen = OutputsSeen::default();
     let mut joiner = StepJoiner::default();
     let mut measured = 0u64;
     let write = |rows: Vec<StepRow>, counts: &mut MonitorCounts, sinks: &mut MonitorSinks| {
@@ -357,6 +404,18 @@ pub async fn run_monitor(
                 let decoded = decode::<Measurement>(&sample.payload().to_bytes());
                 if let Some(m) = counts.decoded(decoded, "measurement") {
                     measured += 1;
+                    counts.without_tg += u64::from(m.tg_c.is_none());
+                    if !seen.observe(&m) {
+                        if counts.mixed_outputs == 0 {
+                            tracing::warn!(
+                                seq = m.seq,
+                                run_id = m.run_id,
+                                outputs = %measurement_outputs(&m),
+                                "measurements with and without Tg in one recording: it is no time series of one jet"
+                            );
+                        }
+                        counts.mixed_outputs += 1;
+                    }
                     write(joiner.measurement(m), &mut counts, &mut sinks)?;
                     if count.is_some_and(|n| measured >= n) {
                         grace_end = Some(tokio::time::Instant::now() + LAST_ROW_GRACE);
@@ -380,7 +439,7 @@ mod tests {
             seq,
             t_valid_ns: 1_000_000_000 + seq * 500_000_000,
             ts_c: 30.0 + seq as f64,
-            tg_c: 50.0,
+            tg_c: Some(50.0),
             distance_mm: 4.0,
         }
     }
@@ -601,6 +660,111 @@ pub fn summarize(path: &std::path::Path) -> anyhow::Result<RecordingSummary> {
         latency_max_ms: latency.last().copied().unwrap_or(f64::NAN),
         rmse_measured_c: rmse,
     })
+}
+
+#[cfg(test)]
+mod ts_only_tests {
+    use super::*;
+
+    fn ts_only(seq: u64) -> Measurement {
+        Measurement {
+            jet: "j".into(),
+            run_id: 5,
+            seq,
+            t_valid_ns: 1_000_000_000 + seq * 500_000_000,
+            ts_c: 30.0 + seq as f64,
+            tg_c: None,
+            distance_mm: 4.0,
+        }
+    }
+
+    fn answered(m: Measurement) -> StepRow {
+        StepRow {
+            t_s: m.seq as f64 * 0.5,
+            t_wall_s: m.seq as f64 * 0.5,
+            setpoint: Some(Setpoint {
+                seq: m.seq,
+                run_id: m.run_id,
+                answers_seq: m.seq,
+                controller: 1,
+                power_w: 3.0,
+                flow_slm: 2.0,
+            }),
+            stats: None,
+            measurement: m,
+        }
+    }
+
+    /// Without Tg the CSV's `tg_c` cell is empty and the table shows `-`; the row keeps one
+    /// field per column.
+    #[test]
+    fn a_ts_only_row_leaves_tg_empty() {
+        let row = answered(ts_only(2));
+        let csv = row.csv_line();
+        let fields: Vec<&str> = csv.split(',').collect();
+        assert_eq!(fields.len(), CSV_HEADER.split(',').count(), "{csv}");
+        let tg = CSV_HEADER.split(',').position(|c| c == "tg_c").unwrap();
+        let ts = CSV_HEADER.split(',').position(|c| c == "ts_c").unwrap();
+        assert_eq!(fields[tg], "", "{csv}");
+        assert_eq!(fields[ts], "32", "{csv}");
+        let table = row.table_line();
+        let cells: Vec<&str> = table.split_whitespace().collect();
+        assert_eq!(&cells[..3], &["2", "32.000", "-"], "{table}");
+        let with_tg = answered(Measurement {
+            tg_c: Some(55.5),
+            ..ts_only(2)
+        });
+        assert_eq!(with_tg.csv_line().split(',').nth(tg), Some("55.5"));
+    }
+
+    /// The recording's outputs are those its measurements carry; a recording that mixes them
+    /// has none, and each odd one out is flagged.
+    #[test]
+    fn the_outputs_seen_follow_the_measurements_and_flag_a_mix() {
+        let mut seen = OutputsSeen::default();
+        assert_eq!(seen.outputs(), None);
+        assert!(seen.observe(&ts_only(0)) && seen.observe(&ts_only(1)));
+        assert_eq!(seen.outputs(), Some(&OutputSet::ts_only()));
+        let with_tg = Measurement {
+            tg_c: Some(50.0),
+            ..ts_only(2)
+        };
+        assert!(!seen.observe(&with_tg));
+        assert_eq!(seen.outputs(), None);
+        let mut both = OutputsSeen::default();
+        assert!(both.observe(&with_tg));
+        assert_eq!(both.outputs(), Some(&OutputSet::ts_tg()));
+    }
+
+    /// A Ts-only recording reads as a Ts-only time series through the lab CSV reader (the
+    /// empty `tg_c` column is no Tg); a recording that mixes rows with and without Tg is
+    /// refused by line.
+    #[test]
+    fn a_ts_only_recording_reads_as_a_ts_only_series() {
+        use crate::data::lab::{parse, LabCsvOptions};
+        let rows: Vec<String> = (0..6).map(|k| answered(ts_only(k)).csv_line()).collect();
+        let text = format!("{CSV_HEADER}\n{}\n", rows.join("\n"));
+        let options = LabCsvOptions {
+            inputs_act: crate::data::lab::RowConvention::NextRow,
+            ..LabCsvOptions::default()
+        };
+        let series = parse(&text, "ts-only.csv", &options).unwrap();
+        assert_eq!(series.meta.outputs, OutputSet::ts_only());
+        assert!(series.y.iter().all(|y| y.len() == 1));
+        assert_eq!(series.y[0], vec![31.0]);
+        let mut mixed = rows.clone();
+        mixed[3] = answered(Measurement {
+            tg_c: Some(50.0),
+            ..ts_only(3)
+        })
+        .csv_line();
+        let text = format!("{CSV_HEADER}\n{}\n", mixed.join("\n"));
+        let err = parse(&text, "mixed.csv", &options).unwrap_err().to_string();
+        assert!(
+            err.contains("mixed.csv") && err.contains("tg_c") && err.contains("mixes"),
+            "{err}"
+        );
+    }
 }
 
 #[cfg(test)]

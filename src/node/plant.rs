@@ -1,10 +1,15 @@
 //! The plant node: simulates the jet, publishes a [`Measurement`] every period and applies the
-//! latest valid [`appj_msgs::Setpoint`], clamped to the input bounds, with a watchdog that takes the jet to
-//! a safe input when the controller goes silent.
+//! latest valid [`appj_msgs::Setpoint`], clamped to the jet's input bounds, with a watchdog that
+//! takes the jet to a safe input when the controller goes silent.
+//!
+//! The jet is described by its [`JetSpec`] (the plant file's `outputs` and `[limits]`; the
+//! paper's jet by default): a jet that does not measure Tg publishes `tg_c: None`, never the
+//! model's simulated Tg.
 
 use super::gate::{log_outcome, SetpointCounters, SetpointGate, SetpointOutcome};
-use crate::limits::INPUT_BOUNDS;
+use crate::jet::JetSpec;
 use crate::plant::{DistanceProfile, Inputs, MeasurementNoise, Plant, PlantModel, SAMPLE_TIME_S};
+use crate::signals::OutputSignal;
 use anyhow::Context;
 use appj_msgs::{encode, topic_key, JetId, Measurement, RunId, Topic};
 use serde::Serialize;
@@ -18,6 +23,10 @@ pub struct PlantSettings {
     pub jet: JetId,
     /// Its model (the built-in one, or a plant variant).
     pub model: PlantModel,
+    /// What the jet measures and its limits (the plant file's jet keys; the paper's jet by
+    /// default): the outputs published, the bounds the setpoints are clamped into and the
+    /// safe input's power.
+    pub jet_spec: JetSpec,
     /// The run id its measurements carry; `None` (the normal case) draws a fresh one at start,
     /// so that a restarted plant is told from the one before.
     pub run_id: Option<RunId>,
@@ -53,6 +62,7 @@ impl Default for PlantSettings {
         Self {
             jet: JetId::default(),
             model: PlantModel::default(),
+            jet_spec: JetSpec::paper(),
             run_id: None,
             period: Duration::from_millis(500),
             sample_time_s: SAMPLE_TIME_S,
@@ -100,10 +110,13 @@ impl PlantCore {
             "sample time must be a positive number of seconds, got {}",
             settings.sample_time_s
         );
+        let spec = &settings.jet_spec;
+        super::check_jet_for_the_wire(spec)?;
         anyhow::ensure!(
-            INPUT_BOUNDS.contains(settings.initial_input),
-            "initial input {:?} is outside the input bounds",
-            settings.initial_input
+            spec.limits.inputs.contains(settings.initial_input),
+            "initial input {:?} is outside the jet's input bounds ({})",
+            settings.initial_input,
+            spec.describe()
         );
         let noise = MeasurementNoise::new(settings.noise_std_c, settings.noise_seed)
             .with_context(|| format!("noise deviation {} °C", settings.noise_std_c))?;
@@ -114,7 +127,13 @@ impl PlantCore {
         )?;
         let run_id = settings.run_id.unwrap_or_else(super::new_run_id);
         Ok(Self {
-            gate: SetpointGate::new(run_id, settings.initial_input, settings.watchdog, now),
+            gate: SetpointGate::new(
+                run_id,
+                &settings.jet_spec.limits,
+                settings.initial_input,
+                settings.watchdog,
+                now,
+            ),
             applied: settings.initial_input,
             settings,
             plant,
@@ -151,7 +170,13 @@ impl PlantCore {
             seq: self.next_seq,
             t_valid_ns,
             ts_c: y.ts_c,
-            tg_c: y.tg_c,
+            // Only what the jet measures: a Ts-only jet's simulated Tg stays in the model.
+            tg_c: self
+                .settings
+                .jet_spec
+                .outputs
+                .has(OutputSignal::Tg)
+                .then_some(y.tg_c),
             distance_mm: self.settings.distance.at(t_now),
         };
         self.gate.published(m.seq);
@@ -226,8 +251,9 @@ pub async fn run_plant(
     if let Some(limit) = settings.wait_for_controller {
         wait_for_controller(session, &jet, limit).await?;
     }
+    let describe = settings.jet_spec.describe();
     let mut core = PlantCore::new(settings, Instant::now())?;
-    tracing::info!(%jet, run_id = core.run_id(), period_ms = period.as_millis() as u64, "plant node running");
+    tracing::info!(%jet, run_id = core.run_id(), period_ms = period.as_millis() as u64, jet_spec = %describe, "plant node running");
 
     let mut ticker = tokio::time::interval(period);
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -237,7 +263,7 @@ pub async fn run_plant(
             _ = &mut shutdown => break,
             _ = ticker.tick() => {
                 let m = core.tick(Instant::now(), super::unix_now_ns());
-                tracing::debug!(seq = m.seq, ts_c = m.ts_c, tg_c = m.tg_c, d_mm = m.distance_mm, "measurement");
+                tracing::debug!(seq = m.seq, ts_c = m.ts_c, tg_c = ?m.tg_c, d_mm = m.distance_mm, "measurement");
                 publisher.put(encode(&m)).await.map_err(zerr)?;
                 if core.finished() {
                     break;
@@ -406,7 +432,83 @@ mod tests {
         let m = c.tick(t0, 5);
         let y = steady_state(crate::scenario::INITIAL_INPUT, 4.0).unwrap();
         assert_eq!((m.seq, m.t_valid_ns, m.distance_mm), (0, 5, 4.0));
-        assert!((m.ts_c - y.ts_c).abs() < 1e-9 && (m.tg_c - y.tg_c).abs() < 1e-9);
+        assert!((m.ts_c - y.ts_c).abs() < 1e-9 && (m.tg_c.unwrap() - y.tg_c).abs() < 1e-9);
+    }
+
+    /// The lab jet of a calibrated variant: Ts only, 1.5–5 W.
+    fn lab_spec() -> JetSpec {
+        JetSpec::from_toml(
+            "outputs = [\"ts_c\"]\n[limits]\npower_w = [1.5, 5.0]\nflow_slm = [1.5, 7.5]\n",
+            "lab.toml",
+        )
+        .unwrap()
+    }
+
+    /// A Ts-only jet publishes no Tg, whatever its model simulates, and its gate clamps into
+    /// its own bounds (5 W, not Table I's 8 W) and takes its own minimum power when silent.
+    #[test]
+    fn a_ts_only_jet_publishes_no_tg_and_is_gated_by_its_own_limits() {
+        let t0 = Instant::now();
+        let settings = PlantSettings {
+            run_id: Some(RUN),
+            watchdog: Duration::from_secs(1),
+            jet_spec: lab_spec(),
+            ..PlantSettings::default()
+        };
+        let mut c = PlantCore::new(settings, t0).unwrap();
+        c.set_active_controller(Some(CONTROLLER), t0);
+        let first = c.tick(t0, 0);
+        assert_eq!(first.tg_c, None);
+        assert!(first.ts_c.is_finite());
+        // The encoded measurement carries the tag byte 0 and no Tg on the wire.
+        let bytes = encode(&first);
+        let back: Measurement = appj_msgs::decode(&bytes).unwrap();
+        assert_eq!(back.tg_c, None);
+        assert_eq!(bytes.len(), 40 + first.jet.len());
+        assert_eq!(
+            c.on_setpoint(&setpoint(0, 7.0, 8.0), t0),
+            SetpointOutcome::Accepted {
+                answers_seq: 0,
+                input: Inputs {
+                    power_w: 5.0,
+                    flow_slm: 7.5
+                },
+                clamped: true
+            }
+        );
+        for k in 1..=3 {
+            let m = c.tick(t0 + Duration::from_millis(100 * k), 0);
+            assert_eq!(m.tg_c, None, "sample {k} carried a Tg");
+        }
+        assert_eq!(c.applied().power_w, 5.0);
+        c.tick(t0 + Duration::from_millis(1500), 0);
+        assert_eq!(
+            c.applied(),
+            Inputs {
+                power_w: 1.5,
+                flow_slm: 7.5
+            },
+            "the watchdog's safe input"
+        );
+        // An initial input inside Table I but outside the jet's bounds is refused.
+        let hot = PlantSettings {
+            initial_input: Inputs {
+                power_w: 6.0,
+                flow_slm: 3.0,
+            },
+            jet_spec: lab_spec(),
+            ..PlantSettings::default()
+        };
+        let err = PlantCore::new(hot, t0).unwrap_err().to_string();
+        assert!(err.contains("outside the jet's input bounds"), "{err}");
+        // A jet that measures something the measurement cannot carry is refused.
+        let intensity = PlantSettings {
+            jet_spec: JetSpec::from_toml("outputs = [\"ts_c\", \"intensity_au\"]\n", "i.toml")
+                .unwrap(),
+            ..PlantSettings::default()
+        };
+        let err = PlantCore::new(intensity, t0).unwrap_err().to_string();
+        assert!(err.contains("intensity_au"), "{err}");
     }
 
     #[test]

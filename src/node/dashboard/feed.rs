@@ -4,6 +4,7 @@
 
 use super::hub::Hub;
 use crate::node::monitor::{StepJoiner, StepRow, CSV_HEADER};
+use crate::jet::JetSpec;
 use crate::scenario::check_reference_c;
 use appj_msgs::{
     decode, encode, topic_key, ControllerStats, JetId, Measurement, ReferenceChange, RunId,
@@ -65,7 +66,8 @@ struct MeasurementEvent<'a> {
     /// nanoseconds exactly). The page's latency is its drawing time minus this.
     t_valid_ms: f64,
     ts_c: f64,
-    tg_c: f64,
+    /// `null` for a jet that does not measure Tg.
+    tg_c: Option<f64>,
     distance_mm: f64,
 }
 
@@ -172,20 +174,29 @@ pub struct Dashboard {
     recording: Mutex<Option<Recording>>,
     /// Where recordings are written.
     record_dir: PathBuf,
+    /// The jets' outputs and limits: the bounds the page draws.
+    spec: JetSpec,
 }
 
 impl Dashboard {
-    /// A dashboard of `jets` on `session`, writing its recordings into `record_dir` (created
-    /// at the first recording).
-    pub fn new(session: zenoh::Session, jets: Jets, record_dir: PathBuf) -> Self {
+    /// A dashboard of `jets` on `session`, whose outputs and limits are `spec`'s (the page
+    /// draws its bounds, and Tg's only if it measures Tg), writing its recordings into
+    /// `record_dir` (created at the first recording).
+    pub fn new(session: zenoh::Session, jets: Jets, spec: JetSpec, record_dir: PathBuf) -> Self {
         Self {
             hub: Hub::default(),
             jets,
+            spec,
             session,
             alive: Mutex::default(),
             recording: Mutex::default(),
             record_dir,
         }
+    }
+
+    /// The jets' outputs and limits.
+    pub fn spec(&self) -> &JetSpec {
+        &self.spec
     }
 
     fn problem(&self, jet: Option<&JetId>, message: String) {

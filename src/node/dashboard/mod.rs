@@ -12,12 +12,18 @@
 //!
 //! Refusals answer with a status (400 invalid, 409 not possible now, 500 failed) and
 //! `{"error": "…"}`, which the page shows.
+//!
+//! The bounds the page draws are those of the [`JetSpec`] the dashboard is given (its
+//! `config` event: `outputs`, `ts_max_c`, `tg_max_c` — `null` for a jet without Tg —,
+//! `power_w`, `flow_slm`); a measurement's `tg_c` is `null` when the jet does not measure Tg,
+//! and the page draws Tg only for a jet whose measurements carry it.
 
 pub mod feed;
 pub mod hub;
 
-use crate::limits::{INPUT_BOUNDS, OUTPUT_BOUNDS};
+use crate::jet::JetSpec;
 use crate::scenario::REFERENCE_RANGE_C;
+use crate::signals::OutputSignal;
 use axum::extract::State;
 use axum::http::{header, StatusCode};
 use axum::response::sse::{Event as SseEvent, KeepAlive, Sse};
@@ -42,16 +48,18 @@ struct AppState {
     stopping: watch::Receiver<bool>,
 }
 
-/// Serves the dashboard of `jets` on `session` at `listener` until `shutdown` completes;
-/// recordings go to `record_dir`.
+/// Serves the dashboard of `jets`, whose outputs and limits are `spec`'s (the bounds the page
+/// draws), on `session` at `listener` until `shutdown` completes; recordings go to
+/// `record_dir`.
 pub async fn run_dashboard(
     session: &zenoh::Session,
     listener: tokio::net::TcpListener,
     jets: Jets,
+    spec: JetSpec,
     record_dir: std::path::PathBuf,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
-    let dashboard = Arc::new(Dashboard::new(session.clone(), jets, record_dir));
+    let dashboard = Arc::new(Dashboard::new(session.clone(), jets, spec, record_dir));
     let (stop_tx, stopping) = watch::channel(false);
     let feed = tokio::spawn(feed::run_feed(dashboard.clone(), {
         let mut stopping = stopping.clone();
@@ -99,14 +107,22 @@ fn config_event(d: &Dashboard) -> SseEvent {
         Jets::One(jet) => Some(jet.to_string()),
         Jets::All => None,
     };
+    let spec = d.spec();
+    let limits = &spec.limits;
+    // Tg's bound only for a jet that measures Tg.
+    let tg_max_c = spec
+        .outputs
+        .has(OutputSignal::Tg)
+        .then_some(limits.outputs.tg_c.max);
     let body = serde_json::json!({
         "jet": jet,
-        "ts_max_c": OUTPUT_BOUNDS.ts_c.max,
-        "tg_max_c": OUTPUT_BOUNDS.tg_c.max,
+        "outputs": spec.outputs,
+        "ts_max_c": limits.outputs.ts_c.max,
+        "tg_max_c": tg_max_c,
         "ts_ref_min_c": REFERENCE_RANGE_C.min,
         "ts_ref_max_c": REFERENCE_RANGE_C.max,
-        "power_w": [INPUT_BOUNDS.power_w.min, INPUT_BOUNDS.power_w.max],
-        "flow_slm": [INPUT_BOUNDS.flow_slm.min, INPUT_BOUNDS.flow_slm.max],
+        "power_w": [limits.inputs.power_w.min, limits.inputs.power_w.max],
+        "flow_slm": [limits.inputs.flow_slm.min, limits.inputs.flow_slm.max],
         "recording": d.recording_state(),
     });
     SseEvent::default().event("config").data(body.to_string())
