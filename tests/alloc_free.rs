@@ -165,7 +165,7 @@ fn controller_node_step() {
                 seq,
                 t_valid_ns: now_ns + seq * 500_000_000,
                 ts_c: 36.0 + 0.05 * seq as f64,
-                tg_c: 55.0,
+                tg_c: Some(55.0),
                 distance_mm: 4.0,
             })
         })

@@ -112,7 +112,7 @@ async fn the_controller_survives_plant_faults_and_resumes_tracking() {
                 encode(&m)
             }
             Fault::ImplausibleTg => {
-                m.tg_c = 1e6;
+                m.tg_c = Some(1e6);
                 encode(&m)
             }
             Fault::None => encode(&m),
@@ -402,7 +402,7 @@ async fn a_failing_solver_falls_back_inside_the_bounds_at_every_step() {
 }
 
 /// Messages of another schema version, older (1 without the run id, 2 without the controller
-/// id) or newer, on the
+/// id, 3 with a mandatory Tg) or newer, on the
 /// measurement and the setpoint topics: refused and counted, never answered, never applied.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn other_schema_versions_are_refused_on_both_topics() {
@@ -418,10 +418,10 @@ async fn other_schema_versions_are_refused_on_both_topics() {
         seq: 0,
         t_valid_ns: unix_now_ns(),
         ts_c: 35.0,
-        tg_c: 50.0,
+        tg_c: Some(50.0),
         distance_mm: 4.0,
     };
-    for version in [1u8, 2, appj_msgs::SCHEMA_VERSION + 1] {
+    for version in [1u8, 2, 3, appj_msgs::SCHEMA_VERSION + 1] {
         let mut bytes = encode(&m);
         bytes[0] = version;
         measurements.put(bytes).await.unwrap();
@@ -471,7 +471,7 @@ async fn other_schema_versions_are_refused_on_both_topics() {
     let counters = ctl.await.unwrap().unwrap();
     assert_eq!(
         (counters.malformed, counters.accepted),
-        (3, 1),
+        (4, 1),
         "{counters:?}"
     );
     assert!(

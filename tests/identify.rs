@@ -257,3 +257,137 @@ fn the_identify_command_refuses_a_jet_with_no_plant_clearly() {
     assert!(!out.exists());
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The lab's jet as a calibrated variant (Ts only, 1.5–5 W) on the plant node, identified
+/// through its topics with its jet file: the measurements carry no Tg, the recording is a
+/// Ts-only series (one output per sample, `meta.outputs = ["ts_c"]`), no setpoint leaves the
+/// jet's bounds; identified as the paper's jet instead, the run stops at the first
+/// measurement and says why. (This jet sits above Table I's Ts bound even at its minimum power,
+/// 42.9 °C at 1.5 W, 3 slm, 4 mm, and its file keeps that bound: the supervisor holds it near
+/// minimum power, which is not what is tested here.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn identify_a_ts_only_calibrated_jet_over_zenoh() {
+    use appj::jet::JetSpec;
+    use appj::signals::OutputSet;
+    let (plant_side, client) = linked_sessions().await;
+    let jet = JetId::new("lab-ts").unwrap();
+    let dir = temp_dir("identify-ts-only");
+    let file = root().join("configs/plants/calibrated/mesbah-2020.toml");
+    let spec = JetSpec::load(&file).unwrap();
+    assert_eq!(spec.outputs, OutputSet::ts_only());
+    let plant_settings = PlantSettings {
+        jet: jet.clone(),
+        model: PlantModel::load(&file).unwrap(),
+        jet_spec: spec.clone(),
+        period: Duration::from_millis(15),
+        watchdog: Duration::from_secs(5),
+        ..PlantSettings::default()
+    };
+    // Collected by callbacks: a bounded channel left undrained would hold up the sessions.
+    let collect = |session: &zenoh::Session, topic: Topic| {
+        let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::<Vec<u8>>::new()));
+        let sink = seen.clone();
+        let key = appj_msgs::topic_key(&jet, topic);
+        let session = session.clone();
+        async move {
+            let subscriber = session
+                .declare_subscriber(key)
+                .callback(move |s| sink.lock().unwrap().push(s.payload().to_bytes().to_vec()))
+                .await
+                .unwrap();
+            (subscriber, seen)
+        }
+    };
+    let (_m_sub, measurements) = collect(&client, Topic::Measurement).await;
+    let (_s_sub, setpoints) = collect(&plant_side, Topic::Setpoint).await;
+    let (plant, stop_plant) = spawn_plant(&plant_side, plant_settings);
+    let settings = IdentifySettings {
+        jet: jet.clone(),
+        samples: 150,
+        outputs: spec.outputs.clone(),
+        limits: spec.limits,
+        ..IdentifySettings::default()
+    };
+    let core = IdentifyCore::new(settings, appj::scenario::INITIAL_INPUT).unwrap();
+    let recording = dir.join("rec.jsonl");
+    let ts_meta = TimeSeriesMeta {
+        outputs: spec.outputs.clone(),
+        ..meta()
+    };
+    let report = run_identify(
+        &client,
+        core,
+        &recording,
+        &ts_meta,
+        Duration::from_secs(5),
+        |_| {},
+        std::future::pending(),
+    )
+    .await
+    .unwrap();
+    assert!(
+        report.complete && report.counters.recorded == 150,
+        "{report:?}"
+    );
+    assert_eq!(report.max_tg_c, None, "{report:?}");
+    assert_eq!(report.counters.invalid, 0, "{report:?}");
+    let ts = TimeSeries::load(&recording).unwrap();
+    assert_eq!(ts.meta.outputs, OutputSet::ts_only());
+    assert_eq!(ts.len(), 150);
+    assert!(ts.y.iter().all(|y| y.len() == 1), "a sample with Tg");
+    let text = std::fs::read_to_string(&recording).unwrap();
+    assert!(text.lines().next().unwrap().contains(r#""outputs":["ts_c"]"#));
+    // What was on the wire: no measurement with a Tg, no setpoint outside 1.5–5 W.
+    let seen: Vec<Measurement> = measurements
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|b| decode(b).unwrap())
+        .collect();
+    assert!(seen.len() >= 150, "{} measurements seen", seen.len());
+    assert!(seen.iter().all(|m| m.tg_c.is_none()), "a measurement with Tg");
+    let sent: Vec<appj_msgs::Setpoint> = setpoints
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|b| decode(b).unwrap())
+        .collect();
+    assert!(sent.len() >= 150, "{} setpoints seen", sent.len());
+    let p = spec.limits.inputs.power_w;
+    assert!(
+        sent.iter().all(|s| p.contains(s.power_w)),
+        "a setpoint outside {p:?}"
+    );
+    // The same jet identified as the paper's (Ts and Tg): refused at the first measurement.
+    let core = IdentifyCore::new(
+        IdentifySettings {
+            jet: jet.clone(),
+            samples: 10,
+            ..IdentifySettings::default()
+        },
+        appj::scenario::INITIAL_INPUT,
+    )
+    .unwrap();
+    let err = run_identify(
+        &client,
+        core,
+        &dir.join("paper.jsonl"),
+        &meta(),
+        Duration::from_secs(5),
+        |_| {},
+        std::future::pending(),
+    )
+    .await
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("measures no Tg") && err.contains("--jet-file"),
+        "{err}"
+    );
+    stop_plant.send(()).unwrap();
+    let counters = plant.await.unwrap().unwrap();
+    assert_eq!(counters.setpoints.clamped, 0, "{counters:?}");
+    std::fs::remove_dir_all(&dir).unwrap();
+    plant_side.close().await.unwrap();
+    client.close().await.unwrap();
+}
