@@ -326,3 +326,64 @@ async fn the_dashboard_shows_a_malformed_payload_and_a_node_that_goes() {
     dash.await.unwrap().unwrap();
     s.close().await.unwrap();
 }
+
+/// A dashboard given a Ts-only jet with the lab's limits: its `config` event names the outputs,
+/// draws no Tg bound (`null`) and the jet's power range (1.5–5 W), not Table I's; a Ts-only
+/// plant node's measurements reach the page with `tg_c: null`, never a number.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_dashboard_of_a_ts_only_jet_draws_its_bounds_and_no_tg() {
+    let s = session(None, None).await;
+    let jet = JetId::new("dash-ts").unwrap();
+    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("configs/plants/calibrated/mesbah-2020.toml");
+    let spec = appj::jet::JetSpec::load(&file).unwrap();
+    let (addr, dash, stop_dash) = spawn_dashboard_of(
+        &s,
+        Jets::One(jet.clone()),
+        spec.clone(),
+        tempdir("dashboard-ts"),
+    )
+    .await;
+    let mut events = EventStream::open(addr, "/events").await;
+    let config = json(
+        &events
+            .next_named("config", Duration::from_secs(5))
+            .await
+            .data,
+    );
+    assert_eq!(config["outputs"], serde_json::json!(["ts_c"]), "{config}");
+    assert!(config["tg_max_c"].is_null(), "{config}");
+    assert_eq!(config["ts_max_c"].as_f64(), Some(42.5), "{config}");
+    assert_eq!(config["power_w"], serde_json::json!([1.5, 5.0]), "{config}");
+    assert_eq!(config["flow_slm"], serde_json::json!([1.5, 7.5]), "{config}");
+    events.next_named("live", Duration::from_secs(5)).await;
+    let (plant, stop_plant) = spawn_plant(
+        &s,
+        PlantSettings {
+            jet: jet.clone(),
+            model: appj::plant::PlantModel::load(&file).unwrap(),
+            jet_spec: spec,
+            period: Duration::from_millis(50),
+            ..PlantSettings::default()
+        },
+    );
+    for _ in 0..3 {
+        let m = json(
+            &events
+                .next_named("measurement", Duration::from_secs(10))
+                .await
+                .data,
+        );
+        assert_eq!(m["jet"], "dash-ts", "{m}");
+        assert!(m["ts_c"].as_f64().is_some(), "{m}");
+        assert!(
+            m.get("tg_c").is_some_and(serde_json::Value::is_null),
+            "{m}"
+        );
+    }
+    let _ = stop_plant.send(());
+    plant.await.unwrap().unwrap();
+    let _ = stop_dash.send(());
+    dash.await.unwrap().unwrap();
+    s.close().await.unwrap();
+}

@@ -269,3 +269,88 @@ fn the_supervisor_lowers_limits_and_lets_cooling_pass() {
         assert!(Supervisor::new(bad, JetLimits::paper()).is_err());
     }
 }
+
+/// A Ts-only jet with the lab's limits (1.5–5 W): the excitation stays in them, the
+/// supervisor's minimum power is theirs, and Tg's bound plays no part; a Tg the jet does not
+/// measure is left out of the recording, one it measures but that is missing is invalid.
+#[test]
+fn a_ts_only_jet_is_identified_within_its_own_limits_and_records_ts_alone() {
+    use crate::jet::JetSpec;
+    use crate::signals::OutputSet;
+    let spec = JetSpec::from_toml(
+        "outputs = [\"ts_c\"]\n[limits]\npower_w = [1.5, 5.0]\nflow_slm = [1.5, 7.5]\n",
+        "lab.toml",
+    )
+    .unwrap();
+    let lab = spec.limits;
+    // The supervisor: Tg is not looked at when it is not measured.
+    let s = Supervisor::new(SupervisorSettings::default(), lab).unwrap();
+    let u = |p, q| Inputs {
+        power_w: p,
+        flow_slm: q,
+    };
+    let ts_only = |ts| Measured {
+        ts_c: ts,
+        tg_c: None,
+    };
+    let hot_tg = Measured {
+        ts_c: 35.0,
+        tg_c: Some(79.0),
+    };
+    let (sent, why) = s.filter(u(3.2, 3.0), u(3.0, 3.0), hot_tg, None);
+    assert_eq!(sent.power_w, 1.5);
+    assert!(matches!(why, Some(Intervention::Lowered { .. })));
+    let (sent, why) = s.filter(u(3.2, 3.0), u(3.0, 3.0), ts_only(35.0), None);
+    assert_eq!((sent, why), (u(3.2, 3.0), None));
+    // The jet's bounds: a wish of 8 W is clamped to 5 W before anything else.
+    let (sent, _) = s.filter(u(8.0, 1.0), u(5.0, 3.0), ts_only(30.0), None);
+    assert!(sent.power_w <= 5.0 && sent.flow_slm >= 1.5, "{sent:?}");
+    let (sent, why) = s.filter(u(5.0, 3.0), u(5.0, 3.0), ts_only(42.2), None);
+    assert_eq!(sent.power_w, 1.5);
+    let text = why.unwrap().describe();
+    assert!(text.contains("Ts 42.20") && !text.contains("Tg"), "{text}");
+    // The lock-step run on the built-in plant with the lab jet's file.
+    let settings = IdentifySettings {
+        samples: 300,
+        seed: 4,
+        outputs: spec.outputs.clone(),
+        limits: lab,
+        ..IdentifySettings::default()
+    };
+    let distance = DistanceProfile::Constant(4.0);
+    let out = identify_lock_step_of(&PlantModel::default(), settings, 0.0, &distance, &[], 1);
+    assert_eq!(out.samples.len(), 299);
+    assert!(out.samples.iter().all(|s| s.y.len() == 1), "a Tg recorded");
+    assert!(out
+        .samples
+        .iter()
+        .all(|s| lab.inputs.power_w.contains(s.u[0]) && lab.inputs.flow_slm.contains(s.u[1])));
+    assert!(out.samples.iter().any(|s| s.u[0] > 4.0), "5 W never approached");
+    // The core: a Tg sent anyway is ignored; a paper jet's measurement without Tg is invalid.
+    let m = |seq: u64, tg: Option<f64>| Measurement {
+        jet: "jet0".into(),
+        run_id: RUN,
+        seq,
+        t_valid_ns: 0,
+        ts_c: 35.0,
+        tg_c: tg,
+        distance_mm: 4.0,
+    };
+    let lab_settings = IdentifySettings {
+        outputs: OutputSet::ts_only(),
+        limits: lab,
+        ..IdentifySettings::default()
+    };
+    let mut core = IdentifyCore::new(lab_settings, crate::scenario::INITIAL_INPUT).unwrap();
+    core.on_measurement(&m(0, Some(50.0))).unwrap();
+    let step = core.on_measurement(&m(1, Some(50.0))).unwrap();
+    assert_eq!(step.sample.unwrap().y, vec![35.0]);
+    assert_eq!(core.counters().ignored_tg, 2);
+    let mut paper =
+        IdentifyCore::new(IdentifySettings::default(), crate::scenario::INITIAL_INPUT).unwrap();
+    paper.on_measurement(&m(0, Some(50.0))).unwrap();
+    let bad = paper.on_measurement(&m(1, None)).unwrap();
+    assert!(bad.sample.is_none());
+    assert_eq!(bad.setpoint.power_w, INPUT_BOUNDS.power_w.min);
+    assert_eq!(paper.counters().invalid, 1);
+}
