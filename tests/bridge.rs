@@ -187,3 +187,61 @@ async fn the_bridge_writes_the_watchdog_and_shutdown_lines() {
     }
     s.close().await.unwrap();
 }
+
+/// The lines of a Ts-only jet's program and of a Ts+Tg jet's, through the bridge: for the
+/// Ts-only jet (`--jet-file` of a calibrated variant) every measurement goes out without Tg, a
+/// `tg_c` the program sends is ignored (counted), and a bad line keeps its number; for the
+/// paper's jet a line without `tg_c` is a bad line, not published.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_bridge_publishes_what_its_jet_measures() {
+    let s = session(None, None).await;
+    let script = r#"sleep 0.3
+echo '{"ts_c": 35, "distance_mm": 4}'
+echo '{"ts_c": 35.5, "tg_c": 50, "distance_mm": 4}'
+echo '{"ts_c": 36, "tg_c": 51, "distance_mm": 4}'
+echo 'not json'
+echo '{"ts_c": 36.5, "distance_mm": 4}'
+sleep 0.3"#;
+    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("configs/plants/calibrated/mesbah-2020.toml");
+    let run = |jet: &'static str, jet_spec: appj::jet::JetSpec| {
+        let s = s.clone();
+        async move {
+            let jet = JetId::new(jet).unwrap();
+            let measurements = subscriber_to(&s, &jet, Topic::Measurement).await;
+            let settings = BridgeSettings {
+                jet: jet.clone(),
+                jet_spec,
+                command: vec!["sh".into(), "-c".into(), script.into()],
+                ..BridgeSettings::default()
+            };
+            let counters = run_bridge(&s, settings, std::future::pending())
+                .await
+                .unwrap();
+            let seen: Vec<Measurement> = measurements
+                .drain()
+                .map(|m| decode(&m.payload().to_bytes()).unwrap())
+                .collect();
+            (counters, seen)
+        }
+    };
+    let (counters, seen) = run("bridge-ts", appj::jet::JetSpec::load(&file).unwrap()).await;
+    let seqs: Vec<u64> = seen.iter().map(|m| m.seq).collect();
+    assert_eq!(seqs, vec![0, 1, 2, 4], "{seen:?}");
+    assert!(seen.iter().all(|m| m.tg_c.is_none()), "{seen:?}");
+    assert_eq!(seen[1].ts_c, 35.5);
+    assert_eq!(
+        (counters.measurements, counters.bad_lines, counters.ignored_tg),
+        (4, 1, 2),
+        "{counters:?}"
+    );
+    let (counters, seen) = run("bridge-tg", appj::jet::JetSpec::paper()).await;
+    let got: Vec<(u64, Option<f64>)> = seen.iter().map(|m| (m.seq, m.tg_c)).collect();
+    assert_eq!(got, vec![(1, Some(50.0)), (2, Some(51.0))], "{seen:?}");
+    assert_eq!(
+        (counters.measurements, counters.bad_lines, counters.ignored_tg),
+        (2, 3, 0),
+        "{counters:?}"
+    );
+    s.close().await.unwrap();
+}
