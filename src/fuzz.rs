@@ -666,9 +666,15 @@ mod tests {
         let ts_only = OutputSet::ts_only();
         let both = OutputSet::ts_tg();
         assert!(matches!(bridge_contract(&m, &ts_only), Verdict::Accepted));
-        assert!(matches!(bridge_contract(&invented, &ts_only), Verdict::Invalid));
+        assert!(matches!(
+            bridge_contract(&invented, &ts_only),
+            Verdict::Invalid
+        ));
         assert!(matches!(bridge_contract(&m, &both), Verdict::Invalid));
-        assert!(matches!(bridge_contract(&invented, &both), Verdict::Accepted));
+        assert!(matches!(
+            bridge_contract(&invented, &both),
+            Verdict::Accepted
+        ));
         let nan = Measurement {
             tg_c: Some(f64::NAN),
             ..m

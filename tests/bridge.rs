@@ -231,7 +231,11 @@ sleep 0.3"#;
     assert!(seen.iter().all(|m| m.tg_c.is_none()), "{seen:?}");
     assert_eq!(seen[1].ts_c, 35.5);
     assert_eq!(
-        (counters.measurements, counters.bad_lines, counters.ignored_tg),
+        (
+            counters.measurements,
+            counters.bad_lines,
+            counters.ignored_tg
+        ),
         (4, 1, 2),
         "{counters:?}"
     );
@@ -239,7 +243,11 @@ sleep 0.3"#;
     let got: Vec<(u64, Option<f64>)> = seen.iter().map(|m| (m.seq, m.tg_c)).collect();
     assert_eq!(got, vec![(1, Some(50.0)), (2, Some(51.0))], "{seen:?}");
     assert_eq!(
-        (counters.measurements, counters.bad_lines, counters.ignored_tg),
+        (
+            counters.measurements,
+            counters.bad_lines,
+            counters.ignored_tg
+        ),
         (2, 3, 0),
         "{counters:?}"
     );

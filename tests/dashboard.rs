@@ -355,7 +355,11 @@ async fn the_dashboard_of_a_ts_only_jet_draws_its_bounds_and_no_tg() {
     assert!(config["tg_max_c"].is_null(), "{config}");
     assert_eq!(config["ts_max_c"].as_f64(), Some(42.5), "{config}");
     assert_eq!(config["power_w"], serde_json::json!([1.5, 5.0]), "{config}");
-    assert_eq!(config["flow_slm"], serde_json::json!([1.5, 7.5]), "{config}");
+    assert_eq!(
+        config["flow_slm"],
+        serde_json::json!([1.5, 7.5]),
+        "{config}"
+    );
     events.next_named("live", Duration::from_secs(5)).await;
     let (plant, stop_plant) = spawn_plant(
         &s,
@@ -376,10 +380,7 @@ async fn the_dashboard_of_a_ts_only_jet_draws_its_bounds_and_no_tg() {
         );
         assert_eq!(m["jet"], "dash-ts", "{m}");
         assert!(m["ts_c"].as_f64().is_some(), "{m}");
-        assert!(
-            m.get("tg_c").is_some_and(serde_json::Value::is_null),
-            "{m}"
-        );
+        assert!(m.get("tg_c").is_some_and(serde_json::Value::is_null), "{m}");
     }
     let _ = stop_plant.send(());
     plant.await.unwrap().unwrap();

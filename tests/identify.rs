@@ -336,7 +336,11 @@ async fn identify_a_ts_only_calibrated_jet_over_zenoh() {
     assert_eq!(ts.len(), 150);
     assert!(ts.y.iter().all(|y| y.len() == 1), "a sample with Tg");
     let text = std::fs::read_to_string(&recording).unwrap();
-    assert!(text.lines().next().unwrap().contains(r#""outputs":["ts_c"]"#));
+    assert!(text
+        .lines()
+        .next()
+        .unwrap()
+        .contains(r#""outputs":["ts_c"]"#));
     // What was on the wire: no measurement with a Tg, no setpoint outside 1.5–5 W.
     let seen: Vec<Measurement> = measurements
         .lock()
@@ -345,7 +349,10 @@ async fn identify_a_ts_only_calibrated_jet_over_zenoh() {
         .map(|b| decode(b).unwrap())
         .collect();
     assert!(seen.len() >= 150, "{} measurements seen", seen.len());
-    assert!(seen.iter().all(|m| m.tg_c.is_none()), "a measurement with Tg");
+    assert!(
+        seen.iter().all(|m| m.tg_c.is_none()),
+        "a measurement with Tg"
+    );
     let sent: Vec<appj_msgs::Setpoint> = setpoints
         .lock()
         .unwrap()

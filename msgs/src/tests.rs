@@ -77,7 +77,10 @@ fn a_bad_tg_tag_is_refused() {
         let mut b = some.clone();
         b[tag] = bad;
         assert!(
-            matches!(decode::<Measurement>(&b), Err(DecodeError::Malformed { .. })),
+            matches!(
+                decode::<Measurement>(&b),
+                Err(DecodeError::Malformed { .. })
+            ),
             "tag {bad:#x} accepted"
         );
     }

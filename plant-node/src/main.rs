@@ -251,7 +251,7 @@ fn main() -> ExitCode {
                 noise,
                 std::io::stdout().lock(),
             )
-                .map_err(appj::cli::closed_stdout_is_quiet)
+            .map_err(appj::cli::closed_stdout_is_quiet)
         })(),
     };
     appj::cli::exit_code("plant-node", result)

@@ -325,7 +325,10 @@ fn a_ts_only_jet_is_identified_within_its_own_limits_and_records_ts_alone() {
         .samples
         .iter()
         .all(|s| lab.inputs.power_w.contains(s.u[0]) && lab.inputs.flow_slm.contains(s.u[1])));
-    assert!(out.samples.iter().any(|s| s.u[0] > 4.0), "5 W never approached");
+    assert!(
+        out.samples.iter().any(|s| s.u[0] > 4.0),
+        "5 W never approached"
+    );
     // The core: a Tg sent anyway is ignored; a paper jet's measurement without Tg is invalid.
     let m = |seq: u64, tg: Option<f64>| Measurement {
         jet: "jet0".into(),

@@ -368,7 +368,13 @@ mod tests {
     #[test]
     fn measurement_lines_are_checked_and_numbered() {
         let both = OutputSet::ts_tg();
-        let p = parse(r#"{"ts_c": 37.5, "tg_c": 55, "distance_mm": 4.0}"#, &both, 7, 99).unwrap();
+        let p = parse(
+            r#"{"ts_c": 37.5, "tg_c": 55, "distance_mm": 4.0}"#,
+            &both,
+            7,
+            99,
+        )
+        .unwrap();
         let m = p.measurement;
         assert_eq!(
             (m.run_id, m.seq, m.t_valid_ns, m.ts_c, m.jet.as_str()),
@@ -409,7 +415,10 @@ mod tests {
             (r#"{"ts_c": 37.5, "distance_mm": 4.0}"#, false),
             (r#"{"ts_c": 37.5, "tg_c": null, "distance_mm": 4.0}"#, false),
             (r#"{"ts_c": 37.5, "tg_c": 55.0, "distance_mm": 4.0}"#, true),
-            (r#"{"ts_c": 37.5, "tg_c": -1.0e6, "distance_mm": 4.0}"#, true),
+            (
+                r#"{"ts_c": 37.5, "tg_c": -1.0e6, "distance_mm": 4.0}"#,
+                true,
+            ),
         ] {
             let p = parse(line, &ts, 2, 9).unwrap_or_else(|e| panic!("{line}: {e}"));
             assert_eq!(p.measurement.tg_c, None, "{line}");

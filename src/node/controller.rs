@@ -127,10 +127,7 @@ fn plausible_outputs(m: &Measurement<&str>) -> Result<Outputs, &'static str> {
         && within(tg_c, TG_PLAUSIBLE_C)
         && within(m.distance_mm, DISTANCE_PLAUSIBLE_MM)
     {
-        Ok(Outputs {
-            ts_c: m.ts_c,
-            tg_c,
-        })
+        Ok(Outputs { ts_c: m.ts_c, tg_c })
     } else {
         Err("a NaN or implausible value")
     }

@@ -137,7 +137,11 @@ fn a_measurement_without_tg_is_invalid() {
     });
     let r = c.on_payload(&ts_only, NOW).unwrap();
     assert_eq!(r.status, StepStatus::Invalid);
-    assert_eq!(log.lock().unwrap().len(), solved, "a Ts-only sample was solved");
+    assert_eq!(
+        log.lock().unwrap().len(),
+        solved,
+        "a Ts-only sample was solved"
+    );
     assert_eq!(c.counters().invalid, 1);
     // The next good sample starts a fresh window: waiting, not solving.
     assert_eq!(

@@ -3,8 +3,8 @@
 //! recordings started and stopped there.
 
 use super::hub::Hub;
-use crate::node::monitor::{StepJoiner, StepRow, CSV_HEADER};
 use crate::jet::JetSpec;
+use crate::node::monitor::{StepJoiner, StepRow, CSV_HEADER};
 use crate::scenario::check_reference_c;
 use appj_msgs::{
     decode, encode, topic_key, ControllerStats, JetId, Measurement, ReferenceChange, RunId,
