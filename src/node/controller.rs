@@ -126,7 +126,7 @@ const DISTANCE_PLAUSIBLE_MM: (f64, f64) = (0.1, 50.0);
 fn measured(m: &Measurement<&str>, signal: OutputSignal) -> Option<f64> {
     match signal {
         OutputSignal::Ts => Some(m.ts_c),
-        OutputSignal::Tg => Some(m.tg_c),
+        OutputSignal::Tg => m.tg_c,
         OutputSignal::Intensity => None,
     }
 }
@@ -486,6 +486,11 @@ impl ControllerCore {
                     );
                 }
                 self.counters.unmeasured += 1;
+            } else if self.counters.invalid == 0 {
+                tracing::warn!(
+                    seq = m.seq,
+                    "invalid measurement: a NaN or implausible value"
+                );
             }
             self.counters.invalid += 1;
             self.reset();
