@@ -12,8 +12,13 @@
 //!
 //! Several controller nodes may serve one jet (hot standby, see [`super::election`]): the
 //! active one answers; a standby answers nothing but keeps its window warm from the
-//! measurements and the active controller's setpoints, and takes over at the next measurement
-//! once the active controller's ticket goes.
+//! measurements and the active controller's setpoints, and takes over once the active
+//! controller's ticket goes. In place of another controller it never answers a measurement it
+//! read before taking over, nor one that arrives within a moment of it: the old
+//! controller may have answered it (its answer can reach the plant and be lost on the way to
+//! the standby when it dies between the two sends, or still be in flight), and the plant's gate
+//! would apply a second answer to the same measurement. The plant holds its input meanwhile,
+//! so the first answer of the new controller is one period later at most.
 
 use crate::control::{Controller, Objective, PastWindow, StepRequest, StepStatus};
 use crate::limits::INPUT_BOUNDS;
@@ -161,6 +166,10 @@ pub struct ControllerCore {
     /// yet. The two topics arrive on separate links and are read in either order, so an
     /// answer may come first; it is the window's next input once its measurement arrives.
     early_answer: Option<Setpoint>,
+    /// After a takeover: the measurement `(seq, distance)` read as a standby whose answer from
+    /// the old controller was not seen, left unanswered. Its pair's input is taken as the held
+    /// input (what the plant applies when nobody answers) until the old answer arrives late.
+    left_unanswered: Option<(u64, f64)>,
     counters: ControllerCounters,
     histogram: Histogram<u64>,
 }
@@ -204,6 +213,7 @@ impl ControllerCore {
             active: true,
             awaited_answer: None,
             early_answer: None,
+            left_unanswered: None,
             counters: ControllerCounters::default(),
             histogram: Histogram::new_with_bounds(1, 60_000_000, 3).expect("valid bounds"),
         }
@@ -224,18 +234,47 @@ impl ControllerCore {
         self.active
     }
 
-    /// Makes this node the jet's active controller or a standby. A standby that becomes active
-    /// answers with the window it kept and the active controller's last input as its held
-    /// input; the solver's online state (plan, estimates) is forgotten, since it was not made
-    /// from this node's answers. If the controller it replaces went before answering the newest
-    /// measurement, that answer is returned, to publish now; otherwise it answers from the next
-    /// measurement on.
+    /// Makes this node the jet's active controller or a standby, when no other controller was
+    /// active before it (at the start, or after a time with none alive): nobody else can have
+    /// answered the newest measurement, so if it is unanswered the answer is returned, to
+    /// publish now. A standby that becomes active answers with the window it kept and the last
+    /// input it saw applied as its held input; the solver's online state (plan, estimates) is
+    /// forgotten, since it was not made from this node's answers. In place of another active
+    /// controller, use [`Self::take_over`].
     pub fn set_active(&mut self, active: bool) -> Option<StepReply> {
+        let (seq, distance_mm) = self.become_active(active)?;
+        (self.last_seq == Some(seq)).then(|| self.step(seq, distance_mm))
+    }
+
+    /// Makes this standby the jet's active controller in place of another one that went. It
+    /// answers from the next measurement on: a measurement read before the takeover whose
+    /// answer it has not seen is not answered, since the old controller may have answered it
+    /// (see the module's documentation). The window takes the held input as that interval's
+    /// input, which is what the plant applies when no answer comes, unless the old
+    /// controller's answer arrives before the next measurement.
+    pub fn take_over(&mut self) {
+        let Some((seq, distance_mm)) = self.become_active(true) else {
+            return;
+        };
+        if self.last_seq == Some(seq) {
+            tracing::info!(
+                seq,
+                "the old controller's answer to the last measurement was not seen: left to it, answering from the next one"
+            );
+            self.last_sent = Some((self.hold, distance_mm));
+            self.left_unanswered = Some((seq, distance_mm));
+        }
+    }
+
+    /// Switches between active and standby; returns the measurement `(seq, distance)` whose
+    /// answer a standby that becomes active was still awaiting.
+    fn become_active(&mut self, active: bool) -> Option<(u64, f64)> {
         if active == self.active {
             return None;
         }
         self.active = active;
         self.early_answer = None;
+        self.left_unanswered = None;
         let unanswered = self.awaited_answer.take();
         if !active {
             tracing::info!(ticket = %self.settings.ticket, "standby: not the active controller of the jet (another one is, or none is reachable)");
@@ -245,8 +284,7 @@ impl ControllerCore {
         self.controller.reset();
         self.last_solved_seq = None;
         tracing::info!(ticket = %self.settings.ticket, "active controller of the jet: answering");
-        let (seq, distance_mm) = unanswered?;
-        (self.last_seq == Some(seq)).then(|| self.step(seq, distance_mm))
+        unanswered
     }
 
     /// As a standby, reads a setpoint seen on the jet's setpoint topic: the active controller's
@@ -254,14 +292,24 @@ impl ControllerCore {
     /// to a measurement not read yet is kept until that measurement arrives. Anything else
     /// (this node's own setpoints, another run, an older measurement, a payload that does not
     /// decode) is ignored.
+    ///
+    /// Once active, only the old controller's late answer to the measurement left unanswered at
+    /// the takeover is read: it replaces the held input as that interval's input in the window.
     pub fn on_setpoint_seen(&mut self, payload: &[u8]) {
-        if self.active {
-            return;
-        }
         let Ok(sp) = decode::<Setpoint>(payload) else {
             return;
         };
         if sp.controller == self.settings.ticket.id || Some(sp.run_id) != self.run_id {
+            return;
+        }
+        if self.active {
+            if let Some((seq, distance_mm)) = self.left_unanswered {
+                if sp.answers_seq == seq && self.last_seq == Some(seq) {
+                    let input = INPUT_BOUNDS.sanitize(setpoint_input(&sp), self.hold);
+                    self.last_sent = Some((input, distance_mm));
+                    self.left_unanswered = None;
+                }
+            }
             return;
         }
         match self.awaited_answer {
@@ -546,6 +594,14 @@ fn setpoint_input(sp: &Setpoint) -> Inputs {
 /// declares its own.
 const STARTUP_SETTLE: Duration = Duration::from_millis(300);
 
+/// How long a standby that has become active waits before it answers, for the old
+/// controller's last answers and the measurements still on their way to arrive: a tenth of the
+/// period, at most 20 ms (the links deliver in well under that on one network; the plant holds
+/// its input meanwhile).
+fn takeover_grace(period: Duration) -> Duration {
+    (period / 10).min(Duration::from_millis(20))
+}
+
 /// Runs the controller node on `session` until `shutdown` completes; returns its counters.
 pub async fn run_controller(
     session: &zenoh::Session,
@@ -599,18 +655,29 @@ pub async fn run_controller(
             }
             sample = tickets.recv_async() => {
                 let Ok(sample) = sample else { break };
+                let before = election.active();
                 if !election.observe_sample(&sample) {
                     continue;
                 }
-                let took_over = Instant::now();
-                // The answers the old controller sent before it went are the window's inputs:
-                // read them first, so that a measurement it answered is not answered again.
-                while let Ok(Some(sample)) = seen_setpoints.try_recv() {
-                    core.on_setpoint_seen(&sample.payload().to_bytes());
-                }
-                if let Some(reply) = core.set_active(election.active() == Some(ticket)) {
+                let became_active = Instant::now();
+                let active = election.active() == Some(ticket);
+                if active && !core.is_active() && before.is_some() {
+                    // In place of another controller: what it sent before it went, and the
+                    // measurements it may have answered, are read as a standby first (a moment
+                    // for the links' receiving tasks to deliver them, then what waits in the
+                    // subscriptions); a measurement whose answer is still not seen is left to
+                    // it.
+                    tokio::time::sleep(takeover_grace(core.settings.period)).await;
+                    while let Ok(Some(sample)) = measurements.try_recv() {
+                        let _ = core.on_payload(&sample.payload().to_bytes(), super::unix_now_ns());
+                    }
+                    while let Ok(Some(sample)) = seen_setpoints.try_recv() {
+                        core.on_setpoint_seen(&sample.payload().to_bytes());
+                    }
+                    core.take_over();
+                } else if let Some(reply) = core.set_active(active) {
                     setpoints.put(encode(&reply.setpoint)).await.map_err(zerr)?;
-                    let record = core.record(&reply, took_over.elapsed());
+                    let record = core.record(&reply, became_active.elapsed());
                     stats.put(record.to_json()).await.map_err(zerr)?;
                 }
             }

@@ -388,12 +388,12 @@ fn answer_of_another(seq: u64, power_w: f64) -> Vec<u8> {
     })
 }
 
-#[test]
-fn a_standby_keeps_its_window_whichever_of_a_measurement_and_its_answer_it_reads_first() {
+/// A standby that read measurements 0–6 and the other controller's answers (2 + seq W) to 0–5,
+/// from measurement 2 on each answer before its measurement (the topics come over separate
+/// links), and one answer to an old measurement and one of another run that change nothing.
+fn standby_that_missed_the_answer_to_6() -> (ControllerCore, Arc<Mutex<Vec<StepRequest>>>) {
     let (mut c, log) = core();
     let _ = c.set_active(false);
-    // Measurements 0–5 answered by another controller with 2 + seq W; from measurement 2 on,
-    // the answer is read before its measurement (the topics come over separate links).
     for seq in 0..6 {
         let answer = answer_of_another(seq, 2.0 + seq as f64);
         if seq >= 2 {
@@ -404,29 +404,86 @@ fn a_standby_keeps_its_window_whichever_of_a_measurement_and_its_answer_it_reads
             c.on_setpoint_seen(&answer);
         }
     }
-    // An answer to a measurement already read, or of another run, changes nothing.
     c.on_setpoint_seen(&answer_of_another(3, 1.5));
     let mut other_run = decode::<Setpoint>(&answer_of_another(6, 1.5)).unwrap();
     other_run.run_id = RUN + 1;
     c.on_setpoint_seen(&encode(&other_run));
-    // The active controller goes before answering measurement 6: this node answers it with
-    // the window it kept, a solve and not a wait.
     assert!(c.on_payload(&m(6, 36.0), NOW).is_none());
+    (c, log)
+}
+
+/// The powers and surface temperatures of the window of the last step `log` recorded.
+fn last_window(log: &Mutex<Vec<StepRequest>>) -> (Vec<f64>, Vec<f64>) {
+    let log = log.lock().unwrap();
+    let past = &log.last().expect("a solved step").past;
+    (
+        past.u.iter().map(|u| u.power_w).collect(),
+        past.y.iter().map(|y| y.ts_c).collect(),
+    )
+}
+
+#[test]
+fn a_standby_that_takes_over_leaves_the_measurement_it_read_unanswered_and_solves_the_next() {
+    // The active controller goes with measurement 6 read but its answer not seen here: it may
+    // have answered it (the plant would apply a second answer), so this node does not.
+    let (mut c, log) = standby_that_missed_the_answer_to_6();
+    c.take_over();
+    assert!(c.is_active());
+    assert_eq!(c.counters().takeovers, 1);
+    // Its first answer is to measurement 7, a solve from the window it kept, not a wait; the
+    // input over 6→7 is taken as the held one (the answer to 5), what the plant keeps applying
+    // when nobody answers 6. Answers of others no longer count once the next one is read.
+    let reply = c
+        .on_payload(&m(7, 37.0), NOW)
+        .expect("measurement 7 is answered");
+    c.on_setpoint_seen(&answer_of_another(7, 1.5));
+    assert_eq!(reply.setpoint.answers_seq, 7);
+    assert_eq!(reply.status, StepStatus::Converged);
+    assert_eq!(c.counters().resets, 0);
+    assert_eq!(
+        last_window(&log),
+        (vec![6.0, 7.0, 7.0], vec![35.0, 36.0, 37.0])
+    );
+    // It answered nothing twice: one reply since the takeover, to 7.
+    assert_eq!(log.lock().unwrap().len(), 1);
+}
+
+#[test]
+fn the_old_controllers_late_answer_to_the_unanswered_measurement_enters_the_window() {
+    let (mut c, log) = standby_that_missed_the_answer_to_6();
+    c.take_over();
+    // The old controller's answer to 6 arrives after the takeover, before measurement 7: the
+    // plant applied it, so it is the input over 6→7; this node's own answers are not.
+    let mut own = decode::<Setpoint>(&answer_of_another(6, 1.5)).unwrap();
+    own.controller = c.ticket().id;
+    c.on_setpoint_seen(&encode(&own));
+    c.on_setpoint_seen(&answer_of_another(6, 8.0));
+    let reply = c
+        .on_payload(&m(7, 37.0), NOW)
+        .expect("measurement 7 is answered");
+    assert_eq!(reply.setpoint.answers_seq, 7);
+    assert_eq!(
+        last_window(&log),
+        (vec![6.0, 7.0, 8.0], vec![35.0, 36.0, 37.0])
+    );
+    assert_eq!(reply.setpoint.power_w, 5.0);
+}
+
+#[test]
+fn a_standby_that_becomes_active_with_no_controller_before_it_answers_the_newest_measurement() {
+    // No controller was active when measurement 6 arrived (the one before it went earlier):
+    // nobody else can have answered 6, so this node answers it at once, with a solve from the
+    // window it kept.
+    let (mut c, log) = standby_that_missed_the_answer_to_6();
     let reply = c
         .set_active(true)
         .expect("the unanswered measurement is answered");
     assert_eq!(reply.setpoint.answers_seq, 6);
     assert_eq!(reply.status, StepStatus::Converged);
     assert_eq!(c.counters().resets, 0);
-    let log = log.lock().unwrap();
-    let past = &log.last().unwrap().past;
     assert_eq!(
-        past.u.iter().map(|u| u.power_w).collect::<Vec<_>>(),
-        [5.0, 6.0, 7.0]
-    );
-    assert_eq!(
-        past.y.iter().map(|y| y.ts_c).collect::<Vec<_>>(),
-        [34.0, 35.0, 36.0]
+        last_window(&log),
+        (vec![5.0, 6.0, 7.0], vec![34.0, 35.0, 36.0])
     );
     assert_eq!(reply.setpoint.power_w, 5.0);
 }
