@@ -16,5 +16,6 @@ mod monitor;
 mod plant_node;
 mod real_jet;
 mod router;
+mod serial;
 mod standby;
 mod support;

@@ -15,6 +15,7 @@ pub mod monitor;
 pub mod net;
 pub mod plant;
 pub mod router;
+pub mod serial;
 
 use std::time::{SystemTime, UNIX_EPOCH};
 
