@@ -106,7 +106,7 @@ impl JetSpec {
             reason,
         };
         let mut all: toml::Table = toml::from_str(text).map_err(|e| invalid(e.to_string()))?;
-        all.retain(|k, _| JET_KEYS.contains(&k.as_ref()));
+        all.retain(|k, _| JET_KEYS.contains(&k));
         let table: JetTable = all.try_into().map_err(|e| invalid(e.to_string()))?;
         let mut limits = JetLimits::paper();
         let set = |slot: &mut Interval, given: Option<[f64; 2]>| {

@@ -123,7 +123,7 @@ impl Command {
             });
         }
         let mut line = String::with_capacity(12);
-        let _ = write!(line, "{},{:.2}\n", self.letter(), value);
+        let _ = writeln!(line, "{},{:.2}", self.letter(), value);
         Ok(line)
     }
 }

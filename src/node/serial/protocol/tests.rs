@@ -207,8 +207,8 @@ fn every_single_byte_substitution_is_refused() {
                     .collect::<Vec<_>>();
                 let intact = parse_line(&line).unwrap();
                 assert!(
-                    accepted.iter().all(|t| *t == intact)
-                        && !(at < bytes.len() - 2 && !accepted.is_empty()),
+                    (accepted.is_empty() || at >= bytes.len() - 2)
+                        && accepted.iter().all(|t| *t == intact),
                     "byte {at} of {line:?} set to {value:#04x} was accepted"
                 );
                 tried += 1;
