@@ -242,7 +242,7 @@ fn the_backend_sends_setpoints_within_the_jets_limits_skips_bad_lines_and_reads_
         0,
         "nothing is sent before a valid line"
     );
-    // Ignite: the duty cycle, then a setpoint beyond the jet's 5 W and 7.5 slm.
+    // Ignite: the duty cycle, then a setpoint beyond the jet's highest power and flow.
     backend.send(Command::Duty(100.0)).unwrap();
     let sent = backend
         .apply(Inputs {
@@ -250,11 +250,12 @@ fn the_backend_sends_setpoints_within_the_jets_limits_skips_bad_lines_and_reads_
             flow_slm: 9.0,
         })
         .unwrap();
+    assert!(jet.limits.inputs.power_w.max < 9.0 && jet.limits.inputs.flow_slm.max < 9.0);
     assert_eq!(
         sent,
         Inputs {
-            power_w: 5.0,
-            flow_slm: 7.5
+            power_w: jet.limits.inputs.power_w.max,
+            flow_slm: jet.limits.inputs.flow_slm.max
         }
     );
     assert!(backend
@@ -274,7 +275,7 @@ fn the_backend_sends_setpoints_within_the_jets_limits_skips_bad_lines_and_reads_
     let r = last.unwrap();
     assert_eq!(
         (r.telemetry.power_setpoint_w, r.telemetry.flow_slm),
-        (5.0, 7.5)
+        (sent.power_w, sent.flow_slm)
     );
     assert_eq!(r.ts.map(|t| t.ts_c), Some(41.5));
     let c = backend.counters();
