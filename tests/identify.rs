@@ -398,3 +398,177 @@ async fn identify_a_ts_only_calibrated_jet_over_zenoh() {
     plant_side.close().await.unwrap();
     client.close().await.unwrap();
 }
+
+/// The README's "On your own jet" for a jet that measures Ts only, through its topics: a
+/// plant node playing the calibrated 2020 jet of the paper's lab (Ts only, 1.5–5 W), `appj
+/// identify`'s loop recording it, a HyperDNN of Ts alone trained from scratch on the recording,
+/// and the controller node closing the loop with it within the jet's own limits. Nothing on
+/// the wire or in a file carries a Tg.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_ts_only_jet_is_identified_trained_and_controlled_through_its_topics() {
+    use appj::jet::JetSpec;
+    use appj::signals::OutputSet;
+    let (plant_side, client) = linked_sessions().await;
+    let jet = JetId::new("lab-2020").unwrap();
+    let dir = temp_dir("ts-only-e2e");
+    let file = root().join("configs/plants/calibrated/mesbah-2020.toml");
+    let spec = JetSpec::load(&file).unwrap();
+    let model = PlantModel::load(&file).unwrap();
+    let plant_at = |period_ms: u64| PlantSettings {
+        jet: jet.clone(),
+        model,
+        jet_spec: spec.clone(),
+        period: Duration::from_millis(period_ms),
+        watchdog: Duration::from_secs(5),
+        ..PlantSettings::default()
+    };
+    // 1. Identify: 800 samples (400 s of jet time, the slow mode's 25 s many times over).
+    let (plant, stop_plant) = spawn_plant(&plant_side, plant_at(15));
+    let settings = IdentifySettings {
+        jet: jet.clone(),
+        samples: 800,
+        outputs: spec.outputs.clone(),
+        limits: spec.limits,
+        ..IdentifySettings::default()
+    };
+    let core = IdentifyCore::new(settings, appj::scenario::INITIAL_INPUT).unwrap();
+    let recording = dir.join("rec.jsonl");
+    let ts_meta = TimeSeriesMeta {
+        outputs: spec.outputs.clone(),
+        ..meta()
+    };
+    let report = run_identify(
+        &client,
+        core,
+        &recording,
+        &ts_meta,
+        Duration::from_secs(5),
+        |_| {},
+        std::future::pending(),
+    )
+    .await
+    .unwrap();
+    assert!(report.complete, "{report:?}");
+    stop_plant.send(()).unwrap();
+    plant.await.unwrap().unwrap();
+    let ts = TimeSeries::load(&recording).unwrap();
+    assert_eq!(ts.meta.outputs, OutputSet::ts_only());
+    // 2. A HyperDNN of Ts alone, trained from scratch on the recording (the shipped ones
+    // model Ts and Tg and cannot be refitted to a jet without Tg).
+    let request = TrainRequest {
+        arch: Preset::C1.architecture(Horizons::default(), true),
+        settings: TrainSettings {
+            epochs: 60,
+            ..TrainSettings::default()
+        },
+        split: Split::default(),
+        init_from: None,
+    };
+    let (trained, _) = train_model(&ts, &request, &AtomicBool::new(false), &mut |_| {}).unwrap();
+    let model_dir = dir.join("model");
+    trained.save(&model_dir).unwrap();
+    let meta_json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(model_dir.join("model.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        meta_json["architecture"]["outputs"],
+        serde_json::json!(["ts_c"])
+    );
+    // 3. The controller node on it, with the jet's limits, on the jet started again.
+    let mut sources = ControllerSources::shipped(root());
+    sources.npv_model = model_dir;
+    let config = ControlConfig {
+        limits: spec.limits,
+        ..ControlConfig::default()
+    };
+    let controller = build(
+        ControllerKind::Npv,
+        ObjectiveKind::Tracking,
+        &config,
+        &sources,
+        None,
+    )
+    .unwrap();
+    let said = appj::node::controller::check_jet(controller.as_ref(), &spec).unwrap();
+    assert!(said.contains("Tg not enforced"), "{said}");
+    let reference = 46.0;
+    let core = ControllerCore::new(
+        ControllerSettings {
+            jet: jet.clone(),
+            period: Duration::from_millis(40),
+            max_age: Duration::from_secs(1),
+            reference: Reference::Constant(reference),
+            limits: spec.limits,
+            ..ControllerSettings::default()
+        },
+        controller,
+    );
+    let (plant, stop_plant) = spawn_plant(&plant_side, plant_at(40));
+    let measurements = subscriber_to(&client, &jet, Topic::Measurement).await;
+    // Collected by a callback: a bounded channel left undrained would hold up the sessions.
+    let sink = std::sync::Arc::new(std::sync::Mutex::new(Vec::<Vec<u8>>::new()));
+    let into = sink.clone();
+    let _setpoints = plant_side
+        .declare_subscriber(appj_msgs::topic_key(&jet, Topic::Setpoint))
+        .callback(move |s| into.lock().unwrap().push(s.payload().to_bytes().to_vec()))
+        .await
+        .unwrap();
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let c = client.clone();
+    let node = tokio::spawn(async move {
+        run_controller(&c, core, async {
+            let _ = stopped.await;
+        })
+        .await
+    });
+    let mut seen = Vec::new();
+    while seen.len() < 240 {
+        let s = tokio::time::timeout(Duration::from_secs(10), measurements.recv_async())
+            .await
+            .expect("the plant keeps publishing")
+            .unwrap();
+        seen.push(decode::<Measurement>(&s.payload().to_bytes()).unwrap());
+    }
+    stop.send(()).unwrap();
+    let counters = node.await.unwrap().unwrap();
+    stop_plant.send(()).unwrap();
+    let at_plant = plant.await.unwrap().unwrap().setpoints;
+    let sent: Vec<appj_msgs::Setpoint> = sink
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|b| decode(b).unwrap())
+        .collect();
+    assert!(
+        seen.iter().all(|m| m.tg_c.is_none()),
+        "a measurement with Tg"
+    );
+    let p = spec.limits.inputs.power_w;
+    assert!(sent.len() >= 200, "{} setpoints", sent.len());
+    assert!(
+        sent.iter().all(|s| p.contains(s.power_w)),
+        "a setpoint outside {p:?}"
+    );
+    assert_eq!(
+        (at_plant.clamped, at_plant.non_finite, at_plant.other_run),
+        (0, 0, 0),
+        "{at_plant:?}"
+    );
+    assert_eq!(
+        (counters.invalid, counters.unmeasured),
+        (0, 0),
+        "{counters:?}"
+    );
+    let tail: Vec<f64> = seen[160..].iter().map(|m| m.ts_c).collect();
+    let mean_error = tail.iter().map(|t| (t - reference).abs()).sum::<f64>() / tail.len() as f64;
+    eprintln!(
+        "Ts-only jet: mean |Ts - {reference}| over the last 80 samples {mean_error:.3} °C; {counters:?}"
+    );
+    assert!(
+        mean_error < 1.0,
+        "Ts {mean_error} °C off the reference: {tail:?}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+    plant_side.close().await.unwrap();
+    client.close().await.unwrap();
+}
