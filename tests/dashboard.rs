@@ -353,11 +353,16 @@ async fn the_dashboard_of_a_ts_only_jet_draws_its_bounds_and_no_tg() {
     );
     assert_eq!(config["outputs"], serde_json::json!(["ts_c"]), "{config}");
     assert!(config["tg_max_c"].is_null(), "{config}");
-    assert_eq!(config["ts_max_c"].as_f64(), Some(42.5), "{config}");
+    let limits = &spec.limits;
+    assert_eq!(
+        config["ts_max_c"].as_f64(),
+        Some(limits.outputs.ts_c.max),
+        "{config}"
+    );
     assert_eq!(config["power_w"], serde_json::json!([1.5, 5.0]), "{config}");
     assert_eq!(
         config["flow_slm"],
-        serde_json::json!([1.5, 7.5]),
+        serde_json::json!([limits.inputs.flow_slm.min, limits.inputs.flow_slm.max]),
         "{config}"
     );
     events.next_named("live", Duration::from_secs(5)).await;

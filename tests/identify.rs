@@ -38,6 +38,39 @@ fn meta() -> TimeSeriesMeta {
     }
 }
 
+/// `appj identify`'s loop on `jet`, described by `spec`, for `samples` samples into `recording`.
+async fn identify_jet(
+    client: &zenoh::Session,
+    jet: &JetId,
+    spec: &appj::jet::JetSpec,
+    samples: usize,
+    recording: &Path,
+) -> appj::identify::IdentifyReport {
+    let settings = IdentifySettings {
+        jet: jet.clone(),
+        samples,
+        outputs: spec.outputs.clone(),
+        limits: spec.limits,
+        ..IdentifySettings::default()
+    };
+    let core = IdentifyCore::new(settings, appj::scenario::INITIAL_INPUT).unwrap();
+    let ts_meta = TimeSeriesMeta {
+        outputs: spec.outputs.clone(),
+        ..meta()
+    };
+    run_identify(
+        client,
+        core,
+        recording,
+        &ts_meta,
+        Duration::from_secs(5),
+        |_| {},
+        std::future::pending(),
+    )
+    .await
+    .unwrap()
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn identify_fine_tune_and_control_a_variant_over_zenoh() {
     let (plant_side, client) = linked_sessions().await;
@@ -301,30 +334,8 @@ async fn identify_a_ts_only_calibrated_jet_over_zenoh() {
     let (_m_sub, measurements) = collect(&client, Topic::Measurement).await;
     let (_s_sub, setpoints) = collect(&plant_side, Topic::Setpoint).await;
     let (plant, stop_plant) = spawn_plant(&plant_side, plant_settings);
-    let settings = IdentifySettings {
-        jet: jet.clone(),
-        samples: 150,
-        outputs: spec.outputs.clone(),
-        limits: spec.limits,
-        ..IdentifySettings::default()
-    };
-    let core = IdentifyCore::new(settings, appj::scenario::INITIAL_INPUT).unwrap();
     let recording = dir.join("rec.jsonl");
-    let ts_meta = TimeSeriesMeta {
-        outputs: spec.outputs.clone(),
-        ..meta()
-    };
-    let report = run_identify(
-        &client,
-        core,
-        &recording,
-        &ts_meta,
-        Duration::from_secs(5),
-        |_| {},
-        std::future::pending(),
-    )
-    .await
-    .unwrap();
+    let report = identify_jet(&client, &jet, &spec, 150, &recording).await;
     assert!(
         report.complete && report.counters.recorded == 150,
         "{report:?}"
@@ -424,30 +435,8 @@ async fn a_ts_only_jet_is_identified_trained_and_controlled_through_its_topics()
     };
     // 1. Identify: 800 samples (400 s of jet time, the slow mode's 25 s many times over).
     let (plant, stop_plant) = spawn_plant(&plant_side, plant_at(15));
-    let settings = IdentifySettings {
-        jet: jet.clone(),
-        samples: 800,
-        outputs: spec.outputs.clone(),
-        limits: spec.limits,
-        ..IdentifySettings::default()
-    };
-    let core = IdentifyCore::new(settings, appj::scenario::INITIAL_INPUT).unwrap();
     let recording = dir.join("rec.jsonl");
-    let ts_meta = TimeSeriesMeta {
-        outputs: spec.outputs.clone(),
-        ..meta()
-    };
-    let report = run_identify(
-        &client,
-        core,
-        &recording,
-        &ts_meta,
-        Duration::from_secs(5),
-        |_| {},
-        std::future::pending(),
-    )
-    .await
-    .unwrap();
+    let report = identify_jet(&client, &jet, &spec, 800, &recording).await;
     assert!(report.complete, "{report:?}");
     stop_plant.send(()).unwrap();
     plant.await.unwrap().unwrap();
