@@ -208,14 +208,7 @@ impl Predictor for DeepcPredictor {
 
     fn set_context(&mut self, past: &PastWindow, _distance_mm: f64) -> Result<(), ControlError> {
         past.validate(self.t_ini)?;
-        if past.ny() != self.outputs.len() {
-            return Err(ControlError::BadWindow(format!(
-                "DeePC predicts {} outputs ({}), the window holds {}",
-                self.outputs.len(),
-                self.outputs.describe(),
-                past.ny()
-            )));
-        }
+        past.require_outputs(&self.outputs, "DeePC")?;
         let ny = self.outputs.len();
         for r in 0..ny * self.n {
             let mut acc = self.g_one[r];

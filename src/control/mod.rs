@@ -132,6 +132,20 @@ impl PastWindow {
         self.u.is_empty()
     }
 
+    /// Checks the window holds as many outputs per sample as `set` names; `who` (the
+    /// predictor) names the error.
+    pub fn require_outputs(&self, set: &OutputSet, who: &str) -> Result<(), ControlError> {
+        if self.ny == set.len() {
+            return Ok(());
+        }
+        Err(ControlError::BadWindow(format!(
+            "{who} predicts {} outputs ({}), the window holds {}",
+            set.len(),
+            set.describe(),
+            self.ny
+        )))
+    }
+
     /// Checks the three sequences have `t_ini` finite entries each.
     pub fn validate(&self, t_ini: usize) -> Result<(), ControlError> {
         if self.u.len() != t_ini || self.y.len() != t_ini * self.ny || self.d.len() != t_ini {

@@ -94,14 +94,7 @@ impl Predictor for MpcPredictor {
     /// Feeds the newest pair to the filter; on the first call of a run, the whole window.
     fn set_context(&mut self, past: &PastWindow, _distance_mm: f64) -> Result<(), ControlError> {
         past.validate(self.t_ini)?;
-        if past.ny() != self.outputs.len() {
-            return Err(ControlError::BadWindow(format!(
-                "MPC predicts {} outputs ({}), the window holds {}",
-                self.outputs.len(),
-                self.outputs.describe(),
-                past.ny()
-            )));
-        }
+        past.require_outputs(&self.outputs, "MPC")?;
         let fresh = self.filter.is_none();
         let filter = self
             .filter

@@ -105,14 +105,8 @@ impl Predictor for NeuralPredictor {
     /// coming interval (see `crate::data::hankel`).
     fn set_context(&mut self, past: &PastWindow, distance_mm: f64) -> Result<(), ControlError> {
         past.validate(self.t_ini)?;
+        past.require_outputs(&self.outputs, "the network")?;
         let ny = self.outputs.len();
-        if past.ny() != ny {
-            return Err(ControlError::BadWindow(format!(
-                "the network predicts {ny} outputs ({}), the window holds {}",
-                self.outputs.describe(),
-                past.ny()
-            )));
-        }
         let s = self.net.scalers();
         let us = s.inputs();
         for (i, u) in past.u.iter().enumerate() {
