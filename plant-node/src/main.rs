@@ -27,6 +27,10 @@ enum Command {
     /// Run a lab program in the plant's place: its stdout lines are published as measurements,
     /// setpoints are written to its stdin (JSON lines; see `msgs/README.md`).
     Bridge(BridgeArgs),
+    /// Run the lab's jet (Mesbah-APPJ's Arduino on a serial port, Ts from a camera program or
+    /// a file) in the plant's place: telemetry and Ts are published as measurements, setpoints
+    /// are sent as the board's `w`/`q` commands within the jet file's limits.
+    Serial(SerialArgs),
     /// Print the steady state for constant inputs as one JSON object.
     SteadyState {
         #[command(flatten)]
@@ -149,6 +153,93 @@ struct BridgeArgs {
     command: Vec<String>,
 }
 
+#[derive(Debug, clap::Args)]
+#[command(group(clap::ArgGroup::new("ts_source").required(true).args(["ts_command", "ts_file"])))]
+struct SerialArgs {
+    #[command(flatten)]
+    node: NodeArgs,
+    /// The board's serial port (`/dev/ttyACM0`, say).
+    #[arg(long, value_name = "PATH")]
+    device: std::path::PathBuf,
+    /// The port's rate, baud (the firmware's is 38400).
+    #[arg(long, default_value_t = appj::node::serial::protocol::BAUD)]
+    baud: u32,
+    /// The jet's file (src/jet.rs): `outputs = ["ts_c"]` (a file with Tg is refused: the board
+    /// measures none) and the `[limits]` setpoints are clamped into, such as
+    /// configs/plants/calibrated/mesbah-2020.toml.
+    #[arg(long, value_name = "FILE")]
+    jet_file: std::path::PathBuf,
+    /// A program that prints one Ts (°C) per line, flushed, once per camera frame (split on
+    /// whitespace: `--ts-command "python3 lepton_ts.py"`).
+    #[arg(long, value_name = "CMD")]
+    ts_command: Option<String>,
+    /// A file (followed as it grows) or FIFO with one Ts (°C) per line.
+    #[arg(long, value_name = "PATH")]
+    ts_file: Option<std::path::PathBuf>,
+    /// Seconds the Ts source may take to give its first reading before the start is refused.
+    #[arg(long, default_value_t = 5.0)]
+    ts_timeout: f64,
+    /// Seconds without a Ts reading after which the source is reported as stopped (and no
+    /// measurement is published).
+    #[arg(long, default_value_t = 2.0)]
+    ts_max_silence: f64,
+    /// The fastest plausible change of Ts, °C/s: a faster one is reported as a jump.
+    #[arg(long, default_value_t = 20.0)]
+    ts_max_rate: f64,
+    /// Seconds between measurements (the controller's period).
+    #[arg(long, default_value_t = 0.5)]
+    period: f64,
+    /// Seconds without a valid setpoint after which the board is sent minimum power.
+    #[arg(long, default_value_t = 2.0)]
+    watchdog: f64,
+    /// A fixed tip-to-surface distance, mm, for a board without a Z stepper (the telemetry's
+    /// Z position otherwise).
+    #[arg(long, value_name = "MM")]
+    distance_mm: Option<f64>,
+    /// Seconds to wait for the board's first valid telemetry line.
+    #[arg(long, default_value_t = 5.0)]
+    first_line_timeout: f64,
+}
+
+async fn serial(args: SerialArgs) -> anyhow::Result<()> {
+    use appj::node::serial::bridge::{run_serial_bridge, SerialBridgeSettings};
+    use appj::node::serial::ts_source::{TsChecks, TsSourceSpec};
+    let jet_spec = JetSpec::load(&args.jet_file)?;
+    let ts = match (args.ts_command, args.ts_file) {
+        (Some(cmd), None) => {
+            let argv: Vec<String> = cmd.split_whitespace().map(str::to_owned).collect();
+            anyhow::ensure!(!argv.is_empty(), "--ts-command is empty");
+            TsSourceSpec::Command(argv)
+        }
+        (None, Some(path)) => TsSourceSpec::File(path),
+        _ => anyhow::bail!("give one of --ts-command and --ts-file"),
+    };
+    anyhow::ensure!(
+        args.ts_max_rate.is_finite() && args.ts_max_rate > 0.0,
+        "--ts-max-rate must be a positive number of °C/s, got {}",
+        args.ts_max_rate
+    );
+    let mut settings = SerialBridgeSettings::new(&args.device, jet_spec, ts);
+    settings.jet = args.node.jet;
+    settings.serial.baud = args.baud;
+    settings.serial.first_line_timeout = seconds(args.first_line_timeout, "first-line-timeout")?;
+    settings.ts_first_timeout = seconds(args.ts_timeout, "ts-timeout")?;
+    settings.ts_checks = TsChecks {
+        max_silence: seconds(args.ts_max_silence, "ts-max-silence")?,
+        max_rate_c_per_s: args.ts_max_rate,
+    };
+    settings.period = seconds(args.period, "period")?;
+    settings.watchdog = seconds(args.watchdog, "watchdog")?;
+    settings.distance_mm = args.distance_mm;
+    // Refuse what needs no device or network first.
+    appj::node::serial::bridge::check_settings(&settings)
+        .with_context(|| format!("jet file {}", args.jet_file.display()))?;
+    let session = args.node.net.open(Role::Listener).await?;
+    let result = run_serial_bridge(&session, settings, appj::node::shutdown_signal()).await;
+    session.close().await.map_err(appj::node::zenoh_error)?;
+    result.map(|_| ())
+}
+
 async fn bridge(args: BridgeArgs) -> anyhow::Result<()> {
     use appj::node::bridge::{run_bridge, BridgeSettings};
     let jet_spec = match &args.jet_file {
@@ -212,6 +303,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Run(args) => appj::node::runtime().and_then(|rt| rt.block_on(run(args))),
         Command::Bridge(args) => appj::node::runtime().and_then(|rt| rt.block_on(bridge(args))),
+        Command::Serial(args) => appj::node::runtime().and_then(|rt| rt.block_on(serial(args))),
         Command::SteadyState {
             plant,
             power,

@@ -224,11 +224,10 @@ pub async fn run_bridge(
         controllers,
         token,
     } = super::plant::PlantSide::declare(session, &jet).await?;
-    let mut election = super::election::Election::default();
     let run_id = super::new_run_id();
     tracing::info!(%jet, run_id, ?program, jet_spec = %settings.jet_spec.describe(), "bridge running");
 
-    let mut gate = SetpointGate::new(
+    let mut core = BridgeCore::new(
         run_id,
         &settings.jet_spec.limits,
         settings.initial_input,
@@ -236,8 +235,7 @@ pub async fn run_bridge(
         Instant::now(),
     );
     let mut counters = BridgeCounters::default();
-    let mut next_seq = 0u64;
-    let mut watchdog = tokio::time::interval(Duration::from_millis(100));
+    let mut watchdog = tokio::time::interval(WATCHDOG_CHECK);
     watchdog.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     tokio::pin!(shutdown);
     let ended: anyhow::Result<()> = async {
@@ -249,8 +247,7 @@ pub async fn run_bridge(
                         tracing::info!("the lab program closed its stdout");
                         return Ok(());
                     };
-                    let seq = next_seq;
-                    next_seq += 1;
+                    let seq = core.number_sample();
                     match parse_measurement(&line, &outputs, &jet, run_id, seq, super::unix_now_ns()) {
                         Ok(ParsedLine { measurement: m, ignored_tg }) => {
                             if ignored_tg {
@@ -260,7 +257,7 @@ pub async fn run_bridge(
                                 counters.ignored_tg += 1;
                             }
                             publisher.put(encode(&m)).await.map_err(zerr)?;
-                            gate.published(seq);
+                            core.published(seq);
                             counters.measurements += 1;
                         }
                         Err(e) => {
@@ -271,22 +268,20 @@ pub async fn run_bridge(
                 }
                 sample = setpoints.recv_async() => {
                     let Ok(sample) = sample else { return Ok(()) };
-                    let outcome = gate.on_setpoint(&sample.payload().to_bytes(), Instant::now());
-                    counters.inputs_written += apply(&mut stdin, &outcome).await?;
+                    if let Some(line) = core.on_setpoint(&sample.payload().to_bytes(), Instant::now()) {
+                        write_line(&mut stdin, &line).await?;
+                        counters.inputs_written += 1;
+                    }
                 }
                 sample = controllers.recv_async() => {
                     let Ok(sample) = sample else { return Ok(()) };
-                    if election.observe_sample(&sample) {
-                        tracing::info!(controller = ?election.active_id(), "active controller");
-                        // A setpoint held back until its controller became the active one.
-                        if let Some(outcome) = gate.set_active_controller(election.active_id(), Instant::now()) {
-                            counters.inputs_written += apply(&mut stdin, &outcome).await?;
-                        }
+                    if let Some(line) = core.on_controller_sample(&sample, Instant::now()) {
+                        write_line(&mut stdin, &line).await?;
+                        counters.inputs_written += 1;
                     }
                 }
                 _ = watchdog.tick() => {
-                    if gate.expire(Instant::now()) {
-                        let line = InputLine::new(next_seq.checked_sub(1), gate.commanded(), InputSource::Watchdog);
+                    if let Some(line) = core.check_watchdog(Instant::now()) {
                         write_line(&mut stdin, &line).await?;
                         counters.inputs_written += 1;
                     }
@@ -297,11 +292,7 @@ pub async fn run_bridge(
     .await;
 
     // Leave the jet at the safe input whatever happened, then let the program finish.
-    let last = InputLine::new(
-        next_seq.checked_sub(1),
-        safe_input(gate.bounds(), gate.commanded()),
-        InputSource::Shutdown,
-    );
+    let last = core.shutdown_line();
     if write_line(&mut stdin, &last).await.is_ok() {
         counters.inputs_written += 1;
     }
@@ -315,7 +306,7 @@ pub async fn run_bridge(
         }
     };
     token.undeclare().await.map_err(zerr)?;
-    counters.setpoints = gate.counters();
+    counters.setpoints = core.counters();
     tracing::info!(?counters, ?status, "bridge stopped");
     ended?;
     if let Some(status) = status.filter(|s| !s.success()) {
@@ -324,22 +315,123 @@ pub async fn run_bridge(
     Ok(counters)
 }
 
-/// Logs what the gate did with a setpoint and writes an accepted one to the lab program;
-/// returns the lines written.
-async fn apply(
-    stdin: &mut tokio::process::ChildStdin,
-    outcome: &SetpointOutcome,
-) -> anyhow::Result<u64> {
-    log_outcome(outcome);
-    let SetpointOutcome::Accepted {
-        answers_seq, input, ..
-    } = outcome
-    else {
-        return Ok(0);
-    };
-    let line = InputLine::new(Some(*answers_seq), *input, InputSource::Controller);
-    write_line(stdin, &line).await?;
-    Ok(1)
+/// How often a bridge checks its watchdog.
+pub const WATCHDOG_CHECK: Duration = Duration::from_millis(100);
+
+/// The plant side of a bridge without its input/output, shared by the JSON-lines bridge and
+/// the serial bridge (`super::serial::bridge`): it numbers the samples, passes setpoints
+/// through the [`SetpointGate`] of the active controller (from the controllers' tickets), runs
+/// the watchdog and gives the safe input for a stop. Time is an argument, so that it is the
+/// same logic whatever drives it; what it returns is the input to apply, if any.
+#[derive(Debug, Clone)]
+pub struct BridgeCore {
+    gate: SetpointGate,
+    election: super::election::Election,
+    next_seq: u64,
+}
+
+impl BridgeCore {
+    /// A core for the plant run `run_id` of a jet with `limits`, whose watchdog derives its
+    /// safe input from `initial` until the first setpoint and trips `watchdog` after the last
+    /// valid setpoint, counting from `now`.
+    pub fn new(
+        run_id: RunId,
+        limits: &crate::limits::JetLimits,
+        initial: Inputs,
+        watchdog: Duration,
+        now: Instant,
+    ) -> Self {
+        Self {
+            gate: SetpointGate::new(run_id, limits, initial, watchdog, now),
+            election: super::election::Election::default(),
+            next_seq: 0,
+        }
+    }
+
+    /// The run whose setpoints are accepted.
+    pub fn run_id(&self) -> RunId {
+        self.gate.run_id()
+    }
+
+    /// Takes the next sequence number (0, 1, 2, …) for a sample, published or not: a sample
+    /// that is not published keeps its number, so the controller sees the gap.
+    pub fn number_sample(&mut self) -> u64 {
+        let seq = self.next_seq;
+        self.next_seq += 1;
+        seq
+    }
+
+    /// The newest sample's number, if one has been taken.
+    pub fn latest_seq(&self) -> Option<u64> {
+        self.next_seq.checked_sub(1)
+    }
+
+    /// Tells the gate that the sample `seq` was published, so setpoints may answer it.
+    pub fn published(&mut self, seq: u64) {
+        self.gate.published(seq);
+    }
+
+    /// A setpoint payload arrived at `now`: logs what the gate did with it and returns the
+    /// input to apply when it was accepted.
+    pub fn on_setpoint(&mut self, payload: &[u8], now: Instant) -> Option<InputLine> {
+        let outcome = self.gate.on_setpoint(payload, now);
+        Self::accepted(&outcome)
+    }
+
+    /// A controller ticket came or went: updates the active controller and returns the input
+    /// of a setpoint that was held back until its controller became the active one.
+    pub fn on_controller_sample(
+        &mut self,
+        sample: &zenoh::sample::Sample,
+        now: Instant,
+    ) -> Option<InputLine> {
+        if !self.election.observe_sample(sample) {
+            return None;
+        }
+        tracing::info!(controller = ?self.election.active_id(), "active controller");
+        let outcome = self.gate.set_active_controller(self.election.active_id(), now)?;
+        Self::accepted(&outcome)
+    }
+
+    /// Checks the watchdog at `now`: the safe input (source `watchdog`) exactly when it trips.
+    pub fn check_watchdog(&mut self, now: Instant) -> Option<InputLine> {
+        self.gate.expire(now).then(|| {
+            InputLine::new(
+                self.latest_seq(),
+                self.gate.commanded(),
+                InputSource::Watchdog,
+            )
+        })
+    }
+
+    /// The safe input to leave the jet at as the bridge stops (source `shutdown`): the
+    /// minimum power, the flow as commanded.
+    pub fn shutdown_line(&self) -> InputLine {
+        InputLine::new(
+            self.latest_seq(),
+            safe_input(self.gate.bounds(), self.gate.commanded()),
+            InputSource::Shutdown,
+        )
+    }
+
+    /// What happened to the setpoints so far.
+    pub fn counters(&self) -> SetpointCounters {
+        self.gate.counters()
+    }
+
+    fn accepted(outcome: &SetpointOutcome) -> Option<InputLine> {
+        log_outcome(outcome);
+        match outcome {
+            SetpointOutcome::Accepted {
+                answers_seq, input, ..
+            } => Some(InputLine::new(
+                Some(*answers_seq),
+                *input,
+                InputSource::Controller,
+            )),
+            _ => None,
+        }
+    }
 }
 
 async fn write_line(

@@ -2,7 +2,7 @@
 //! its commands within the jet's limits, reads and checks its telemetry lines (a bad one is
 //! counted and skipped, never used), and combines the latest valid telemetry with the Ts
 //! source into a reading. A bridge loop calls [`SerialBackend::next_reading`],
-//! [`SerialBackend::apply`] and [`SerialBackend::close`]; not wired into the plant node yet.
+//! [`SerialBackend::apply`] and [`SerialBackend::close`], as [`super::bridge`] does.
 
 use super::protocol::{parse_line, Command, ProtocolError, Telemetry, BAUD};
 use super::ts_source::{TsEvent, TsReading, TsSource};

@@ -1,6 +1,6 @@
 //! Groundwork for the lab's Arduino serial bridge (issue #31): the jet of Mesbah-Group/
 //! Mesbah-APPJ is driven through an Arduino on a USB serial port, and its surface temperature
-//! comes from a separate thermal camera. Not wired into the plant node yet.
+//! comes from a separate thermal camera. `plant-node serial` runs [`bridge`].
 //!
 //! - [`protocol`]: the commands, the telemetry line and its CRC.
 //! - [`ts_source`]: the pluggable surface-temperature source (a command, a file or a FIFO)
@@ -8,6 +8,7 @@
 //! - [`fake_device`]: a simulated Arduino on a pseudo-terminal for the tests.
 //! - [`backend`]: the serial port, the setpoints as commands within a jet's limits, and the
 //!   readings, for a bridge loop to call.
+//! - [`bridge`]: the bridge loop on Zenoh, in the plant node's place (`plant-node serial`).
 //!
 //! # The protocol as the lab's repository gives it
 //!
@@ -54,6 +55,7 @@
 //!   (FLIR Lepton over UVC, Y16 in centi-kelvin) (camera, `getSurfaceTemperature`).
 
 pub mod backend;
+pub mod bridge;
 #[cfg(unix)]
 pub mod fake_device;
 pub mod protocol;
