@@ -17,5 +17,6 @@ mod plant_node;
 mod real_jet;
 mod router;
 mod serial;
+mod serial_bridge;
 mod standby;
 mod support;

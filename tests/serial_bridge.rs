@@ -1,0 +1,320 @@
+//! `plant-node serial` (src/node/serial/bridge.rs) against the simulated Arduino on a
+//! pseudo-terminal, with a controller node over in-process Zenoh: measurements without Tg,
+//! setpoints as the board's commands within the jet file's limits, corrupted lines counted and
+//! never published, the watchdog's minimum power when the controller stops, and bad
+//! configuration refused at start.
+
+use crate::support::{session, start_controller, subscriber_to, tempdir};
+use appj::control::{ControlError, Controller, StepOutcome, StepRequest, StepStatus};
+use appj::jet::JetSpec;
+use appj::node::controller::{ControllerCore, ControllerSettings};
+use appj::node::serial::bridge::{run_serial_bridge, SerialBridgeSettings};
+use appj::node::serial::fake_device::{FakeConfig, FakeDevice};
+use appj::node::serial::ts_source::TsSourceSpec;
+use appj::plant::{Inputs, PlantModel};
+use appj::signals::OutputSet;
+use appj_msgs::{decode, JetId, Measurement, Topic};
+use std::io::Write;
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+fn calibrated() -> (PlantModel, JetSpec) {
+    let path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/plants/calibrated/mesbah-2020.toml");
+    (
+        PlantModel::load(&path).unwrap(),
+        JetSpec::load(&path).unwrap(),
+    )
+}
+
+/// A Ts-only controller that answers with the powers 2, 7 and 3 W in turn at 2.5 slm: 7 W is
+/// inside Table I's bounds (the controller node's) but above the lab jet's 5 W, so the bridge
+/// must clamp it.
+struct Steps(usize);
+
+const POWERS: [f64; 3] = [2.0, 7.0, 3.0];
+const FLOW: f64 = 2.5;
+
+impl Controller for Steps {
+    fn name(&self) -> &'static str {
+        "steps"
+    }
+    fn outputs(&self) -> &OutputSet {
+        static TS: std::sync::LazyLock<OutputSet> = std::sync::LazyLock::new(OutputSet::ts_only);
+        &TS
+    }
+    fn t_ini(&self) -> usize {
+        2
+    }
+    fn horizon(&self) -> usize {
+        3
+    }
+    fn step(&mut self, _request: &StepRequest) -> Result<StepOutcome, ControlError> {
+        let power_w = POWERS[(self.0 / 3) % POWERS.len()];
+        self.0 += 1;
+        Ok(StepOutcome {
+            input: Inputs {
+                power_w,
+                flow_slm: FLOW,
+            },
+            status: StepStatus::Converged,
+            iterations: 1,
+            solve_time: Duration::ZERO,
+            fallbacks: 0,
+        })
+    }
+    fn reset(&mut self) {}
+}
+
+/// Writes the fake jet's surface temperature to `path` every 30 ms (the thermal camera's
+/// part) until `stop`.
+fn camera(device: Arc<FakeDevice>, path: &Path, stop: Arc<AtomicBool>) {
+    let mut file = std::fs::File::create(path).unwrap();
+    std::thread::spawn(move || {
+        while !stop.load(Ordering::Relaxed) {
+            writeln!(file, "{:.3}", device.surface_temperature_c()).unwrap();
+            file.flush().unwrap();
+            std::thread::sleep(Duration::from_millis(30));
+        }
+    });
+}
+
+/// Samples the board's own setpoints (after its saturation) every 2 ms until `stop`.
+fn watch_board(
+    device: Arc<FakeDevice>,
+    stop: Arc<AtomicBool>,
+) -> Arc<Mutex<Vec<(Instant, f64, f64)>>> {
+    let seen = Arc::new(Mutex::new(Vec::new()));
+    let out = seen.clone();
+    std::thread::spawn(move || {
+        while !stop.load(Ordering::Relaxed) {
+            let s = device.setpoints();
+            let mut v = out.lock().unwrap();
+            if v.last().is_none_or(|&(_, p, q)| (p, q) != (s.power_w, s.flow_slm)) {
+                v.push((Instant::now(), s.power_w, s.flow_slm));
+            }
+            drop(v);
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    });
+    seen
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_serial_bridge_drives_the_fake_board_for_a_controller() {
+    let (model, spec) = calibrated();
+    let device = Arc::new(
+        FakeDevice::start(FakeConfig {
+            model,
+            period: Duration::from_millis(10),
+            corrupt_fraction: 0.05,
+            drop_fraction: 0.02,
+            seed: 31,
+            ..FakeConfig::default()
+        })
+        .unwrap(),
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    let dir = tempdir("serial-bridge");
+    let ts_file = dir.join("ts.txt");
+    camera(device.clone(), &ts_file, stop.clone());
+    let board = watch_board(device.clone(), stop.clone());
+
+    let s = session(None, None).await;
+    let jet = JetId::new("serial-lab").unwrap();
+    let measurements = subscriber_to(&s, &jet, Topic::Measurement).await;
+    let mut settings =
+        SerialBridgeSettings::new(device.path(), spec.clone(), TsSourceSpec::File(ts_file));
+    settings.jet = jet.clone();
+    settings.period = Duration::from_millis(100);
+    settings.watchdog = Duration::from_millis(500);
+    let (stop_bridge, stopped) = tokio::sync::oneshot::channel::<()>();
+    let bridge = tokio::spawn({
+        let s = s.clone();
+        async move {
+            run_serial_bridge(&s, settings, async {
+                let _ = stopped.await;
+            })
+            .await
+        }
+    });
+    let (stop_controller, controller) = start_controller(
+        &s,
+        ControllerCore::new(
+            ControllerSettings {
+                jet: jet.clone(),
+                period: Duration::from_millis(100),
+                hold_input: Inputs {
+                    power_w: 2.0,
+                    flow_slm: FLOW,
+                },
+                ..ControllerSettings::default()
+            },
+            Box::new(Steps(0)),
+        ),
+    );
+
+    // 40 measurements (4 s): the controller answers each one.
+    let mut seen: Vec<Measurement> = Vec::new();
+    while seen.len() < 40 {
+        let sample = tokio::time::timeout(Duration::from_secs(10), measurements.recv_async())
+            .await
+            .expect("a measurement within 10 s")
+            .unwrap();
+        seen.push(decode(&sample.payload().to_bytes()).unwrap());
+    }
+    stop_controller.send(()).unwrap();
+    let controller_stopped = Instant::now();
+    let ccounters = controller.await.unwrap().unwrap();
+    assert!(ccounters.accepted >= 30, "{ccounters:?}");
+
+    // The watchdog's safe input reaches the board: minimum power, the flow kept.
+    let until = Instant::now() + Duration::from_secs(3);
+    while device.setpoints().power_w != spec.limits.inputs.power_w.min && Instant::now() < until {
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let safe_after = controller_stopped.elapsed();
+    let sp = device.setpoints();
+    assert_eq!((sp.power_w, sp.flow_slm), (1.5, FLOW), "after {safe_after:?}");
+    assert!(
+        safe_after < Duration::from_millis(500 + 1000),
+        "the safe input took {safe_after:?}"
+    );
+
+    stop_bridge.send(()).unwrap();
+    let counters = tokio::time::timeout(Duration::from_secs(10), bridge)
+        .await
+        .expect("the bridge stops")
+        .unwrap()
+        .unwrap();
+    stop.store(true, Ordering::Relaxed);
+
+    // Measurements: numbered in order, Ts from the camera, the board's Z position, no Tg.
+    assert!(seen.windows(2).all(|w| w[0].seq < w[1].seq), "out of order");
+    for m in &seen {
+        assert_eq!(m.tg_c, None, "{m:?}");
+        assert_eq!(m.jet, "serial-lab");
+        // The stepper sits at the firmware's default 4 mm: a corrupted line that got through
+        // would show another distance.
+        assert_eq!(m.distance_mm, 4.0, "{m:?}");
+        assert!((20.0..90.0).contains(&m.ts_c), "{m:?}");
+        assert!(m.t_valid_ns > 0);
+    }
+    assert!(counters.measurements >= 40, "{counters:?}");
+    // Corrupted and shortened lines were sent, counted and skipped.
+    let fake = device.counters();
+    assert!(fake.corrupted > 0 && fake.dropped > 0, "{fake:?}");
+    assert!(
+        counters.serial.bad_crc + counters.serial.malformed > 0,
+        "{counters:?}"
+    );
+    assert!(counters.serial.valid > counters.measurements, "{counters:?}");
+
+    // Every setpoint reached the board as its commands: every command the bridge wrote was
+    // read as one (the stop's minimum power included), none garbled.
+    let until = Instant::now() + Duration::from_secs(2);
+    while device.counters().commands < counters.serial.commands && Instant::now() < until {
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let fake = device.counters();
+    assert_eq!(fake.commands, counters.serial.commands, "{fake:?} {counters:?}");
+    assert_eq!(fake.unknown, 0, "{fake:?}");
+    let sp = &counters.setpoints;
+    assert!(sp.accepted >= 30 && sp.clamped > 0, "{counters:?}");
+    assert_eq!(sp.watchdog_trips, 1, "{counters:?}");
+    // A power and a flow command per accepted setpoint and per watchdog trip, one power
+    // command at the stop.
+    assert_eq!(counters.inputs_sent, sp.accepted + sp.watchdog_trips);
+    assert_eq!(counters.serial.commands, 2 * counters.inputs_sent + 1);
+    // What the board held: its defaults until the first command, then only values inside the
+    // jet file's bounds, each of the controller's powers (7 W as 5 W), the flow as asked.
+    let board = board.lock().unwrap().clone();
+    let bounds = spec.limits.inputs;
+    let commanded: Vec<(f64, f64)> = board
+        .iter()
+        .map(|&(_, p, q)| (p, q))
+        .skip_while(|&(p, q)| (p, q) == (0.0, 0.0))
+        .collect();
+    for &(p, q) in &commanded {
+        // Between the power and the flow command the board may still hold the default flow.
+        assert!(
+            bounds.power_w.contains(p) && (q == 0.0 || q == FLOW),
+            "the board held {p} W, {q} slm: {commanded:?}"
+        );
+    }
+    for p in [2.0, 5.0, 3.0] {
+        assert!(
+            commanded.iter().any(|&(bp, bq)| (bp, bq) == (p, FLOW)),
+            "{p} W never reached the board: {commanded:?}"
+        );
+    }
+    assert!(
+        !commanded.iter().any(|&(p, _)| p > 5.0),
+        "{commanded:?}"
+    );
+    assert_eq!(device.setpoints().power_w, 1.5, "the stop's minimum power");
+    s.close().await.unwrap();
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_configuration_is_refused_at_start_naming_it() {
+    let (model, spec) = calibrated();
+    let s = session(None, None).await;
+    let echo = || {
+        TsSourceSpec::Command(vec![
+            "sh".into(),
+            "-c".into(),
+            "while true; do echo 40; sleep 0.05; done".into(),
+        ])
+    };
+    let refuse = |settings: SerialBridgeSettings| {
+        let s = s.clone();
+        async move {
+            let err = run_serial_bridge(&s, settings, std::future::pending())
+                .await
+                .unwrap_err();
+            format!("{err:#}")
+        }
+    };
+    // No such device.
+    let err = refuse(SerialBridgeSettings::new(
+        "/dev/appj-no-such-board",
+        spec.clone(),
+        echo(),
+    ))
+    .await;
+    assert!(
+        err.contains("--device /dev/appj-no-such-board"),
+        "{err}"
+    );
+    // A jet file that says the jet measures Tg.
+    let err = refuse(SerialBridgeSettings::new(
+        "/dev/appj-no-such-board",
+        JetSpec::paper(),
+        echo(),
+    ))
+    .await;
+    assert!(err.contains("no Tg") && err.contains("ts_c"), "{err}");
+    // A Ts command that prints nothing: refused, and nothing was sent to the board.
+    let device = FakeDevice::start(FakeConfig {
+        model,
+        ..FakeConfig::default()
+    })
+    .unwrap();
+    let mut silent = SerialBridgeSettings::new(
+        device.path(),
+        spec.clone(),
+        TsSourceSpec::Command(vec!["sleep".into(), "30".into()]),
+    );
+    silent.ts_first_timeout = Duration::from_millis(400);
+    let err = refuse(silent).await;
+    assert!(
+        err.contains("the Ts command \"sleep 30\"") && err.contains("no reading"),
+        "{err}"
+    );
+    assert_eq!(device.counters().commands, 0, "sent before the start");
+    s.close().await.unwrap();
+}
