@@ -318,3 +318,115 @@ async fn bad_configuration_is_refused_at_start_naming_it() {
     assert_eq!(device.counters().commands, 0, "sent before the start");
     s.close().await.unwrap();
 }
+
+/// The board is unplugged and another comes back at the same path (a symlink re-pointed, as
+/// udev does for `/dev/ttyACM0`): the bridge opens the port again, sends the newest input again
+/// to the restarted board (at its defaults until then), and the loop goes on under the
+/// controller.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_bridge_opens_the_port_again_after_the_board_goes_away() {
+    let (model, spec) = calibrated();
+    let config = FakeConfig {
+        model,
+        ..FakeConfig::default()
+    };
+    let dir = tempdir("serial-bridge-reset");
+    let link = dir.join("ttyACM0");
+    let point = |device: &FakeDevice| {
+        let tmp = dir.join("ttyACM0.new");
+        let _ = std::fs::remove_file(&tmp);
+        std::os::unix::fs::symlink(device.path(), &tmp).unwrap();
+        std::fs::rename(&tmp, &link).unwrap();
+    };
+    let first = FakeDevice::start(config.clone()).unwrap();
+    point(&first);
+
+    let s = session(None, None).await;
+    let jet = JetId::new("serial-reset").unwrap();
+    let measurements = subscriber_to(&s, &jet, Topic::Measurement).await;
+    let ts = TsSourceSpec::Command(vec![
+        "sh".into(),
+        "-c".into(),
+        "i=0; while true; do echo \"40.$i\"; i=$(( (i + 1) % 10 )); sleep 0.05; done".into(),
+    ]);
+    let mut settings = SerialBridgeSettings::new(&link, spec.clone(), ts);
+    settings.jet = jet.clone();
+    settings.period = Duration::from_millis(50);
+    settings.watchdog = Duration::from_secs(10);
+    settings.reopen_after = Duration::from_millis(300);
+    let (stop_bridge, stopped) = tokio::sync::oneshot::channel::<()>();
+    let bridge = tokio::spawn({
+        let s = s.clone();
+        async move {
+            run_serial_bridge(&s, settings, async {
+                let _ = stopped.await;
+            })
+            .await
+        }
+    });
+    let (stop_controller, controller) = start_controller(
+        &s,
+        ControllerCore::new(
+            ControllerSettings {
+                jet: jet.clone(),
+                period: Duration::from_millis(50),
+                hold_input: Inputs {
+                    power_w: 2.0,
+                    flow_slm: FLOW,
+                },
+                ..ControllerSettings::default()
+            },
+            Box::new(Steps(0)),
+        ),
+    );
+    let next = || async {
+        let sample = tokio::time::timeout(Duration::from_secs(10), measurements.recv_async())
+            .await
+            .expect("a measurement within 10 s")
+            .unwrap();
+        decode::<Measurement>(&sample.payload().to_bytes()).unwrap()
+    };
+    let mut before = Vec::new();
+    while before.len() < 10 {
+        before.push(next().await);
+    }
+    assert!(first.counters().commands > 0, "{:?}", first.counters());
+    // Unplugged; a restarted board comes back on the same path.
+    drop(first);
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let second = FakeDevice::start(config).unwrap();
+    assert_eq!(second.setpoints().power_w, 0.0);
+    point(&second);
+    while measurements.try_recv().ok().flatten().is_some() {}
+    let mut after = Vec::new();
+    while after.len() < 20 {
+        after.push(next().await);
+    }
+    let sp = second.setpoints();
+    assert!(
+        second.counters().commands >= 4 && spec.limits.inputs.power_w.contains(sp.power_w) && sp.flow_slm == FLOW,
+        "{sp:?} {:?}",
+        second.counters()
+    );
+    let last_before = before.last().unwrap().seq;
+    assert!(after.iter().all(|m| m.seq > last_before && m.tg_c.is_none()));
+    // The outage left a gap in the numbers, not a renumbering.
+    assert!(
+        after[0].seq > last_before + 1,
+        "{} then {}",
+        last_before,
+        after[0].seq
+    );
+    stop_controller.send(()).unwrap();
+    controller.await.unwrap().unwrap();
+    stop_bridge.send(()).unwrap();
+    let counters = tokio::time::timeout(Duration::from_secs(10), bridge)
+        .await
+        .expect("the bridge stops")
+        .unwrap()
+        .unwrap();
+    assert_eq!((counters.port_failures, counters.reopens), (1, 1), "{counters:?}");
+    assert!(counters.missed_samples > 0, "{counters:?}");
+    assert_eq!(counters.setpoints.watchdog_trips, 0, "{counters:?}");
+    let _ = std::fs::remove_dir_all(dir);
+}

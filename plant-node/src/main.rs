@@ -199,6 +199,10 @@ struct SerialArgs {
     /// Seconds to wait for the board's first valid telemetry line.
     #[arg(long, default_value_t = 5.0)]
     first_line_timeout: f64,
+    /// Seconds without a valid telemetry line after which the port is opened again (a board
+    /// that was reset or unplugged).
+    #[arg(long, default_value_t = 2.0)]
+    reopen_after: f64,
 }
 
 async fn serial(args: SerialArgs) -> anyhow::Result<()> {
@@ -231,6 +235,7 @@ async fn serial(args: SerialArgs) -> anyhow::Result<()> {
     settings.period = seconds(args.period, "period")?;
     settings.watchdog = seconds(args.watchdog, "watchdog")?;
     settings.distance_mm = args.distance_mm;
+    settings.reopen_after = seconds(args.reopen_after, "reopen-after")?;
     // Refuse what needs no device or network first.
     appj::node::serial::bridge::check_settings(&settings)
         .with_context(|| format!("jet file {}", args.jet_file.display()))?;

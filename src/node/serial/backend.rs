@@ -132,15 +132,7 @@ impl SerialBackend {
     /// lab's reader knows), and waits for one valid telemetry line: nothing is ever sent to the
     /// jet before then. `ts` is the surface-temperature source, if any.
     pub fn open(config: SerialConfig, ts: Option<TsSource>) -> Result<Self, SerialError> {
-        let device = config.device.display().to_string();
-        let port = serialport::new(device.clone(), config.baud)
-            .timeout(READ_SLICE)
-            .open()
-            .map_err(|source| SerialError::Open {
-                device: device.clone(),
-                source,
-            })?;
-        let _ = port.clear(serialport::ClearBuffer::Input);
+        let port = Self::open_port(&config)?;
         let mut backend = Self {
             config,
             port,
@@ -149,15 +141,42 @@ impl SerialBackend {
             latest: None,
             counters: SerialCounters::default(),
         };
+        backend.first_line()?;
+        Ok(backend)
+    }
+
+    /// Opens the port again (after the board was reset or unplugged and its port came back),
+    /// keeping the Ts source and the counters, and waits for one valid telemetry line as
+    /// [`SerialBackend::open`] does: nothing is sent before it. On an error the old port is
+    /// kept (closed or not), and a later call may try again.
+    pub fn reopen(&mut self) -> Result<(), SerialError> {
+        self.port = Self::open_port(&self.config)?;
+        self.pending.clear();
+        self.latest = None;
+        self.first_line()
+    }
+
+    fn open_port(config: &SerialConfig) -> Result<Box<dyn serialport::SerialPort>, SerialError> {
+        let device = config.device.display().to_string();
+        let port = serialport::new(device.clone(), config.baud)
+            .timeout(READ_SLICE)
+            .open()
+            .map_err(|source| SerialError::Open { device, source })?;
+        let _ = port.clear(serialport::ClearBuffer::Input);
+        Ok(port)
+    }
+
+    /// Skips the rest of a line cut by the clear, then waits for one valid line.
+    fn first_line(&mut self) -> Result<(), SerialError> {
         // The rest of a line cut by the clear is not a line.
-        backend.discard_partial_line()?;
-        let waited = backend.config.first_line_timeout;
-        match backend.next_telemetry(waited)? {
-            Some(_) => Ok(backend),
+        self.discard_partial_line()?;
+        let waited = self.config.first_line_timeout;
+        match self.next_telemetry(waited)? {
+            Some(_) => Ok(()),
             None => Err(SerialError::NoTelemetry {
-                device,
+                device: self.config.device.display().to_string(),
                 waited,
-                counters: backend.counters,
+                counters: self.counters,
             }),
         }
     }

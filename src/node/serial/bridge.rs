@@ -21,6 +21,10 @@
 //!   never published; the counters are logged at the stop. What the telemetry carries that a
 //!   measurement does not (embedded power, intensities, the board's own setpoints) is logged
 //!   at debug level with each published measurement.
+//! - A port that fails, or gives no valid line for [`SerialBridgeSettings::reopen_after`] (the
+//!   board was reset or unplugged), is opened again until it gives a valid line; then the
+//!   newest input is sent again, since a restarted board is back at its defaults (no power, no
+//!   flow). Meanwhile samples keep their numbers unpublished.
 //!
 //! The port is read and written by one blocking thread: it reads telemetry in slices of at
 //! most a few tens of ms and sends a setpoint between two slices (then pauses
@@ -67,6 +71,10 @@ pub struct SerialBridgeSettings {
     pub distance_mm: Option<f64>,
     /// The input the watchdog's safe input takes its flow from until the first setpoint.
     pub initial_input: Inputs,
+    /// A port with no valid telemetry line for this long (the board was reset, unplugged or
+    /// hangs) is closed and opened again, as is one that fails; meanwhile no measurement is
+    /// published.
+    pub reopen_after: Duration,
 }
 
 impl SerialBridgeSettings {
@@ -85,6 +93,7 @@ impl SerialBridgeSettings {
             watchdog: Duration::from_secs(2),
             distance_mm: None,
             initial_input: crate::scenario::INITIAL_INPUT,
+            reopen_after: Duration::from_secs(2),
         }
     }
 }
@@ -141,6 +150,11 @@ pub struct SerialBridgeCounters {
     pub measurements: u64,
     /// Samples numbered but not published: no fresh valid telemetry or Ts.
     pub missed_samples: u64,
+    /// Times the port failed or fell silent for
+    /// [`SerialBridgeSettings::reopen_after`].
+    pub port_failures: u64,
+    /// Times the port was opened again after a failure and gave a valid line.
+    pub reopens: u64,
     /// Inputs sent to the board (a power and a flow command each): accepted setpoints and
     /// watchdog trips; the stop's minimum power is counted in `serial.commands` only.
     pub inputs_sent: u64,
@@ -203,12 +217,14 @@ enum FromBoard {
     Reading(Box<SerialReading>, SerialCounters),
     /// An input was sent.
     Sent(Inputs),
-    /// The port failed; the thread has stopped.
-    Failed(String),
+    /// The port failed or fell silent (why); the thread opens it again.
+    Reopening(String),
+    /// The port is open again and has given a valid line.
+    Reopened,
 }
 
-/// Runs the serial bridge on `session` until `shutdown` completes, the Ts source ends or the
-/// port fails; returns its counters. Refuses at start (before anything is sent) a jet file
+/// Runs the serial bridge on `session` until `shutdown` completes or the Ts source ends (a
+/// port that fails is opened again); returns its counters. Refuses at start (before anything is sent) a jet file
 /// with Tg, a Ts source without a first reading, a port that cannot be opened or that gives
 /// no valid telemetry line.
 pub async fn run_serial_bridge(
@@ -249,7 +265,10 @@ pub async fn run_serial_bridge(
 
     let (to_board, board_rx) = mpsc::channel::<InputLine>();
     let (board_tx, mut from_board) = tokio::sync::mpsc::unbounded_channel::<FromBoard>();
-    let port = tokio::task::spawn_blocking(move || port_loop(backend, board_rx, board_tx));
+    let port = tokio::task::spawn_blocking({
+        let reopen_after = settings.reopen_after;
+        move || port_loop(backend, board_rx, board_tx, reopen_after)
+    });
 
     let mut core = BridgeCore::new(
         run_id,
@@ -289,7 +308,11 @@ pub async fn run_serial_bridge(
                         counters.inputs_sent += 1;
                         tracing::debug!(power_w = u.power_w, flow_slm = u.flow_slm, "sent to the board");
                     }
-                    Some(FromBoard::Failed(why)) => anyhow::bail!("{why}"),
+                    Some(FromBoard::Reopening(why)) => {
+                        counters.port_failures += 1;
+                        tracing::warn!(reason = %why, "board lost: no measurements until its port is back");
+                    }
+                    Some(FromBoard::Reopened) => counters.reopens += 1,
                     None => anyhow::bail!("the serial port's thread stopped"),
                 },
                 _ = ticker.tick() => {
@@ -401,16 +424,32 @@ fn measurement(
 }
 
 /// The port's thread: sends the inputs it is given between slices of reading telemetry, and
-/// hands the readings to the loop. When the loop closes its channel, leaves the jet at its
-/// minimum power ([`SerialBackend::close`]) and returns the port's counts.
+/// hands the readings to the loop. A port that fails, or gives no valid line for
+/// `reopen_after` (the board was reset or unplugged), is opened again until it answers, and the
+/// newest input is then sent again (a board that restarted is back at its defaults). When the
+/// loop closes its channel, leaves the jet at its minimum power ([`SerialBackend::close`]) and
+/// returns the port's counts.
 fn port_loop(
     mut backend: SerialBackend,
     inputs: mpsc::Receiver<InputLine>,
     out: tokio::sync::mpsc::UnboundedSender<FromBoard>,
+    reopen_after: Duration,
 ) -> anyhow::Result<SerialCounters> {
     /// How long one read waits for a line before the thread looks at its inputs again.
     const SLICE: Duration = Duration::from_millis(5);
+    /// The pause between two attempts to open the port again.
+    const RETRY: Duration = Duration::from_millis(200);
+    let mut last_valid = Instant::now();
+    let mut newest: Option<Inputs> = None;
+    let apply = |backend: &mut SerialBackend, u: Inputs| match backend.apply(u) {
+        Ok(sent) => {
+            let _ = out.send(FromBoard::Sent(sent));
+            Ok(())
+        }
+        Err(e) => Err(e),
+    };
     loop {
+        let mut failed: Option<String> = None;
         loop {
             match inputs.try_recv() {
                 Ok(line) => {
@@ -418,28 +457,63 @@ fn port_loop(
                         power_w: line.power_w,
                         flow_slm: line.flow_slm,
                     };
-                    match backend.apply(u) {
-                        Ok(sent) => {
-                            let _ = out.send(FromBoard::Sent(sent));
-                        }
-                        Err(e) => {
-                            let _ = out.send(FromBoard::Failed(e.to_string()));
-                            return Err(e.into());
-                        }
+                    newest = Some(u);
+                    if let Err(e) = apply(&mut backend, u) {
+                        failed = Some(e.to_string());
+                        break;
                     }
                 }
                 Err(mpsc::TryRecvError::Empty) => break,
                 Err(mpsc::TryRecvError::Disconnected) => return Ok(backend.close()?),
             }
         }
-        match backend.next_reading(SLICE) {
-            Ok(Some(reading)) => {
-                let _ = out.send(FromBoard::Reading(Box::new(reading), backend.counters()));
+        if failed.is_none() {
+            match backend.next_reading(SLICE) {
+                Ok(Some(reading)) => {
+                    last_valid = Instant::now();
+                    let _ = out.send(FromBoard::Reading(Box::new(reading), backend.counters()));
+                    continue;
+                }
+                Ok(None) if last_valid.elapsed() <= reopen_after => continue,
+                Ok(None) => {
+                    failed = Some(format!("no valid telemetry line for {reopen_after:?}"))
+                }
+                Err(e) => failed = Some(e.to_string()),
             }
-            Ok(None) => {}
-            Err(e) => {
-                let _ = out.send(FromBoard::Failed(e.to_string()));
-                return Err(e.into());
+        }
+        let why = failed.unwrap_or_default();
+        tracing::warn!(reason = %why, "the board's port failed: opening it again");
+        let _ = out.send(FromBoard::Reopening(why));
+        loop {
+            // What the loop sends meanwhile waits: the newest is sent once the port is back.
+            loop {
+                match inputs.try_recv() {
+                    Ok(line) => {
+                        newest = Some(Inputs {
+                            power_w: line.power_w,
+                            flow_slm: line.flow_slm,
+                        })
+                    }
+                    Err(mpsc::TryRecvError::Empty) => break,
+                    Err(mpsc::TryRecvError::Disconnected) => {
+                        anyhow::bail!("stopped while the board's port was down: the jet's input was not set")
+                    }
+                }
+            }
+            match backend.reopen() {
+                Ok(()) => break,
+                Err(e) => {
+                    tracing::debug!(error = %e, "the board's port is not back yet");
+                    std::thread::sleep(RETRY);
+                }
+            }
+        }
+        tracing::info!("the board's port is back");
+        last_valid = Instant::now();
+        let _ = out.send(FromBoard::Reopened);
+        if let Some(u) = newest {
+            if let Err(e) = apply(&mut backend, u) {
+                tracing::warn!(error = %e, "the newest input could not be sent again");
             }
         }
     }
