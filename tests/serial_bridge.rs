@@ -92,7 +92,9 @@ fn watch_board(
         while !stop.load(Ordering::Relaxed) {
             let s = device.setpoints();
             let mut v = out.lock().unwrap();
-            if v.last().is_none_or(|&(_, p, q)| (p, q) != (s.power_w, s.flow_slm)) {
+            if v.last()
+                .is_none_or(|&(_, p, q)| (p, q) != (s.power_w, s.flow_slm))
+            {
                 v.push((Instant::now(), s.power_w, s.flow_slm));
             }
             drop(v);
@@ -177,7 +179,11 @@ async fn the_serial_bridge_drives_the_fake_board_for_a_controller() {
     }
     let safe_after = controller_stopped.elapsed();
     let sp = device.setpoints();
-    assert_eq!((sp.power_w, sp.flow_slm), (1.5, FLOW), "after {safe_after:?}");
+    assert_eq!(
+        (sp.power_w, sp.flow_slm),
+        (1.5, FLOW),
+        "after {safe_after:?}"
+    );
     assert!(
         safe_after < Duration::from_millis(500 + 1000),
         "the safe input took {safe_after:?}"
@@ -210,7 +216,10 @@ async fn the_serial_bridge_drives_the_fake_board_for_a_controller() {
         counters.serial.bad_crc + counters.serial.malformed > 0,
         "{counters:?}"
     );
-    assert!(counters.serial.valid > counters.measurements, "{counters:?}");
+    assert!(
+        counters.serial.valid > counters.measurements,
+        "{counters:?}"
+    );
 
     // Every setpoint reached the board as its commands: every command the bridge wrote was
     // read as one (the stop's minimum power included), none garbled.
@@ -219,7 +228,10 @@ async fn the_serial_bridge_drives_the_fake_board_for_a_controller() {
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
     let fake = device.counters();
-    assert_eq!(fake.commands, counters.serial.commands, "{fake:?} {counters:?}");
+    assert_eq!(
+        fake.commands, counters.serial.commands,
+        "{fake:?} {counters:?}"
+    );
     assert_eq!(fake.unknown, 0, "{fake:?}");
     let sp = &counters.setpoints;
     assert!(sp.accepted >= 30 && sp.clamped > 0, "{counters:?}");
@@ -250,10 +262,7 @@ async fn the_serial_bridge_drives_the_fake_board_for_a_controller() {
             "{p} W never reached the board: {commanded:?}"
         );
     }
-    assert!(
-        !commanded.iter().any(|&(p, _)| p > 5.0),
-        "{commanded:?}"
-    );
+    assert!(!commanded.iter().any(|&(p, _)| p > 5.0), "{commanded:?}");
     assert_eq!(device.setpoints().power_w, 1.5, "the stop's minimum power");
     s.close().await.unwrap();
     let _ = std::fs::remove_dir_all(dir);
@@ -286,10 +295,7 @@ async fn bad_configuration_is_refused_at_start_naming_it() {
         echo(),
     ))
     .await;
-    assert!(
-        err.contains("--device /dev/appj-no-such-board"),
-        "{err}"
-    );
+    assert!(err.contains("--device /dev/appj-no-such-board"), "{err}");
     // A jet file that says the jet measures Tg.
     let err = refuse(SerialBridgeSettings::new(
         "/dev/appj-no-such-board",
@@ -404,12 +410,16 @@ async fn the_bridge_opens_the_port_again_after_the_board_goes_away() {
     }
     let sp = second.setpoints();
     assert!(
-        second.counters().commands >= 4 && spec.limits.inputs.power_w.contains(sp.power_w) && sp.flow_slm == FLOW,
+        second.counters().commands >= 4
+            && spec.limits.inputs.power_w.contains(sp.power_w)
+            && sp.flow_slm == FLOW,
         "{sp:?} {:?}",
         second.counters()
     );
     let last_before = before.last().unwrap().seq;
-    assert!(after.iter().all(|m| m.seq > last_before && m.tg_c.is_none()));
+    assert!(after
+        .iter()
+        .all(|m| m.seq > last_before && m.tg_c.is_none()));
     // The outage left a gap in the numbers, not a renumbering.
     assert!(
         after[0].seq > last_before + 1,
@@ -425,7 +435,11 @@ async fn the_bridge_opens_the_port_again_after_the_board_goes_away() {
         .expect("the bridge stops")
         .unwrap()
         .unwrap();
-    assert_eq!((counters.port_failures, counters.reopens), (1, 1), "{counters:?}");
+    assert_eq!(
+        (counters.port_failures, counters.reopens),
+        (1, 1),
+        "{counters:?}"
+    );
     assert!(counters.missed_samples > 0, "{counters:?}");
     assert_eq!(counters.setpoints.watchdog_trips, 0, "{counters:?}");
     let _ = std::fs::remove_dir_all(dir);

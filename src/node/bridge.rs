@@ -389,7 +389,9 @@ impl BridgeCore {
             return None;
         }
         tracing::info!(controller = ?self.election.active_id(), "active controller");
-        let outcome = self.gate.set_active_controller(self.election.active_id(), now)?;
+        let outcome = self
+            .gate
+            .set_active_controller(self.election.active_id(), now)?;
         Self::accepted(&outcome)
     }
 

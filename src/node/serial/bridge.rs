@@ -125,11 +125,18 @@ impl TsCounters {
                 rate_c_per_s,
             } => {
                 self.jumps += 1;
-                tracing::warn!(delta_c, rate_c_per_s, "Ts source: a jump faster than allowed");
+                tracing::warn!(
+                    delta_c,
+                    rate_c_per_s,
+                    "Ts source: a jump faster than allowed"
+                );
             }
             TsEvent::Stopped { silent } => {
                 self.stopped += 1;
-                tracing::warn!(silent_ms = silent.as_millis() as u64, "Ts source: no reading");
+                tracing::warn!(
+                    silent_ms = silent.as_millis() as u64,
+                    "Ts source: no reading"
+                );
             }
             TsEvent::NotANumber { line } => {
                 self.not_a_number += 1;
@@ -367,7 +374,10 @@ pub async fn run_serial_bridge(
     // Leave the jet at its minimum power: the port's thread closes the backend (which sends
     // it) once the channel is closed.
     let last = core.shutdown_line();
-    tracing::info!(power_w = last.power_w, "stopping: leaving the jet at its minimum power");
+    tracing::info!(
+        power_w = last.power_w,
+        "stopping: leaving the jet at its minimum power"
+    );
     drop(to_board);
     let closed = port.await.context("the serial port's thread")?;
     while let Ok(event) = from_board.try_recv() {
@@ -475,9 +485,7 @@ fn port_loop(
                     continue;
                 }
                 Ok(None) if last_valid.elapsed() <= reopen_after => continue,
-                Ok(None) => {
-                    failed = Some(format!("no valid telemetry line for {reopen_after:?}"))
-                }
+                Ok(None) => failed = Some(format!("no valid telemetry line for {reopen_after:?}")),
                 Err(e) => failed = Some(e.to_string()),
             }
         }
@@ -496,7 +504,9 @@ fn port_loop(
                     }
                     Err(mpsc::TryRecvError::Empty) => break,
                     Err(mpsc::TryRecvError::Disconnected) => {
-                        anyhow::bail!("stopped while the board's port was down: the jet's input was not set")
+                        anyhow::bail!(
+                            "stopped while the board's port was down: the jet's input was not set"
+                        )
                     }
                 }
             }
@@ -550,10 +560,16 @@ mod tests {
         let spec = TsSourceSpec::Command(vec!["sleep".into(), "5".into()]);
         let err = start_ts(&spec, TsChecks::default(), Duration::from_millis(300)).unwrap_err();
         let text = format!("{err:#}");
-        assert!(text.contains("the Ts command \"sleep 5\"") && text.contains("no reading"), "{text}");
+        assert!(
+            text.contains("the Ts command \"sleep 5\"") && text.contains("no reading"),
+            "{text}"
+        );
         let ended = TsSourceSpec::Command(vec!["true".into()]);
         let err = start_ts(&ended, TsChecks::default(), Duration::from_secs(5)).unwrap_err();
-        assert!(format!("{err:#}").contains("ended before its first reading"), "{err:#}");
+        assert!(
+            format!("{err:#}").contains("ended before its first reading"),
+            "{err:#}"
+        );
         let talks = TsSourceSpec::Command(vec!["echo".into(), "41.5".into()]);
         let ts = start_ts(&talks, TsChecks::default(), Duration::from_secs(5)).unwrap();
         assert_eq!(ts.last().map(|r| r.ts_c), Some(41.5));
