@@ -409,3 +409,110 @@ fn simulate_writes_only_ts_for_a_ts_only_plant() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `plant-node serial` refuses bad configuration before it sends anything, naming it: a jet
+/// file with Tg, a port that is not there, no Ts source.
+#[test]
+fn serial_refuses_bad_configuration_naming_it() {
+    let ep = free_endpoint();
+    let configs = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/plants");
+    let lab = format!("{configs}/calibrated/mesbah-2020.toml");
+    let with_tg = format!("{configs}/warm-lab.toml");
+    let serial = |device: &str, jet_file: &str, ts: &[&str]| {
+        let mut args = vec![
+            "serial",
+            "--listen",
+            &ep,
+            "--device",
+            device,
+            "--jet-file",
+            jet_file,
+        ];
+        args.extend_from_slice(ts);
+        let out = plant_node(&args, "");
+        assert!(!out.status.success(), "{args:?} ran");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let err = serial(
+        "/dev/appj-no-such-board",
+        &with_tg,
+        &["--ts-command", "echo 40"],
+    );
+    assert!(
+        err.contains("warm-lab.toml") && err.contains("no Tg"),
+        "{err}"
+    );
+    let err = serial(
+        "/dev/appj-no-such-board",
+        &lab,
+        &["--ts-command", "echo 40"],
+    );
+    assert!(err.contains("--device /dev/appj-no-such-board"), "{err}");
+    let err = serial("/dev/appj-no-such-board", &lab, &[]);
+    assert!(
+        err.contains("--ts-command") && err.contains("--ts-file"),
+        "{err}"
+    );
+}
+
+/// `plant-node serial` on the fake board: it starts, publishes, and on SIGTERM leaves the jet at
+/// the jet file's minimum power and logs its counters.
+#[test]
+fn serial_runs_the_fake_board_and_stops_it_at_minimum_power() {
+    use appj::node::serial::fake_device::{FakeConfig, FakeDevice};
+    let lab = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../configs/plants/calibrated/mesbah-2020.toml"
+    );
+    let device = FakeDevice::start(FakeConfig {
+        model: appj::plant::PlantModel::load(std::path::Path::new(lab)).unwrap(),
+        ..FakeConfig::default()
+    })
+    .unwrap();
+    let dir = std::env::temp_dir().join(format!("appj-serial-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let ts = dir.join("ts.txt");
+    std::fs::write(&ts, "40.0\n").unwrap();
+    let ep = free_endpoint();
+    let device_path = device.path().display().to_string();
+    let args = [
+        "serial",
+        "--jet",
+        "serial-cli",
+        "--listen",
+        &ep,
+        "--device",
+        &device_path,
+        "--jet-file",
+        lab,
+        "--ts-file",
+        ts.to_str().unwrap(),
+        "--ts-max-silence",
+        "60",
+        "--period",
+        "0.05",
+        "--watchdog",
+        "0.3",
+    ];
+    let mut bridge = Daemon::start(
+        env!("CARGO_BIN_EXE_plant-node"),
+        &args,
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")),
+    );
+    bridge.expect_log("serial bridge running", Duration::from_secs(30));
+    // No controller: the watchdog takes the board to the minimum power.
+    bridge.expect_log(
+        "no valid setpoint within the watchdog time",
+        Duration::from_secs(10),
+    );
+    let log = bridge.stop_cleanly(Signal::SIGTERM);
+    assert!(log.contains("serial bridge stopped"), "{log}");
+    assert!(log.contains("measurements"), "{log}");
+    std::thread::sleep(Duration::from_millis(200));
+    let sp = device.setpoints();
+    // The watchdog keeps the flow it had (the gate's initial 3 slm, sent with the power).
+    assert_eq!((sp.power_w, sp.flow_slm), (1.5, 3.0), "{sp:?}");
+    // A watchdog trip's two commands and the stop's power command.
+    assert_eq!(device.counters().commands, 3, "{:?}", device.counters());
+    let _ = std::fs::remove_dir_all(dir);
+}
