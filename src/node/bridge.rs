@@ -530,6 +530,70 @@ mod tests {
         }
     }
 
+    /// The shared core with injected time: numbers samples whether published or not, refuses a
+    /// setpoint of no active controller, trips its watchdog once after its time with the
+    /// minimum power and the flow kept, and stops at the minimum power.
+    #[test]
+    fn the_core_numbers_samples_gates_setpoints_and_runs_the_watchdog() {
+        let t0 = Instant::now();
+        let limits = crate::limits::JetLimits::paper();
+        let initial = Inputs {
+            power_w: 3.0,
+            flow_slm: 2.5,
+        };
+        let mut core = BridgeCore::new(7, &limits, initial, Duration::from_secs(2), t0);
+        assert_eq!(core.run_id(), 7);
+        assert_eq!(core.latest_seq(), None);
+        let first = core.shutdown_line();
+        assert_eq!(
+            (
+                first.answers_seq,
+                first.power_w,
+                first.flow_slm,
+                first.source
+            ),
+            (None, limits.inputs.power_w.min, 2.5, InputSource::Shutdown)
+        );
+        assert_eq!((core.number_sample(), core.number_sample()), (0, 1));
+        core.published(1);
+        let sp = appj_msgs::Setpoint {
+            seq: 1,
+            run_id: 7,
+            answers_seq: 1,
+            controller: 42,
+            power_w: 4.0,
+            flow_slm: 2.0,
+        };
+        // No controller ticket seen: no controller is active.
+        assert_eq!(core.on_setpoint(&encode(&sp), t0), None);
+        assert_eq!(core.counters().not_active, 1);
+        assert_eq!(core.check_watchdog(t0 + Duration::from_secs(1)), None);
+        let tripped = core
+            .check_watchdog(t0 + Duration::from_millis(2100))
+            .unwrap();
+        assert_eq!(
+            (
+                tripped.answers_seq,
+                tripped.power_w,
+                tripped.flow_slm,
+                tripped.source
+            ),
+            (
+                Some(1),
+                limits.inputs.power_w.min,
+                2.5,
+                InputSource::Watchdog
+            )
+        );
+        assert_eq!(
+            core.check_watchdog(t0 + Duration::from_secs(3)),
+            None,
+            "trips once"
+        );
+        assert_eq!(core.counters().watchdog_trips, 1);
+        assert_eq!(core.shutdown_line().answers_seq, Some(1));
+    }
+
     #[test]
     fn input_lines_are_one_json_object() {
         let line = InputLine::new(

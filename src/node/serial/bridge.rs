@@ -231,9 +231,9 @@ enum FromBoard {
 }
 
 /// Runs the serial bridge on `session` until `shutdown` completes or the Ts source ends (a
-/// port that fails is opened again); returns its counters. Refuses at start (before anything is sent) a jet file
-/// with Tg, a Ts source without a first reading, a port that cannot be opened or that gives
-/// no valid telemetry line.
+/// port that fails is opened again); returns its counters. Refuses at start, before anything
+/// is sent, a jet file with Tg, a Ts source without a first reading, a port that cannot be
+/// opened or that gives no valid telemetry line.
 pub async fn run_serial_bridge(
     session: &zenoh::Session,
     mut settings: SerialBridgeSettings,
