@@ -92,6 +92,11 @@ enum Command {
     },
     /// Run an experiment of the paper in lock-step simulation and write its results.
     Experiment(ExperimentArgs),
+    /// The best any controller could do on a scenario's runs (the plant known exactly, the
+    /// reference in advance, every bound kept: an optimal control problem over the whole run,
+    /// `src/experiment/oracle.rs`), beside each controller's RMSE and the gap (noise-free runs;
+    /// `tracking` and `distance-sweep`). The plant's jet file, if any, gives the bounds.
+    Oracle(ExperimentArgs),
     /// For several NPV-DeePC models, every experiment against the baselines: a table with one
     /// row per model and NPV-DeePC's rank in each column (markdown, and JSON with --json).
     Robustness(RobustnessArgs),
@@ -914,25 +919,20 @@ fn plot(a: PlotArgs) -> Result<()> {
     Ok(())
 }
 
-fn experiment(a: ExperimentArgs) -> Result<()> {
-    use crate::control::factory::ControllerKind;
+/// The configuration an experiment's controllers run with: `--config`, else
+/// `ROOT/configs/control.toml`, else the defaults.
+fn experiment_config(a: &ExperimentArgs) -> Result<crate::control::ControlConfig> {
     use crate::control::ControlConfig;
-    use crate::experiment::suite::run_specs;
-    let kinds = ControllerKind::parse_list(&a.controller).map_err(anyhow::Error::msg)?;
     let default_config = a.root.join("configs/control.toml");
-    let config = match &a.config {
+    Ok(match &a.config {
         Some(path) => ControlConfig::load(path)?,
         None if default_config.exists() => ControlConfig::load(&default_config)?,
         None => ControlConfig::default(),
-    };
-    let scenario_name = serde_json::to_value(a.scenario)?
-        .as_str()
-        .unwrap_or("experiment")
-        .to_owned();
-    let sources = a.sources();
-    let out = a
-        .out
-        .unwrap_or_else(|| PathBuf::from(format!("runs/experiment-{scenario_name}")));
+    })
+}
+
+/// The runs of an experiment: the scenario's, on `--plant`, with `--reference` if given.
+fn experiment_specs(a: &ExperimentArgs, noise: bool) -> Result<Vec<crate::experiment::RunSpec>> {
     let plant = a.plant.model()?;
     anyhow::ensure!(
         a.reference.is_none() || a.scenario != crate::experiment::ScenarioKind::Dose,
@@ -945,17 +945,101 @@ fn experiment(a: ExperimentArgs) -> Result<()> {
             .check_within(ts_bounds)
             .map_err(|e| anyhow::anyhow!("--reference: {e}"))?;
     }
-    let mut specs = crate::experiment::RunSpec::for_scenario(a.scenario, a.noise, 7);
+    let mut specs = crate::experiment::RunSpec::for_scenario(a.scenario, noise, 7);
     for spec in &mut specs {
         spec.plant = plant;
         if let Some(reference) = &a.reference {
             spec.reference = reference.clone();
         }
     }
+    Ok(specs)
+}
+
+fn experiment(a: ExperimentArgs) -> Result<()> {
+    use crate::control::factory::ControllerKind;
+    use crate::experiment::suite::run_specs;
+    let kinds = ControllerKind::parse_list(&a.controller).map_err(anyhow::Error::msg)?;
+    let config = experiment_config(&a)?;
+    let scenario_name = serde_json::to_value(a.scenario)?
+        .as_str()
+        .unwrap_or("experiment")
+        .to_owned();
+    let sources = a.sources();
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("runs/experiment-{scenario_name}")));
+    let specs = experiment_specs(&a, a.noise)?;
     let (traces, metrics) = run_specs(&specs, &kinds, &config, &sources)?;
     crate::experiment::report::write_all(&out, &traces, &metrics)?;
     crate::outln!("{}", crate::experiment::report::markdown_table(&metrics))?;
     crate::note!("results, traces and figures in {}", out.display());
+    Ok(())
+}
+
+fn oracle(a: ExperimentArgs) -> Result<()> {
+    use crate::control::factory::ControllerKind;
+    use crate::experiment::oracle::{OracleProblem, OracleSettings};
+    use crate::experiment::suite::run_specs;
+    anyhow::ensure!(
+        a.scenario != crate::experiment::ScenarioKind::Dose,
+        "the oracle minimises a tracking cost: `tracking` or `distance-sweep`, not the dose"
+    );
+    let kinds = ControllerKind::parse_list(&a.controller).map_err(anyhow::Error::msg)?;
+    let jet = match &a.plant.plant {
+        Some(path) => crate::jet::JetSpec::load(path)?,
+        None => crate::jet::JetSpec::paper(),
+    };
+    // The controllers plan within the same bounds as the oracle: the jet's.
+    let mut config = experiment_config(&a)?;
+    config.limits = jet.limits;
+    let bound_tg = jet.outputs.has(crate::signals::OutputSignal::Tg);
+    let specs = experiment_specs(&a, false)?;
+    let (_, metrics) = run_specs(&specs, &kinds, &config, &a.sources())?;
+    let mut table = String::from(
+        "| run | oracle RMSE °C | worst violation °C | iterations | KKT decrease °C² | controller | RMSE °C | gap °C |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    let mut rows = Vec::new();
+    for spec in &specs {
+        crate::note!("oracle: {} …", spec.variant);
+        let started = std::time::Instant::now();
+        let problem = OracleProblem::for_run(spec, jet.limits, bound_tg);
+        let sol = problem.solve(&OracleSettings::default())?;
+        crate::note!(
+            "oracle: {} in {:.1} s",
+            spec.variant,
+            started.elapsed().as_secs_f64()
+        );
+        for m in metrics.iter().filter(|m| m.variant == spec.variant) {
+            table += &format!(
+                "| {} | {:.4} | {:.3} | {} | {:.1e} | {} | {:.4} | {:+.4} |\n",
+                spec.variant,
+                sol.rmse_c,
+                sol.worst_violation_c,
+                sol.iterations,
+                sol.kkt_decrease,
+                m.controller,
+                m.rmse_c,
+                m.rmse_c - sol.rmse_c
+            );
+        }
+        rows.push(serde_json::json!({
+            "run": spec.variant,
+            "oracle": sol,
+            "controllers": metrics
+                .iter()
+                .filter(|m| m.variant == spec.variant)
+                .map(|m| serde_json::json!({"controller": m.controller, "rmse_c": m.rmse_c}))
+                .collect::<Vec<_>>(),
+        }));
+    }
+    crate::out!("{table}")?;
+    if let Some(out) = &a.out {
+        std::fs::create_dir_all(out)?;
+        let path = out.join("oracle.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&rows)?)?;
+        crate::note!("oracle's inputs and outputs in {}", path.display());
+    }
     Ok(())
 }
 
@@ -1376,6 +1460,7 @@ fn run(cli: Cli) -> Result<()> {
             crate::outln!("{}", serde_json::to_string_pretty(&summary)?)?;
         }
         Command::Experiment(a) => experiment(a)?,
+        Command::Oracle(a) => oracle(a)?,
         Command::Identify(a) => identify(a)?,
         Command::Robustness(a) => robustness(a)?,
         Command::SoakReport {

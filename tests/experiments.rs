@@ -369,3 +369,68 @@ fn the_evaluate_command_reports_each_member_of_an_ensemble() {
     assert!(bench.status.success());
     assert!(String::from_utf8_lossy(&bench.stderr).contains("ensemble of 3"));
 }
+
+/// `appj oracle`: the best any controller could do on `tracking` on a jet of a slow mode (the
+/// synthetic slow-substrate variant), beside a controller's RMSE: the oracle keeps every bound,
+/// is stationary, and no controller beats it; its inputs go to `oracle.json`. The dose
+/// objective is refused by name.
+#[test]
+fn the_oracle_command_anchors_a_controller_and_refuses_the_dose() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let out = std::env::temp_dir().join(format!("appj-oracle-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let appj = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_appj"))
+            .current_dir(root)
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let o = appj(&[
+        "oracle",
+        "tracking",
+        "--controller",
+        "mpc",
+        "--plant",
+        "configs/plants/synthetic/slow-substrate.toml",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        table.contains("| noise-free |") && table.contains("| mpc |"),
+        "{table}"
+    );
+    let rows: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("oracle.json")).unwrap()).unwrap();
+    let oracle = &rows[0]["oracle"];
+    let best = oracle["rmse_c"].as_f64().unwrap();
+    let mpc = rows[0]["controllers"][0]["rmse_c"].as_f64().unwrap();
+    assert!(
+        best.is_finite() && best <= mpc,
+        "oracle {best} against MPC {mpc}"
+    );
+    // This jet starts above Table I's 42.5 °C, and its dead time holds the first sample there
+    // whatever the first input: the only violation the oracle leaves.
+    let ts: Vec<f64> = serde_json::from_value(oracle["ts_c"].clone()).unwrap();
+    assert!(ts[0] > 42.5, "{}", ts[0]);
+    assert!(
+        (oracle["worst_violation_c"].as_f64().unwrap() - (ts[0] - 42.5)).abs() < 1e-9,
+        "{oracle}"
+    );
+    assert!(ts[1..].iter().all(|&t| t <= 42.5 + 1e-6), "{ts:?}");
+    assert!(
+        oracle["kkt_decrease"].as_f64().unwrap() <= 1e-9 * oracle["merit"].as_f64().unwrap(),
+        "{oracle}"
+    );
+    assert_eq!(oracle["inputs"].as_array().unwrap().len(), 240);
+    let o = appj(&["oracle", "dose", "--controller", "mpc"]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && stderr.contains("not the dose"),
+        "{stderr}"
+    );
+    std::fs::remove_dir_all(&out).unwrap();
+}

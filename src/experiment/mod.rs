@@ -3,6 +3,7 @@
 
 pub mod floor;
 pub mod metrics;
+pub mod oracle;
 pub mod report;
 pub mod robustness;
 pub mod suite;
