@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 pub enum TsSourceSpec {
     /// A program and its arguments, started by the bridge; one Ts (°C) per line on its stdout.
     Command(Vec<String>),
-    /// A file or FIFO read line by line: a FIFO is opened again when its writer closes it; a
+    /// A file or FIFO read line by line: a FIFO is read across its writers (one after another); a
     /// regular file is followed as it grows (as `tail -f`).
     File(PathBuf),
 }
@@ -180,7 +180,7 @@ const FILE_POLL: Duration = Duration::from_millis(20);
 
 impl TsSource {
     /// Starts the source `spec`. A command that cannot be started is refused here, naming it; a
-    /// file is opened by the reader thread (a FIFO's open waits for a writer).
+    /// file is opened by the reader thread.
     pub fn start(spec: &TsSourceSpec, checks: TsChecks) -> std::io::Result<Self> {
         let (tx, lines) = mpsc::channel();
         let mut child = None;
@@ -289,7 +289,15 @@ fn follow_file(path: &std::path::Path, tx: &mpsc::Sender<Line>) {
         let _ = tx.send(Line::End(format!("{}: {reason}", path.display())));
     };
     loop {
-        let file = match std::fs::File::open(path) {
+        // A FIFO is opened for writing too: the reader then holds a writer end of its own, so
+        // that a camera program that closes it and another that opens it never meet a pipe
+        // without a reader (their write would fail, EPIPE) or this side an end of file.
+        let is_fifo = std::fs::metadata(path).is_ok_and(|m| !m.is_file() && !m.is_dir());
+        let opened = std::fs::OpenOptions::new()
+            .read(true)
+            .write(is_fifo)
+            .open(path);
+        let file = match opened {
             Ok(f) => f,
             Err(e) => return end(e.to_string()),
         };
