@@ -209,6 +209,13 @@ async fn the_serial_bridge_drives_the_fake_board_for_a_controller() {
         assert!(m.t_valid_ns > 0);
     }
     assert!(counters.measurements >= 40, "{counters:?}");
+    // The board delivers the controller's powers (its duty cycle set at the start): the jet
+    // heats from its rest at 1.5 W, where a board left at duty 0 would let it cool.
+    let (first, hottest) = (
+        seen[0].ts_c,
+        seen.iter().map(|m| m.ts_c).fold(f64::MIN, f64::max),
+    );
+    assert!(hottest > first + 0.5, "Ts {first} → at most {hottest} °C");
     // Corrupted and shortened lines were sent, counted and skipped.
     let fake = device.counters();
     assert!(fake.corrupted > 0 && fake.dropped > 0, "{fake:?}");
@@ -236,10 +243,12 @@ async fn the_serial_bridge_drives_the_fake_board_for_a_controller() {
     let sp = &counters.setpoints;
     assert!(sp.accepted >= 30 && sp.clamped > 0, "{counters:?}");
     assert_eq!(sp.watchdog_trips, 1, "{counters:?}");
-    // A power and a flow command per accepted setpoint and per watchdog trip, one power
-    // command at the stop.
+    // The duty cycle once at the start, a power and a flow command per accepted setpoint and
+    // per watchdog trip, one power command at the stop.
     assert_eq!(counters.inputs_sent, sp.accepted + sp.watchdog_trips);
-    assert_eq!(counters.serial.commands, 2 * counters.inputs_sent + 1);
+    assert_eq!(counters.serial.commands, 2 * counters.inputs_sent + 2);
+    // With the duty at 100 % the board delivers the power, and the jet behind it heats.
+    assert_eq!(device.setpoints().duty_pct, 100.0);
     // What the board held: its defaults until the first command, then only values inside the
     // jet file's bounds, each of the controller's powers (7 W as 5 W), the flow as asked.
     let board = board.lock().unwrap().clone();
@@ -409,6 +418,7 @@ async fn the_bridge_opens_the_port_again_after_the_board_goes_away() {
         after.push(next().await);
     }
     let sp = second.setpoints();
+    assert_eq!(sp.duty_pct, 100.0, "the restarted board's duty set again");
     assert!(
         second.counters().commands >= 4
             && spec.limits.inputs.power_w.contains(sp.power_w)

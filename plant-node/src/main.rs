@@ -203,6 +203,10 @@ struct SerialArgs {
     /// that was reset or unplugged).
     #[arg(long, default_value_t = 2.0)]
     reopen_after: f64,
+    /// The duty cycle set once the board answers (and again after a reset), %: the firmware
+    /// delivers `power × duty / 100`, and a board at its default duty of 0 does not ignite.
+    #[arg(long, default_value_t = 100.0)]
+    duty: f64,
 }
 
 async fn serial(args: SerialArgs) -> anyhow::Result<()> {
@@ -236,6 +240,7 @@ async fn serial(args: SerialArgs) -> anyhow::Result<()> {
     settings.watchdog = seconds(args.watchdog, "watchdog")?;
     settings.distance_mm = args.distance_mm;
     settings.reopen_after = seconds(args.reopen_after, "reopen-after")?;
+    settings.duty_pct = args.duty;
     // Refuse what needs no device or network first.
     appj::node::serial::bridge::check_settings(&settings)
         .with_context(|| format!("jet file {}", args.jet_file.display()))?;

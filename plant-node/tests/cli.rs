@@ -512,7 +512,9 @@ fn serial_runs_the_fake_board_and_stops_it_at_minimum_power() {
     let sp = device.setpoints();
     // The watchdog keeps the flow it had (the gate's initial 3 slm, sent with the power).
     assert_eq!((sp.power_w, sp.flow_slm), (1.5, 3.0), "{sp:?}");
-    // A watchdog trip's two commands and the stop's power command.
-    assert_eq!(device.counters().commands, 3, "{:?}", device.counters());
+    // The duty cycle at the start, a watchdog trip's two commands and the stop's power
+    // command.
+    assert_eq!(device.counters().commands, 4, "{:?}", device.counters());
+    assert_eq!(sp.duty_pct, 100.0, "{sp:?}");
     let _ = std::fs::remove_dir_all(dir);
 }

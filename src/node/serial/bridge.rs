@@ -32,6 +32,7 @@
 //! do).
 
 use super::backend::{SerialBackend, SerialConfig, SerialCounters, SerialReading};
+use super::protocol::Command;
 use super::ts_source::{TsChecks, TsEvent, TsSource, TsSourceSpec};
 use crate::jet::JetSpec;
 use crate::node::bridge::{BridgeCore, InputLine, WATCHDOG_CHECK};
@@ -75,6 +76,11 @@ pub struct SerialBridgeSettings {
     /// hangs) is closed and opened again, as is one that fails; meanwhile no measurement is
     /// published.
     pub reopen_after: Duration,
+    /// The duty cycle set on the board once its first valid line has come, and again after a
+    /// reset (which takes it back to 0), %: the firmware's power loop aims at `w × p / 100`,
+    /// so a board left at its default duty of 0 never ignites. The lab's scripts set 100
+    /// (Mesbah-APPJ `Software/run_exp.py`, `dutyCycleIn = 100`).
+    pub duty_pct: f64,
 }
 
 impl SerialBridgeSettings {
@@ -94,6 +100,7 @@ impl SerialBridgeSettings {
             distance_mm: None,
             initial_input: crate::scenario::INITIAL_INPUT,
             reopen_after: Duration::from_secs(2),
+            duty_pct: 100.0,
         }
     }
 }
@@ -184,6 +191,11 @@ pub fn check_settings(settings: &SerialBridgeSettings) -> anyhow::Result<()> {
         settings.jet_spec.outputs.describe()
     );
     anyhow::ensure!(!settings.period.is_zero(), "the period must be > 0");
+    anyhow::ensure!(
+        settings.duty_pct.is_finite() && (10.0..=100.0).contains(&settings.duty_pct),
+        "the duty cycle must be within the firmware's 10–100 %, got {}",
+        settings.duty_pct
+    );
     if let Some(d) = settings.distance_mm {
         anyhow::ensure!(
             d.is_finite() && d >= 0.0,
@@ -273,8 +285,8 @@ pub async fn run_serial_bridge(
     let (to_board, board_rx) = mpsc::channel::<InputLine>();
     let (board_tx, mut from_board) = tokio::sync::mpsc::unbounded_channel::<FromBoard>();
     let port = tokio::task::spawn_blocking({
-        let reopen_after = settings.reopen_after;
-        move || port_loop(backend, board_rx, board_tx, reopen_after)
+        let (reopen_after, duty) = (settings.reopen_after, settings.duty_pct);
+        move || port_loop(backend, board_rx, board_tx, reopen_after, duty)
     });
 
     let mut core = BridgeCore::new(
@@ -444,6 +456,7 @@ fn port_loop(
     inputs: mpsc::Receiver<InputLine>,
     out: tokio::sync::mpsc::UnboundedSender<FromBoard>,
     reopen_after: Duration,
+    duty_pct: f64,
 ) -> anyhow::Result<SerialCounters> {
     /// How long one read waits for a line before the thread looks at its inputs again.
     const SLICE: Duration = Duration::from_millis(5);
@@ -451,6 +464,10 @@ fn port_loop(
     const RETRY: Duration = Duration::from_millis(200);
     let mut last_valid = Instant::now();
     let mut newest: Option<Inputs> = None;
+    // The port opened on a valid line: the duty cycle first, or no power reaches the jet.
+    backend
+        .send(Command::Duty(duty_pct))
+        .context("setting the board's duty cycle")?;
     let apply = |backend: &mut SerialBackend, u: Inputs| match backend.apply(u) {
         Ok(sent) => {
             let _ = out.send(FromBoard::Sent(sent));
@@ -521,6 +538,10 @@ fn port_loop(
         tracing::info!("the board's port is back");
         last_valid = Instant::now();
         let _ = out.send(FromBoard::Reopened);
+        // A reset board is back at its defaults, duty 0 among them.
+        if let Err(e) = backend.send(Command::Duty(duty_pct)) {
+            tracing::warn!(error = %e, "the duty cycle could not be set again");
+        }
         if let Some(u) = newest {
             if let Err(e) = apply(&mut backend, u) {
                 tracing::warn!(error = %e, "the newest input could not be sent again");
