@@ -454,3 +454,178 @@ async fn the_bridge_opens_the_port_again_after_the_board_goes_away() {
     assert_eq!(counters.setpoints.watchdog_trips, 0, "{counters:?}");
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// The lab's path end to end through the serial bridge (issue #31): the fake board with the
+/// calibrated 2020 jet behind it, run 5 times faster than real time so that each 100 ms
+/// sample is the controllers' 0.5 s; `appj identify`'s loop records it through the bridge's
+/// topics, a HyperDNN of Ts alone is trained on the recording, and the controller node holds
+/// a reference with it through the same bridge.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_serial_bridge_carries_identification_training_and_control() {
+    use appj::control::factory::{build, ControllerKind, ControllerSources};
+    use appj::control::{ControlConfig, ObjectiveKind};
+    use appj::data::{Horizons, Split, TimeSeries, TimeSeriesMeta};
+    use appj::identify::{run_identify, IdentifyCore, IdentifySettings};
+    use appj::nn::Preset;
+    use appj::node::controller::Reference;
+    use appj::node::serial::ts_source::TsChecks;
+    use appj::pipeline::{train_model, TrainRequest};
+    use appj::train::TrainSettings;
+    // A sample per 100 ms: the board's two commands per setpoint take the lab's 50 ms pause
+    // between them, so a faster period would leave samples unread.
+    const PERIOD: Duration = Duration::from_millis(100);
+    let (model, spec) = calibrated();
+    let device = Arc::new(
+        FakeDevice::start(FakeConfig {
+            model,
+            period: Duration::from_millis(8),
+            time_scale: 0.5 / PERIOD.as_secs_f64(),
+            corrupt_fraction: 0.01,
+            drop_fraction: 0.001,
+            seed: 7,
+            ..FakeConfig::default()
+        })
+        .unwrap(),
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    let dir = tempdir("serial-e2e");
+    let ts_file = dir.join("ts.txt");
+    camera(device.clone(), &ts_file, stop.clone());
+    let s = session(None, None).await;
+    let jet = JetId::new("serial-e2e").unwrap();
+    let mut settings =
+        SerialBridgeSettings::new(device.path(), spec.clone(), TsSourceSpec::File(ts_file));
+    settings.jet = jet.clone();
+    settings.period = PERIOD;
+    settings.watchdog = Duration::from_secs(2);
+    // The jet runs 5 times faster than the camera's clock says: its Ts moves that much faster
+    // per wall second.
+    settings.ts_checks = TsChecks {
+        max_rate_c_per_s: 1000.0,
+        ..TsChecks::default()
+    };
+    let (stop_bridge, stopped) = tokio::sync::oneshot::channel::<()>();
+    let bridge = tokio::spawn({
+        let s = s.clone();
+        async move {
+            run_serial_bridge(&s, settings, async {
+                let _ = stopped.await;
+            })
+            .await
+        }
+    });
+    // 1. Identify through the bridge: 500 samples (250 s of jet time).
+    let recording = dir.join("rec.jsonl");
+    let core = IdentifyCore::new(
+        IdentifySettings {
+            jet: jet.clone(),
+            samples: 500,
+            outputs: spec.outputs.clone(),
+            limits: spec.limits,
+            ..IdentifySettings::default()
+        },
+        appj::scenario::INITIAL_INPUT,
+    )
+    .unwrap();
+    let meta = TimeSeriesMeta {
+        sample_time_s: 0.5,
+        source: "serial bridge test".into(),
+        generator: serde_json::Value::Null,
+        outputs: spec.outputs.clone(),
+    };
+    let report = run_identify(
+        &s,
+        core,
+        &recording,
+        &meta,
+        Duration::from_secs(10),
+        |_| {},
+        std::future::pending(),
+    )
+    .await
+    .unwrap();
+    assert!(report.complete, "{report:?}");
+    // Every sample recorded in order: the bridge kept up with the controllers' period.
+    assert!(report.counters.gaps <= 5, "{report:?}");
+    let ts = TimeSeries::load(&recording).unwrap();
+    assert_eq!(ts.meta.outputs, OutputSet::ts_only());
+    // 2. A HyperDNN of Ts alone from the recording.
+    let request = TrainRequest {
+        arch: Preset::C1.architecture(Horizons::default(), true),
+        settings: TrainSettings {
+            epochs: 60,
+            ..TrainSettings::default()
+        },
+        split: Split::default(),
+        init_from: None,
+    };
+    let (trained, _) = train_model(&ts, &request, &AtomicBool::new(false), &mut |_| {}).unwrap();
+    let model_dir = dir.join("model");
+    trained.save(&model_dir).unwrap();
+    // 3. NPV-DeePC on it through the same bridge.
+    let mut sources = ControllerSources::shipped(Path::new(env!("CARGO_MANIFEST_DIR")));
+    sources.npv_model = model_dir;
+    let config = ControlConfig {
+        limits: spec.limits,
+        ..ControlConfig::default()
+    };
+    let controller = build(
+        ControllerKind::Npv,
+        ObjectiveKind::Tracking,
+        &config,
+        &sources,
+        None,
+    )
+    .unwrap();
+    let reference = 46.0;
+    let measurements = subscriber_to(&s, &jet, Topic::Measurement).await;
+    let (stop_controller, controller) = start_controller(
+        &s,
+        ControllerCore::new(
+            ControllerSettings {
+                jet: jet.clone(),
+                period: PERIOD,
+                max_age: Duration::from_secs(1),
+                reference: Reference::Constant(reference),
+                limits: spec.limits,
+                ..ControllerSettings::default()
+            },
+            controller,
+        ),
+    );
+    let mut seen: Vec<Measurement> = Vec::new();
+    while seen.len() < 200 {
+        let sample = tokio::time::timeout(Duration::from_secs(10), measurements.recv_async())
+            .await
+            .expect("a measurement within 10 s")
+            .unwrap();
+        seen.push(decode(&sample.payload().to_bytes()).unwrap());
+    }
+    stop_controller.send(()).unwrap();
+    let ccounters = controller.await.unwrap().unwrap();
+    stop_bridge.send(()).unwrap();
+    let counters = tokio::time::timeout(Duration::from_secs(10), bridge)
+        .await
+        .expect("the bridge stops")
+        .unwrap()
+        .unwrap();
+    stop.store(true, Ordering::Relaxed);
+    assert!(
+        seen.iter().all(|m| m.tg_c.is_none()),
+        "a measurement with Tg"
+    );
+    assert_eq!(ccounters.unmeasured, 0, "{ccounters:?}");
+    let tail: Vec<f64> = seen[120..].iter().map(|m| m.ts_c).collect();
+    let mean_error = tail.iter().map(|t| (t - reference).abs()).sum::<f64>() / tail.len() as f64;
+    eprintln!(
+        "serial e2e: mean |Ts - {reference}| over the last 80 samples {mean_error:.3} °C; \
+         {ccounters:?}; bridge {counters:?}"
+    );
+    assert!(mean_error < 0.3, "Ts {mean_error} °C off: {tail:?}");
+    let corrupted = counters.serial.bad_crc + counters.serial.malformed;
+    assert!(
+        corrupted > 0,
+        "the board's corrupted lines were counted: {counters:?}"
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}
