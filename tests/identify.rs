@@ -444,18 +444,7 @@ async fn a_ts_only_jet_is_identified_trained_and_controlled_through_its_topics()
     assert_eq!(ts.meta.outputs, OutputSet::ts_only());
     // 2. A HyperDNN of Ts alone, trained from scratch on the recording (the shipped ones
     // model Ts and Tg and cannot be refitted to a jet without Tg).
-    let request = TrainRequest {
-        arch: Preset::C1.architecture(Horizons::default(), true),
-        settings: TrainSettings {
-            epochs: 60,
-            ..TrainSettings::default()
-        },
-        split: Split::default(),
-        init_from: None,
-    };
-    let (trained, _) = train_model(&ts, &request, &AtomicBool::new(false), &mut |_| {}).unwrap();
-    let model_dir = dir.join("model");
-    trained.save(&model_dir).unwrap();
+    let model_dir = crate::support::train_ts_only(&ts, &dir.join("model"));
     let meta_json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(model_dir.join("model.json")).unwrap())
             .unwrap();

@@ -104,6 +104,25 @@ fn watch_board(
     seen
 }
 
+/// Runs the serial bridge of `settings` on `session` until the sender is used.
+fn start_bridge(
+    session: &zenoh::Session,
+    settings: SerialBridgeSettings,
+) -> (
+    tokio::sync::oneshot::Sender<()>,
+    tokio::task::JoinHandle<anyhow::Result<appj::node::serial::bridge::SerialBridgeCounters>>,
+) {
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let s = session.clone();
+    let task = tokio::spawn(async move {
+        run_serial_bridge(&s, settings, async {
+            let _ = stopped.await;
+        })
+        .await
+    });
+    (stop, task)
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_serial_bridge_drives_the_fake_board_for_a_controller() {
     let (model, spec) = calibrated();
@@ -132,16 +151,7 @@ async fn the_serial_bridge_drives_the_fake_board_for_a_controller() {
     settings.jet = jet.clone();
     settings.period = Duration::from_millis(100);
     settings.watchdog = Duration::from_millis(500);
-    let (stop_bridge, stopped) = tokio::sync::oneshot::channel::<()>();
-    let bridge = tokio::spawn({
-        let s = s.clone();
-        async move {
-            run_serial_bridge(&s, settings, async {
-                let _ = stopped.await;
-            })
-            .await
-        }
-    });
+    let (stop_bridge, bridge) = start_bridge(&s, settings);
     let (stop_controller, controller) = start_controller(
         &s,
         ControllerCore::new(
@@ -369,16 +379,7 @@ async fn the_bridge_opens_the_port_again_after_the_board_goes_away() {
     settings.period = Duration::from_millis(50);
     settings.watchdog = Duration::from_secs(10);
     settings.reopen_after = Duration::from_millis(300);
-    let (stop_bridge, stopped) = tokio::sync::oneshot::channel::<()>();
-    let bridge = tokio::spawn({
-        let s = s.clone();
-        async move {
-            run_serial_bridge(&s, settings, async {
-                let _ = stopped.await;
-            })
-            .await
-        }
-    });
+    let (stop_bridge, bridge) = start_bridge(&s, settings);
     let (stop_controller, controller) = start_controller(
         &s,
         ControllerCore::new(
@@ -460,17 +461,16 @@ async fn the_bridge_opens_the_port_again_after_the_board_goes_away() {
 /// sample is the controllers' 0.5 s; `appj identify`'s loop records it through the bridge's
 /// topics, a HyperDNN of Ts alone is trained on the recording, and the controller node holds
 /// a reference with it through the same bridge.
+// Trains a model: needs the training stack.
+#[cfg(feature = "train")]
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_serial_bridge_carries_identification_training_and_control() {
     use appj::control::factory::{build, ControllerKind, ControllerSources};
     use appj::control::{ControlConfig, ObjectiveKind};
-    use appj::data::{Horizons, Split, TimeSeries, TimeSeriesMeta};
+    use appj::data::{TimeSeries, TimeSeriesMeta};
     use appj::identify::{run_identify, IdentifyCore, IdentifySettings};
-    use appj::nn::Preset;
     use appj::node::controller::Reference;
     use appj::node::serial::ts_source::TsChecks;
-    use appj::pipeline::{train_model, TrainRequest};
-    use appj::train::TrainSettings;
     // A sample per 100 ms: the board's two commands per setpoint take the lab's 50 ms pause
     // between them, so a faster period would leave samples unread.
     const PERIOD: Duration = Duration::from_millis(100);
@@ -504,16 +504,7 @@ async fn the_serial_bridge_carries_identification_training_and_control() {
         max_rate_c_per_s: 1000.0,
         ..TsChecks::default()
     };
-    let (stop_bridge, stopped) = tokio::sync::oneshot::channel::<()>();
-    let bridge = tokio::spawn({
-        let s = s.clone();
-        async move {
-            run_serial_bridge(&s, settings, async {
-                let _ = stopped.await;
-            })
-            .await
-        }
-    });
+    let (stop_bridge, bridge) = start_bridge(&s, settings);
     // 1. Identify through the bridge: 500 samples (250 s of jet time).
     let recording = dir.join("rec.jsonl");
     let core = IdentifyCore::new(
@@ -550,18 +541,7 @@ async fn the_serial_bridge_carries_identification_training_and_control() {
     let ts = TimeSeries::load(&recording).unwrap();
     assert_eq!(ts.meta.outputs, OutputSet::ts_only());
     // 2. A HyperDNN of Ts alone from the recording.
-    let request = TrainRequest {
-        arch: Preset::C1.architecture(Horizons::default(), true),
-        settings: TrainSettings {
-            epochs: 60,
-            ..TrainSettings::default()
-        },
-        split: Split::default(),
-        init_from: None,
-    };
-    let (trained, _) = train_model(&ts, &request, &AtomicBool::new(false), &mut |_| {}).unwrap();
-    let model_dir = dir.join("model");
-    trained.save(&model_dir).unwrap();
+    let model_dir = crate::support::train_ts_only(&ts, &dir.join("model"));
     // 3. NPV-DeePC on it through the same bridge.
     let mut sources = ControllerSources::shipped(Path::new(env!("CARGO_MANIFEST_DIR")));
     sources.npv_model = model_dir;

@@ -170,3 +170,24 @@ pub fn tempdir(name: &str) -> std::path::PathBuf {
     std::fs::create_dir_all(&dir).unwrap();
     dir
 }
+
+#[cfg(feature = "train")]
+/// A small HyperDNN (C1, 60 epochs, from scratch) of the outputs of `ts` saved in `dir`: what
+/// the end-to-end tests train on a recording of a jet that measures Ts only (the shipped
+/// models read past Tg and cannot be refitted to it).
+pub fn train_ts_only(ts: &appj::data::TimeSeries, dir: &std::path::Path) -> std::path::PathBuf {
+    use appj::pipeline::{train_model, TrainRequest};
+    let request = TrainRequest {
+        arch: appj::nn::Preset::C1.architecture(appj::data::Horizons::default(), true),
+        settings: appj::train::TrainSettings {
+            epochs: 60,
+            ..appj::train::TrainSettings::default()
+        },
+        split: appj::data::Split::default(),
+        init_from: None,
+    };
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let (trained, _) = train_model(ts, &request, &stop, &mut |_| {}).unwrap();
+    trained.save(dir).unwrap();
+    dir.to_path_buf()
+}
