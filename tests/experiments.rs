@@ -422,7 +422,8 @@ fn the_oracle_command_anchors_a_controller_and_refuses_the_dose() {
     );
     assert!(ts[1..].iter().all(|&t| t <= 42.5 + 1e-6), "{ts:?}");
     assert!(
-        oracle["kkt_decrease"].as_f64().unwrap() <= 1e-9 * oracle["merit"].as_f64().unwrap(),
+        oracle["kkt_decrease"].as_f64().unwrap()
+            <= 1e-6 * oracle["tracking_cost"].as_f64().unwrap(),
         "{oracle}"
     );
     assert_eq!(oracle["inputs"].as_array().unwrap().len(), 240);

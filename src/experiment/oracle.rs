@@ -75,7 +75,13 @@ pub struct OracleProblem {
 pub struct OracleSettings {
     /// Most Gauss–Newton iterations.
     pub max_iterations: usize,
-    /// Converged when the QP promises a decrease of less than this fraction of the merit.
+    /// Converged when the QP promises a decrease of less than this fraction of the tracking
+    /// cost (the RMSE would move by half that fraction at most; relative to the cost, not the
+    /// merit, whose penalty for a violation no input can avoid, a jet's start above its bound,
+    /// would make any decrease look small). 10⁻⁶: on a jet whose power saturates,
+    /// where the cost is flat in the power beyond it, Gauss–Newton creeps, and 10⁻⁹ cost 100
+    /// iterations (130 s in the dev build for 80 samples of the calibrated 2019 jet) for a
+    /// change in the sixth digit.
     pub tol_decrease: f64,
 }
 
@@ -83,7 +89,7 @@ impl Default for OracleSettings {
     fn default() -> Self {
         Self {
             max_iterations: 100,
-            tol_decrease: 1e-9,
+            tol_decrease: 1e-6,
         }
     }
 }
@@ -107,8 +113,8 @@ pub struct OracleSolution {
     /// The decrease of the merit (°C², the summed squared error plus the penalty) the
     /// Gauss–Newton QP at the solution still promises: its stationarity residual.
     pub kkt_decrease: f64,
-    /// The merit at the solution, °C².
-    pub merit: f64,
+    /// The tracking cost at the solution, the sum of the squared Ts errors, °C².
+    pub tracking_cost: f64,
 }
 
 /// Why the oracle has no answer.
@@ -373,12 +379,13 @@ impl OracleProblem {
             c + p
         };
         let mut merit = total(&ts, &tg);
+        let mut cost = self.merit(&ts, &tg).0;
         let mut mu = 1e-3;
         let mut iterations = 0;
         let mut jac = self.jacobian(&u, &states, &ts, &tg)?;
         let mut kkt_decrease = self.qp_step(&u, &ts, &tg, &jac, UNDAMPED, None)?.1;
         while iterations < settings.max_iterations
-            && kkt_decrease > settings.tol_decrease * merit.max(1e-12)
+            && kkt_decrease > settings.tol_decrease * cost.max(1e-12)
         {
             iterations += 1;
             let mut accepted = None;
@@ -428,6 +435,7 @@ impl OracleProblem {
             merit = trial_merit;
             states.clear();
             (ts, tg) = self.simulate(&u, Some(&mut states))?;
+            cost = self.merit(&ts, &tg).0;
             jac = self.jacobian(&u, &states, &ts, &tg)?;
             kkt_decrease = self.qp_step(&u, &ts, &tg, &jac, UNDAMPED, None)?.1;
         }
@@ -440,7 +448,7 @@ impl OracleProblem {
             worst_violation_c: worst,
             iterations,
             kkt_decrease,
-            merit,
+            tracking_cost: cost,
         })
     }
 
@@ -497,7 +505,7 @@ mod tests {
             bound_tg: true,
         };
         let sol = problem.solve(&OracleSettings::default()).unwrap();
-        assert!(sol.kkt_decrease <= 1e-9 * sol.merit, "{sol:?}");
+        assert!(sol.kkt_decrease <= 1e-6 * sol.tracking_cost, "{sol:?}");
         assert!(sol.iterations < 100, "{sol:?}");
         assert_eq!(sol.worst_violation_c, 0.0, "{sol:?}");
         assert!(sol
