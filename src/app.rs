@@ -461,6 +461,14 @@ struct PlantArg {
 }
 
 impl PlantArg {
+    /// The jet's outputs and limits from the plant file's jet keys; the paper's jet without one.
+    fn jet(&self) -> Result<crate::jet::JetSpec> {
+        Ok(match &self.plant {
+            Some(path) => crate::jet::JetSpec::load(path)?,
+            None => crate::jet::JetSpec::paper(),
+        })
+    }
+
     fn model(&self) -> Result<crate::plant::PlantModel> {
         Ok(match &self.plant {
             Some(path) => crate::plant::PlantModel::load(path)?,
@@ -931,23 +939,24 @@ fn experiment_config(a: &ExperimentArgs) -> Result<crate::control::ControlConfig
     })
 }
 
-/// The runs of an experiment: the scenario's, on `--plant`, with `--reference` if given.
+/// The runs of an experiment: the scenario's, on `--plant` within its jet file's bounds
+/// (Table I for a plant file without `[limits]`), with `--reference` if given.
 fn experiment_specs(a: &ExperimentArgs, noise: bool) -> Result<Vec<crate::experiment::RunSpec>> {
     let plant = a.plant.model()?;
+    let limits = a.plant.jet()?.limits;
     anyhow::ensure!(
         a.reference.is_none() || a.scenario != crate::experiment::ScenarioKind::Dose,
         "--reference: the dose experiment tracks a dose, not a Ts reference"
     );
     if let Some(reference) = &a.reference {
-        // The experiments run the paper's jet: its Ts bounds are Table I's.
-        let ts_bounds = crate::limits::JetLimits::paper().outputs.ts_c;
         reference
-            .check_within(ts_bounds)
+            .check_within(limits.outputs.ts_c)
             .map_err(|e| anyhow::anyhow!("--reference: {e}"))?;
     }
     let mut specs = crate::experiment::RunSpec::for_scenario(a.scenario, noise, 7);
     for spec in &mut specs {
         spec.plant = plant;
+        spec.limits = limits;
         if let Some(reference) = &a.reference {
             spec.reference = reference.clone();
         }
@@ -986,14 +995,9 @@ fn oracle(a: ExperimentArgs) -> Result<()> {
         "the oracle minimises a tracking cost: `tracking` or `distance-sweep`, not the dose"
     );
     let kinds = ControllerKind::parse_list(&a.controller).map_err(anyhow::Error::msg)?;
-    let jet = match &a.plant.plant {
-        Some(path) => crate::jet::JetSpec::load(path)?,
-        None => crate::jet::JetSpec::paper(),
-    };
-    // The controllers plan within the same bounds as the oracle: the jet's.
-    let mut config = experiment_config(&a)?;
-    config.limits = jet.limits;
-    let bound_tg = jet.outputs.has(crate::signals::OutputSignal::Tg);
+    let config = experiment_config(&a)?;
+    let bound_tg = a.plant.jet()?.outputs.has(crate::signals::OutputSignal::Tg);
+    // The runs carry the jet's bounds: the controllers plan within them, as the oracle does.
     let specs = experiment_specs(&a, false)?;
     let (_, metrics) = run_specs(&specs, &kinds, &config, &a.sources())?;
     let mut table = String::from(
@@ -1003,7 +1007,7 @@ fn oracle(a: ExperimentArgs) -> Result<()> {
     for spec in &specs {
         crate::note!("oracle: {} …", spec.variant);
         let started = std::time::Instant::now();
-        let problem = OracleProblem::for_run(spec, jet.limits, bound_tg);
+        let problem = OracleProblem::for_run(spec, bound_tg);
         let sol = problem.solve(&OracleSettings::default())?;
         crate::note!(
             "oracle: {} in {:.1} s",

@@ -3,7 +3,6 @@
 
 use super::{RunTrace, ScenarioKind};
 use crate::control::StepStatus;
-use crate::limits::OUTPUT_BOUNDS;
 use crate::scenario::DOSE_TARGET_CEM_MIN;
 use serde::Serialize;
 
@@ -78,8 +77,9 @@ pub fn metrics(trace: &RunTrace) -> RunMetrics {
     let (mut ts_max, mut tg_max) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
     let (mut violations, mut worst) = (0, 0.0f64);
     let (mut over_run, mut over_longest) = (0usize, 0usize);
+    let bounds = &trace.spec.limits.outputs;
     for r in rows {
-        if r.ts_meas_c > OUTPUT_BOUNDS.ts_c.max {
+        if r.ts_meas_c > bounds.ts_c.max {
             over_run += 1;
             over_longest = over_longest.max(over_run);
         } else {
@@ -93,10 +93,10 @@ pub fn metrics(trace: &RunTrace) -> RunMetrics {
         ts_max = ts_max.max(r.ts_c);
         tg_max = tg_max.max(r.tg_c);
         let v = [
-            r.ts_c - OUTPUT_BOUNDS.ts_c.max,
-            OUTPUT_BOUNDS.ts_c.min - r.ts_c,
-            r.tg_c - OUTPUT_BOUNDS.tg_c.max,
-            OUTPUT_BOUNDS.tg_c.min - r.tg_c,
+            r.ts_c - bounds.ts_c.max,
+            bounds.ts_c.min - r.ts_c,
+            r.tg_c - bounds.tg_c.max,
+            bounds.tg_c.min - r.tg_c,
         ]
         .into_iter()
         .fold(0.0f64, f64::max);
@@ -184,6 +184,7 @@ mod tests {
                 noise_std_c: 0.0,
                 noise_seed: 0,
                 plant: crate::plant::PlantModel::default(),
+                limits: crate::limits::JetLimits::paper(),
             },
             controller: "c",
             rows: vec![

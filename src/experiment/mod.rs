@@ -60,6 +60,9 @@ pub struct RunSpec {
     pub noise_seed: u64,
     /// The simulated jet (the built-in model unless a plant variant is given).
     pub plant: PlantModel,
+    /// The jet's bounds (Table I unless its jet file says otherwise): what the controllers
+    /// plan within and what the metrics count violations of.
+    pub limits: crate::limits::JetLimits,
 }
 
 impl RunSpec {
@@ -98,6 +101,7 @@ impl RunSpec {
                         noise_std_c: noise(n),
                         noise_seed: seed,
                         plant: PlantModel::default(),
+                        limits: crate::limits::JetLimits::paper(),
                     })
                     .collect()
             }
@@ -112,6 +116,7 @@ impl RunSpec {
                     noise_std_c: 0.0,
                     noise_seed: seed,
                     plant: PlantModel::default(),
+                    limits: crate::limits::JetLimits::paper(),
                 })
                 .collect(),
         }
@@ -242,7 +247,7 @@ pub fn run_closed_loop(
         request.distance_mm = d;
         request.continues = k > 0;
         let outcome = controller.step(&request)?;
-        debug_assert!(crate::limits::INPUT_BOUNDS.contains(outcome.input));
+        debug_assert!(spec.limits.inputs.contains(outcome.input));
         fallbacks = outcome.fallbacks;
         let y_true = plant.advance(outcome.input, d, SAMPLE_TIME_S)?;
         let y_meas = noise.measure(y_true);

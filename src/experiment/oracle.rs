@@ -129,15 +129,15 @@ pub enum OracleError {
 }
 
 impl OracleProblem {
-    /// The problem of `spec`'s run (its plant, distance, reference and length) within
-    /// `limits`; Tg's bound applies if `bound_tg`.
-    pub fn for_run(spec: &RunSpec, limits: JetLimits, bound_tg: bool) -> Self {
+    /// The problem of `spec`'s run (its plant, distance, reference, length and bounds); Tg's
+    /// bound applies if `bound_tg` (the jet measures Tg).
+    pub fn for_run(spec: &RunSpec, bound_tg: bool) -> Self {
         Self {
             plant: spec.plant,
             distance: spec.distance.clone(),
             reference: spec.reference.clone(),
             steps: spec.steps,
-            limits,
+            limits: spec.limits,
             bound_tg,
         }
     }

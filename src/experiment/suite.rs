@@ -40,6 +40,18 @@ pub fn run_specs(
     } else {
         ObjectiveKind::Tracking
     };
+    // The controllers plan within the jet's bounds, the runs' own.
+    let limits = specs
+        .first()
+        .map_or_else(crate::limits::JetLimits::paper, |s| s.limits);
+    anyhow::ensure!(
+        specs.iter().all(|s| s.limits == limits),
+        "runs of jets with other bounds cannot share controllers"
+    );
+    let config = &ControlConfig {
+        limits,
+        ..config.clone()
+    };
     let train = training_data(&sources.data)?;
     let mut traces = Vec::new();
     let mut metrics = Vec::new();
