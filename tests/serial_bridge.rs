@@ -609,3 +609,37 @@ async fn the_serial_bridge_carries_identification_training_and_control() {
     );
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// The soak (`plant-node serial-soak`), shortened: 1,000 samples every 10 ms through a
+/// board that damages 1 % of its lines and loses 0.1 % of its bytes, restarts half way, and
+/// sees its controller stop at the end. Every target but the latency, which the command
+/// judges in a release build (docs/results.md); the latency is measured all the same.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_shortened_soak_publishes_and_applies_nothing_damaged_and_recovers() {
+    use appj::node::serial::soak::{run, SoakConfig};
+    let (model, spec) = calibrated();
+    let mut config = SoakConfig::new(model, spec);
+    // Half the command's pace, to leave the tests beside it their share of two cores.
+    config.period = Duration::from_millis(10);
+    config.samples = 1_000;
+    config.reset_at = Some(500);
+    let report = run(config).await.unwrap();
+    let mut table = Vec::new();
+    report.write_markdown(&mut table, false).unwrap();
+    let table = String::from_utf8(table).unwrap();
+    assert!(report.passed(false), "{table}");
+    // The damage was there to be caught: changed bytes, and lost ones beyond them.
+    assert!(
+        report.corrupted_lines > 0 && report.damaged_lines > report.corrupted_lines,
+        "{table}"
+    );
+    assert!(report.measurements > 800, "{table}");
+    let reset = report.reset.expect("a restart half way");
+    assert_eq!(reset.restarts, 1, "{table}");
+    // Both latencies measured for (nearly) every setpoint that reached the board.
+    assert!(
+        report.board_latency.count + 10 >= report.setpoints_at_board
+            && report.bridge_latency.count >= report.board_latency.count,
+        "{table}"
+    );
+}

@@ -31,6 +31,11 @@ enum Command {
     /// a file) in the plant's place: telemetry and Ts are published as measurements, setpoints
     /// are sent as the board's `w`/`q` commands within the jet file's limits.
     Serial(SerialArgs),
+    /// Measure the serial bridge against a simulated board on a pseudo-terminal (1 % damaged
+    /// telemetry lines, 0.1 % lost bytes, a restart half way, the controller stopped at the
+    /// end): what reached the board and when, what was published. Exits non-zero when a
+    /// target is missed.
+    SerialSoak(SerialSoakArgs),
     /// Print the steady state for constant inputs as one JSON object.
     SteadyState {
         #[command(flatten)]
@@ -207,6 +212,47 @@ struct SerialArgs {
     /// delivers `power × duty / 100`, and a board at its default duty of 0 does not ignite.
     #[arg(long, default_value_t = 100.0)]
     duty: f64,
+    /// Seconds between the power and the flow command. 0 writes both at once: the firmware
+    /// runs one command per loop and keeps the next in its receive buffer. The lab's own
+    /// scripts wait 0.05 s.
+    #[arg(long, default_value_t = 0.0)]
+    command_pause: f64,
+}
+
+/// The serial bridge's targets against a simulated board (`appj::node::serial::soak`).
+#[derive(Debug, clap::Args)]
+struct SerialSoakArgs {
+    /// The jet behind the fake board and its jet file (a Ts-only plant variant).
+    #[arg(
+        long,
+        value_name = "FILE",
+        default_value = "configs/plants/calibrated/mesbah-2020.toml"
+    )]
+    plant: std::path::PathBuf,
+    /// Samples before the controller stops.
+    #[arg(long, default_value_t = 10_000)]
+    samples: u64,
+    /// Milliseconds between samples (the jet behind the board advances 0.5 s per sample).
+    #[arg(long, default_value_t = 5.0)]
+    period_ms: f64,
+    /// Fraction of telemetry lines with one byte changed.
+    #[arg(long, default_value_t = 0.01)]
+    corrupt: f64,
+    /// Fraction of telemetry bytes lost.
+    #[arg(long, default_value_t = 0.001)]
+    lost_bytes: f64,
+    /// The seed of the damage.
+    #[arg(long, default_value_t = 31)]
+    seed: u64,
+    /// Do not restart the board half way.
+    #[arg(long)]
+    no_reset: bool,
+    /// Report the latency without judging it (a debug build on a busy machine).
+    #[arg(long)]
+    no_latency_target: bool,
+    /// Print the report as JSON instead of a table.
+    #[arg(long)]
+    json: bool,
 }
 
 async fn serial(args: SerialArgs) -> anyhow::Result<()> {
@@ -241,6 +287,7 @@ async fn serial(args: SerialArgs) -> anyhow::Result<()> {
     settings.distance_mm = args.distance_mm;
     settings.reopen_after = seconds(args.reopen_after, "reopen-after")?;
     settings.duty_pct = args.duty;
+    settings.serial.command_pause = seconds(args.command_pause, "command-pause")?;
     // Refuse what needs no device or network first.
     appj::node::serial::bridge::check_settings(&settings)
         .with_context(|| format!("jet file {}", args.jet_file.display()))?;
@@ -248,6 +295,33 @@ async fn serial(args: SerialArgs) -> anyhow::Result<()> {
     let result = run_serial_bridge(&session, settings, appj::node::shutdown_signal()).await;
     session.close().await.map_err(appj::node::zenoh_error)?;
     result.map(|_| ())
+}
+
+async fn serial_soak(args: SerialSoakArgs) -> anyhow::Result<()> {
+    use appj::node::serial::soak::{run, SoakConfig};
+    let model = PlantModel::load(&args.plant)?;
+    let jet_spec = JetSpec::load(&args.plant)?;
+    let mut config = SoakConfig::new(model, jet_spec);
+    config.samples = args.samples;
+    config.period = seconds(args.period_ms / 1e3, "period-ms")?;
+    config.corrupt_fraction = args.corrupt;
+    config.lost_byte_fraction = args.lost_bytes;
+    config.seed = args.seed;
+    config.reset_at = (!args.no_reset).then_some(args.samples / 2);
+    let report = run(config).await?;
+    let judge_speed = !args.no_latency_target;
+    if args.json {
+        appj::outln!("{}", serde_json::to_string_pretty(&report)?)?;
+    } else {
+        let mut out = Vec::new();
+        report.write_markdown(&mut out, judge_speed)?;
+        appj::out!("{}", String::from_utf8_lossy(&out))?;
+    }
+    anyhow::ensure!(
+        report.passed(judge_speed),
+        "a target of the serial soak was missed"
+    );
+    Ok(())
 }
 
 async fn bridge(args: BridgeArgs) -> anyhow::Result<()> {
@@ -314,6 +388,9 @@ fn main() -> ExitCode {
         Command::Run(args) => appj::node::runtime().and_then(|rt| rt.block_on(run(args))),
         Command::Bridge(args) => appj::node::runtime().and_then(|rt| rt.block_on(bridge(args))),
         Command::Serial(args) => appj::node::runtime().and_then(|rt| rt.block_on(serial(args))),
+        Command::SerialSoak(args) => {
+            appj::node::runtime().and_then(|rt| rt.block_on(serial_soak(args)))
+        }
         Command::SteadyState {
             plant,
             power,

@@ -4,7 +4,7 @@
 //! source into a reading. A bridge loop calls [`SerialBackend::next_reading`],
 //! [`SerialBackend::apply`] and [`SerialBackend::close`], as [`super::bridge`] does.
 
-use super::protocol::{parse_line, Command, ProtocolError, Telemetry, BAUD};
+use super::protocol::{parse_line, Command, ProtocolError, Telemetry, BAUD, Z_TRAVEL_PER_LINE_MM};
 use super::ts_source::{TsEvent, TsReading, TsSource};
 use crate::limits::JetLimits;
 use crate::plant::Inputs;
@@ -23,20 +23,23 @@ pub struct SerialConfig {
     pub limits: JetLimits,
     /// How long [`SerialBackend::open`] waits for the first valid telemetry line.
     pub first_line_timeout: Duration,
-    /// The pause between the power and the flow command (the lab's Python waits 0.05 s).
+    /// The pause between the power and the flow command. Zero (the default) writes both in
+    /// one write: the firmware's `get_serial` takes one line per loop and leaves the rest in
+    /// its 64-byte receive buffer, which holds the two (14 bytes) with room to spare. The lab's
+    /// Python waits 0.05 s; a pause here delays the flow command by as much.
     pub command_pause: Duration,
 }
 
 impl SerialConfig {
-    /// `device` at the firmware's rate, with `limits`, waiting 5 s for a first line and
-    /// pausing 50 ms between commands, as the lab's scripts do.
+    /// `device` at the firmware's rate, with `limits`, waiting 5 s for a first line, the power
+    /// and flow commands written together.
     pub fn new(device: impl Into<PathBuf>, limits: JetLimits) -> Self {
         Self {
             device: device.into(),
             baud: BAUD,
             limits,
             first_line_timeout: Duration::from_secs(5),
-            command_pause: Duration::from_millis(50),
+            command_pause: Duration::ZERO,
         }
     }
 }
@@ -86,6 +89,10 @@ pub struct SerialCounters {
     pub bad_crc: u64,
     /// Lines of the wrong layout (short, run together, garbled, not numeric, bad CRC field).
     pub malformed: u64,
+    /// Valid lines whose Z position disagreed with the valid line before them by more than
+    /// the stepper travels in the lines between (a CRC-8 check misses one damaged line in
+    /// 256): their Z is not used.
+    pub z_disagreed: u64,
     /// Setpoints clamped into the jet's bounds before they were sent.
     pub clamped: u64,
     /// Commands written.
@@ -97,6 +104,10 @@ pub struct SerialCounters {
 pub struct SerialReading {
     /// The telemetry line.
     pub telemetry: Telemetry,
+    /// The Z position (the tip-to-substrate distance), mm, once two valid lines in a row
+    /// agree on it within the stepper's travel: the newest such line's, else `None` (just
+    /// after the port opened, or when the newest line disagrees with the one before).
+    pub distance_mm: Option<f64>,
     /// When it was read.
     pub at: Instant,
     /// The newest Ts reading, if the source has given one.
@@ -108,11 +119,40 @@ pub struct SerialReading {
 /// The open port and what it has read.
 pub struct SerialBackend {
     config: SerialConfig,
-    port: Box<dyn serialport::SerialPort>,
+    /// `None` between the close of a port and its reopening.
+    port: Option<Box<dyn serialport::SerialPort>>,
     pending: Vec<u8>,
     ts: Option<TsSource>,
     latest: Option<Telemetry>,
+    z: ZConfirmation,
     counters: SerialCounters,
+}
+
+/// The Z position of the valid lines, used only when two in a row agree on it within what the
+/// stepper travels over the lines between them (each line is one loop of the firmware): a
+/// damaged line that passed the CRC (one in 256 of those that keep the layout does) and
+/// changed Z disagrees with its neighbours, and its Z is never used; a Z that truly moves
+/// agrees line by line.
+#[derive(Debug, Clone, Copy, Default)]
+struct ZConfirmation {
+    /// The previous valid line's Z, mm, and its number among the lines read.
+    previous: Option<(f64, u64)>,
+    /// The newest Z two lines in a row agreed on, if the newest line did.
+    confirmed: Option<f64>,
+}
+
+impl ZConfirmation {
+    /// The Z, mm, of the valid line numbered `line` among the lines read; `false` when it
+    /// disagrees with the previous valid line's.
+    fn observe(&mut self, z: f64, line: u64) -> bool {
+        let agrees = self.previous.is_none_or(|(prev, prev_line)| {
+            let lines = line.saturating_sub(prev_line) as f64;
+            (z - prev).abs() <= Z_TRAVEL_PER_LINE_MM * lines + 0.005
+        });
+        self.confirmed = (agrees && self.previous.is_some()).then_some(z);
+        self.previous = Some((z, line));
+        agrees
+    }
 }
 
 impl std::fmt::Debug for SerialBackend {
@@ -124,8 +164,11 @@ impl std::fmt::Debug for SerialBackend {
     }
 }
 
-/// How long one read of the port waits.
-const READ_SLICE: Duration = Duration::from_millis(20);
+/// How long one read of the port waits: a setpoint that comes while the thread reads waits at
+/// most this long to be written, and an idle bridge wakes this often (a second thread
+/// writing through a clone of the port would not wait, but would have to follow the port
+/// through every reopen).
+const READ_SLICE: Duration = Duration::from_millis(1);
 
 impl SerialBackend {
     /// Opens the port, empties what the board sent before (its first line may be cut, as the
@@ -135,10 +178,11 @@ impl SerialBackend {
         let port = Self::open_port(&config)?;
         let mut backend = Self {
             config,
-            port,
+            port: Some(port),
             pending: Vec::new(),
             ts,
             latest: None,
+            z: ZConfirmation::default(),
             counters: SerialCounters::default(),
         };
         backend.first_line()?;
@@ -147,12 +191,16 @@ impl SerialBackend {
 
     /// Opens the port again (after the board was reset or unplugged and its port came back),
     /// keeping the Ts source and the counters, and waits for one valid telemetry line as
-    /// [`SerialBackend::open`] does: nothing is sent before it. On an error the old port is
-    /// kept (closed or not), and a later call may try again.
+    /// [`SerialBackend::open`] does: nothing is sent before it. The old port is closed first;
+    /// on an error a later call may try again (until then reads and writes fail).
     pub fn reopen(&mut self) -> Result<(), SerialError> {
-        self.port = Self::open_port(&self.config)?;
+        // The old port first: the port is opened for exclusive use (TIOCEXCL), and a board
+        // that restarted behind a USB chip that stayed (an Uno's) keeps the same terminal.
+        self.port = None;
+        self.port = Some(Self::open_port(&self.config)?);
         self.pending.clear();
         self.latest = None;
+        self.z = ZConfirmation::default();
         self.first_line()
     }
 
@@ -181,6 +229,13 @@ impl SerialBackend {
         }
     }
 
+    fn closed(&self) -> SerialError {
+        self.io(std::io::Error::new(
+            ErrorKind::NotConnected,
+            "the port is closed (its reopening failed)",
+        ))
+    }
+
     fn io(&self, source: std::io::Error) -> SerialError {
         SerialError::Io {
             device: self.config.device.display().to_string(),
@@ -204,7 +259,10 @@ impl SerialBackend {
     /// Reads what the port has (waiting one slice at most).
     fn fill(&mut self) -> Result<(), SerialError> {
         let mut buf = [0u8; 512];
-        match self.port.read(&mut buf) {
+        let Some(port) = self.port.as_mut() else {
+            return Err(self.closed());
+        };
+        match port.read(&mut buf) {
             Ok(n) => self.pending.extend_from_slice(&buf[..n]),
             Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock) => {}
             Err(e) if e.kind() == ErrorKind::Interrupted => {}
@@ -213,9 +271,11 @@ impl SerialBackend {
         Ok(())
     }
 
-    /// The next valid telemetry line within `timeout`, skipping and counting bad ones.
+    /// The next valid telemetry line within `timeout` (one read of the port at least, so a
+    /// zero timeout takes what the port has now), skipping and counting bad ones.
     fn next_telemetry(&mut self, timeout: Duration) -> Result<Option<Telemetry>, SerialError> {
         let until = Instant::now() + timeout;
+        let mut read = false;
         loop {
             while let Some(end) = self.pending.iter().position(|&b| b == b'\n') {
                 let line: Vec<u8> = self.pending.drain(..=end).collect();
@@ -230,6 +290,9 @@ impl SerialBackend {
                 match parsed {
                     Ok(t) => {
                         self.counters.valid += 1;
+                        if !self.z.observe(t.distance_mm, self.counters.lines) {
+                            self.counters.z_disagreed += 1;
+                        }
                         self.latest = Some(t);
                         return Ok(Some(t));
                     }
@@ -240,10 +303,11 @@ impl SerialBackend {
                     }
                 }
             }
-            if Instant::now() >= until {
+            if read && Instant::now() >= until {
                 return Ok(None);
             }
             self.fill()?;
+            read = true;
         }
     }
 
@@ -270,6 +334,7 @@ impl SerialBackend {
         }
         Ok(Some(SerialReading {
             telemetry,
+            distance_mm: self.z.confirmed,
             at,
             ts: self.ts.as_ref().and_then(TsSource::last),
             ts_events,
@@ -284,22 +349,38 @@ impl SerialBackend {
         }
         let sent = self.config.limits.inputs.clamp(u);
         self.counters.clamped += u64::from(sent != u);
-        self.send(Command::Power(sent.power_w))?;
-        std::thread::sleep(self.config.command_pause);
-        self.send(Command::Flow(sent.flow_slm))?;
+        let (power, flow) = (Command::Power(sent.power_w), Command::Flow(sent.flow_slm));
+        if self.config.command_pause.is_zero() {
+            self.send_all(&[power, flow])?;
+        } else {
+            self.send(power)?;
+            std::thread::sleep(self.config.command_pause);
+            self.send(flow)?;
+        }
         Ok(sent)
     }
 
     /// Writes one command.
     pub fn send(&mut self, c: Command) -> Result<(), SerialError> {
-        let line = c
-            .to_line()
-            .map_err(|e| self.io(std::io::Error::new(ErrorKind::InvalidInput, e)))?;
-        self.port
-            .write_all(line.as_bytes())
-            .and_then(|()| self.port.flush())
+        self.send_all(&[c])
+    }
+
+    /// Writes `commands` in one write, one line each.
+    fn send_all(&mut self, commands: &[Command]) -> Result<(), SerialError> {
+        let mut text = String::with_capacity(16 * commands.len());
+        for c in commands {
+            let line = c
+                .to_line()
+                .map_err(|e| self.io(std::io::Error::new(ErrorKind::InvalidInput, e)))?;
+            text.push_str(&line);
+        }
+        let Some(port) = self.port.as_mut() else {
+            return Err(self.closed());
+        };
+        port.write_all(text.as_bytes())
+            .and_then(|()| port.flush())
             .map_err(|e| self.io(e))?;
-        self.counters.commands += 1;
+        self.counters.commands += commands.len() as u64;
         Ok(())
     }
 
@@ -319,5 +400,54 @@ impl SerialBackend {
         let power = self.config.limits.inputs.power_w.min;
         self.send(Command::Power(power))?;
         Ok(self.counters)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::protocol::{format_line, line_crc};
+    use super::*;
+
+    #[test]
+    fn a_damaged_line_that_passes_the_crc_never_gives_its_z() {
+        // A line at Z = 12.00 mm loses the "1" of its Z: "2.00" keeps the layout, and the CRC
+        // it carries is made to match (as one in 256 such lines does by chance).
+        let good = Telemetry {
+            millis: 52_310.0,
+            applied_voltage: 5.2,
+            frequency_khz: 20.0,
+            flow_slm: 3.0,
+            distance_mm: 12.0,
+            duty_pct: 100.0,
+            intensity_1: 260,
+            intensity_2: 234,
+            embedded_voltage: 1.61,
+            embedded_temperature_c: 41.3,
+            embedded_current: 1.61,
+            x_mm: 0.0,
+            y_mm: 0.0,
+            secondary_flow: 0.0,
+            power_setpoint_w: 2.6,
+            embedded_power_w: 2.58,
+        };
+        let text = format_line(&good);
+        let (data, _) = text.trim_end().rsplit_once(',').unwrap();
+        let damaged_data = data.replacen(",12.00,", ",2.00,", 1);
+        assert_ne!(damaged_data, data);
+        let damaged = format!("{damaged_data},{}\r\n", line_crc(&damaged_data));
+        let parsed = parse_line(&damaged).expect("the check passes the damaged line");
+        assert_eq!(parsed.distance_mm, 2.0);
+
+        let mut z = ZConfirmation::default();
+        // The first line after an open is not confirmed; the second agrees.
+        assert!(z.observe(12.0, 1) && z.confirmed.is_none());
+        assert!(z.observe(12.0, 2) && z.confirmed == Some(12.0));
+        // The damaged line disagrees, and so does the good one after it (with the damaged one).
+        assert!(!z.observe(parsed.distance_mm, 3) && z.confirmed.is_none());
+        assert!(!z.observe(12.0, 4) && z.confirmed.is_none());
+        assert!(z.observe(12.0, 5) && z.confirmed == Some(12.0));
+        // A stepper that moves 0.04 mm per line, with two bad lines skipped, agrees.
+        assert!(z.observe(12.04, 6) && z.observe(12.16, 9) && z.confirmed == Some(12.16));
+        assert!(!z.observe(12.30, 10));
     }
 }

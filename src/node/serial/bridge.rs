@@ -7,11 +7,13 @@
 //!   line ([`SerialBackend::open`]). Each refusal names what it refuses.
 //! - Every `period` the bridge numbers a sample (0, 1, 2, …) and publishes a measurement of
 //!   the newest Ts (°C, from the Ts source) and the distance (mm: the Z position of the newest
-//!   valid telemetry line, or [`SerialBridgeSettings::distance_mm`] for a board without a
-//!   stepper, whose Z field then means nothing), with no Tg. A sample whose telemetry is older
-//!   than two periods (every line in it was bad, or the board is silent) or whose Ts is older
-//!   than the Ts checks' silence keeps its number and is not published, so the controller sees
-//!   a gap; it is counted in `missed_samples`.
+//!   valid telemetry line that agrees with the valid line before it, see
+//!   [`SerialReading::distance_mm`], or [`SerialBridgeSettings::distance_mm`] for a board
+//!   without a stepper, whose Z field then means nothing), with no Tg. A sample whose
+//!   telemetry is older than two periods (every line in it was bad, or the board is silent),
+//!   whose Z is not confirmed, or whose Ts is older than the Ts checks' silence keeps its
+//!   number and is not published, so the controller sees a gap; it is counted in
+//!   `missed_samples`.
 //! - Setpoints pass the same [`BridgeCore`] as the JSON-lines bridge's (the active
 //!   controller's ticket, this run, not stale, finite, clamped into the jet file's input
 //!   bounds) and are sent as the documented `w,…` and `q,…` commands.
@@ -27,9 +29,9 @@
 //!   flow). Meanwhile samples keep their numbers unpublished.
 //!
 //! The port is read and written by one blocking thread: it reads telemetry in slices of at
-//! most a few tens of ms and sends a setpoint between two slices (then pauses
-//! [`SerialConfig::command_pause`] between its power and flow commands, as the lab's scripts
-//! do).
+//! most 1 ms and writes a setpoint's two commands between two slices, in one write (or with
+//! [`SerialConfig::command_pause`] between them). The time from a setpoint's arrival to its
+//! commands' write is measured ([`SerialBridgeCounters::command_latency`]).
 
 use super::backend::{SerialBackend, SerialConfig, SerialCounters, SerialReading};
 use super::protocol::Command;
@@ -178,6 +180,38 @@ pub struct SerialBridgeCounters {
     pub ts: TsCounters,
     /// What happened to the setpoints.
     pub setpoints: SetpointCounters,
+    /// From an input's arrival at the bridge (an accepted setpoint, a watchdog trip) to the
+    /// write of its commands; an input that waits for a port being reopened is not counted
+    /// (it is sent again once the port is back).
+    pub command_latency: LatencySummary,
+}
+
+/// A distribution of latencies, µs.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct LatencySummary {
+    /// How many.
+    pub count: u64,
+    /// The median, µs.
+    pub p50_us: u64,
+    /// The 99th percentile, µs.
+    pub p99_us: u64,
+    /// The largest, µs.
+    pub max_us: u64,
+}
+
+impl LatencySummary {
+    /// The summary of `h` (µs).
+    pub fn of(h: &hdrhistogram::Histogram<u64>) -> Self {
+        if h.is_empty() {
+            return Self::default();
+        }
+        Self {
+            count: h.len(),
+            p50_us: h.value_at_quantile(0.5),
+            p99_us: h.value_at_quantile(0.99),
+            max_us: h.max(),
+        }
+    }
 }
 
 /// Checks the settings that need no device: a Ts-only jet whose limits are valid, a positive
@@ -234,8 +268,8 @@ fn start_ts(spec: &TsSourceSpec, checks: TsChecks, timeout: Duration) -> anyhow:
 enum FromBoard {
     /// A valid telemetry line (with the newest Ts), and the port's counts so far.
     Reading(Box<SerialReading>, SerialCounters),
-    /// An input was sent.
-    Sent(Inputs),
+    /// An input was sent, this long after it arrived (`None`: sent again after a reopen).
+    Sent(Inputs, Option<Duration>),
     /// The port failed or fell silent (why); the thread opens it again.
     Reopening(String),
     /// The port is open again and has given a valid line.
@@ -282,7 +316,7 @@ pub async fn run_serial_bridge(
     let run_id = crate::node::new_run_id();
     tracing::info!(%jet, run_id, %device, baud = settings.serial.baud, jet_spec = %settings.jet_spec.describe(), "serial bridge running");
 
-    let (to_board, board_rx) = mpsc::channel::<InputLine>();
+    let (to_board, board_rx) = mpsc::channel::<(InputLine, Instant)>();
     let (board_tx, mut from_board) = tokio::sync::mpsc::unbounded_channel::<FromBoard>();
     let port = tokio::task::spawn_blocking({
         let (reopen_after, duty) = (settings.reopen_after, settings.duty_pct);
@@ -297,6 +331,8 @@ pub async fn run_serial_bridge(
         Instant::now(),
     );
     let mut counters = SerialBridgeCounters::default();
+    let mut latency =
+        hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000, 3).expect("valid bounds");
     let mut latest: Option<SerialReading> = None;
     let max_telemetry_age = 2 * settings.period;
     let mut ticker = tokio::time::interval(settings.period);
@@ -305,7 +341,7 @@ pub async fn run_serial_bridge(
     watchdog.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let send = |line: InputLine| {
         tracing::debug!(?line, "input to the board");
-        to_board.send(line).is_ok()
+        to_board.send((line, Instant::now())).is_ok()
     };
     tokio::pin!(shutdown);
     let ended: anyhow::Result<()> = async {
@@ -323,9 +359,12 @@ pub async fn run_serial_bridge(
                         }
                         latest = Some(*reading);
                     }
-                    Some(FromBoard::Sent(u)) => {
+                    Some(FromBoard::Sent(u, after)) => {
                         counters.inputs_sent += 1;
-                        tracing::debug!(power_w = u.power_w, flow_slm = u.flow_slm, "sent to the board");
+                        if let Some(after) = after {
+                            let _ = latency.record((after.as_micros() as u64).max(1));
+                        }
+                        tracing::debug!(power_w = u.power_w, flow_slm = u.flow_slm, after_us = after.map(|d| d.as_micros() as u64), "sent to the board");
                     }
                     Some(FromBoard::Reopening(why)) => {
                         counters.port_failures += 1;
@@ -393,8 +432,11 @@ pub async fn run_serial_bridge(
     drop(to_board);
     let closed = port.await.context("the serial port's thread")?;
     while let Ok(event) = from_board.try_recv() {
-        if let FromBoard::Sent(_) = event {
+        if let FromBoard::Sent(_, after) = event {
             counters.inputs_sent += 1;
+            if let Some(after) = after {
+                let _ = latency.record((after.as_micros() as u64).max(1));
+            }
         }
     }
     match closed {
@@ -403,6 +445,7 @@ pub async fn run_serial_bridge(
     }
     token.undeclare().await.map_err(zerr)?;
     counters.setpoints = core.counters();
+    counters.command_latency = LatencySummary::of(&latency);
     tracing::info!(?counters, "serial bridge stopped");
     ended?;
     Ok(counters)
@@ -428,9 +471,7 @@ fn measurement(
     if ts_age > settings.ts_checks.max_silence {
         return None;
     }
-    let distance_mm = settings
-        .distance_mm
-        .unwrap_or(reading.telemetry.distance_mm);
+    let distance_mm = settings.distance_mm.or(reading.distance_mm)?;
     if !(ts.ts_c.is_finite() && distance_mm.is_finite()) {
         return None;
     }
@@ -453,13 +494,11 @@ fn measurement(
 /// returns the port's counts.
 fn port_loop(
     mut backend: SerialBackend,
-    inputs: mpsc::Receiver<InputLine>,
+    inputs: mpsc::Receiver<(InputLine, Instant)>,
     out: tokio::sync::mpsc::UnboundedSender<FromBoard>,
     reopen_after: Duration,
     duty_pct: f64,
 ) -> anyhow::Result<SerialCounters> {
-    /// How long one read waits for a line before the thread looks at its inputs again.
-    const SLICE: Duration = Duration::from_millis(5);
     /// The pause between two attempts to open the port again.
     const RETRY: Duration = Duration::from_millis(200);
     let mut last_valid = Instant::now();
@@ -468,24 +507,22 @@ fn port_loop(
     backend
         .send(Command::Duty(duty_pct))
         .context("setting the board's duty cycle")?;
-    let apply = |backend: &mut SerialBackend, u: Inputs| match backend.apply(u) {
-        Ok(sent) => {
-            let _ = out.send(FromBoard::Sent(sent));
-            Ok(())
-        }
-        Err(e) => Err(e),
+    let apply = |backend: &mut SerialBackend, u: Inputs, arrived: Option<Instant>| {
+        backend.apply(u).map(|sent| {
+            let _ = out.send(FromBoard::Sent(sent, arrived.map(|t| t.elapsed())));
+        })
     };
     loop {
         let mut failed: Option<String> = None;
         loop {
             match inputs.try_recv() {
-                Ok(line) => {
+                Ok((line, arrived)) => {
                     let u = Inputs {
                         power_w: line.power_w,
                         flow_slm: line.flow_slm,
                     };
                     newest = Some(u);
-                    if let Err(e) = apply(&mut backend, u) {
+                    if let Err(e) = apply(&mut backend, u, Some(arrived)) {
                         failed = Some(e.to_string());
                         break;
                     }
@@ -495,7 +532,8 @@ fn port_loop(
             }
         }
         if failed.is_none() {
-            match backend.next_reading(SLICE) {
+            // One read of the port (1 ms at most), then the inputs again.
+            match backend.next_reading(Duration::ZERO) {
                 Ok(Some(reading)) => {
                     last_valid = Instant::now();
                     let _ = out.send(FromBoard::Reading(Box::new(reading), backend.counters()));
@@ -513,7 +551,7 @@ fn port_loop(
             // What the loop sends meanwhile waits: the newest is sent once the port is back.
             loop {
                 match inputs.try_recv() {
-                    Ok(line) => {
+                    Ok((line, _)) => {
                         newest = Some(Inputs {
                             power_w: line.power_w,
                             flow_slm: line.flow_slm,
@@ -543,7 +581,7 @@ fn port_loop(
             tracing::warn!(error = %e, "the duty cycle could not be set again");
         }
         if let Some(u) = newest {
-            if let Err(e) = apply(&mut backend, u) {
+            if let Err(e) = apply(&mut backend, u, None) {
                 tracing::warn!(error = %e, "the newest input could not be sent again");
             }
         }

@@ -6,20 +6,22 @@
 //! package (the plant node's bridge tests, later) and a lab's dry run can use the same device.
 //!
 //! What it does as the firmware does: commands `c,value\n` read with `toFloat`, saturated to
-//! the firmware's ranges; no acknowledgement (v14's messages are compiled out; `debug_acks`
+//! the firmware's ranges, one per loop (the rest waits in a 64-byte receive buffer, beyond
+//! which bytes are lost); no acknowledgement (v14's messages are compiled out; `debug_acks`
 //! prints them as its DEBUG build would, to test that a reader skips text lines); one
 //! telemetry line per period with the CRC; the embedded power loop's target `w × p / 100`,
 //! kept when it leaves 1–10 W (the firmware's no-op clamps); the applied voltage saturated at
 //! 10; the Z stepper moving 0.04 mm per line; the 8 s hardware watchdog, which restarts the
 //! board with its default setpoints when its loop hangs (see [`FakeDevice::hang`]). What it
-//! adds for tests: a fraction of lines with one byte changed, a fraction with one byte dropped.
+//! adds for tests: a fraction of lines with one byte changed, a fraction with one byte dropped,
+//! a fraction of bytes lost, and a log of the command lines received with their times.
 //!
 //! Its own choices, not the firmware's (which has real electrodes): the power the electrodes
 //! deliver follows the loop's target with a first-order lag, and needs `volts_per_watt` of the
 //! applied voltage, so it saturates at `10 / volts_per_watt` W; the embedded temperature
 //! reads the simulated surface temperature.
 
-use super::protocol::{format_line, Command, Telemetry};
+use super::protocol::{format_line, Command, Telemetry, Z_TRAVEL_PER_LINE_MM};
 use crate::plant::{Inputs, Plant, PlantModel};
 use nix::fcntl::{fcntl, FcntlArg, OFlag};
 use nix::poll::{poll, PollFd, PollFlags, PollTimeout};
@@ -52,6 +54,13 @@ pub struct FakeConfig {
     pub corrupt_fraction: f64,
     /// Fraction of lines with one byte dropped (0–1).
     pub drop_fraction: f64,
+    /// Fraction of the bytes written that are lost on the line (0–1), the final `\n` of a
+    /// line among them (two lines then run together).
+    pub lost_byte_fraction: f64,
+    /// Keep every command line the board receives, with when it was read
+    /// ([`FakeDevice::received`]), and every telemetry line it damaged
+    /// ([`FakeDevice::damaged_lines`]); off by default, so that a long dry run keeps no log.
+    pub record: bool,
     /// The seed of the corruption.
     pub seed: u64,
     /// Print the DEBUG build's messages in answer to commands.
@@ -74,6 +83,8 @@ impl Default for FakeConfig {
             model: PlantModel::default(),
             corrupt_fraction: 0.0,
             drop_fraction: 0.0,
+            lost_byte_fraction: 0.0,
+            record: false,
             seed: 0,
             debug_acks: false,
             volts_per_watt: 2.0,
@@ -147,6 +158,12 @@ pub struct FakeCounters {
     pub corrupted: u64,
     /// Of them, with one byte dropped.
     pub dropped: u64,
+    /// Bytes lost on the line ([`FakeConfig::lost_byte_fraction`]).
+    pub lost_bytes: u64,
+    /// Lines with any damage (a byte changed, dropped or lost).
+    pub damaged: u64,
+    /// Command bytes lost because the receive buffer was full (the firmware's 64 bytes).
+    pub rx_overflow: u64,
     /// Lines lost because nobody read the port (its buffer was full).
     pub overflowed: u64,
     /// Commands applied (a known letter).
@@ -166,6 +183,27 @@ struct Shared {
     delivered_w: f64,
     hang_until: Option<Instant>,
     restart: bool,
+    received: Vec<Received>,
+    damaged_lines: Vec<DamagedLine>,
+}
+
+/// A telemetry line the board damaged.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DamagedLine {
+    /// What it meant to write.
+    pub intact: String,
+    /// What it wrote (lossy UTF-8).
+    pub written: String,
+}
+
+/// A command line as it came over the line to the board (before its receive buffer, which
+/// may lose bytes of it when full).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Received {
+    /// When its last byte was read from the terminal.
+    pub at: Instant,
+    /// The line, without its `\n`.
+    pub line: String,
 }
 
 /// A running fake Arduino; stopped when dropped.
@@ -205,6 +243,8 @@ impl FakeDevice {
             delivered_w: 0.0,
             hang_until: None,
             restart: false,
+            received: Vec::new(),
+            damaged_lines: Vec::new(),
         }));
         let stop = Arc::new(AtomicBool::new(false));
         let board = Board {
@@ -218,6 +258,8 @@ impl FakeDevice {
             pow_mod: 0.0,
             position_mm: Setpoints::DEFAULT.distance_mm,
             input: Vec::new(),
+            line: Vec::new(),
+            rx_line: Vec::new(),
         };
         let thread = std::thread::Builder::new()
             .name("fake-arduino".into())
@@ -244,6 +286,17 @@ impl FakeDevice {
     /// The counts so far.
     pub fn counters(&self) -> FakeCounters {
         self.lock().counters
+    }
+
+    /// Every command line received so far, oldest first, when
+    /// [`FakeConfig::record`] is on (else none).
+    pub fn received(&self) -> Vec<Received> {
+        self.lock().received.clone()
+    }
+
+    /// Every telemetry line damaged so far, when [`FakeConfig::record`] is on (else none).
+    pub fn damaged_lines(&self) -> Vec<DamagedLine> {
+        self.lock().damaged_lines.clone()
     }
 
     /// The simulated surface temperature now, °C: what the thermal camera would read.
@@ -295,11 +348,18 @@ struct Board {
     pow_mod: f64,
     /// Where the Z stepper is, mm.
     position_mm: f64,
+    /// The receive buffer: bytes read from the terminal and not yet taken by the loop, at most
+    /// [`RX_BUFFER`].
     input: Vec<u8>,
+    /// The command being collected (the firmware's `inputString`).
+    line: Vec<u8>,
+    /// The line being received, for [`FakeDevice::received`].
+    rx_line: Vec<u8>,
 }
 
-/// The stepper's travel per loop, mm (the firmware's 4 steps of 0.01 mm).
-const STEP_MM: f64 = 0.04;
+/// The size of the board's receive buffer (the Arduino core's `SERIAL_RX_BUFFER_SIZE`); a byte
+/// that comes when it is full is lost.
+const RX_BUFFER: usize = 64;
 
 impl Board {
     fn lock(&self) -> std::sync::MutexGuard<'_, Shared> {
@@ -350,23 +410,59 @@ impl Board {
         self.pow_mod = 0.0;
         self.started = Instant::now();
         self.input.clear();
+        self.line.clear();
     }
 
+    /// Moves what the terminal has into the receive buffer; a byte that finds it full is lost.
     fn read_commands(&mut self) {
         let mut buf = [0u8; 256];
         loop {
             match self.port.read(&mut buf) {
                 Ok(0) => return,
-                Ok(n) => self.input.extend_from_slice(&buf[..n]),
+                Ok(n) => self.receive(&buf[..n]),
                 Err(e) if e.kind() == ErrorKind::Interrupted => continue,
                 // WouldBlock, or EIO while no one holds the other end.
                 Err(_) => break,
             }
         }
-        while let Some(end) = self.input.iter().position(|&b| b == b'\n') {
-            let line: Vec<u8> = self.input.drain(..=end).collect();
-            self.command(&String::from_utf8_lossy(&line));
+    }
+
+    fn receive(&mut self, bytes: &[u8]) {
+        let at = Instant::now();
+        let mut lost = 0;
+        let mut lines = Vec::new();
+        for &b in bytes {
+            // The record is of the line, before the buffer may lose the byte.
+            if self.config.record {
+                if b == b'\n' {
+                    let line = String::from_utf8_lossy(&self.rx_line).into_owned();
+                    lines.push(Received { at, line });
+                    self.rx_line.clear();
+                } else {
+                    self.rx_line.push(b);
+                }
+            }
+            if self.input.len() >= RX_BUFFER {
+                lost += 1;
+            } else {
+                self.input.push(b);
+            }
         }
+        let mut s = self.lock();
+        s.counters.rx_overflow += lost;
+        s.received.extend(lines);
+    }
+
+    /// The firmware's `get_serial`: takes bytes from the receive buffer up to the first `\n`
+    /// and runs that one command; the rest waits for the next loop.
+    fn take_command(&mut self) {
+        let Some(end) = self.input.iter().position(|&b| b == b'\n') else {
+            self.line.append(&mut self.input);
+            return;
+        };
+        self.line.extend(self.input.drain(..=end));
+        let line = std::mem::take(&mut self.line);
+        self.command(&String::from_utf8_lossy(&line));
     }
 
     /// One command line, as `manual_input` takes it: the first character, and the value from
@@ -401,6 +497,7 @@ impl Board {
     /// One loop of the firmware: the power loop, the stepper, the jet over one period, and the
     /// telemetry line.
     fn step(&mut self) {
+        self.take_command();
         let sp = self.lock().setpoints;
         let target = sp.power_w * sp.duty_pct / 100.0;
         if (1.0..=10.0).contains(&target) {
@@ -411,7 +508,8 @@ impl Board {
         let before = self.lock().delivered_w;
         let alpha = 1.0 - (-dt_s / self.config.power_lag_s.max(1e-9)).exp();
         let delivered = (before + alpha * (self.pow_mod - before)).clamp(0.0, max_w);
-        let travel = (sp.distance_mm - self.position_mm).clamp(-STEP_MM, STEP_MM);
+        let travel =
+            (sp.distance_mm - self.position_mm).clamp(-Z_TRAVEL_PER_LINE_MM, Z_TRAVEL_PER_LINE_MM);
         self.position_mm += travel;
         let u = Inputs {
             power_w: delivered,
@@ -441,7 +539,8 @@ impl Board {
             power_setpoint_w: sp.power_w,
             embedded_power_w: delivered,
         };
-        let mut line = format_line(&t).into_bytes();
+        let intact = format_line(&t);
+        let mut line = intact.clone().into_bytes();
         let (mut corrupted, mut dropped) = (false, false);
         // Neither touches the final `\n`, so that the next line starts afresh.
         let body = line.len() - 1;
@@ -460,6 +559,17 @@ impl Board {
             line.remove(self.rng.random_range(0..body));
             dropped = true;
         }
+        let before = line.len();
+        let lost = self.config.lost_byte_fraction.clamp(0.0, 1.0);
+        if lost > 0.0 {
+            line.retain(|_| !self.rng.random_bool(lost));
+        }
+        let lost_bytes = (before - line.len()) as u64;
+        let damaged = corrupted || dropped || lost_bytes > 0;
+        let record = (damaged && self.config.record).then(|| DamagedLine {
+            written: String::from_utf8_lossy(&line).into_owned(),
+            intact,
+        });
         {
             let mut s = self.lock();
             s.ts_c = ts_c;
@@ -471,6 +581,9 @@ impl Board {
             s.counters.lines += 1;
             s.counters.corrupted += u64::from(corrupted);
             s.counters.dropped += u64::from(dropped);
+            s.counters.lost_bytes += lost_bytes;
+            s.counters.damaged += u64::from(damaged);
+            s.damaged_lines.extend(record);
         } else {
             s.counters.overflowed += 1;
         }

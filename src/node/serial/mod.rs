@@ -9,6 +9,7 @@
 //! - [`backend`]: the serial port, the setpoints as commands within a jet's limits, and the
 //!   readings, for a bridge loop to call.
 //! - [`bridge`]: the bridge loop on Zenoh, in the plant node's place (`plant-node serial`).
+//! - [`soak`]: the bridge's targets measured against the fake board (`plant-node serial-soak`).
 //!
 //! # The protocol as the lab's repository gives it
 //!
@@ -59,4 +60,6 @@ pub mod bridge;
 #[cfg(unix)]
 pub mod fake_device;
 pub mod protocol;
+#[cfg(unix)]
+pub mod soak;
 pub mod ts_source;

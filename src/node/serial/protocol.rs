@@ -10,6 +10,10 @@ use std::fmt::Write as _;
 /// `stty ... raw 38400`).
 pub const BAUD: u32 = 38_400;
 
+/// How far the Z stepper travels in one loop of the firmware at most, mm (v14's `loop` moves
+/// it four steps of 0.01 mm towards its setpoint per loop, one telemetry line each).
+pub const Z_TRAVEL_PER_LINE_MM: f64 = 0.04;
+
 /// CRC-8/MAXIM-DOW (Dallas 1-Wire: reflected polynomial 0x31, initial value 0, no final XOR),
 /// the firmware's `crc8` table.
 const CRC8: Crc<u8> = Crc::<u8>::new(&CRC_8_MAXIM_DOW);
