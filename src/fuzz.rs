@@ -415,6 +415,69 @@ fn stats_verdict(text: &str) -> Verdict {
     }
 }
 
+fn board_record(rng: &mut ChaCha8Rng) -> String {
+    let mut value = |lo: f64, hi: f64| rng.random_bool(0.9).then(|| rng.random_range(lo..hi));
+    let record = appj_msgs::BoardTelemetry {
+        version: appj_msgs::BOARD_SCHEMA_VERSION,
+        jet: String::new(),
+        run_id: 0,
+        seq: 0,
+        board_ms: value(0.0, 1e7),
+        embedded_power_w: value(0.0, 12.0),
+        power_setpoint_w: value(0.0, 12.0),
+        flow_slm: value(0.0, 10.0),
+        duty_pct: value(10.0, 100.0),
+        frequency_khz: value(10.0, 20.0),
+        applied_voltage: value(0.0, 10.0),
+        intensity_1: 0,
+        intensity_2: 0,
+        embedded_voltage: value(0.0, 5.0),
+        embedded_current: value(0.0, 5.0),
+        embedded_temperature_c: value(10.0, 90.0),
+    };
+    appj_msgs::BoardTelemetry {
+        jet: random_jet(rng),
+        run_id: rng.random(),
+        seq: rng.random(),
+        intensity_1: rng.random_range(0..1024),
+        intensity_2: rng.random_range(0..1024),
+        ..record
+    }
+    .to_json()
+}
+
+fn board_verdict(text: &str) -> Verdict {
+    match appj_msgs::BoardTelemetry::from_json(text.as_bytes()) {
+        Err(_) => Verdict::Refused,
+        Ok(b) => {
+            let finite = [
+                b.board_ms,
+                b.embedded_power_w,
+                b.power_setpoint_w,
+                b.flow_slm,
+                b.duty_pct,
+                b.frequency_khz,
+                b.applied_voltage,
+                b.embedded_voltage,
+                b.embedded_current,
+                b.embedded_temperature_c,
+            ]
+            .iter()
+            .all(|v| v.is_none_or(f64::is_finite));
+            let valid = b.version == appj_msgs::BOARD_SCHEMA_VERSION
+                && JetId::new(&b.jet).is_ok()
+                && finite;
+            let round_trip = appj_msgs::BoardTelemetry::from_json(b.to_json().as_bytes())
+                .is_ok_and(|back| back == b);
+            if valid && round_trip {
+                Verdict::Accepted
+            } else {
+                Verdict::Invalid
+            }
+        }
+    }
+}
+
 const CONTROL_TOML: &str = include_str!("../configs/control.toml");
 const PLANT_TOML: &str = include_str!("../configs/plants/default.toml");
 
@@ -557,6 +620,13 @@ pub fn fuzz(binary_cases: u64, text_cases: u64, seed: u64) -> Vec<FuzzReport> {
             text_cases,
             stats_record,
             stats_verdict,
+        ),
+        fuzz_text(
+            "board record (JSON)",
+            &mut rng,
+            text_cases,
+            board_record,
+            board_verdict,
         ),
         fuzz_text(
             "recording (JSON lines)",

@@ -418,7 +418,7 @@ mod tests {
             let fallbacks = u64::from(k >= 150);
             let status = if k == 150 { "fallback" } else { "converged" };
             rec += &format!(
-                "\n1,{k},{t},{t},38,60,4,3,3,38,{ms},0.5,2,{fallbacks},0,{status}",
+                "\n1,{k},{t},{t},38,60,4,3,3,38,{ms},0.5,2,{fallbacks},0,{status},,,",
                 t = 0.5 * f64::from(k)
             );
         }
@@ -457,10 +457,10 @@ mod tests {
             let misses = u64::from(k >= 70);
             let row = match k {
                 // In the warm-up: not listed.
-                3 => format!("1,{k},{t},{t},38,60,4,3,3,38,0.1,0,0,0,0,waiting"),
-                40 => format!("1,{k},{t},{t},38,60,4,3,3,38,0.5,0,0,0,0,stale"),
-                55 => format!("1,{k},{t},{t},38,60,4,,,,,,,,,"),
-                _ => format!("1,{k},{t},{t},38,60,4,3,3,38,1.0,0.8,1,0,{misses},max_iterations"),
+                3 => format!("1,{k},{t},{t},38,60,4,3,3,38,0.1,0,0,0,0,waiting,,,"),
+                40 => format!("1,{k},{t},{t},38,60,4,3,3,38,0.5,0,0,0,0,stale,,,"),
+                55 => format!("1,{k},{t},{t},38,60,4,,,,,,,,,,,,"),
+                _ => format!("1,{k},{t},{t},38,60,4,3,3,38,1.0,0.8,1,0,{misses},max_iterations,,,"),
             };
             rec += &format!("\n{row}");
         }

@@ -254,7 +254,7 @@ fn plot_and_summary_read_a_recording() {
         let status = if k < 5 { "waiting" } else { "converged" };
         let ts = 32.0 + 0.15 * k as f64;
         text += &format!(
-            "\n7,{k},{},{},{ts},55,4,4,3,38,1.5,1.2,3,0,0,{status}",
+            "\n7,{k},{},{},{ts},55,4,4,3,38,1.5,1.2,3,0,0,{status},,,",
             0.5 * k as f64,
             0.05 * k as f64
         );
@@ -335,7 +335,7 @@ fn the_stall_watch_feeds_the_soak_report() {
     let mut rec = String::from(CSV_HEADER);
     for k in 0..50 {
         let t = 0.5 * k as f64;
-        rec += &format!("\n1,{k},{t},{t},38,60,4,3,3,38,1.0,0.8,2,0,0,converged");
+        rec += &format!("\n1,{k},{t},{t},38,60,4,3,3,38,1.0,0.8,2,0,0,converged,,,");
     }
     let rec_path = dir.join("recording.csv");
     std::fs::write(&rec_path, rec).unwrap();

@@ -168,6 +168,22 @@ async fn the_serial_bridge_drives_the_fake_board_for_a_controller() {
         ),
     );
 
+    // The monitor records 20 rows, with what the board reported beside each measurement.
+    let monitor = tokio::spawn({
+        let (s, jet) = (s.clone(), jet.clone());
+        async move {
+            let (mut table, mut csv) = (Vec::new(), Vec::new());
+            let sinks = appj::node::monitor::MonitorSinks {
+                table: &mut table,
+                record: Some(&mut csv),
+            };
+            let counts =
+                appj::node::monitor::run_monitor(&s, &jet, Some(20), sinks, std::future::pending())
+                    .await
+                    .unwrap();
+            (counts, String::from_utf8(csv).unwrap())
+        }
+    });
     // 40 measurements (4 s): the controller answers each one.
     let mut seen: Vec<Measurement> = Vec::new();
     while seen.len() < 40 {
@@ -177,6 +193,10 @@ async fn the_serial_bridge_drives_the_fake_board_for_a_controller() {
             .unwrap();
         seen.push(decode(&sample.payload().to_bytes()).unwrap());
     }
+    let (monitored, csv) = tokio::time::timeout(Duration::from_secs(10), monitor)
+        .await
+        .expect("the monitor's 20 rows")
+        .unwrap();
     stop_controller.send(()).unwrap();
     let controller_stopped = Instant::now();
     let ccounters = controller.await.unwrap().unwrap();
@@ -283,6 +303,34 @@ async fn the_serial_bridge_drives_the_fake_board_for_a_controller() {
     }
     assert!(!commanded.iter().any(|&(p, _)| p > 5.0), "{commanded:?}");
     assert_eq!(device.setpoints().power_w, 1.5, "the stop's minimum power");
+
+    // The monitor's recording: every row with the board's embedded power and intensities, the
+    // power the board delivers (the fake's lags the setpoint), no Tg.
+    assert!(
+        monitored.board >= 20 && monitored.malformed == 0,
+        "{monitored:?}"
+    );
+    let header: Vec<&str> = appj::node::monitor::CSV_HEADER.split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let rows: Vec<Vec<&str>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    assert_eq!(rows.len(), 20, "{csv}");
+    for r in &rows {
+        assert_eq!(r.len(), header.len(), "{csv}");
+        assert_eq!(r[col("tg_c")], "", "{csv}");
+        let power: f64 = r[col("embedded_power_w")].parse().unwrap();
+        assert!((0.0..=5.0).contains(&power), "{csv}");
+        let _: u32 = r[col("intensity_1")].parse().unwrap();
+        let _: u32 = r[col("intensity_2")].parse().unwrap();
+    }
+    assert!(
+        rows.iter()
+            .any(|r| r[col("embedded_power_w")].parse::<f64>().unwrap() > 1.0),
+        "the board never delivered power: {csv}"
+    );
     s.close().await.unwrap();
     let _ = std::fs::remove_dir_all(dir);
 }

@@ -71,6 +71,8 @@ pub enum Topic {
     Stats,
     /// Live changes of the controller's reference.
     Reference,
+    /// [`crate::BoardTelemetry`] JSON records from a lab board's bridge.
+    Board,
 }
 
 impl Topic {
@@ -81,6 +83,7 @@ impl Topic {
             Self::Setpoint => "setpoint",
             Self::Stats => "stats",
             Self::Reference => "reference",
+            Self::Board => "board",
         }
     }
 }

@@ -7,9 +7,11 @@
 //! are JSON so that any tool can read them. There is exactly one [`encode`] and one [`decode`];
 //! no call site names the codec.
 
+mod board;
 mod keys;
 mod stats;
 
+pub use board::{BoardTelemetry, BOARD_SCHEMA_VERSION};
 pub use keys::{
     alive_key, controllers_key, topic_key, ControllerTicket, JetId, JetIdError, Topic, DEFAULT_JET,
 };

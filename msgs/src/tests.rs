@@ -421,3 +421,50 @@ proptest! {
         let _ = decode::<Measurement>(&bytes);
     }
 }
+
+#[test]
+fn board_records_round_trip_as_json_with_nulls_and_refuse_what_is_wrong() {
+    let record = BoardTelemetry {
+        version: BOARD_SCHEMA_VERSION,
+        jet: "lab-3".into(),
+        run_id: 9,
+        seq: 41,
+        board_ms: Some(52_310.0),
+        embedded_power_w: Some(2.58),
+        power_setpoint_w: Some(2.6),
+        flow_slm: Some(3.0),
+        duty_pct: Some(100.0),
+        frequency_khz: Some(20.0),
+        applied_voltage: Some(5.2),
+        intensity_1: 260,
+        intensity_2: 234,
+        embedded_voltage: Some(1.61),
+        embedded_current: Some(1.61),
+        // The board printed `nan`.
+        embedded_temperature_c: None,
+    };
+    let json = record.to_json();
+    assert!(
+        json.contains("\"embedded_power_w\":2.58")
+            && json.contains("\"embedded_temperature_c\":null"),
+        "{json}"
+    );
+    assert_eq!(BoardTelemetry::from_json(json.as_bytes()).unwrap(), record);
+    assert_eq!(
+        topic_key(&JetId::new("lab-3").unwrap(), Topic::Board),
+        "appj/lab-3/board"
+    );
+    let version = format!("\"version\":{BOARD_SCHEMA_VERSION}");
+    let err =
+        BoardTelemetry::from_json(json.replace(&version, "\"version\":2").as_bytes()).unwrap_err();
+    assert!(err.contains("version 2"), "{err}");
+    for bad in [
+        json.replace("\"seq\"", "\"extra\":1,\"seq\""),
+        json.replace("\"intensity_2\":234,", ""),
+        json.replace("\"lab-3\"", "\"a/b\""),
+        json.replace("2.58", "NaN"),
+        "{not json".to_owned(),
+    ] {
+        assert!(BoardTelemetry::from_json(bad.as_bytes()).is_err(), "{bad}");
+    }
+}

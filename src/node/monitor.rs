@@ -10,7 +10,9 @@
 
 use crate::plant::SAMPLE_TIME_S;
 use crate::signals::OutputSet;
-use appj_msgs::{decode, topic_key, ControllerStats, JetId, Measurement, RunId, Setpoint, Topic};
+use appj_msgs::{
+    decode, topic_key, BoardTelemetry, ControllerStats, JetId, Measurement, RunId, Setpoint, Topic,
+};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::future::Future;
@@ -26,6 +28,8 @@ pub struct MonitorCounts {
     pub setpoints: u64,
     /// Statistics records received.
     pub stats: u64,
+    /// Board records received (a lab board's bridge, `appj/{jet}/board`).
+    pub board: u64,
     /// Payloads that did not decode.
     pub malformed: u64,
     /// Measurements that carried no Tg (a Ts-only jet).
@@ -86,7 +90,7 @@ pub const HEADER: &str =
 
 /// The header of the CSV recording; `appj plot` reads these columns by name.
 pub const CSV_HEADER: &str =
-    "run_id,seq,t_s,t_wall_s,ts_c,tg_c,distance_mm,power_w,flow_slm,ts_ref_c,step_ms,solve_ms,iterations,fallbacks,deadline_misses,status";
+    "run_id,seq,t_s,t_wall_s,ts_c,tg_c,distance_mm,power_w,flow_slm,ts_ref_c,step_ms,solve_ms,iterations,fallbacks,deadline_misses,status,embedded_power_w,intensity_1,intensity_2";
 
 /// One control step as the monitor saw it: a measurement, and what answered it if anything did.
 #[derive(Debug, Clone, PartialEq)]
@@ -102,6 +106,8 @@ pub struct StepRow {
     pub setpoint: Option<Setpoint>,
     /// The controller's statistics record of the step.
     pub stats: Option<ControllerStats>,
+    /// What a lab board reported with the measurement (`plant-node serial` only).
+    pub board: Option<BoardTelemetry>,
 }
 
 impl StepRow {
@@ -134,14 +140,16 @@ impl StepRow {
     }
 
     /// The row as a CSV record (see [`CSV_HEADER`]); what did not arrive is left empty, and so
-    /// is `tg_c` for a jet that does not measure Tg.
+    /// is `tg_c` for a jet that does not measure Tg and the board's columns (embedded power,
+    /// W; the two intensities, ADC counts) for a jet without a lab board.
     pub fn csv_line(&self) -> String {
         let m = &self.measurement;
         let sp = self.setpoint.as_ref();
         let st = self.stats.as_ref();
+        let board = self.board.as_ref();
         let opt = |v: Option<String>| v.unwrap_or_default();
         format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             m.run_id,
             m.seq,
             self.t_s,
@@ -158,6 +166,11 @@ impl StepRow {
             opt(st.map(|s| s.fallbacks.to_string())),
             opt(st.map(|s| s.deadline_misses.to_string())),
             opt(st.map(|s| s.status.to_string())),
+            opt(board
+                .and_then(|b| b.embedded_power_w)
+                .map(|p| p.to_string())),
+            opt(board.map(|b| b.intensity_1.to_string())),
+            opt(board.map(|b| b.intensity_2.to_string())),
         )
     }
 }
@@ -221,6 +234,7 @@ impl StepJoiner {
             measurement: m,
             setpoint,
             stats,
+            board: None,
         };
         self.pending.insert(seq, row);
         out.extend(self.take_if_complete(seq));
@@ -354,19 +368,34 @@ pub async fn run_monitor(
         .declare_subscriber(topic_key(jet, Topic::Stats))
         .await
         .map_err(zerr)?;
+    let boards = session
+        .declare_subscriber(topic_key(jet, Topic::Board))
+        .await
+        .map_err(zerr)?;
     let measurements = session
         .declare_subscriber(topic_key(jet, Topic::Measurement))
         .await
         .map_err(zerr)?;
     let mut counts = MonitorCounts::default();
+    // The board's records in order of arrival, until their row is written; the oldest go
+    // first when more wait than a few periods' worth (their measurements never came).
+    let mut board_records: std::collections::VecDeque<BoardTelemetry> = Default::default();
     let mut seen = OutputsSeen::default();
     let mut joiner = StepJoiner::default();
     let mut measured = 0u64;
-    let write = |rows: Vec<StepRow>, counts: &mut MonitorCounts, sinks: &mut MonitorSinks| {
-        for row in rows {
+    let write = |rows: Vec<StepRow>,
+                 counts: &mut MonitorCounts,
+                 sinks: &mut MonitorSinks,
+                 boards: &mut std::collections::VecDeque<BoardTelemetry>| {
+        for mut row in rows {
             if count.is_some_and(|n| counts.rows >= n) {
                 break;
             }
+            let m = &row.measurement;
+            row.board = boards
+                .iter()
+                .position(|b| (b.run_id, b.seq) == (m.run_id, m.seq))
+                .and_then(|i| boards.remove(i));
             sinks.row(&row)?;
             counts.rows += 1;
         }
@@ -390,14 +419,24 @@ pub async fn run_monitor(
                 let decoded = decode::<Setpoint>(&sample.payload().to_bytes());
                 if let Some(s) = counts.decoded(decoded, "setpoint") {
                     counts.setpoints += 1;
-                    write(joiner.setpoint(s), &mut counts, &mut sinks)?;
+                    write(joiner.setpoint(s), &mut counts, &mut sinks, &mut board_records)?;
                 }
             }
             Ok(sample) = stats.recv_async() => {
                 let decoded = ControllerStats::from_json(&sample.payload().to_bytes());
                 if let Some(s) = counts.decoded(decoded, "statistics record") {
                     counts.stats += 1;
-                    write(joiner.stats(s), &mut counts, &mut sinks)?;
+                    write(joiner.stats(s), &mut counts, &mut sinks, &mut board_records)?;
+                }
+            }
+            Ok(sample) = boards.recv_async() => {
+                let decoded = BoardTelemetry::from_json(&sample.payload().to_bytes());
+                if let Some(b) = counts.decoded(decoded, "board record") {
+                    counts.board += 1;
+                    if board_records.len() == EARLY_ANSWERS_KEPT {
+                        board_records.pop_front();
+                    }
+                    board_records.push_back(b);
                 }
             }
             Ok(sample) = measurements.recv_async() => {
@@ -416,7 +455,7 @@ pub async fn run_monitor(
                         }
                         counts.mixed_outputs += 1;
                     }
-                    write(joiner.measurement(m), &mut counts, &mut sinks)?;
+                    write(joiner.measurement(m), &mut counts, &mut sinks, &mut board_records)?;
                     if count.is_some_and(|n| measured >= n) {
                         grace_end = Some(tokio::time::Instant::now() + LAST_ROW_GRACE);
                     }
@@ -424,7 +463,7 @@ pub async fn run_monitor(
             }
         }
     }
-    write(joiner.drain(), &mut counts, &mut sinks)?;
+    write(joiner.drain(), &mut counts, &mut sinks, &mut board_records)?;
     Ok(counts)
 }
 
@@ -571,9 +610,34 @@ mod tests {
             );
         }
         assert!(
-            full.csv_line().ends_with(",39,1.5,1.2,3,0,0,converged"),
+            full.csv_line().ends_with(",39,1.5,1.2,3,0,0,converged,,,"),
             "{}",
             full.csv_line()
+        );
+        // A lab board's record fills the last three columns.
+        let mut boarded = full.clone();
+        boarded.board = Some(BoardTelemetry {
+            version: appj_msgs::BOARD_SCHEMA_VERSION,
+            jet: "j".into(),
+            run_id: RUN,
+            seq: 0,
+            board_ms: Some(10.0),
+            embedded_power_w: Some(2.58),
+            power_setpoint_w: Some(2.6),
+            flow_slm: Some(2.0),
+            duty_pct: Some(100.0),
+            frequency_khz: Some(20.0),
+            applied_voltage: Some(5.2),
+            intensity_1: 260,
+            intensity_2: 234,
+            embedded_voltage: None,
+            embedded_current: None,
+            embedded_temperature_c: None,
+        });
+        assert!(
+            boarded.csv_line().ends_with(",converged,2.58,260,234"),
+            "{}",
+            boarded.csv_line()
         );
         assert!(full.table_line().contains("39.00") && full.table_line().contains("converged"));
         assert!(
@@ -691,6 +755,7 @@ mod ts_only_tests {
                 flow_slm: 2.0,
             }),
             stats: None,
+            board: None,
             measurement: m,
         }
     }
@@ -776,12 +841,12 @@ mod summary_tests {
         let path = std::env::temp_dir().join(format!("appj-summary-{}.csv", std::process::id()));
         let body = [
             CSV_HEADER,
-            "9,0,0,0,30,50,4,3,3,38,1,0,0,0,0,waiting",
-            "9,1,0.5,0.5,37,50,4,3,3,38,2,1,3,0,0,converged",
-            "9,2,1,1,38.5,50,4,3,3,40,3,2,3,0,0,converged",
-            "9,3,1.5,1.5,39,50,4,3,3,40,3,2,3,0,0,converged",
+            "9,0,0,0,30,50,4,3,3,38,1,0,0,0,0,waiting,,,",
+            "9,1,0.5,0.5,37,50,4,3,3,38,2,1,3,0,0,converged,,,",
+            "9,2,1,1,38.5,50,4,3,3,40,3,2,3,0,0,converged,,,",
+            "9,3,1.5,1.5,39,50,4,3,3,40,3,2,3,0,0,converged,2.58,260,234",
             // A restarted plant: its sample 4 does not follow the old run's step 3.
-            "10,4,2,2,20,50,4,,,,,,,,,",
+            "10,4,2,2,20,50,4,,,,,,,,,,,,",
         ]
         .join("\n");
         std::fs::write(&path, body).unwrap();

@@ -475,7 +475,7 @@ pub async fn run_feed(
             Topic::Measurement => dashboard.on_measurement(&jet, &payload),
             Topic::Setpoint => dashboard.on_setpoint(&jet, &payload),
             Topic::Stats => dashboard.on_stats(&jet, &payload),
-            Topic::Reference => {}
+            Topic::Reference | Topic::Board => {}
         }
     }
     Ok(())

@@ -21,8 +21,9 @@
 //!   clean stop (Ctrl-C, SIGTERM) leaves the jet at its minimum power before the port closes.
 //! - Bad telemetry lines (CRC, layout) and the Ts source's problems are counted, logged, and
 //!   never published; the counters are logged at the stop. What the telemetry carries that a
-//!   measurement does not (embedded power, intensities, the board's own setpoints) is logged
-//!   at debug level with each published measurement.
+//!   measurement does not (embedded power, intensities, the board's own setpoints) goes out
+//!   with each published measurement as a JSON record on `appj/{jet}/board`
+//!   ([`appj_msgs::BoardTelemetry`], same run and sequence number), which the monitor records.
 //! - A port that fails, or gives no valid line for [`SerialBridgeSettings::reopen_after`] (the
 //!   board was reset or unplugged), is opened again until it gives a valid line; then the
 //!   newest input is sent again, since a restarted board is back at its defaults (no power, no
@@ -314,6 +315,10 @@ pub async fn run_serial_bridge(
         token,
     } = crate::node::plant::PlantSide::declare(session, &jet).await?;
     let run_id = crate::node::new_run_id();
+    let board = session
+        .declare_publisher(appj_msgs::topic_key(&jet, appj_msgs::Topic::Board))
+        .await
+        .map_err(zerr)?;
     tracing::info!(%jet, run_id, %device, baud = settings.serial.baud, jet_spec = %settings.jet_spec.describe(), "serial bridge running");
 
     let (to_board, board_rx) = mpsc::channel::<(InputLine, Instant)>();
@@ -385,19 +390,9 @@ pub async fn run_serial_bridge(
                     core.published(seq);
                     counters.measurements += 1;
                     if let Some(r) = &latest {
-                        let t = &r.telemetry;
-                        tracing::debug!(
-                            seq, ts_c = m.ts_c, distance_mm = m.distance_mm,
-                            embedded_power_w = t.embedded_power_w,
-                            power_setpoint_w = t.power_setpoint_w,
-                            flow_slm = t.flow_slm,
-                            intensity_1 = t.intensity_1, intensity_2 = t.intensity_2,
-                            embedded_voltage = t.embedded_voltage,
-                            embedded_current = t.embedded_current,
-                            embedded_temperature_c = t.embedded_temperature_c,
-                            applied_voltage = t.applied_voltage,
-                            "measurement"
-                        );
+                        let record = board_record(&r.telemetry, &jet, run_id, seq);
+                        tracing::debug!(record = %record.to_json(), "measurement {seq}: the board");
+                        board.put(record.to_json()).await.map_err(zerr)?;
                     }
                 }
                 sample = setpoints.recv_async() => {
@@ -449,6 +444,34 @@ pub async fn run_serial_bridge(
     tracing::info!(?counters, "serial bridge stopped");
     ended?;
     Ok(counters)
+}
+
+/// What the board reported with the measurement `seq`, for `appj/{jet}/board`.
+fn board_record(
+    t: &super::protocol::Telemetry,
+    jet: &JetId,
+    run_id: appj_msgs::RunId,
+    seq: u64,
+) -> appj_msgs::BoardTelemetry {
+    let finite = |x: f64| x.is_finite().then_some(x);
+    appj_msgs::BoardTelemetry {
+        version: appj_msgs::BOARD_SCHEMA_VERSION,
+        jet: jet.to_string(),
+        run_id,
+        seq,
+        board_ms: finite(t.millis),
+        embedded_power_w: finite(t.embedded_power_w),
+        power_setpoint_w: finite(t.power_setpoint_w),
+        flow_slm: finite(t.flow_slm),
+        duty_pct: finite(t.duty_pct),
+        frequency_khz: finite(t.frequency_khz),
+        applied_voltage: finite(t.applied_voltage),
+        intensity_1: t.intensity_1,
+        intensity_2: t.intensity_2,
+        embedded_voltage: finite(t.embedded_voltage),
+        embedded_current: finite(t.embedded_current),
+        embedded_temperature_c: finite(t.embedded_temperature_c),
+    }
 }
 
 /// The measurement `seq` from `reading` at `now`, or `None` when its telemetry is older than
