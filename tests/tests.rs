@@ -17,5 +17,6 @@ mod plant_node;
 mod real_jet;
 mod router;
 mod serial;
+mod sqp_optimum;
 mod standby;
 mod support;
