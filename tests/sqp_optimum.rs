@@ -53,7 +53,6 @@ fn first_request(c: &dyn Controller) -> StepRequest {
     }
 }
 
-
 /// The shipped configuration with the disturbance estimate off, and the same with tolerances
 /// far tighter than any control step needs (the reference optimum).
 fn configs() -> (ControlConfig, ControlConfig) {
@@ -106,7 +105,9 @@ fn the_first_tracking_step_is_the_optimum_of_its_problem() {
     let mut y = vec![0.0; ny * 10];
     let mut tg1 = |x: &[f64]| {
         p.predict(&x[..nu], &mut y, None);
-        y[1] + (0..x.len() - nu).map(|k| e[(1, k)] * x[nu + k]).sum::<f64>()
+        y[1] + (0..x.len() - nu)
+            .map(|k| e[(1, k)] * x[nu + k])
+            .sum::<f64>()
     };
     let x = [u, w].concat();
     assert!((tg1(&x) - tg_max).abs() < 1e-6, "Tg(1) = {}", tg1(&x));
@@ -120,7 +121,10 @@ fn the_first_tracking_step_is_the_optimum_of_its_problem() {
         let mut smooth = |x: &[f64]| {
             let tg = tg1(x);
             let s = (tg - tg_max).max(0.0);
-            (ctl.cost_of(&req, &x[..nu], &x[nu..]) - sq * s * s - sl * s, tg)
+            (
+                ctl.cost_of(&req, &x[..nu], &x[nu..]) - sq * s * s - sl * s,
+                tg,
+            )
         };
         let ((jp, tp), (jm, tm)) = (smooth(&xp), smooth(&xm));
         smooth_gradient[k] = (jp - jm) / (2.0 * h);
@@ -168,14 +172,18 @@ fn every_converged_tracking_step_is_at_its_optimum() {
     let mut short = Vec::new();
     for k in 0..steps {
         let t = k as f64 * SAMPLE_TIME_S;
-        req.objective
-            .set_tracking((1..=ctl.horizon()).map(|i| reference_ts.at(t + i as f64 * SAMPLE_TIME_S)));
+        req.objective.set_tracking(
+            (1..=ctl.horizon()).map(|i| reference_ts.at(t + i as f64 * SAMPLE_TIME_S)),
+        );
         let d = distance.at(t);
         req.distance_mm = d;
         req.continues = k > 0;
         let out = ctl.step(&req).unwrap();
         reference.step(&req).unwrap();
-        let (cost, optimum) = (cost_of_plan(&mut ctl, &req), cost_of_plan(&mut reference, &req));
+        let (cost, optimum) = (
+            cost_of_plan(&mut ctl, &req),
+            cost_of_plan(&mut reference, &req),
+        );
         let (a, b) = (ctl.plan().unwrap(), reference.plan().unwrap());
         let first_gap = (a[0] - b[0]).abs().max((a[1] - b[1]).abs());
         if out.status == appj::control::StepStatus::Converged
@@ -184,8 +192,12 @@ fn every_converged_tracking_step_is_at_its_optimum() {
             short.push((k, out.iterations, cost, optimum, first_gap));
         }
         let y = plant.advance(out.input, d, SAMPLE_TIME_S).unwrap();
-        req.past.push_plant_keeping(ctl.t_ini(), ctl.outputs(), out.input, y, d);
+        req.past
+            .push_plant_keeping(ctl.t_ini(), ctl.outputs(), out.input, y, d);
         req.last_input = out.input;
     }
-    assert!(short.is_empty(), "converged short of the optimum (step, iterations, cost, optimum, |Δu(0)|): {short:?}");
+    assert!(
+        short.is_empty(),
+        "converged short of the optimum (step, iterations, cost, optimum, |Δu(0)|): {short:?}"
+    );
 }

@@ -132,16 +132,16 @@ pub struct SqpSettings {
     pub max_iterations: u32,
     /// Time cap of one control step, ms.
     pub max_time_ms: f64,
-    /// Converged when the estimated distance of the inputs from the solution, max |u − u*| in
-    /// W or slm, is below this; the estimate is the last step scaled by the contraction of the
-    /// last two steps, θ/(1 − θ) (see the SQP). The plant's steady-state gains are about
-    /// 4 °C/W and −3 °C/slm, so 10⁻³ moves Ts by a few 10⁻³ °C, 50 times less than the
-    /// measurement noise (σ = 0.2 °C).
+    /// Converged when the iterate is stationary: the full step of the QP at the iterate, max
+    /// |Δu| in W or slm, is below this. A Gauss–Newton QP's step vanishes exactly at a KKT
+    /// point of the nonlinear problem, so this is its first-order residual in the units of the
+    /// inputs, whatever fraction of the step the line search then takes (a short accepted step
+    /// or a small fall of the cost is no test: where the line search halves or Gauss–Newton
+    /// contracts slowly, both are small far from the solution). The plant's steady-state gains
+    /// are about 4 °C/W and −3 °C/slm, so 10⁻³ moves Ts by a few 10⁻³ °C, 50 times less than
+    /// the measurement noise (σ = 0.2 °C). The test costs the QP at the final iterate
+    /// (`docs/results.md`, "Convergence test").
     pub tol_step: f64,
-    /// … or when a step shorter than `tol_step` lowered the cost by less than this, relative
-    /// (a stall at the QP's accuracy). Not a test on its own: where Gauss–Newton contracts
-    /// slowly the cost stops falling long before the inputs stop moving.
-    pub tol_cost: f64,
     /// When the full step raises the true cost, solve the QP once more with the prediction's
     /// curvature over that step added (a second-order correction) before shortening it. Off,
     /// the iterations approach an active soft output bound at half the distance each; on, the
@@ -168,7 +168,6 @@ impl Default for SqpSettings {
             max_iterations: 20,
             max_time_ms: 100.0,
             tol_step: 1e-3,
-            tol_cost: 1e-6,
             second_order_correction: false,
             extrapolate: true,
             real_time_iteration: false,
@@ -285,7 +284,6 @@ impl ControlConfig {
             ("deepc.lambda_sigma", self.deepc.lambda_sigma),
             ("sqp.max_time_ms", self.sqp.max_time_ms),
             ("sqp.tol_step", self.sqp.tol_step),
-            ("sqp.tol_cost", self.sqp.tol_cost),
             ("disturbance.error_backoff", self.disturbance.error_backoff),
         ];
         for (name, x) in nonneg {

@@ -158,7 +158,6 @@ fn config(n: usize) -> ControlConfig {
     c.horizons.n = n;
     c.horizons.n_dose = n;
     c.sqp.tol_step = 1e-9;
-    c.sqp.tol_cost = 1e-13;
     c.sqp.max_iterations = 100;
     c.sqp.max_time_ms = 10_000.0;
     c
@@ -930,4 +929,41 @@ fn the_real_time_iteration_solves_one_qp_per_step_after_a_converged_first() {
         out.status == StepStatus::Converged && out.iterations > 1,
         "{out:?}"
     );
+}
+
+/// Where every full step overshoots a soft output bound and the line search halves it (the
+/// convex drive against the Ts bound, as in the second-order correction's test), a short
+/// accepted step or a small fall of the cost says nothing about the distance left: the step
+/// converges only once the QP's full step at the iterate, its KKT residual in W or slm, is
+/// below `tol_step`, and then stands within that of the KKT point a tolerance of 10⁻⁹ reaches.
+#[test]
+fn a_halved_step_converges_only_at_the_kkt_point() {
+    let n = 5;
+    let req = request(n, |i| if i < 3 { 36.0 } else { 45.0 });
+    let toy = Toy {
+        convex: true,
+        ..Toy::new(n, false)
+    };
+    let solve = |tol_step: f64| {
+        let mut c = config(n);
+        c.sqp.tol_step = tol_step;
+        c.sqp.extrapolate = false;
+        let mut ctl = SqpController::new("toy", toy.clone(), &c, ObjectiveKind::Tracking).unwrap();
+        let out = ctl.step(&req).unwrap();
+        assert_eq!(out.status, StepStatus::Converged, "{tol_step}: {out:?}");
+        (out.iterations, ctl.plan().unwrap().to_vec())
+    };
+    let (exact_iterations, exact) = solve(1e-9);
+    for tol in [1e-2, 1e-3] {
+        let (iterations, plan) = solve(tol);
+        let gap = largest_gap(&plan, &exact);
+        assert!(
+            gap < tol,
+            "tol_step {tol}: {gap} W or slm from the KKT point after {iterations} iterations"
+        );
+        assert!(
+            iterations < exact_iterations,
+            "{iterations} {exact_iterations}"
+        );
+    }
 }

@@ -84,6 +84,10 @@ fn dominant_contraction(step: &[f64], previous: &[f64]) -> Option<f64> {
 /// Weight of the newest sample in the mean square of the one-step error (a memory of about
 /// ten samples, the length of a transient after a step of the distance or the reference).
 const INNOVATION_RATE: f64 = 0.1;
+/// The length of a QP step, W or slm, below which a step that does not lower the true cost is
+/// taken for the QP's own accuracy (Clarabel's tolerances, about 10⁻⁸ on the scaled problem, less where an exact penalty is active):
+/// a tolerance below it (the tests' 10⁻⁹) ends at this floor, converged.
+const QP_STEP_FLOOR: f64 = 1e-5;
 /// Where the SQP stands between its iterations.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Progress {
@@ -92,22 +96,11 @@ pub(super) struct Progress {
     /// The true cost at the iterate (not computed, NaN, by a step of one QP, which has no line
     /// search to compare it with).
     cost: f64,
-    /// The length of the last step that the line search did not shorten (max norm over the
-    /// inputs), for the convergence test; `None` before one and after an extrapolation.
-    previous_step: Option<f64>,
-    /// The largest |θ| an extrapolation of this step was made on (0 before any).
-    slowest_jump: f64,
+    /// Whether the last step was a full QP step (not shortened by the line search, not an
+    /// extrapolation): the first of the pair the extrapolation reads a contraction from.
+    previous_full: bool,
     /// Extrapolations kept.
     extrapolations: u32,
-}
-
-/// What moving to the line search's point told.
-struct Moved {
-    /// The iterate is within `tol_step` of the solution, or stalled at the QP's accuracy.
-    converged: bool,
-    /// This step and the one before it were full steps, one after the other: the pair the
-    /// extrapolation reads a contraction from.
-    two_full_steps: bool,
 }
 
 /// The phases of [`Controller::step`] for the SQP, in the order the step runs them.
@@ -216,8 +209,7 @@ impl<P: Predictor> SqpController<P> {
         let mut progress = Progress {
             iterations: 0,
             cost: f64::NAN,
-            previous_step: None,
-            slowest_jump: 0.0,
+            previous_full: false,
             extrapolations: 0,
         };
         if single_qp || one_qp {
@@ -265,38 +257,56 @@ impl<P: Predictor> SqpController<P> {
                     return Ok((status, progress));
                 }
             };
+            // The stationarity of the iterate: the full QP step from it. A Gauss–Newton QP's
+            // step vanishes exactly where the iterate satisfies the first-order conditions of
+            // the nonlinear problem (its Hessian model is positive definite), so its length,
+            // W or slm, is the KKT residual in the units of the inputs.
+            let qp_step = self
+                .u
+                .iter()
+                .zip(&self.qp_u)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            let stationary = qp_step < sqp.tol_step;
             let (alpha, accepted) =
                 self.line_search(request, u_last, progress.cost, deadline, &sqp);
             tracing::trace!(
                 controller = self.name,
                 it = progress.iterations,
                 qp_iterations,
+                qp_step,
                 alpha,
                 cost = progress.cost,
                 new_cost = accepted.unwrap_or(f64::NAN),
                 "SQP iteration"
             );
             let Some(new_cost) = accepted else {
-                // No descent along the QP step: the iterate is stationary to the model's
-                // accuracy.
+                // No descent along the QP step: stationary if the step is below the tolerance
+                // or at the QP's own accuracy (`QP_STEP_FLOOR`); otherwise the linearisation misleads the search and
+                // the iterate, the best point found, is kept without a claim of convergence.
                 Scorer::new(&self.model, request, u_last).outputs(
                     &mut self.predictor,
                     &self.u,
                     &self.w,
                     &mut self.y_trial,
                 );
-                return Ok((StepStatus::Converged, progress));
+                let status = if stationary || qp_step < QP_STEP_FLOOR {
+                    StepStatus::Converged
+                } else {
+                    StepStatus::MaxIterations
+                };
+                return Ok((status, progress));
             };
-            let moved = self.take_step(&mut progress, alpha == 1.0, new_cost, &sqp);
-            if moved.converged {
+            let two_full_steps = self.take_step(&mut progress, alpha == 1.0, new_cost);
+            if stationary {
                 return Ok((StepStatus::Converged, progress));
             }
             let jumped = sqp.extrapolate
-                && moved.two_full_steps
+                && two_full_steps
                 && self.extrapolate(&mut progress, request, u_last);
             if jumped {
                 // The jump breaks the sequence the contraction is read from.
-                progress.previous_step = None;
+                progress.previous_full = false;
             } else {
                 self.du_previous.copy_from_slice(&self.du);
             }
@@ -428,24 +438,9 @@ impl<P: Predictor> SqpController<P> {
     }
 
     /// Moves the iterate to the line search's point (a full step if `full`, at true cost
-    /// `new_cost`) and tests convergence: the distance from the solution, estimated from the
-    /// contraction θ = ‖Δ_k‖/‖Δ_{k−1}‖ of the last two full steps, below `tol_step` (if the
-    /// error keeps shrinking by θ per iteration it is at most ‖Δ_k‖ θ/(1 − θ)), or a step below
-    /// `tol_step` that no longer lowers the cost (a stall at the QP's accuracy).
-    fn take_step(
-        &mut self,
-        progress: &mut Progress,
-        full: bool,
-        new_cost: f64,
-        sqp: &SqpSettings,
-    ) -> Moved {
-        let step = self
-            .u
-            .iter()
-            .zip(&self.u_trial)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f64::max);
-        let decrease = (progress.cost - new_cost) / progress.cost.abs().max(1e-12);
+    /// `new_cost`). Returns whether this step and the one before it were full steps, one after
+    /// the other: the pair the extrapolation reads a contraction from.
+    fn take_step(&mut self, progress: &mut Progress, full: bool, new_cost: f64) -> bool {
         for k in 0..self.u.len() {
             self.du[k] = self.u_trial[k] - self.u[k];
         }
@@ -455,31 +450,10 @@ impl<P: Predictor> SqpController<P> {
         self.u.copy_from_slice(&self.u_trial);
         self.w.copy_from_slice(&self.w_trial);
         progress.cost = new_cost;
-        // After the first full step there is no θ yet and the step itself is used (the
-        // estimate for θ = ½); a step the line search shortened says nothing about the
-        // distance left.
-        let remaining = match progress.previous_step {
-            _ if !full => f64::INFINITY,
-            Some(p) if step < p => {
-                // After an extrapolation the first ratios mislead (the jump removed the
-                // slow mode, not the error in it that the next steps show): the
-                // contraction that called for the jump stays a lower bound.
-                let theta = (step / p).max(progress.slowest_jump);
-                step * theta / (1.0 - theta)
-            }
-            Some(_) => f64::INFINITY,
-            // After an extrapolation the error need not shrink like the step did: the
-            // next two full steps must measure the contraction again.
-            None if progress.slowest_jump > 0.0 => f64::INFINITY,
-            None => step,
-        };
-        // `du_previous` holds that step while this is `Some` (the extrapolation's test).
-        let previous_full = progress.previous_step.is_some();
-        progress.previous_step = full.then_some(step);
-        Moved {
-            converged: remaining < sqp.tol_step || (step < sqp.tol_step && decrease < sqp.tol_cost),
-            two_full_steps: full && previous_full,
-        }
+        // `du_previous` holds that step while this is set (the extrapolation's test).
+        let previous_full = progress.previous_full;
+        progress.previous_full = full;
+        full && previous_full
     }
 
     /// Gauss–Newton contracts linearly where the tracking errors are large (at reference
@@ -519,7 +493,6 @@ impl<P: Predictor> SqpController<P> {
         self.w.copy_from_slice(&self.w_trial);
         self.y_trial.copy_from_slice(&self.y_jump);
         progress.cost = trial;
-        progress.slowest_jump = progress.slowest_jump.max(theta.abs());
         progress.extrapolations += 1;
         true
     }
