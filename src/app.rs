@@ -92,6 +92,11 @@ enum Command {
     },
     /// Run an experiment of the paper in lock-step simulation and write its results.
     Experiment(ExperimentArgs),
+    /// The best any controller could do on a scenario's runs (the plant known exactly, the
+    /// reference in advance, every bound kept: an optimal control problem over the whole run,
+    /// `src/experiment/oracle.rs`), beside each controller's RMSE and the gap (noise-free runs;
+    /// `tracking` and `distance-sweep`). The plant's jet file, if any, gives the bounds.
+    Oracle(ExperimentArgs),
     /// For several NPV-DeePC models, every experiment against the baselines: a table with one
     /// row per model and NPV-DeePC's rank in each column (markdown, and JSON with --json).
     Robustness(RobustnessArgs),
@@ -456,6 +461,14 @@ struct PlantArg {
 }
 
 impl PlantArg {
+    /// The jet's outputs and limits from the plant file's jet keys; the paper's jet without one.
+    fn jet(&self) -> Result<crate::jet::JetSpec> {
+        Ok(match &self.plant {
+            Some(path) => crate::jet::JetSpec::load(path)?,
+            None => crate::jet::JetSpec::paper(),
+        })
+    }
+
     fn model(&self) -> Result<crate::plant::PlantModel> {
         Ok(match &self.plant {
             Some(path) => crate::plant::PlantModel::load(path)?,
@@ -914,17 +927,48 @@ fn plot(a: PlotArgs) -> Result<()> {
     Ok(())
 }
 
-fn experiment(a: ExperimentArgs) -> Result<()> {
-    use crate::control::factory::ControllerKind;
+/// The configuration an experiment's controllers run with: `--config`, else
+/// `ROOT/configs/control.toml`, else the defaults.
+fn experiment_config(a: &ExperimentArgs) -> Result<crate::control::ControlConfig> {
     use crate::control::ControlConfig;
-    use crate::experiment::suite::run_specs;
-    let kinds = ControllerKind::parse_list(&a.controller).map_err(anyhow::Error::msg)?;
     let default_config = a.root.join("configs/control.toml");
-    let config = match &a.config {
+    Ok(match &a.config {
         Some(path) => ControlConfig::load(path)?,
         None if default_config.exists() => ControlConfig::load(&default_config)?,
         None => ControlConfig::default(),
-    };
+    })
+}
+
+/// The runs of an experiment: the scenario's, on `--plant` within its jet file's bounds
+/// (Table I for a plant file without `[limits]`), with `--reference` if given.
+fn experiment_specs(a: &ExperimentArgs, noise: bool) -> Result<Vec<crate::experiment::RunSpec>> {
+    let plant = a.plant.model()?;
+    let limits = a.plant.jet()?.limits;
+    anyhow::ensure!(
+        a.reference.is_none() || a.scenario != crate::experiment::ScenarioKind::Dose,
+        "--reference: the dose experiment tracks a dose, not a Ts reference"
+    );
+    if let Some(reference) = &a.reference {
+        reference
+            .check_within(limits.outputs.ts_c)
+            .map_err(|e| anyhow::anyhow!("--reference: {e}"))?;
+    }
+    let mut specs = crate::experiment::RunSpec::for_scenario(a.scenario, noise, 7);
+    for spec in &mut specs {
+        spec.plant = plant;
+        spec.limits = limits;
+        if let Some(reference) = &a.reference {
+            spec.reference = reference.clone();
+        }
+    }
+    Ok(specs)
+}
+
+fn experiment(a: ExperimentArgs) -> Result<()> {
+    use crate::control::factory::ControllerKind;
+    use crate::experiment::suite::run_specs;
+    let kinds = ControllerKind::parse_list(&a.controller).map_err(anyhow::Error::msg)?;
+    let config = experiment_config(&a)?;
     let scenario_name = serde_json::to_value(a.scenario)?
         .as_str()
         .unwrap_or("experiment")
@@ -932,30 +976,74 @@ fn experiment(a: ExperimentArgs) -> Result<()> {
     let sources = a.sources();
     let out = a
         .out
+        .clone()
         .unwrap_or_else(|| PathBuf::from(format!("runs/experiment-{scenario_name}")));
-    let plant = a.plant.model()?;
-    anyhow::ensure!(
-        a.reference.is_none() || a.scenario != crate::experiment::ScenarioKind::Dose,
-        "--reference: the dose experiment tracks a dose, not a Ts reference"
-    );
-    if let Some(reference) = &a.reference {
-        // The experiments run the paper's jet: its Ts bounds are Table I's.
-        let ts_bounds = crate::limits::JetLimits::paper().outputs.ts_c;
-        reference
-            .check_within(ts_bounds)
-            .map_err(|e| anyhow::anyhow!("--reference: {e}"))?;
-    }
-    let mut specs = crate::experiment::RunSpec::for_scenario(a.scenario, a.noise, 7);
-    for spec in &mut specs {
-        spec.plant = plant;
-        if let Some(reference) = &a.reference {
-            spec.reference = reference.clone();
-        }
-    }
+    let specs = experiment_specs(&a, a.noise)?;
     let (traces, metrics) = run_specs(&specs, &kinds, &config, &sources)?;
     crate::experiment::report::write_all(&out, &traces, &metrics)?;
     crate::outln!("{}", crate::experiment::report::markdown_table(&metrics))?;
     crate::note!("results, traces and figures in {}", out.display());
+    Ok(())
+}
+
+fn oracle(a: ExperimentArgs) -> Result<()> {
+    use crate::control::factory::ControllerKind;
+    use crate::experiment::oracle::{OracleProblem, OracleSettings};
+    use crate::experiment::suite::run_specs;
+    anyhow::ensure!(
+        a.scenario != crate::experiment::ScenarioKind::Dose,
+        "the oracle minimises a tracking cost: `tracking` or `distance-sweep`, not the dose"
+    );
+    let kinds = ControllerKind::parse_list(&a.controller).map_err(anyhow::Error::msg)?;
+    let config = experiment_config(&a)?;
+    let bound_tg = a.plant.jet()?.outputs.has(crate::signals::OutputSignal::Tg);
+    // The runs carry the jet's bounds: the controllers plan within them, as the oracle does.
+    let specs = experiment_specs(&a, false)?;
+    let (_, metrics) = run_specs(&specs, &kinds, &config, &a.sources())?;
+    let mut table = String::from(
+        "| run | oracle RMSE °C | worst violation °C | iterations | KKT decrease °C² | controller | RMSE °C | gap °C |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    let mut rows = Vec::new();
+    for spec in &specs {
+        crate::note!("oracle: {} …", spec.variant);
+        let started = std::time::Instant::now();
+        let problem = OracleProblem::for_run(spec, bound_tg);
+        let sol = problem.solve(&OracleSettings::default())?;
+        crate::note!(
+            "oracle: {} in {:.1} s",
+            spec.variant,
+            started.elapsed().as_secs_f64()
+        );
+        for m in metrics.iter().filter(|m| m.variant == spec.variant) {
+            table += &format!(
+                "| {} | {:.4} | {:.3} | {} | {:.1e} | {} | {:.4} | {:+.4} |\n",
+                spec.variant,
+                sol.rmse_c,
+                sol.worst_violation_c,
+                sol.iterations,
+                sol.kkt_decrease,
+                m.controller,
+                m.rmse_c,
+                m.rmse_c - sol.rmse_c
+            );
+        }
+        rows.push(serde_json::json!({
+            "run": spec.variant,
+            "oracle": sol,
+            "controllers": metrics
+                .iter()
+                .filter(|m| m.variant == spec.variant)
+                .map(|m| serde_json::json!({"controller": m.controller, "rmse_c": m.rmse_c}))
+                .collect::<Vec<_>>(),
+        }));
+    }
+    crate::out!("{table}")?;
+    if let Some(out) = &a.out {
+        std::fs::create_dir_all(out)?;
+        let path = out.join("oracle.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&rows)?)?;
+        crate::note!("oracle's inputs and outputs in {}", path.display());
+    }
     Ok(())
 }
 
@@ -1376,6 +1464,7 @@ fn run(cli: Cli) -> Result<()> {
             crate::outln!("{}", serde_json::to_string_pretty(&summary)?)?;
         }
         Command::Experiment(a) => experiment(a)?,
+        Command::Oracle(a) => oracle(a)?,
         Command::Identify(a) => identify(a)?,
         Command::Robustness(a) => robustness(a)?,
         Command::SoakReport {

@@ -17,6 +17,7 @@ mod plant_node;
 mod real_jet;
 mod router;
 mod serial;
+mod serial_bridge;
 mod sqp_optimum;
 mod standby;
 mod support;
