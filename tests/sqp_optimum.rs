@@ -89,25 +89,39 @@ fn the_first_tracking_step_is_the_optimum_of_its_problem() {
     let mut reference = npv(&tight);
     reference.step(&req).unwrap();
     let optimum = cost_of_plan(&mut reference, &req);
+    let residual = ctl.kkt_residual();
+    eprintln!(
+        "first step: {} iterations, cost {cost:.6}, optimum {optimum:.6}, relative gap {:.2e}, \
+         KKT residual {residual:.2e} W or slm",
+        out.iterations,
+        (cost - optimum) / optimum
+    );
     assert!(
         (cost - optimum).abs() <= 1e-6 * optimum,
         "{cost} against {optimum}"
     );
+    assert!(residual < config.sqp.tol_step, "KKT residual {residual}");
     // The first-order conditions with the Tg bound of the first sample active.
     let (u, w) = (ctl.plan().unwrap().to_vec(), ctl.extra().to_vec());
     let nu = u.len();
     let models = appj::nn::ensemble::load_members(&root().join("models/npv-c3")).unwrap();
-    let mut p = EnsemblePredictor::new(&models, 5, 10, &config.neural).unwrap();
+    let (t_ini, n) = (config.horizons.t_ini, config.horizons.n);
+    let mut p = EnsemblePredictor::new(&models, t_ini, n, &config.neural).unwrap();
     p.set_context(&req.past, req.distance_mm).unwrap();
     let e = p.extra_map();
-    let ny = 2;
+    let ny = ctl.outputs().len();
+    let tg = ctl
+        .outputs()
+        .index_of(appj::signals::OutputSignal::Tg)
+        .expect("the shipped NPV-DeePC predicts Tg");
     let tg_max = config.limits.outputs.tg_c.max - config.weights.tg_backoff_c;
-    let mut y = vec![0.0; ny * 10];
+    let mut y = vec![0.0; ny * n];
     let mut tg1 = |x: &[f64]| {
         p.predict(&x[..nu], &mut y, None);
-        y[1] + (0..x.len() - nu)
-            .map(|k| e[(1, k)] * x[nu + k])
-            .sum::<f64>()
+        y[tg]
+            + (0..x.len() - nu)
+                .map(|k| e[(tg, k)] * x[nu + k])
+                .sum::<f64>()
     };
     let x = [u, w].concat();
     assert!((tg1(&x) - tg_max).abs() < 1e-6, "Tg(1) = {}", tg1(&x));
@@ -170,6 +184,8 @@ fn every_converged_tracking_step_is_at_its_optimum() {
     let steps = (scenario::TRACKING_DURATION_S / SAMPLE_TIME_S).round() as usize;
     let reference_ts = scenario::Reference::Tracking;
     let mut short = Vec::new();
+    // (step, relative gap to the optimum, KKT residual) of every converged step.
+    let mut converged = Vec::new();
     for k in 0..steps {
         let t = k as f64 * SAMPLE_TIME_S;
         req.objective.set_tracking(
@@ -186,18 +202,56 @@ fn every_converged_tracking_step_is_at_its_optimum() {
         );
         let (a, b) = (ctl.plan().unwrap(), reference.plan().unwrap());
         let first_gap = (a[0] - b[0]).abs().max((a[1] - b[1]).abs());
-        if out.status == appj::control::StepStatus::Converged
-            && (cost - optimum > 1e-6 * optimum.abs() || first_gap > 1e-4)
-        {
-            short.push((k, out.iterations, cost, optimum, first_gap));
+        let gap = (cost - optimum) / optimum.abs();
+        if out.status == appj::control::StepStatus::Converged {
+            converged.push((k, gap, ctl.kkt_residual()));
+            if gap > 1e-6 || first_gap > 1e-4 {
+                short.push((k, out.iterations, cost, optimum, first_gap));
+            }
         }
         let y = plant.advance(out.input, d, SAMPLE_TIME_S).unwrap();
         req.past
             .push_plant_keeping(ctl.t_ini(), ctl.outputs(), out.input, y, d);
         req.last_input = out.input;
     }
+    // What the run shows (`--nocapture`): the worst relative gap to the optimum and the
+    // largest KKT residual any converged step reported, and the first step's.
+    let worst_gap = converged
+        .iter()
+        .copied()
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap();
+    let worst_residual = converged
+        .iter()
+        .copied()
+        .max_by(|a, b| a.2.total_cmp(&b.2))
+        .unwrap();
+    let mut gaps: Vec<f64> = converged.iter().map(|c| c.1).collect();
+    gaps.sort_by(f64::total_cmp);
+    eprintln!(
+        "{} of {steps} steps converged; relative gap to the optimum: worst {:.2e} (step {}), \
+         median {:.2e}, first step {:.2e}; KKT residual (W or slm): largest {:.2e} (step {}), \
+         first step {:.2e}",
+        converged.len(),
+        worst_gap.1,
+        worst_gap.0,
+        gaps[gaps.len() / 2],
+        converged.first().map_or(f64::NAN, |c| c.1),
+        worst_residual.2,
+        worst_residual.0,
+        converged.first().map_or(f64::NAN, |c| c.2),
+    );
     assert!(
         short.is_empty(),
         "converged short of the optimum (step, iterations, cost, optimum, |Δu(0)|): {short:?}"
+    );
+    assert_eq!(converged.first().map(|c| c.0), Some(0), "the first step");
+    let above: Vec<_> = converged
+        .iter()
+        .filter(|c| !(c.2 < config.sqp.tol_step))
+        .collect();
+    assert!(
+        above.is_empty(),
+        "converged with a KKT residual not below tol_step (step, gap, residual): {above:?}"
     );
 }

@@ -97,6 +97,10 @@ pub struct SqpController<P: Predictor> {
     /// The outputs predicted for the last plan (`n_y·N`, °C), unless the last step fell back.
     predicted: Vec<f64>,
     has_prediction: bool,
+    /// The full QP step, max |Δu| in W or slm, at the last iterate the SQP tested: the KKT
+    /// residual of the nonlinear problem in the units of the inputs (NaN where the step solved
+    /// one QP or fell back).
+    kkt_residual: f64,
 }
 
 impl<P: Predictor> std::fmt::Debug for SqpController<P> {
@@ -196,6 +200,7 @@ impl<P: Predictor> SqpController<P> {
             planned: vec![0.0; NU * n],
             predicted: vec![0.0; ny * n],
             has_prediction: false,
+            kkt_residual: f64::NAN,
         })
     }
 
@@ -232,6 +237,15 @@ impl<P: Predictor> SqpController<P> {
     /// The extra variables of the last solution.
     pub fn extra(&self) -> &[f64] {
         &self.w
+    }
+
+    /// The stationarity the last step reported: the full QP step, max |Δu| in W or slm, at the
+    /// last iterate its SQP tested, which vanishes exactly at a KKT point of the nonlinear
+    /// problem (a converged step has it below `sqp.tol_step`, or below the QP's accuracy where
+    /// the line search found no descent). NaN after a step of one QP (a linear predictor's or
+    /// the real-time iteration's) or a fallback.
+    pub fn kkt_residual(&self) -> f64 {
+        self.kkt_residual
     }
 
     /// The full input plan of the last solution (`n_u·N`).
@@ -288,6 +302,7 @@ impl<P: Predictor> SqpController<P> {
     fn fallback(&mut self, request: &StepRequest, started: Instant) -> StepOutcome {
         self.fallbacks += 1;
         self.has_prediction = false;
+        self.kkt_residual = f64::NAN;
         let n = self.qp.horizon();
         match self.plan.as_mut() {
             Some(plan) => {

@@ -212,6 +212,7 @@ impl<P: Predictor> SqpController<P> {
             previous_full: false,
             extrapolations: 0,
         };
+        self.kkt_residual = f64::NAN;
         if single_qp || one_qp {
             // The QP's solution in full: for a linear predictor it is the exact one; in the
             // real-time iteration it is all this sample's step may do.
@@ -267,6 +268,7 @@ impl<P: Predictor> SqpController<P> {
                 .zip(&self.qp_u)
                 .map(|(a, b)| (a - b).abs())
                 .fold(0.0, f64::max);
+            self.kkt_residual = qp_step;
             let stationary = qp_step < sqp.tol_step;
             let (alpha, accepted) =
                 self.line_search(request, u_last, progress.cost, deadline, &sqp);
