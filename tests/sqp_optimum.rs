@@ -248,7 +248,7 @@ fn every_converged_tracking_step_is_at_its_optimum() {
     assert_eq!(converged.first().map(|c| c.0), Some(0), "the first step");
     let above: Vec<_> = converged
         .iter()
-        .filter(|c| !(c.2 < config.sqp.tol_step))
+        .filter(|c| c.2.is_nan() || c.2 >= config.sqp.tol_step)
         .collect();
     assert!(
         above.is_empty(),
