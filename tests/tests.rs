@@ -18,5 +18,6 @@ mod real_jet;
 mod router;
 mod serial;
 mod serial_bridge;
+mod sqp_optimum;
 mod standby;
 mod support;
