@@ -563,6 +563,13 @@ struct IdentifyArgs {
     /// the supervisor's bounds. Without it, the paper's jet: Ts and Tg, Table I.
     #[arg(long, value_name = "FILE")]
     jet_file: Option<PathBuf>,
+    /// A plant variant of this jet (its calibrated variant, such as
+    /// configs/plants/calibrated/mesbah-2020.toml): the supervisor predicts where Ts is heading
+    /// with it (its steady state of each input, raised by what the jet measures above it), as
+    /// a jet with modes of tens of seconds needs. Without it, the two-sample estimate made for
+    /// the paper's jet, which settles in 1–2 s.
+    #[arg(long, value_name = "FILE")]
+    supervisor_plant: Option<PathBuf>,
 }
 
 fn identify(a: IdentifyArgs) -> Result<()> {
@@ -587,6 +594,14 @@ fn identify(a: IdentifyArgs) -> Result<()> {
         },
         outputs: spec.outputs.clone(),
         limits: spec.limits,
+        supervisor_model: a
+            .supervisor_plant
+            .as_deref()
+            .map(|path| {
+                crate::plant::PlantModel::load(path)
+                    .with_context(|| format!("--supervisor-plant {}", path.display()))
+            })
+            .transpose()?,
     };
     anyhow::ensure!(a.samples > 0, "--samples must be at least 1");
     let wait = std::time::Duration::try_from_secs_f64(a.wait_for_plant)
@@ -602,6 +617,7 @@ fn identify(a: IdentifyArgs) -> Result<()> {
             "settings": settings,
             "started_unix_s": crate::node::unix_now_ns() / 1_000_000_000,
             "input_distribution": "gen-data's: uniform levels in the jet's input bounds (settings.limits) held for uniform holds, then the safety supervisor",
+            "supervisor_plant": a.supervisor_plant.as_ref().map(|p| p.display().to_string()),
         }),
     };
     crate::node::runtime()?.block_on(async {

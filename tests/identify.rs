@@ -550,3 +550,31 @@ async fn a_ts_only_jet_is_identified_trained_and_controlled_through_its_topics()
     plant_side.close().await.unwrap();
     client.close().await.unwrap();
 }
+
+/// A `--supervisor-plant` that is not a plant file is refused before anything is sent, naming
+/// the flag and the file.
+#[test]
+fn the_identify_command_refuses_a_bad_supervisor_plant() {
+    let dir = temp_dir("identify-supervisor-plant");
+    let out = dir.join("rec.jsonl");
+    let bad = dir.join("not-a-plant.toml");
+    std::fs::write(&bad, "Mw = \"heavy\"\n").unwrap();
+    for plant in [bad.clone(), dir.join("missing.toml")] {
+        let run = std::process::Command::new(env!("CARGO_BIN_EXE_appj"))
+            .args(["identify", "--samples", "10", "--wait-for-plant", "0.5"])
+            .arg("--supervisor-plant")
+            .arg(&plant)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&run.stderr);
+        assert!(!run.status.success(), "{err}");
+        assert!(
+            err.contains("--supervisor-plant") && err.contains(&*plant.to_string_lossy()),
+            "{err}"
+        );
+        assert!(!out.exists());
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -34,6 +34,11 @@ pub struct IdentifySettings {
     /// ranges and the supervisor's bounds.
     #[serde(default)]
     pub limits: JetLimits,
+    /// A plant model of the jet (its calibrated variant) for the supervisor to predict where
+    /// Ts is heading on a slow jet ([`Supervisor::with_model`]); `None`: the two-sample
+    /// estimate, made for the paper's jet, which settles within 1–2 s.
+    #[serde(skip)]
+    pub supervisor_model: Option<crate::plant::PlantModel>,
 }
 
 mod jet_text {
@@ -58,6 +63,7 @@ impl Default for IdentifySettings {
             supervisor: SupervisorSettings::default(),
             outputs: OutputSet::ts_tg(),
             limits: JetLimits::paper(),
+            supervisor_model: None,
         }
     }
 }
@@ -130,6 +136,10 @@ impl IdentifyCore {
     /// A run with `settings`; the jet is assumed to be at `initial` until the first answer.
     pub fn new(settings: IdentifySettings, initial: Inputs) -> Result<Self, String> {
         let supervisor = Supervisor::new(settings.supervisor, settings.limits)?;
+        let supervisor = match settings.supervisor_model {
+            Some(model) => supervisor.with_model(model),
+            None => supervisor,
+        };
         let (lo, hi) = settings.input_hold;
         if lo == 0 || hi < lo {
             return Err(format!("input hold {lo}:{hi}: need 1 ≤ MIN ≤ MAX"));
@@ -235,6 +245,8 @@ impl IdentifyCore {
             power_w: self.power.next(&mut self.rng),
             flow_slm: self.flow.next(&mut self.rng),
         };
+        self.supervisor
+            .observe(in_force, y, m.distance_mm, follows.is_some());
         let (sent, note) = self
             .supervisor
             .filter(wish, in_force, y, follows.map(|p| p.y));

@@ -68,6 +68,19 @@ fn identify_lock_step_of(
     noise_seed: u64,
 ) -> Outcome {
     let initial = crate::scenario::INITIAL_INPUT;
+    identify_lock_step_from(model, settings, initial, noise, distance, lose, noise_seed)
+}
+
+/// As [`identify_lock_step_of`], the jet at rest at the steady state of `initial` at the start.
+fn identify_lock_step_from(
+    model: &PlantModel,
+    settings: IdentifySettings,
+    initial: Inputs,
+    noise: f64,
+    distance: &DistanceProfile,
+    lose: &[u64],
+    noise_seed: u64,
+) -> Outcome {
     let samples = settings.samples as u64;
     let bounds = settings.limits.inputs;
     let measures_tg = settings.outputs.has(crate::signals::OutputSignal::Tg);
@@ -356,4 +369,121 @@ fn a_ts_only_jet_is_identified_within_its_own_limits_and_records_ts_alone() {
     assert!(bad.sample.is_none());
     assert_eq!(bad.setpoint.power_w, INPUT_BOUNDS.power_w.min);
     assert_eq!(paper.counters().invalid, 1);
+}
+
+/// The calibrated variants of the lab's jet (slow modes of 10 s and more, a saturating power)
+/// and the synthetic slow jet (a dead time too), from rest at their coolest input, with a Ts
+/// bound 60 % of the way from its steady state to their hottest so that the excitation presses
+/// on it: with the jet's model the supervisor keeps the true Ts below the bound (never above it
+/// for more than two samples, never more than 0.1 °C over it), and the data reach the bound's
+/// neighbourhood about as often as with the two-sample estimate, which lets the jet with a
+/// dead time run over.
+#[test]
+fn on_slow_jets_the_supervisor_predicts_the_heating_with_the_jets_model() {
+    use crate::jet::JetSpec;
+    let plants = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/plants");
+    let mut files: Vec<_> = std::fs::read_dir(plants.join("calibrated"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    files.sort();
+    assert!(files.len() >= 3, "{files:?}");
+    // And the synthetic slow jet, which has the dead time the calibrated ones were not fitted
+    // with.
+    files.push(plants.join("synthetic/slow-substrate.toml"));
+    let (mut over_with_model, mut over_two_sample) = (0, 0);
+    for f in files {
+        let name = f.file_stem().unwrap().to_string_lossy().into_owned();
+        let model = PlantModel::load(&f).unwrap();
+        let spec = JetSpec::load(&f).unwrap();
+        let mut limits = spec.limits;
+        // Between the coolest and the hottest steady state of the jet's inputs (its power
+        // saturates: the 2019 jet gets no hotter than about 40 °C), above the start.
+        let ss = |p: f64, q: f64| {
+            model
+                .steady_state(
+                    Inputs {
+                        power_w: p,
+                        flow_slm: q,
+                    },
+                    4.0,
+                )
+                .unwrap()
+                .ts_c
+        };
+        let (p, q) = (limits.inputs.power_w, limits.inputs.flow_slm);
+        let (coolest, hottest) = (ss(p.min, q.max), ss(p.max, q.min));
+        limits.outputs.ts_c.max = coolest + 0.6 * (hottest - coolest);
+        // From rest at the coolest input, as a jet after its warm-up at low power.
+        let initial = Inputs {
+            power_w: p.min,
+            flow_slm: q.max,
+        };
+        let bound = limits.outputs.ts_c.max;
+        let run = |supervisor_model: Option<PlantModel>| {
+            let settings = IdentifySettings {
+                samples: 2000,
+                seed: 4,
+                outputs: spec.outputs.clone(),
+                limits,
+                supervisor_model,
+                ..IdentifySettings::default()
+            };
+            let d = DistanceProfile::Constant(4.0);
+            identify_lock_step_from(&model, settings, initial, 0.2, &d, &[], 11)
+        };
+        let with_model = run(Some(model));
+        let two_sample = run(None);
+        let over = |o: &Outcome| {
+            // The true Ts at the end of each interval, from the recording's inputs replayed.
+            let mut plant = Plant::new(&model, initial, 4.0).unwrap();
+            let (mut longest, mut run_len, mut total) = (0, 0, 0);
+            for &u in &o.applied {
+                let ts = plant.advance(u, 4.0, SAMPLE_TIME_S).unwrap().ts_c;
+                if ts > bound {
+                    run_len += 1;
+                    total += 1;
+                    longest = longest.max(run_len);
+                } else {
+                    run_len = 0;
+                }
+            }
+            (longest, total)
+        };
+        let (longest, total) = over(&with_model);
+        let (old_longest, old_total) = over(&two_sample);
+        let near = |o: &Outcome| o.samples.iter().filter(|s| s.y[0] > bound - 2.0).count();
+        let (near, old_near) = (near(&with_model), near(&two_sample));
+        eprintln!(
+            "{name}: bound {bound:.2} °C (steady states {coolest:.2}–{hottest:.2}); with the model: true Ts max {:.2}, {total} samples over \
+             (longest {longest}), {} lowered, {} limited, {near} within 2 °C; two-sample: true \
+             Ts max {:.2}, {old_total} over (longest {old_longest}), {old_near} within 2 °C",
+            with_model.true_ts_max,
+            with_model.counters.lowered,
+            with_model.counters.limited,
+            two_sample.true_ts_max,
+        );
+        assert!(
+            longest <= 2,
+            "{name}: {longest} samples in a row above {bound:.2} °C"
+        );
+        assert!(
+            with_model.true_ts_max <= bound + 0.1,
+            "{name}: the true Ts reached {:.2} °C over a bound of {bound:.2}",
+            with_model.true_ts_max
+        );
+        (over_with_model, over_two_sample) = (over_with_model + total, over_two_sample + old_total);
+        // The data still reach the bound's neighbourhood, at least half as often as the old
+        // rule's (which keeps the jet safe by luck rather than by prediction).
+        assert!(
+            near >= 20 && 2 * near >= old_near,
+            "{name}: {near} samples within 2 °C of the bound ({old_near} with the old rule)"
+        );
+    }
+    // The jet with a dead time is where the two-sample estimate comes late.
+    assert!(
+        over_two_sample > 2 * over_with_model,
+        "samples over the bound: {over_with_model} with the model, {over_two_sample} without"
+    );
 }
