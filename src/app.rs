@@ -1236,6 +1236,15 @@ struct TrainArgs {
     /// With --init-from an ensemble, each of its members is fine-tuned or refitted.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=16))]
     members: u32,
+    /// The model's past window T_ini, samples: the controller that loads it must use the same
+    /// (`[horizons] t_ini` of its configuration). A jet with dead time or slow modes needs a
+    /// longer past to tell its state (docs/real-jet.md, "Horizons for a slow jet").
+    #[arg(long, default_value_t = Horizons::default().t_ini, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=200))]
+    t_ini: usize,
+    /// The model's prediction horizon N, samples: the longest the controller can plan over
+    /// (`[horizons] n` and `n_dose` at most this).
+    #[arg(long, default_value_t = Horizons::default().n, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=400))]
+    horizon: usize,
     #[command(flatten)]
     gen: DataGenArgs,
     #[command(flatten)]
@@ -1361,7 +1370,13 @@ fn train_command(a: TrainArgs) -> Result<()> {
         settings.epochs = 0;
     }
     let req = TrainRequest {
-        arch: a.config.architecture(Horizons::default(), !a.no_hyper),
+        arch: a.config.architecture(
+            Horizons {
+                t_ini: a.t_ini,
+                n: a.horizon,
+            },
+            !a.no_hyper,
+        ),
         settings,
         split: Split::default(),
         init_from: a.init_from.clone(),

@@ -245,6 +245,89 @@ fn a_ts_only_model_is_trained_evaluated_and_controls() {
     std::fs::remove_dir_all(dir).unwrap();
 }
 
+/// A model trained for a slow jet's horizons (`--t-ini 10 --horizon 20`) stores them; a
+/// controller configured for others refuses it and says what to set, and one configured for
+/// them (`configs/control-slow-jet.toml`) runs.
+#[test]
+fn a_model_of_longer_horizons_serves_a_controller_configured_for_them() {
+    let dir = crate::support::tempdir("long-horizons");
+    let csv = dir.join("jet.csv");
+    std::fs::write(&csv, synthetic_lab_csv(600)).unwrap();
+    let model = dir.join("model");
+    let out = appj(&[
+        "train",
+        "--config",
+        "c1",
+        "--epochs",
+        "2",
+        "--t-ini",
+        "10",
+        "--horizon",
+        "20",
+        "--distance-mm",
+        "4",
+        "--data",
+        csv.to_str().unwrap(),
+        "--out",
+        model.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(model.join("model.json")).unwrap()).unwrap();
+    let horizons = &meta["architecture"]["horizons"];
+    assert_eq!(horizons["t_ini"], 10, "{horizons}");
+    assert_eq!(horizons["n"], 20, "{horizons}");
+    assert_eq!(
+        meta["theta_ls"].as_array().unwrap().len(),
+        20,
+        "n_y N rows of θ"
+    );
+    let run = |config: Option<&std::path::Path>| {
+        let mut args = vec![
+            "experiment".to_owned(),
+            "tracking".into(),
+            "--controller".into(),
+            "npv".into(),
+            "--model".into(),
+            model.display().to_string(),
+            "--out".into(),
+            dir.join("run").display().to_string(),
+        ];
+        if let Some(c) = config {
+            args.extend(["--config".into(), c.display().to_string()]);
+        }
+        appj(&args.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    // The shipped configuration plans over T_ini 5, N 10.
+    let out = run(None);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("T_ini 10 N 20") && err.contains("--t-ini 5 --horizon 10"),
+        "{err}"
+    );
+    let config = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("configs/control-slow-jet.toml");
+    let out = run(Some(&config));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let results: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("run").join("results.json")).unwrap(),
+    )
+    .unwrap();
+    assert!(
+        results[0]["rmse_c"].as_f64().is_some_and(f64::is_finite),
+        "{results}"
+    );
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
 #[test]
 fn the_shipped_calibrated_variants_free_run_their_recordings_as_their_headers_say() {
     use appj::data::lab::{self, LabCsvOptions};

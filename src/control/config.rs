@@ -328,6 +328,20 @@ mod tests {
     }
 
     #[test]
+    fn the_slow_jet_file_changes_only_the_past_window_and_the_horizon() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/control-slow-jet.toml");
+        let slow = ControlConfig::load(&path).unwrap();
+        assert_eq!((slow.horizons.t_ini, slow.horizons.n), (10, 20));
+        assert_eq!(
+            ControlConfig {
+                horizons: Horizons::default(),
+                ..slow
+            },
+            ControlConfig::default()
+        );
+    }
+
+    #[test]
     fn bad_files_are_refused_with_the_field_named() {
         let dir = std::env::temp_dir().join(format!("appj-config-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();

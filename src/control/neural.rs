@@ -50,8 +50,10 @@ impl NeuralPredictor {
         let h = arch.dims();
         if h.t_ini != t_ini || n == 0 || n > h.n {
             return Err(ControlError::Setup(format!(
-                "model horizons T_ini {} N {} cannot serve T_ini {t_ini} N {n}",
-                h.t_ini, h.n
+                "model horizons T_ini {} N {} cannot serve T_ini {t_ini} N {n}: set the \
+                 configuration's [horizons] t_ini to {} and n (n_dose) to at most {}, or train \
+                 a model for these (`appj train --t-ini {t_ini} --horizon {n}`)",
+                h.t_ini, h.n, h.t_ini, h.n
             )));
         }
         let ny = h.ny;
