@@ -163,32 +163,48 @@ fn synthetic_lab_csv(rows: usize) -> String {
     text
 }
 
-#[test]
-fn a_ts_only_model_is_trained_evaluated_and_controls() {
-    let dir = crate::support::tempdir("ts-only-model");
+/// Trains a C1 model of Ts alone on 600 rows of `synthetic_lab_csv` in `dir/model` for
+/// `epochs` epochs, with `extra` flags, and returns the model directory and its `model.json`.
+fn train_on_a_synthetic_lab_file(
+    dir: &std::path::Path,
+    epochs: &str,
+    extra: &[&str],
+) -> (PathBuf, serde_json::Value) {
     let csv = dir.join("jet.csv");
     std::fs::write(&csv, synthetic_lab_csv(600)).unwrap();
     let model = dir.join("model");
-    let out = appj(&[
+    let mut args = vec![
         "train",
         "--config",
         "c1",
         "--epochs",
-        "3",
+        epochs,
         "--distance-mm",
         "4",
+    ];
+    args.extend_from_slice(extra);
+    args.extend([
         "--data",
         csv.to_str().unwrap(),
         "--out",
         model.to_str().unwrap(),
     ]);
+    let out = appj(&args);
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let meta: serde_json::Value =
+    let meta =
         serde_json::from_str(&std::fs::read_to_string(model.join("model.json")).unwrap()).unwrap();
+    (model, meta)
+}
+
+#[test]
+fn a_ts_only_model_is_trained_evaluated_and_controls() {
+    let dir = crate::support::tempdir("ts-only-model");
+    let (model, meta) = train_on_a_synthetic_lab_file(&dir, "3", &[]);
+    let csv = dir.join("jet.csv");
     assert_eq!(meta["architecture"]["outputs"], serde_json::json!(["ts_c"]));
     assert!(meta["scalers"].get("tg_c").is_none(), "{}", meta["scalers"]);
     assert_eq!(
@@ -251,33 +267,8 @@ fn a_ts_only_model_is_trained_evaluated_and_controls() {
 #[test]
 fn a_model_of_longer_horizons_serves_a_controller_configured_for_them() {
     let dir = crate::support::tempdir("long-horizons");
-    let csv = dir.join("jet.csv");
-    std::fs::write(&csv, synthetic_lab_csv(600)).unwrap();
-    let model = dir.join("model");
-    let out = appj(&[
-        "train",
-        "--config",
-        "c1",
-        "--epochs",
-        "2",
-        "--t-ini",
-        "10",
-        "--horizon",
-        "20",
-        "--distance-mm",
-        "4",
-        "--data",
-        csv.to_str().unwrap(),
-        "--out",
-        model.to_str().unwrap(),
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let meta: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(model.join("model.json")).unwrap()).unwrap();
+    let (model, meta) =
+        train_on_a_synthetic_lab_file(&dir, "2", &["--t-ini", "10", "--horizon", "20"]);
     let horizons = &meta["architecture"]["horizons"];
     assert_eq!(horizons["t_ini"], 10, "{horizons}");
     assert_eq!(horizons["n"], 20, "{horizons}");
