@@ -1239,11 +1239,11 @@ struct TrainArgs {
     /// The model's past window T_ini, samples: the controller that loads it must use the same
     /// (`[horizons] t_ini` of its configuration). A jet with dead time or slow modes needs a
     /// longer past to tell its state (docs/real-jet.md, "Horizons for a slow jet").
-    #[arg(long, default_value_t = Horizons::default().t_ini, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=200))]
+    #[arg(long, default_value_t = crate::data::Horizons::default().t_ini, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=200))]
     t_ini: usize,
     /// The model's prediction horizon N, samples: the longest the controller can plan over
     /// (`[horizons] n` and `n_dose` at most this).
-    #[arg(long, default_value_t = Horizons::default().n, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=400))]
+    #[arg(long, default_value_t = crate::data::Horizons::default().n, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=400))]
     horizon: usize,
     #[command(flatten)]
     gen: DataGenArgs,
