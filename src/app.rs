@@ -1454,8 +1454,11 @@ fn study_command(_: StudyArgs) -> Result<()> {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::GenData(a) => {
+            let jet = a.plant.jet()?;
             let settings = GenerateSettings {
                 plant: a.plant.model()?,
+                inputs: jet.limits.inputs,
+                outputs: jet.outputs,
                 ..a.gen.settings()
             };
             let ts = crate::data::generate(&settings)?;

@@ -9,8 +9,8 @@
 //! ChaCha8, which gives the same stream on every platform.
 
 use super::{TimeSeries, TimeSeriesMeta};
-use crate::limits::{DISTANCE_RANGE_MM, INPUT_BOUNDS};
-use crate::plant::{Inputs, Plant, PlantError, PlantModel, SAMPLE_TIME_S};
+use crate::limits::{InputBounds, DISTANCE_RANGE_MM, INPUT_BOUNDS};
+use crate::plant::{Inputs, Outputs, Plant, PlantError, PlantModel, SAMPLE_TIME_S};
 use crate::signals::OutputSet;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -30,6 +30,27 @@ pub struct GenerateSettings {
     /// The simulated jet (the built-in model unless a plant variant is given).
     #[serde(default, skip_serializing_if = "PlantModel::is_default")]
     pub plant: PlantModel,
+    /// The bounds the inputs are drawn in: the jet's own (its jet file's `[limits]`), Table I
+    /// by default. Data of a jet whose power saturates at 3 W and ends at 5 W are wasted above
+    /// its bound, which no controller of it may use.
+    #[serde(default = "table_one_inputs", skip_serializing_if = "is_table_one")]
+    pub inputs: InputBounds,
+    /// The outputs recorded, in stacking order: what the jet measures (Ts alone for the lab's
+    /// jets), Ts and Tg by default. Only what the simulator computes can be asked for.
+    #[serde(default = "OutputSet::ts_tg", skip_serializing_if = "is_ts_tg")]
+    pub outputs: OutputSet,
+}
+
+fn table_one_inputs() -> InputBounds {
+    INPUT_BOUNDS
+}
+
+fn is_table_one(b: &InputBounds) -> bool {
+    *b == INPUT_BOUNDS
+}
+
+fn is_ts_tg(o: &OutputSet) -> bool {
+    *o == OutputSet::ts_tg()
 }
 
 impl Default for GenerateSettings {
@@ -40,6 +61,8 @@ impl Default for GenerateSettings {
             input_hold: (1, 20),
             distance_hold: (10, 100),
             plant: PlantModel::default(),
+            inputs: INPUT_BOUNDS,
+            outputs: OutputSet::ts_tg(),
         }
     }
 }
@@ -86,7 +109,17 @@ pub fn generate(settings: &GenerateSettings) -> Result<TimeSeries, PlantError> {
         "hold ranges must satisfy 1 <= min <= max"
     );
     let mut rng = ChaCha8Rng::seed_from_u64(settings.seed);
-    let b = INPUT_BOUNDS;
+    if let Some(s) = settings.outputs.signals().iter().find(|s| {
+        Outputs {
+            ts_c: 0.0,
+            tg_c: 0.0,
+        }
+        .get(**s)
+        .is_none()
+    }) {
+        return Err(PlantError::NotSimulated(s.name()));
+    }
+    let b = settings.inputs;
     let mut power = HeldUniform::new(b.power_w.min, b.power_w.max, settings.input_hold);
     let mut flow = HeldUniform::new(b.flow_slm.min, b.flow_slm.max, settings.input_hold);
     let mut dist = HeldUniform::new(
@@ -113,7 +146,14 @@ pub fn generate(settings: &GenerateSettings) -> Result<TimeSeries, PlantError> {
         };
         let yi = p.advance(ui, di, SAMPLE_TIME_S)?;
         u.push([ui.power_w, ui.flow_slm]);
-        y.push(vec![yi.ts_c, yi.tg_c]);
+        y.push(
+            settings
+                .outputs
+                .signals()
+                .iter()
+                .filter_map(|s| yi.get(*s))
+                .collect(),
+        );
         d.push(di);
     }
     Ok(TimeSeries {
@@ -128,12 +168,15 @@ pub fn generate(settings: &GenerateSettings) -> Result<TimeSeries, PlantError> {
             generator: serde_json::json!({
                 "kind": "appj gen-data",
                 "settings": settings,
-                "input_distribution": "uniform in INPUT_BOUNDS (P 1.5-8 W, q 1-6 slm), P and q held independently",
+                "input_distribution": format!(
+                    "uniform in P {}-{} W, q {}-{} slm (the jet's bounds), P and q held independently",
+                    b.power_w.min, b.power_w.max, b.flow_slm.min, b.flow_slm.max
+                ),
                 "distance_distribution": "uniform in DISTANCE_RANGE_MM (2-7 mm), piecewise constant",
                 "hold_distribution": "uniform integer in the inclusive hold ranges, samples",
                 "rng": "rand_chacha::ChaCha8Rng::seed_from_u64(seed), draws in order P, q, d per sample",
             }),
-            outputs: OutputSet::ts_tg(),
+            outputs: settings.outputs.clone(),
         },
         u,
         y,
@@ -145,6 +188,56 @@ pub fn generate(settings: &GenerateSettings) -> Result<TimeSeries, PlantError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A jet of its own limits and sensors (the lab's: 1.5–5 W, Ts alone) gets data inside
+    /// those limits, of Ts alone, and the recorded settings regenerate them; an output the
+    /// simulator lacks is refused by name.
+    #[test]
+    fn a_jets_own_bounds_and_outputs_shape_its_data() {
+        use crate::limits::Interval;
+        use crate::signals::OutputSignal;
+        let inputs = InputBounds {
+            power_w: Interval { min: 1.5, max: 5.0 },
+            flow_slm: Interval { min: 3.5, max: 7.5 },
+        };
+        let s = GenerateSettings {
+            samples: 400,
+            inputs,
+            outputs: OutputSet::ts_only(),
+            ..Default::default()
+        };
+        let ts = generate(&s).unwrap();
+        ts.validate().unwrap();
+        assert_eq!(ts.meta.outputs, OutputSet::ts_only());
+        assert!(ts.y.iter().all(|y| y.len() == 1));
+        assert!(ts
+            .u
+            .iter()
+            .all(|u| inputs.power_w.contains(u[0]) && inputs.flow_slm.contains(u[1])));
+        // Both ends of each range are reached within a few percent, so the bounds are used.
+        let max_p = ts.u.iter().map(|u| u[0]).fold(f64::MIN, f64::max);
+        let min_q = ts.u.iter().map(|u| u[1]).fold(f64::MAX, f64::min);
+        assert!(
+            max_p > 4.8 && min_q < 3.7,
+            "P up to {max_p} W, q down to {min_q} slm"
+        );
+        let recorded: GenerateSettings =
+            serde_json::from_value(ts.meta.generator["settings"].clone()).unwrap();
+        assert_eq!(recorded, s);
+        assert_eq!(generate(&recorded).unwrap(), ts);
+        // The default settings are recorded without the new fields, as before.
+        let default = serde_json::to_value(GenerateSettings::default()).unwrap();
+        assert!(default.get("inputs").is_none() && default.get("outputs").is_none());
+        let with_intensity = GenerateSettings {
+            outputs: OutputSet::new(vec![OutputSignal::Ts, OutputSignal::Intensity]).unwrap(),
+            ..s
+        };
+        let err = generate(&with_intensity).unwrap_err();
+        assert!(
+            err.to_string().contains(OutputSignal::Intensity.name()),
+            "{err}"
+        );
+    }
 
     #[test]
     fn seeded_generation_is_reproducible_and_in_bounds() {

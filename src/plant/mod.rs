@@ -82,6 +82,9 @@ pub enum PlantError {
     /// zero in the model's state).
     #[error("cannot start the plant at Ts = {0} °C")]
     InvalidStart(f64),
+    /// An output the simulator does not compute (it has Ts and Tg, no emission intensity).
+    #[error("the simulator has no {0} output")]
+    NotSimulated(&'static str),
 }
 
 fn validate(u: Inputs, d_mm: f64) -> Result<(), PlantError> {
