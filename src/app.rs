@@ -565,8 +565,9 @@ struct IdentifyArgs {
     jet_file: Option<PathBuf>,
     /// A plant variant of this jet (its calibrated variant, such as
     /// configs/plants/calibrated/mesbah-2020.toml): the supervisor predicts where Ts is heading
-    /// with it (its steady state of each input, raised by what the jet measures above it), as
-    /// a jet with modes of tens of seconds needs. Without it, the two-sample estimate made for
+    /// with it (the larger of its steady state of each input and its next 12 s from its state
+    /// now, raised by what the jet measures above it), as a jet with modes of tens of seconds
+    /// needs. Without it, the two-sample estimate made for
     /// the paper's jet, which settles in 1–2 s.
     #[arg(long, value_name = "FILE")]
     supervisor_plant: Option<PathBuf>,

@@ -28,10 +28,10 @@
 //! from its state now, raised by what the jet measures above the model now: a response that
 //! rises monotonically stays below its steady state, whatever its time constants and dead
 //! time, and a jet still cooling from a hotter past (its slow modes decaying while its fast
-//! ones rise to the new input) peaks within the look ahead. It lowers the power when the input in force heads within the
-//! margin of the bound, and shortens a heating move to the largest fraction whose heading stays
-//! below the bound less half the margin (by bisection; the steady state rises with the power
-//! and falls with the flow).
+//! ones rise to the new input) peaks within the look ahead. It lowers the power when the input
+//! in force heads within half the margin of the bound, and shortens a heating move to the
+//! largest fraction whose heading stays below the bound less the whole margin (by bisection;
+//! the steady state rises with the power and falls with the flow).
 
 use crate::limits::JetLimits;
 use crate::plant::{Inputs, Plant, PlantModel, SAMPLE_TIME_S};

@@ -85,8 +85,9 @@ fn dominant_contraction(step: &[f64], previous: &[f64]) -> Option<f64> {
 /// ten samples, the length of a transient after a step of the distance or the reference).
 const INNOVATION_RATE: f64 = 0.1;
 /// The length of a QP step, W or slm, below which a step that does not lower the true cost is
-/// taken for the QP's own accuracy (Clarabel's tolerances, about 10⁻⁸ on the scaled problem, less where an exact penalty is active):
-/// a tolerance below it (the tests' 10⁻⁹) ends at this floor, converged.
+/// taken for the QP's own accuracy (Clarabel's tolerances, about 10⁻⁸ on the scaled problem,
+/// less where an exact penalty is active): a tolerance below it (the tests' 10⁻⁹) ends at this
+/// floor, converged.
 const QP_STEP_FLOOR: f64 = 1e-5;
 /// Where the SQP stands between its iterations.
 #[derive(Debug, Clone, Copy)]
@@ -284,8 +285,9 @@ impl<P: Predictor> SqpController<P> {
             );
             let Some(new_cost) = accepted else {
                 // No descent along the QP step: stationary if the step is below the tolerance
-                // or at the QP's own accuracy (`QP_STEP_FLOOR`); otherwise the linearisation misleads the search and
-                // the iterate, the best point found, is kept without a claim of convergence.
+                // or at the QP's own accuracy (`QP_STEP_FLOOR`); otherwise the linearisation
+                // misleads the search and the iterate, the best point found, is kept without a
+                // claim of convergence.
                 Scorer::new(&self.model, request, u_last).outputs(
                     &mut self.predictor,
                     &self.u,
