@@ -94,8 +94,10 @@ enum Command {
     Experiment(ExperimentArgs),
     /// The best any controller could do on a scenario's runs (the plant known exactly, the
     /// reference in advance, every bound kept: an optimal control problem over the whole run,
-    /// `src/experiment/oracle.rs`), beside each controller's RMSE and the gap (noise-free runs;
-    /// `tracking` and `distance-sweep`). The plant's jet file, if any, gives the bounds.
+    /// `src/experiment/oracle.rs`), beside each controller's RMSE, the gap, Ts and Tg max and
+    /// the time its power spent above the jet's saturation (`tracking` and `distance-sweep`;
+    /// with --noise the noisy runs too, against the noise-free oracle). The plant's jet file,
+    /// if any, gives the bounds and the outputs whose bounds count.
     Oracle(ExperimentArgs),
     /// For several NPV-DeePC models, every experiment against the baselines: a table with one
     /// row per model and NPV-DeePC's rank in each column (markdown, and JSON with --json).
@@ -960,20 +962,21 @@ fn experiment_config(a: &ExperimentArgs) -> Result<crate::control::ControlConfig
 /// (Table I for a plant file without `[limits]`), with `--reference` if given.
 fn experiment_specs(a: &ExperimentArgs, noise: bool) -> Result<Vec<crate::experiment::RunSpec>> {
     let plant = a.plant.model()?;
-    let limits = a.plant.jet()?.limits;
+    let jet = a.plant.jet()?;
     anyhow::ensure!(
         a.reference.is_none() || a.scenario != crate::experiment::ScenarioKind::Dose,
         "--reference: the dose experiment tracks a dose, not a Ts reference"
     );
     if let Some(reference) = &a.reference {
         reference
-            .check_within(limits.outputs.ts_c)
+            .check_within(jet.limits.outputs.ts_c)
             .map_err(|e| anyhow::anyhow!("--reference: {e}"))?;
     }
     let mut specs = crate::experiment::RunSpec::for_scenario(a.scenario, noise, 7);
     for spec in &mut specs {
         spec.plant = plant;
-        spec.limits = limits;
+        spec.limits = jet.limits;
+        spec.outputs = jet.outputs.clone();
         if let Some(reference) = &a.reference {
             spec.reference = reference.clone();
         }
@@ -1013,27 +1016,52 @@ fn oracle(a: ExperimentArgs) -> Result<()> {
     );
     let kinds = ControllerKind::parse_list(&a.controller).map_err(anyhow::Error::msg)?;
     let config = experiment_config(&a)?;
-    let bound_tg = a.plant.jet()?.outputs.has(crate::signals::OutputSignal::Tg);
     // The runs carry the jet's bounds: the controllers plan within them, as the oracle does.
-    let specs = experiment_specs(&a, false)?;
+    // A noisy run is measured against the oracle of its noise-free twin: no controller sees
+    // the true Ts, and the oracle is the best over the true one.
+    let specs = experiment_specs(&a, a.noise)?;
     let (_, metrics) = run_specs(&specs, &kinds, &config, &a.sources())?;
     let mut table = String::from(
-        "| run | oracle RMSE °C | worst violation °C | iterations | KKT decrease °C² | controller | RMSE °C | gap °C |\n|---|---|---|---|---|---|---|---|\n",
+        "| run | oracle RMSE °C | worst violation °C | iterations | KKT decrease °C² | controller | RMSE °C | gap °C | gap | Ts max °C | Tg max °C | power above the saturation |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
+    let mut solved: Vec<(OracleProblem, crate::experiment::oracle::OracleSolution)> = Vec::new();
     let mut rows = Vec::new();
     for spec in &specs {
-        crate::note!("oracle: {} …", spec.variant);
-        let started = std::time::Instant::now();
-        let problem = OracleProblem::for_run(spec, bound_tg);
-        let sol = problem.solve(&OracleSettings::default())?;
-        crate::note!(
-            "oracle: {} in {:.1} s",
-            spec.variant,
-            started.elapsed().as_secs_f64()
-        );
+        let problem = OracleProblem::for_run(spec);
+        let sol = match solved.iter().find(|(p, _)| *p == problem) {
+            Some((_, sol)) => sol.clone(),
+            None => {
+                crate::note!("oracle: {} …", spec.variant);
+                let started = std::time::Instant::now();
+                let sol = problem.solve(&OracleSettings::default())?;
+                crate::note!(
+                    "oracle: {} in {:.1} s",
+                    spec.variant,
+                    started.elapsed().as_secs_f64()
+                );
+                solved.push((problem, sol.clone()));
+                sol
+            }
+        };
         for m in metrics.iter().filter(|m| m.variant == spec.variant) {
+            let gap = m.rmse_c - sol.rmse_c;
+            let relative = if sol.rmse_c > 0.0 {
+                format!("{:+.0} %", 100.0 * gap / sol.rmse_c)
+            } else {
+                "–".to_owned()
+            };
+            let tg_max = if m.tg_max_c.is_nan() {
+                "– (not measured)".to_owned()
+            } else {
+                format!("{:.1}", m.tg_max_c)
+            };
+            let saturated = m
+                .saturated_share
+                .map_or("– (no saturation)".to_owned(), |s| {
+                    format!("{:.0} %", 100.0 * s)
+                });
             table += &format!(
-                "| {} | {:.4} | {:.3} | {} | {:.1e} | {} | {:.4} | {:+.4} |\n",
+                "| {} | {:.4} | {:.3} | {} | {:.1e} | {} | {:.4} | {gap:+.4} | {relative} | {:.2} | {tg_max} | {saturated} |\n",
                 spec.variant,
                 sol.rmse_c,
                 sol.worst_violation_c,
@@ -1041,7 +1069,7 @@ fn oracle(a: ExperimentArgs) -> Result<()> {
                 sol.kkt_decrease,
                 m.controller,
                 m.rmse_c,
-                m.rmse_c - sol.rmse_c
+                m.ts_max_c,
             );
         }
         rows.push(serde_json::json!({
@@ -1050,7 +1078,15 @@ fn oracle(a: ExperimentArgs) -> Result<()> {
             "controllers": metrics
                 .iter()
                 .filter(|m| m.variant == spec.variant)
-                .map(|m| serde_json::json!({"controller": m.controller, "rmse_c": m.rmse_c}))
+                .map(|m| serde_json::json!({
+                    "controller": m.controller,
+                    "rmse_c": m.rmse_c,
+                    "ts_max_c": m.ts_max_c,
+                    "tg_max_c": m.tg_max_c,
+                    "saturated_share": m.saturated_share,
+                    "violations": m.violations,
+                    "measured_ts_over_run": m.measured_ts_over_run,
+                }))
                 .collect::<Vec<_>>(),
         }));
     }

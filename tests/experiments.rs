@@ -393,6 +393,7 @@ fn the_oracle_command_anchors_a_controller_and_refuses_the_dose() {
         "mpc",
         "--plant",
         "configs/plants/synthetic/slow-substrate.toml",
+        "--noise",
         "--out",
         out.to_str().unwrap(),
     ]);
@@ -403,8 +404,22 @@ fn the_oracle_command_anchors_a_controller_and_refuses_the_dose() {
         table.contains("| noise-free |") && table.contains("| mpc |"),
         "{table}"
     );
+    // The noisy run is measured against its noise-free twin's oracle, solved once.
+    assert_eq!(stderr.matches("oracle: noisy …").count(), 0, "{stderr}");
+    assert!(table.contains("| noisy |"), "{table}");
+    // This jet saturates at 2.8 W: the table says how long MPC pushed above it.
+    let mpc_row = table
+        .lines()
+        .find(|l| l.starts_with("| noise-free |"))
+        .unwrap();
+    assert!(mpc_row.trim_end().ends_with("% |"), "{mpc_row}");
     let rows: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("oracle.json")).unwrap()).unwrap();
+    assert_eq!(rows[0]["oracle"], rows[1]["oracle"]);
+    let share = rows[0]["controllers"][0]["saturated_share"]
+        .as_f64()
+        .unwrap();
+    assert!((0.0..=1.0).contains(&share), "{share}");
     let oracle = &rows[0]["oracle"];
     let best = oracle["rmse_c"].as_f64().unwrap();
     let mpc = rows[0]["controllers"][0]["rmse_c"].as_f64().unwrap();

@@ -4,6 +4,7 @@
 use super::{RunTrace, ScenarioKind};
 use crate::control::StepStatus;
 use crate::scenario::DOSE_TARGET_CEM_MIN;
+use crate::signals::OutputSignal;
 use serde::Serialize;
 
 /// One line of `results.json`.
@@ -39,9 +40,14 @@ pub struct RunMetrics {
     pub capped_steps: usize,
     /// Highest true Ts, °C.
     pub ts_max_c: f64,
-    /// Highest true Tg, °C.
+    /// Highest true Tg, °C; NaN (null in JSON) where the jet does not measure Tg, whose
+    /// simulated Tg means nothing there (a calibrated variant's).
     pub tg_max_c: f64,
-    /// Samples with a true output outside its bounds.
+    /// The share of samples whose commanded power is above the jet's saturation power at
+    /// the commanded flow, where more power barely heats it (`None` for a plant without a
+    /// saturation): how much of a run a controller spends pushing into it.
+    pub saturated_share: Option<f64>,
+    /// Samples with a true output the jet measures outside its bounds.
     pub violations: usize,
     /// Largest bound violation, °C (0 if none).
     pub worst_violation_c: f64,
@@ -78,6 +84,8 @@ pub fn metrics(trace: &RunTrace) -> RunMetrics {
     let (mut violations, mut worst) = (0, 0.0f64);
     let (mut over_run, mut over_longest) = (0usize, 0usize);
     let bounds = &trace.spec.limits.outputs;
+    let measures_tg = trace.spec.outputs.has(OutputSignal::Tg);
+    let saturation = trace.spec.plant.power_saturation;
     for r in rows {
         if r.ts_meas_c > bounds.ts_c.max {
             over_run += 1;
@@ -92,14 +100,12 @@ pub fn metrics(trace: &RunTrace) -> RunMetrics {
         ju += r.power_w.powi(2) + r.flow_slm.powi(2);
         ts_max = ts_max.max(r.ts_c);
         tg_max = tg_max.max(r.tg_c);
-        let v = [
-            r.ts_c - bounds.ts_c.max,
-            bounds.ts_c.min - r.ts_c,
-            r.tg_c - bounds.tg_c.max,
-            bounds.tg_c.min - r.tg_c,
-        ]
-        .into_iter()
-        .fold(0.0f64, f64::max);
+        let mut v = (r.ts_c - bounds.ts_c.max).max(bounds.ts_c.min - r.ts_c);
+        if measures_tg {
+            v = v
+                .max(r.tg_c - bounds.tg_c.max)
+                .max(bounds.tg_c.min - r.tg_c);
+        }
         if v > 0.0 {
             violations += 1;
             worst = worst.max(v);
@@ -137,7 +143,13 @@ pub fn metrics(trace: &RunTrace) -> RunMetrics {
             .filter(|r| matches!(r.status, StepStatus::MaxIterations | StepStatus::MaxTime))
             .count(),
         ts_max_c: ts_max,
-        tg_max_c: tg_max,
+        tg_max_c: if measures_tg { tg_max } else { f64::NAN },
+        saturated_share: saturation.is_on().then(|| {
+            rows.iter()
+                .filter(|r| r.power_w > saturation.limit_w(r.flow_slm))
+                .count() as f64
+                / count
+        }),
         violations,
         worst_violation_c: worst,
         measured_ts_over_run: over_longest,
@@ -185,6 +197,7 @@ mod tests {
                 noise_seed: 0,
                 plant: crate::plant::PlantModel::default(),
                 limits: crate::limits::JetLimits::paper(),
+                outputs: crate::signals::OutputSet::ts_tg(),
             },
             controller: "c",
             rows: vec![
@@ -206,5 +219,48 @@ mod tests {
         assert_eq!(m.step_ms_max, 4.0);
         assert_eq!(quantile(&[5.0, 1.0, 3.0, 2.0, 4.0], 0.99), 5.0);
         assert_eq!(quantile(&[5.0, 1.0, 3.0, 2.0, 4.0], 0.5), 3.0);
+        assert_eq!(m.saturated_share, None);
+    }
+
+    /// On a jet that measures Ts alone, its simulated Tg is neither reported nor counted
+    /// against Tg's bound; a saturating jet's share of samples pushed above its saturation
+    /// power is counted at the commanded flow.
+    #[test]
+    fn a_ts_only_jet_counts_its_own_outputs_and_its_saturation() {
+        let hot_gas = |t: f64, p: f64| TraceRow {
+            tg_c: 120.0,
+            ..row(t, 38.0, 38.0, p)
+        };
+        let mut spec = RunSpec::for_scenario(ScenarioKind::Tracking, false, 0).remove(0);
+        spec.steps = 4;
+        spec.plant.power_saturation = crate::plant::model::PowerSaturation {
+            power_w: 3.0,
+            slope_w_per_slm: 0.5,
+            width_w: 0.1,
+        };
+        // At 2 slm the saturation power is 3 + 0.5 · (2 − 4) = 2 W.
+        let rows = vec![
+            hot_gas(1.0, 1.5),
+            hot_gas(2.0, 2.5),
+            hot_gas(3.0, 4.0),
+            hot_gas(4.0, 1.9),
+        ];
+        let both = metrics(&RunTrace {
+            spec: spec.clone(),
+            controller: "c",
+            rows: rows.clone(),
+            fallbacks: 0,
+        });
+        assert_eq!((both.violations, both.tg_max_c), (4, 120.0));
+        assert_eq!(both.saturated_share, Some(0.5));
+        spec.outputs = crate::signals::OutputSet::ts_only();
+        let ts_only = metrics(&RunTrace {
+            spec,
+            controller: "c",
+            rows,
+            fallbacks: 0,
+        });
+        assert_eq!((ts_only.violations, ts_only.worst_violation_c), (0, 0.0));
+        assert!(ts_only.tg_max_c.is_nan());
     }
 }

@@ -63,6 +63,10 @@ pub struct RunSpec {
     /// The jet's bounds (Table I unless its jet file says otherwise): what the controllers
     /// plan within and what the metrics count violations of.
     pub limits: crate::limits::JetLimits,
+    /// The outputs the jet measures (Ts and Tg unless its jet file says otherwise): a bound
+    /// on an output it does not measure is neither the oracle's nor counted by the metrics
+    /// (a calibrated variant's simulated Tg means nothing).
+    pub outputs: crate::signals::OutputSet,
 }
 
 impl RunSpec {
@@ -102,6 +106,7 @@ impl RunSpec {
                         noise_seed: seed,
                         plant: PlantModel::default(),
                         limits: crate::limits::JetLimits::paper(),
+                        outputs: crate::signals::OutputSet::ts_tg(),
                     })
                     .collect()
             }
@@ -117,6 +122,7 @@ impl RunSpec {
                     noise_seed: seed,
                     plant: PlantModel::default(),
                     limits: crate::limits::JetLimits::paper(),
+                    outputs: crate::signals::OutputSet::ts_tg(),
                 })
                 .collect(),
         }

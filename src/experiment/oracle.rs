@@ -12,8 +12,9 @@
 //!
 //! The problem ([`OracleProblem`]) is solved by Gauss–Newton sequential quadratic programming
 //! with Levenberg–Marquardt damping, each QP on Clarabel: the outputs of the whole run and
-//! their Jacobian with respect to every input by forward differences of the plant itself
-//! (causal: a perturbation of input `j` is simulated from the stored state at `j`), the output
+//! their Jacobian with respect to every input chained from each sample's linearisation (the
+//! plant's state vector and input differenced through that sample's integration steps
+//! replayed, `Plant::advance_replayed`), the output
 //! bounds as linear constraints on the rows near them. No crate does optimal control over a
 //! black-box simulator with bounds here: `argmin` and `levenberg-marquardt` have no bound or
 //! inequality constraints, and the QP is the project's Clarabel.
@@ -49,12 +50,19 @@ const NEAR_BOUND_C: f64 = 5.0;
 /// Forward-difference step of an input, W or slm.
 const FD_STEP: f64 = 1e-6;
 
+/// Forward-difference step of a state value (K, or W and slm for the delivered and waiting
+/// inputs): above the rounding of temperatures near 300 K, far below the model's nonlinearity.
+/// The differences go through the base sample's integration steps replayed, so they are
+/// smooth at any step (through the adaptive integrator, 10⁻⁵ K flipped a step's acceptance
+/// and moved an entry by 8 %).
+const FD_STEP_STATE: f64 = 1e-5;
+
 /// The damping of the QP that measures stationarity, 1/(W² or slm²): enough to make its flat
 /// directions (power against flow) definite, far too little to change its optimal value.
 const UNDAMPED: f64 = 1e-9;
 
 /// One tracking run, posed as an optimal control problem.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct OracleProblem {
     /// The plant, known exactly.
     pub plant: PlantModel,
@@ -130,15 +138,15 @@ pub enum OracleError {
 
 impl OracleProblem {
     /// The problem of `spec`'s run (its plant, distance, reference, length and bounds); Tg's
-    /// bound applies if `bound_tg` (the jet measures Tg).
-    pub fn for_run(spec: &RunSpec, bound_tg: bool) -> Self {
+    /// bound applies where the jet measures Tg.
+    pub fn for_run(spec: &RunSpec) -> Self {
         Self {
             plant: spec.plant,
             distance: spec.distance.clone(),
             reference: spec.reference.clone(),
             steps: spec.steps,
             limits: spec.limits,
-            bound_tg,
+            bound_tg: spec.outputs.has(crate::signals::OutputSignal::Tg),
         }
     }
 
@@ -213,33 +221,84 @@ impl OracleProblem {
         (cost, penalty, worst)
     }
 
-    /// `J = ∂[ts | tg]/∂u` (2N × 2N) by forward differences from the stored states.
-    fn jacobian(
-        &self,
-        u: &[f64],
-        states: &[Plant],
-        ts: &[f64],
-        tg: &[f64],
-    ) -> Result<nalgebra::DMatrix<f64>, PlantError> {
+    /// `J = ∂[ts | tg]/∂u` (2N × 2N) along the trajectory whose plant before each interval is
+    /// `states[k]`: each sample's map from the plant's state and input to its next state and
+    /// outputs linearised by forward differences of the plant, then chained
+    /// (`∂y_k/∂u_j = C_k A_{k−1} ⋯ A_{j+1} B_j`). Differencing every input through the rest of
+    /// the run instead would simulate 2N · N/2 samples per Jacobian (57,600 for `tracking`'s
+    /// 240), this N · (n + 3) for a state of n values: 30–40 times fewer, where the plant's
+    /// integration is nine tenths of the oracle's time.
+    fn jacobian(&self, u: &[f64], states: &[Plant]) -> Result<nalgebra::DMatrix<f64>, PlantError> {
+        use nalgebra::DMatrix;
         let n = self.steps;
-        let mut jac = nalgebra::DMatrix::zeros(2 * n, 2 * n);
-        let mut perturbed = u.to_vec();
-        for c in 0..2 * n {
-            let j = c / 2;
-            let h = if perturbed[c] + FD_STEP <= self.input_bound(c).max {
-                FD_STEP
-            } else {
-                -FD_STEP
-            };
-            perturbed[c] += h;
-            let mut plant = states[j].clone();
-            for k in j..n {
-                let y =
-                    plant.advance(input_at(&perturbed, k), self.distance_at(k), SAMPLE_TIME_S)?;
-                jac[(k, c)] = (y.ts_c - ts[k]) / h;
-                jac[(n + k, c)] = (y.tg_c - tg[k]) / h;
+        let mut jac = DMatrix::zeros(2 * n, 2 * n);
+        // Per sample: A (state to next state), B (input to next state), C (state to the
+        // outputs at the interval's end) and D (input to those outputs).
+        let mut a_k = Vec::with_capacity(n);
+        let mut b_k = Vec::with_capacity(n);
+        let mut c_k = Vec::with_capacity(n);
+        for k in 0..n {
+            let input = input_at(u, k);
+            let d = self.distance_at(k);
+            let mut base = states[k].clone();
+            // Every perturbed sample takes the base's integration steps again (a difference
+            // through the adaptive integrator jumps where a perturbation flips a step).
+            let (y0, steps) = base.advance_logged(input, d, SAMPLE_TIME_S)?;
+            let x1 = base.state_vector();
+            let x0 = states[k].state_vector();
+            // A dead time that is not a whole number of samples changes how many commands
+            // wait from the first sample to the second: A is then not square.
+            let nx = x0.len();
+            let mut a = DMatrix::zeros(x1.len(), nx);
+            let mut c = DMatrix::zeros(2, nx);
+            for i in 0..nx {
+                let mut x = x0.clone();
+                x[i] += FD_STEP_STATE;
+                let mut p = states[k].with_state_vector(&x);
+                let y = p.advance_replayed(input, d, SAMPLE_TIME_S, &steps)?;
+                for (r, v) in p.state_vector().iter().enumerate() {
+                    a[(r, i)] = (v - x1[r]) / FD_STEP_STATE;
+                }
+                c[(0, i)] = (y.ts_c - y0.ts_c) / FD_STEP_STATE;
+                c[(1, i)] = (y.tg_c - y0.tg_c) / FD_STEP_STATE;
             }
-            perturbed[c] = u[c];
+            let mut b = DMatrix::zeros(x1.len(), 2);
+            for col in 0..2 {
+                let stacked = 2 * k + col;
+                let h = if u[stacked] + FD_STEP <= self.input_bound(stacked).max {
+                    FD_STEP
+                } else {
+                    -FD_STEP
+                };
+                let mut perturbed = input;
+                if col == 0 {
+                    perturbed.power_w += h;
+                } else {
+                    perturbed.flow_slm += h;
+                }
+                let mut p = states[k].clone();
+                let y = p.advance_replayed(perturbed, d, SAMPLE_TIME_S, &steps)?;
+                for (r, v) in p.state_vector().iter().enumerate() {
+                    b[(r, col)] = (v - x1[r]) / h;
+                }
+                jac[(k, stacked)] = (y.ts_c - y0.ts_c) / h;
+                jac[(n + k, stacked)] = (y.tg_c - y0.tg_c) / h;
+            }
+            a_k.push(a);
+            b_k.push(b);
+            c_k.push(c);
+        }
+        for j in 0..n {
+            // The sensitivity of the state after interval k to input j, for k ≥ j.
+            let mut s = b_k[j].clone();
+            for k in j + 1..n {
+                let rows = &c_k[k] * &s;
+                for col in 0..2 {
+                    jac[(k, 2 * j + col)] = rows[(0, col)];
+                    jac[(n + k, 2 * j + col)] = rows[(1, col)];
+                }
+                s = &a_k[k] * s;
+            }
         }
         Ok(jac)
     }
@@ -382,7 +441,7 @@ impl OracleProblem {
         let mut cost = self.merit(&ts, &tg).0;
         let mut mu = 1e-3;
         let mut iterations = 0;
-        let mut jac = self.jacobian(&u, &states, &ts, &tg)?;
+        let mut jac = self.jacobian(&u, &states)?;
         let mut kkt_decrease = self.qp_step(&u, &ts, &tg, &jac, UNDAMPED, None)?.1;
         while iterations < settings.max_iterations
             && kkt_decrease > settings.tol_decrease * cost.max(1e-12)
@@ -436,7 +495,7 @@ impl OracleProblem {
             states.clear();
             (ts, tg) = self.simulate(&u, Some(&mut states))?;
             cost = self.merit(&ts, &tg).0;
-            jac = self.jacobian(&u, &states, &ts, &tg)?;
+            jac = self.jacobian(&u, &states)?;
             kkt_decrease = self.qp_step(&u, &ts, &tg, &jac, UNDAMPED, None)?.1;
         }
         let (cost, _, worst) = self.merit(&ts, &tg);
@@ -490,6 +549,89 @@ fn csc(m: usize, n: usize, mut entries: Vec<(usize, usize, f64)>) -> CscMatrix<f
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+
+    /// `∂[ts | tg]/∂u` by differences of every input through the rest of the run, the plant
+    /// integrated a thousand times more tightly than by default: the independent truth the
+    /// chained one-sample linearisations are checked against.
+    fn whole_run_differences(problem: &OracleProblem, u: &[f64]) -> nalgebra::DMatrix<f64> {
+        let tight = crate::plant::integrator::Tolerances {
+            abs_k: 1e-7,
+            rel: 1e-12,
+            ..Default::default()
+        };
+        let run = |u: &[f64]| {
+            let mut plant = problem.start().unwrap().with_tolerances(tight);
+            let (mut ts, mut tg) = (Vec::new(), Vec::new());
+            for k in 0..problem.steps {
+                let y = plant
+                    .advance(input_at(u, k), problem.distance_at(k), SAMPLE_TIME_S)
+                    .unwrap();
+                ts.push(y.ts_c);
+                tg.push(y.tg_c);
+            }
+            (ts, tg)
+        };
+        let n = problem.steps;
+        let (ts, tg) = run(u);
+        let mut jac = nalgebra::DMatrix::zeros(2 * n, 2 * n);
+        let h = 1e-5;
+        for c in 0..2 * n {
+            let mut perturbed = u.to_vec();
+            perturbed[c] -= h;
+            let (pts, ptg) = run(&perturbed);
+            for k in 0..n {
+                jac[(k, c)] = (ts[k] - pts[k]) / h;
+                jac[(n + k, c)] = (tg[k] - ptg[k]) / h;
+            }
+        }
+        jac
+    }
+
+    /// On a jet with everything the plant can have (slow modes, a dead time of 1.4 samples,
+    /// a saturating power, an actuator lag), along a varied input sequence, the Jacobian the
+    /// oracle chains from one-sample linearisations is the whole run's forward differences.
+    #[test]
+    fn the_chained_jacobian_is_the_whole_runs_forward_differences() {
+        let mut text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/configs/plants/synthetic/slow-substrate.toml"
+        ))
+        .unwrap();
+        text = text.replace(
+            "dead_time_s = 0.5",
+            "dead_time_s = 0.7\nactuator_lag_s = 0.3",
+        );
+        let plant = PlantModel::from_toml(&text, "test").unwrap();
+        assert!(plant.dead_time_s == 0.7 && plant.actuator_lag_s == 0.3);
+        let problem = OracleProblem {
+            plant,
+            distance: DistanceProfile::Constant(4.0),
+            reference: Reference::Constant(40.0),
+            steps: 16,
+            limits: JetLimits::paper(),
+            bound_tg: true,
+        };
+        // Powers on both sides of the 2.8 W saturation, away from its knee.
+        let u: Vec<f64> = (0..problem.steps)
+            .flat_map(|k| [2.0 + 0.25 * (k % 7) as f64, 2.0 + 0.3 * (k % 5) as f64])
+            .collect();
+        let mut states = Vec::new();
+        problem.simulate(&u, Some(&mut states)).unwrap();
+        let chained = problem.jacobian(&u, &states).unwrap();
+        let truth = whole_run_differences(&problem, &u);
+        let scale = truth.amax();
+        assert!(scale > 0.1, "{scale}");
+        // The default integration's own accuracy (its error control at 10⁻⁴ K a step) bounds
+        // the agreement: 3·10⁻⁴ of the largest entry measured, 10⁻⁴ with this jet's lag.
+        let worst = (&chained - &truth).amax();
+        assert!(worst < 1e-3 * scale, "off by {worst} of {scale}");
+        // Causal: no output depends on a later input.
+        for k in 0..problem.steps {
+            for c in 2 * (k + 1)..2 * problem.steps {
+                assert_eq!(chained[(k, c)], 0.0);
+            }
+        }
+    }
 
     /// A short run with a reference step the jet cannot follow at once: the oracle is a
     /// stationary point (its undamped QP step vanishes), keeps the bounds, and no perturbed

@@ -98,13 +98,18 @@ pub fn markdown_table(metrics: &[RunMetrics]) -> String {
         } else {
             format!("{:.3}", m.rmse_c)
         };
+        let tg_max = if m.tg_max_c.is_nan() {
+            "– (not measured)".to_owned()
+        } else {
+            format!("{:.1}", m.tg_max_c)
+        };
         let ise = if m.ise.is_nan() {
             "–".to_owned()
         } else {
             format!("{:.2}", m.ise)
         };
         s.push_str(&format!(
-            "| {scenario} | {} | {} | {rmse} | {ise} | {:.0} | {:.2} / {:.2} / {:.2} | {:.2} | {:.1} | {} | {} | {cem} |\n",
+            "| {scenario} | {} | {} | {rmse} | {ise} | {:.0} | {:.2} / {:.2} / {:.2} | {:.2} | {tg_max} | {} | {} | {cem} |\n",
             m.variant,
             m.controller,
             m.ju,
@@ -112,7 +117,6 @@ pub fn markdown_table(metrics: &[RunMetrics]) -> String {
             m.step_ms_p99,
             m.step_ms_max,
             m.ts_max_c,
-            m.tg_max_c,
             m.violations,
             m.fallbacks,
         ));

@@ -90,9 +90,21 @@ pub fn gauss_solve<const N: usize>(w: &[[f64; N]; N], b: [f64; N]) -> [f64; N] {
 /// starting from `x` (K), and returns the state at the end.
 pub fn integrate<S: StiffSystem<N>, const N: usize>(
     c: &S,
+    x: [f64; N],
+    duration_s: f64,
+    tol: &Tolerances,
+) -> ([f64; N], IntegrationStats) {
+    integrate_logged(c, x, duration_s, tol, None)
+}
+
+/// [`integrate`], appending the size of each accepted step to `accepted` if given (s): the
+/// steps [`replay`] takes again.
+pub fn integrate_logged<S: StiffSystem<N>, const N: usize>(
+    c: &S,
     mut x: [f64; N],
     duration_s: f64,
     tol: &Tolerances,
+    mut accepted: Option<&mut Vec<f64>>,
 ) -> ([f64; N], IntegrationStats) {
     let mut stats = IntegrationStats::default();
     let mut t = 0.0;
@@ -115,12 +127,31 @@ pub fn integrate<S: StiffSystem<N>, const N: usize>(
             x = x_new;
             t += h;
             stats.accepted += 1;
+            if let Some(log) = accepted.as_deref_mut() {
+                log.push(h);
+            }
         } else {
             stats.rejected += 1;
         }
         h *= factor;
     }
     (x, stats)
+}
+
+/// Takes the ROS2 steps `steps` (s) from `x`, without step-size control: the same
+/// integration as the [`integrate_logged`] call that chose them, for a state or an input near
+/// that call's. A forward difference through the adaptive integrator can jump where a
+/// perturbation flips a step's acceptance; through the replayed steps the map is smooth, which
+/// is how a linearisation by differences (the oracle's) stays exact to its step.
+pub fn replay<S: StiffSystem<N>, const N: usize>(
+    c: &S,
+    mut x: [f64; N],
+    steps: &[f64],
+) -> [f64; N] {
+    for &h in steps {
+        x = ros2_step(c, x, h).0;
+    }
+    x
 }
 
 /// One ROS2 step of size `h`; returns the new state and the embedded error estimate.

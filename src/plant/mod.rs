@@ -184,6 +184,56 @@ pub struct Plant {
     /// oldest first, each with how long it is held, s. They cover exactly the dead time.
     pending: VecDeque<(Inputs, f64)>,
     last_stats: IntegrationStats,
+    steps: StepControl,
+}
+
+/// The integrator's accepted steps of one [`Plant::advance_logged`], s: one list per
+/// integration, in the order the advance made them (a dead time's pieces and a lag's sub-steps
+/// each integrate separately).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StepLog(Vec<Vec<f64>>);
+
+/// How the plant's integrations choose their steps.
+#[derive(Debug, Clone, Default)]
+enum StepControl {
+    /// By the integrator's error control (every advance but the two below).
+    #[default]
+    Adaptive,
+    /// By error control, each integration's accepted steps appended.
+    Record(Vec<Vec<f64>>),
+    /// Each integration takes the next recorded list of steps again.
+    Replay(VecDeque<Vec<f64>>),
+}
+
+impl StepControl {
+    fn integrate<S: integrator::StiffSystem<N>, const N: usize>(
+        &mut self,
+        system: &S,
+        x: [f64; N],
+        duration_s: f64,
+        tol: &Tolerances,
+    ) -> ([f64; N], IntegrationStats) {
+        match self {
+            Self::Adaptive => integrator::integrate(system, x, duration_s, tol),
+            Self::Record(log) => {
+                let mut accepted = Vec::new();
+                let out =
+                    integrator::integrate_logged(system, x, duration_s, tol, Some(&mut accepted));
+                log.push(accepted);
+                out
+            }
+            Self::Replay(logs) => {
+                let steps = logs
+                    .pop_front()
+                    .expect("a replayed advance makes the integrations of the one it replays");
+                let stats = IntegrationStats {
+                    accepted: steps.len() as u32,
+                    rejected: 0,
+                };
+                (integrator::replay(system, x, &steps), stats)
+            }
+        }
+    }
 }
 
 impl Plant {
@@ -247,6 +297,7 @@ impl Plant {
             delivered: model.power_saturation.apply(u),
             pending,
             last_stats: IntegrationStats::default(),
+            steps: StepControl::Adaptive,
         }
     }
 
@@ -339,16 +390,56 @@ impl Plant {
         if m.bulk.is_on() {
             let c = m.slow_coefficients(u, d_mm);
             let ([t1, ts], [tb, th]) = (self.state_k, self.slow_k);
-            let (x, stats) = integrator::integrate(&c, [t1, ts, tb, th], h, &self.tolerances);
+            let (x, stats) = self
+                .steps
+                .integrate(&c, [t1, ts, tb, th], h, &self.tolerances);
             self.state_k = [x[0], x[1]];
             self.slow_k = [x[2], x[3]];
             stats
         } else {
             let c = Coefficients::new(&m.constants, u, d_mm);
-            let (x, stats) = integrator::integrate(&c, self.state_k, h, &self.tolerances);
+            let (x, stats) = self.steps.integrate(&c, self.state_k, h, &self.tolerances);
             self.state_k = x;
             stats
         }
+    }
+
+    /// [`Plant::advance`], with the integrator's accepted steps: a plant in the same state
+    /// or near it takes them again with [`Plant::advance_replayed`].
+    pub fn advance_logged(
+        &mut self,
+        u: Inputs,
+        d_mm: f64,
+        duration_s: f64,
+    ) -> Result<(Outputs, StepLog), PlantError> {
+        self.steps = StepControl::Record(Vec::new());
+        let outputs = self.advance(u, d_mm, duration_s);
+        let StepControl::Record(log) = std::mem::take(&mut self.steps) else {
+            unreachable!("only advance_logged records");
+        };
+        outputs.map(|y| (y, StepLog(log)))
+    }
+
+    /// [`Plant::advance`] on the steps of an [`Plant::advance_logged`] of the same command
+    /// length, instead of steps chosen for this state: for a state and an input near that
+    /// advance's the integration is the same smooth map of both, so a forward difference of
+    /// two replayed advances is the derivative of the numerical one-sample map (an adaptive
+    /// integration's step choices would add jumps of its error tolerance, 10⁻⁴ K).
+    ///
+    /// # Panics
+    /// If `log` holds fewer integrations than this advance makes: it is another plant's, or of
+    /// an advance of another length.
+    pub fn advance_replayed(
+        &mut self,
+        u: Inputs,
+        d_mm: f64,
+        duration_s: f64,
+        log: &StepLog,
+    ) -> Result<Outputs, PlantError> {
+        self.steps = StepControl::Replay(log.0.iter().cloned().collect());
+        let outputs = self.advance(u, d_mm, duration_s);
+        self.steps = StepControl::Adaptive;
+        outputs
     }
 
     /// The inputs the actuators deliver at the end of the last step (the last command
@@ -372,9 +463,69 @@ impl Plant {
         self.slow_k[1] - model::KELVIN_OFFSET
     }
 
+    /// This plant integrating within `tolerances` instead of the defaults: a tighter
+    /// integration is the reference the default one's derivatives are checked against.
+    pub fn with_tolerances(mut self, tolerances: Tolerances) -> Self {
+        self.tolerances = tolerances;
+        self
+    }
+
     /// Integrator work of the last [`Plant::advance`].
     pub fn last_integration(&self) -> IntegrationStats {
         self.last_stats
+    }
+
+    /// Everything that decides the plant's future, as one vector: the gas's and the surface's
+    /// temperatures, K; with the slow modes, the bulk's and the holder's, K; with an actuator
+    /// lag, the delivered power and flow, W and slm; with a dead time, the commands still
+    /// waiting, oldest first, W and slm each. It is what a linearisation of the plant's
+    /// one-sample map varies ([`Plant::with_state_vector`]); the waiting commands' hold times
+    /// are not in it: they depend on when the commands were sent, not on their values.
+    pub fn state_vector(&self) -> Vec<f64> {
+        let mut x = self.state_k.to_vec();
+        if self.model.bulk.is_on() {
+            x.extend(self.slow_k);
+        }
+        if self.model.actuator_lag_s > 0.0 {
+            x.extend([self.delivered.power_w, self.delivered.flow_slm]);
+        }
+        for (command, _) in &self.pending {
+            x.extend([command.power_w, command.flow_slm]);
+        }
+        x
+    }
+
+    /// This plant with the state `x`, laid out as [`Plant::state_vector`] lays it out (the
+    /// waiting commands' hold times kept).
+    ///
+    /// # Panics
+    /// If `x` is not as long as this plant's state vector: the layout is this plant's, so a
+    /// vector of another length is a caller's mistake.
+    pub fn with_state_vector(&self, x: &[f64]) -> Plant {
+        let len = self.state_vector().len();
+        assert_eq!(x.len(), len, "a state vector of {len} values");
+        let mut plant = self.clone();
+        plant.state_k = [x[0], x[1]];
+        let mut at = 2;
+        if self.model.bulk.is_on() {
+            plant.slow_k = [x[2], x[3]];
+            at = 4;
+        }
+        if self.model.actuator_lag_s > 0.0 {
+            plant.delivered = Inputs {
+                power_w: x[at],
+                flow_slm: x[at + 1],
+            };
+            at += 2;
+        }
+        for (command, _) in plant.pending.iter_mut() {
+            *command = Inputs {
+                power_w: x[at],
+                flow_slm: x[at + 1],
+            };
+            at += 2;
+        }
+        plant
     }
 }
 
@@ -607,6 +758,99 @@ mod tests {
             actuator_lag_s: 0.3,
             ..PlantModel::default()
         }
+    }
+
+    /// The state vector holds everything that decides the future: a plant rebuilt from its
+    /// own vector runs as the original, bit for bit, and each value of the vector (the four
+    /// temperatures, the delivered inputs, the waiting command) changes what comes next.
+    #[test]
+    fn a_plant_rebuilt_from_its_state_vector_runs_as_the_original() {
+        for model in [PlantModel::default(), real_like()] {
+            let mut plant = Plant::new(&model, u(3.0, 3.0), 4.0).unwrap();
+            plant.advance(u(6.0, 2.0), 4.0, 0.5).unwrap();
+            let x = plant.state_vector();
+            let expected = if model.is_default() { 2 } else { 2 + 2 + 2 + 2 };
+            assert_eq!(x.len(), expected);
+            let mut rebuilt = plant.with_state_vector(&x);
+            let mut original = plant.clone();
+            for command in [u(2.0, 5.0), u(8.0, 1.0), u(4.0, 3.0)] {
+                let a = original.advance(command, 4.0, 0.5).unwrap();
+                let b = rebuilt.advance(command, 4.0, 0.5).unwrap();
+                assert_eq!(a, b);
+            }
+            for i in 0..x.len() {
+                let mut moved = x.clone();
+                moved[i] += 0.5;
+                let mut a = plant.clone();
+                let mut b = plant.with_state_vector(&moved);
+                let (mut differs, command) = (false, u(4.0, 3.0));
+                for _ in 0..3 {
+                    differs |= a.advance(command, 4.0, 0.5).unwrap()
+                        != b.advance(command, 4.0, 0.5).unwrap();
+                }
+                assert!(differs, "value {i} of the state vector changes nothing");
+            }
+        }
+    }
+
+    /// A replayed advance is the logged one bit for bit, and its outputs are a smooth function
+    /// of the input: forward differences at steps a hundred times apart agree closely, where
+    /// the adaptive integration's choices of steps are free to differ between them.
+    #[test]
+    fn a_replayed_advance_is_the_logged_one_and_smooth_in_its_input() {
+        let model = real_like();
+        let mut plant = Plant::new(&model, u(3.0, 3.0), 4.0).unwrap();
+        plant.advance(u(6.0, 2.0), 4.0, 0.5).unwrap();
+        let command = u(4.0, 3.0);
+        let mut logged = plant.clone();
+        let (y, log) = logged.advance_logged(command, 4.0, 0.5).unwrap();
+        // A dead time of one sample delivers one command; the lag splits it into sub-steps.
+        assert!(log.0.len() > 1, "{log:?}");
+        let mut replayed = plant.clone();
+        assert_eq!(
+            replayed.advance_replayed(command, 4.0, 0.5, &log).unwrap(),
+            y
+        );
+        assert_eq!(replayed.state_vector(), logged.state_vector());
+        // The next advance, with no log, chooses its own steps again.
+        assert_eq!(
+            replayed.advance(command, 4.0, 0.5).unwrap(),
+            logged.advance(command, 4.0, 0.5).unwrap()
+        );
+        // The waiting command is the one perturbed: it acts on the next sample's outputs.
+        let mut after = plant.clone();
+        after.advance(command, 4.0, 0.5).unwrap();
+        let (y0, log) = after.clone().advance_logged(command, 4.0, 0.5).unwrap();
+        let slope = |h: f64| {
+            let mut x = after.state_vector();
+            let waiting_power = x.len() - 2;
+            x[waiting_power] += h;
+            let y = after
+                .with_state_vector(&x)
+                .advance_replayed(command, 4.0, 0.5, &log)
+                .unwrap();
+            (y.ts_c - y0.ts_c) / h
+        };
+        let (coarse, fine) = (slope(1e-4), slope(1e-6));
+        assert!(coarse.abs() > 0.1, "{coarse}");
+        assert!(
+            (coarse - fine).abs() < 1e-4 * coarse.abs(),
+            "{coarse} vs {fine}"
+        );
+    }
+
+    #[test]
+    #[should_panic(expected = "a replayed advance makes the integrations")]
+    fn a_log_of_fewer_integrations_is_refused() {
+        let mut plant = Plant::new(&real_like(), u(3.0, 3.0), 4.0).unwrap();
+        let _ = plant.advance_replayed(u(4.0, 3.0), 4.0, 0.5, &StepLog::default());
+    }
+
+    #[test]
+    #[should_panic(expected = "a state vector of 8 values")]
+    fn a_state_vector_of_another_layout_is_refused() {
+        let plant = Plant::new(&real_like(), u(3.0, 3.0), 4.0).unwrap();
+        let _ = plant.with_state_vector(&[300.0, 300.0]);
     }
 
     /// A dead time of whole samples delivers each command exactly that many samples late: the
