@@ -432,6 +432,11 @@ struct ExperimentArgs {
     /// a constant °C or steps `start_s:ts_c,…` such as `0:38,25:40.5,55:37`.
     #[arg(long, value_name = "REF")]
     reference: Option<crate::scenario::Reference>,
+    /// Hold this distance profile instead of the scenario's (`tracking`): a constant in mm
+    /// (`4`) or steps `start_s:d_mm,…`. A calibrated variant was fitted at the one distance
+    /// of its recording (4 mm), and a model identified there has seen no other.
+    #[arg(long, value_name = "PROFILE")]
+    distance: Option<crate::plant::DistanceProfile>,
     #[command(flatten)]
     plant: PlantArg,
 }
@@ -967,6 +972,10 @@ fn experiment_specs(a: &ExperimentArgs, noise: bool) -> Result<Vec<crate::experi
         a.reference.is_none() || a.scenario != crate::experiment::ScenarioKind::Dose,
         "--reference: the dose experiment tracks a dose, not a Ts reference"
     );
+    anyhow::ensure!(
+        a.distance.is_none() || a.scenario == crate::experiment::ScenarioKind::Tracking,
+        "--distance: only `tracking` takes another distance profile (`distance-sweep` is one run per distance, `dose` has its own)"
+    );
     if let Some(reference) = &a.reference {
         reference
             .check_within(jet.limits.outputs.ts_c)
@@ -979,6 +988,9 @@ fn experiment_specs(a: &ExperimentArgs, noise: bool) -> Result<Vec<crate::experi
         spec.outputs = jet.outputs.clone();
         if let Some(reference) = &a.reference {
             spec.reference = reference.clone();
+        }
+        if let Some(distance) = &a.distance {
+            spec.distance = distance.clone();
         }
     }
     Ok(specs)

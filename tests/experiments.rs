@@ -442,6 +442,19 @@ fn the_oracle_command_anchors_a_controller_and_refuses_the_dose() {
         "{oracle}"
     );
     assert_eq!(oracle["inputs"].as_array().unwrap().len(), 240);
+    let o = appj(&[
+        "oracle",
+        "distance-sweep",
+        "--distance",
+        "4",
+        "--controller",
+        "mpc",
+    ]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && stderr.contains("only `tracking` takes another distance"),
+        "{stderr}"
+    );
     let o = appj(&["oracle", "dose", "--controller", "mpc"]);
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(

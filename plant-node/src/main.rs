@@ -121,12 +121,14 @@ struct RunArgs {
     /// Seconds without a valid setpoint after which the plant applies minimum power.
     #[arg(long, default_value_t = 2.0)]
     watchdog: f64,
-    /// Initial power, W (the plant starts at the steady state of the initial input).
-    #[arg(long, default_value_t = appj::scenario::INITIAL_INPUT.power_w)]
-    initial_power: f64,
-    /// Initial flow, slm.
-    #[arg(long, default_value_t = appj::scenario::INITIAL_INPUT.flow_slm)]
-    initial_flow: f64,
+    /// Initial power, W (the plant starts at the steady state of the initial input) [default:
+    /// 3 W, within the jet's bounds: the start of the experiments].
+    #[arg(long)]
+    initial_power: Option<f64>,
+    /// Initial flow, slm [default: 3 slm, within the jet's bounds (3.5 slm for a jet whose
+    /// flow starts there)].
+    #[arg(long)]
+    initial_flow: Option<f64>,
     /// Stop after this many measurements (run until Ctrl-C otherwise).
     #[arg(long)]
     samples: Option<u64>,
@@ -351,17 +353,20 @@ fn seconds(s: f64, what: &str) -> anyhow::Result<Duration> {
 async fn run(args: RunArgs) -> anyhow::Result<()> {
     let period = seconds(args.period, "period")?;
     anyhow::ensure!(!period.is_zero(), "--period must be > 0");
+    let jet_spec = args.plant.jet_spec()?;
+    // The experiments' start, within this jet's bounds (as `appj experiment` starts it).
+    let start = jet_spec.limits.inputs.clamp(appj::scenario::INITIAL_INPUT);
     let settings = PlantSettings {
         jet: args.node.jet,
         model: args.plant.model()?,
-        jet_spec: args.plant.jet_spec()?,
+        jet_spec,
         period,
         distance: args.distance,
         noise_std_c: args.noise_std,
         noise_seed: args.seed,
         initial_input: Inputs {
-            power_w: args.initial_power,
-            flow_slm: args.initial_flow,
+            power_w: args.initial_power.unwrap_or(start.power_w),
+            flow_slm: args.initial_flow.unwrap_or(start.flow_slm),
         },
         watchdog: seconds(args.watchdog, "watchdog")?,
         max_samples: args.samples,

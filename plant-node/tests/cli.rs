@@ -518,3 +518,44 @@ fn serial_runs_the_fake_board_and_stops_it_at_minimum_power() {
     assert_eq!(sp.duty_pct, 100.0, "{sp:?}");
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// A jet whose flow starts above the experiments' 3 slm (the calibrated 2022 jet, 3.5–7.5
+/// slm) starts within its bounds by default, as `appj experiment` starts it; an initial input
+/// given outside them is refused with its values and the bounds.
+#[test]
+fn the_default_start_is_within_the_jets_bounds_and_a_given_one_outside_is_refused() {
+    let plant = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../configs/plants/calibrated/mesbah-2022.toml"
+    );
+    let ep = free_endpoint();
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "run",
+            "--plant",
+            plant,
+            "--listen",
+            &ep,
+            "--period",
+            "0.02",
+            "--samples",
+            "2",
+        ];
+        args.extend_from_slice(extra);
+        plant_node(&args, "")
+    };
+    let ok = run(&[]);
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    let refused = run(&["--initial-flow", "3"]);
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success(), "{err}");
+    assert!(
+        err.contains("initial input 3 W, 3 slm is outside the jet's input bounds")
+            && err.contains("q 3.5–7.5 slm"),
+        "{err}"
+    );
+}

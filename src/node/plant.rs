@@ -114,8 +114,9 @@ impl PlantCore {
         super::check_jet_for_the_wire(spec)?;
         anyhow::ensure!(
             spec.limits.inputs.contains(settings.initial_input),
-            "initial input {:?} is outside the jet's input bounds ({})",
-            settings.initial_input,
+            "initial input {} W, {} slm is outside the jet's input bounds ({})",
+            settings.initial_input.power_w,
+            settings.initial_input.flow_slm,
             spec.describe()
         );
         let noise = MeasurementNoise::new(settings.noise_std_c, settings.noise_seed)

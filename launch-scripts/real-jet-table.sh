@@ -1,0 +1,161 @@
+#!/usr/bin/env bash
+# The whole path on jets like the real one, against the oracle (issue #30, items 3 and 6;
+# docs/real-jet.md, "The calibrated jets from identified samples"): for each plant, identify
+# it through its topics (a plant node and `appj identify`, 2,000 samples unless told), train a
+# HyperDNN and a plain DNN of each network size on the recording, then `appj oracle --noise`
+# with every controller (NPV-DeePC and Neural DeePC on the new models, DeePC and MPC built from
+# the same recording).
+#
+#   launch-scripts/real-jet-table.sh [--samples N] [--plants LIST] [--networks LIST] [--out DIR]
+#                                    [--debug]
+#
+# --samples  samples to identify per plant (default 2000: about 17 minutes of jet time, played
+#            at 0.02 s a sample; at least 600, DeePC's 300 from the training part)
+# --plants   comma-separated names among: mesbah-2019-glass, mesbah-2020, mesbah-2022,
+#            older-rig, thick-glass (default all)
+# --networks comma-separated network sizes of `appj train --config` trained from scratch, or
+#            `refit`: the shipped models' output layers refitted (`--init-from --refit`, the
+#            README's procedure for a jet that measures Ts and Tg; the shipped models read Tg,
+#            so a Ts-only jet skips it) (default c1,c3,refit)
+# --out      directory for each plant's recording, models, logs and table (default
+#            runs/real-jet-table-<timestamp>); the tables together in DIR/table.md (a second
+#            run into the same DIR keeps its recordings and appends its tables)
+# --debug    the dev build instead of the release binaries (CI's shortened run: no release
+#            build of its own)
+#
+# The calibrated jets (configs/plants/calibrated/) measure Ts only, were fitted at 4 mm and are
+# identified and tracked there, each with a reference inside its own reachable range; the
+# paper's variants (Ts and Tg) are identified over a random distance and tracked on the
+# scenario's profile. Release binaries; about 5 minutes a plant and network size on two cores.
+set -euo pipefail
+samples=2000
+plants="mesbah-2019-glass,mesbah-2020,mesbah-2022,older-rig,thick-glass"
+networks="c1,c3,refit"
+out=""
+profile=release
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --samples) samples="$2"; shift 2 ;;
+    --plants) plants="$2"; shift 2 ;;
+    --networks) networks="$2"; shift 2 ;;
+    --out) out="$2"; shift 2 ;;
+    --debug) profile=debug; shift ;;
+    -h|--help) sed -n '2,29p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    *) echo "real-jet-table.sh: unknown option $1 (try --help)" >&2; exit 2 ;;
+  esac
+done
+root="$(cd "$(dirname "$0")/.." && pwd)"
+cd "$root"
+out="${out:-runs/real-jet-table-$(date -u +%Y%m%dT%H%M%SZ)}"
+mkdir -p "$out"
+echo "real-jet-table.sh: building the $profile binaries..." >&2
+if [ "$profile" = release ]; then
+  cargo build --workspace --bins --quiet --release
+else
+  cargo build --workspace --bins --quiet
+fi
+target_dir="$(cargo metadata --format-version 1 --no-deps | sed -n 's/.*"target_directory":"\([^"]*\)".*/\1/p')"
+bin="$target_dir/$profile"
+# Runs a step with its output in LOG; on failure says which and where to look.
+step() {
+  local what="$1" log="$2"
+  shift 2
+  if ! "$@" > "$log" 2>&1; then
+    echo "real-jet-table.sh: $what failed; the last lines of $log:" >&2
+    tail -n 5 "$log" >&2
+    exit 1
+  fi
+}
+
+# name → plant file, the reference to track, the distance to identify at and to track at.
+plant_file() {
+  case "$1" in
+    mesbah-*) echo "configs/plants/calibrated/$1.toml" ;;
+    older-rig|thick-glass) echo "configs/plants/$1.toml" ;;
+    *) echo "real-jet-table.sh: unknown plant $1 (see --help)" >&2; exit 2 ;;
+  esac
+}
+reference_of() {
+  case "$1" in
+    # The 2019 jet on glass is bounded at 42.5 °C: the shared reference fits it.
+    mesbah-2019-glass|older-rig|thick-glass) echo "" ;;
+    # From the start's steady state (46.7 °C) within 40.5–77 °C.
+    mesbah-2020) echo "0:46,25:50,55:44" ;;
+    # From the start's steady state (54.7 °C) within about 41–55 °C (saturation near 2.9 W).
+    mesbah-2022) echo "0:52,25:48,55:50" ;;
+  esac
+}
+
+port=$(( 20000 + RANDOM % 20000 ))
+IFS=',' read -r -a names <<< "$plants"
+for name in "${names[@]}"; do
+  file="$(plant_file "$name")"
+  dir="$out/$name"
+  mkdir -p "$dir"
+  if [ -s "$dir/identified.jsonl" ] && grep -q '^recorded' "$dir/identify.log" 2>/dev/null; then
+    # A recording of an earlier run into the same --out (another --networks): kept.
+    identified=1
+  else
+    identified=0
+  fi
+  case "$name" in
+    mesbah-*) identify_distance=4; track_args=(--distance 4) ;;
+    *) identify_distance=random:1; track_args=() ;;
+  esac
+  reference="$(reference_of "$name")"
+  [ -n "$reference" ] && track_args+=(--reference "$reference")
+  port=$(( port + 1 ))
+  if [ "$identified" = 0 ]; then
+    echo "real-jet-table.sh: $name: identifying $samples samples..." >&2
+    "$bin/plant-node" run --plant "$file" --period 0.02 --distance "$identify_distance" \
+      --listen "tcp/127.0.0.1:$port" > "$dir/plant.log" 2>&1 &
+    plant_pid=$!
+    if ! "$bin/appj" identify --connect "tcp/127.0.0.1:$port" --jet-file "$file" \
+        --supervisor-plant "$file" --samples "$samples" --out "$dir/identified.jsonl" \
+        > "$dir/identify.md" 2> "$dir/identify.log"; then
+      kill "$plant_pid" 2> /dev/null || true
+      echo "real-jet-table.sh: $name: identification failed; see $dir/identify.log" >&2
+      exit 1
+    fi
+    kill "$plant_pid" 2> /dev/null || true
+    wait "$plant_pid" 2> /dev/null || true
+  fi
+  IFS=',' read -r -a sizes <<< "$networks"
+  for size in "${sizes[@]}"; do
+    echo "real-jet-table.sh: $name: training $size..." >&2
+    if [ "$size" = refit ]; then
+      case "$name" in
+        mesbah-*) echo "real-jet-table.sh: $name: no refit (the shipped models read Tg, this jet measures Ts only)" >&2; continue ;;
+      esac
+      step "$name: the HyperDNN's refit" "$dir/train-npv-$size.log" \
+        "$bin/appj" train --config c3 --init-from models/npv-c3 --refit \
+        --data "$dir/identified.jsonl" --out "$dir/npv-$size"
+      step "$name: the DNN's refit" "$dir/train-dnn-$size.log" \
+        "$bin/appj" train --config c3 --no-hyper --init-from models/neural-dnn --refit \
+        --data "$dir/identified.jsonl" --out "$dir/dnn-$size"
+    else
+      step "$name: training the $size HyperDNN" "$dir/train-npv-$size.log" \
+        "$bin/appj" train --config "$size" --data "$dir/identified.jsonl" --out "$dir/npv-$size"
+      step "$name: training the $size DNN" "$dir/train-dnn-$size.log" \
+        "$bin/appj" train --config "$size" --no-hyper --data "$dir/identified.jsonl" \
+        --out "$dir/dnn-$size"
+    fi
+    echo "real-jet-table.sh: $name: every controller against the oracle ($size)..." >&2
+    if ! "$bin/appj" oracle tracking --noise --plant "$file" "${track_args[@]}" --controller all \
+      --model "$dir/npv-$size" --dnn-model "$dir/dnn-$size" --data "$dir/identified.jsonl" \
+      --out "$dir/oracle-$size" > "$dir/table-$size.md" 2> "$dir/oracle-$size.log"; then
+      echo "real-jet-table.sh: $name: the oracle and the controllers ($size) failed; the last lines of $dir/oracle-$size.log:" >&2
+      tail -n 5 "$dir/oracle-$size.log" >&2
+      exit 1
+    fi
+    {
+      echo "### $name (\`$file\`${reference:+, reference $reference}), networks $size"
+      echo
+      echo "identification: $(grep -m1 '^recorded' "$dir/identify.log" || true)"
+      echo
+      cat "$dir/table-$size.md"
+      echo
+    } >> "$out/table.md"
+  done
+done
+cat "$out/table.md"
