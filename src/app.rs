@@ -574,10 +574,29 @@ struct IdentifyArgs {
     /// configs/plants/calibrated/mesbah-2020.toml): the supervisor predicts where Ts is heading
     /// with it (the larger of its steady state of each input and its next 12 s from its state
     /// now, raised by what the jet measures above it), as a jet with modes of tens of seconds
-    /// needs. Without it, the two-sample estimate made for
-    /// the paper's jet, which settles in 1–2 s.
+    /// needs. Without it, the --jet-file if that is a plant variant (it sets constants of
+    /// the model), else the two-sample estimate made for the paper's jet, which settles in
+    /// 1–2 s.
     #[arg(long, value_name = "FILE")]
     supervisor_plant: Option<PathBuf>,
+}
+
+impl IdentifyArgs {
+    /// The plant variant the supervisor predicts with: --supervisor-plant, else the jet
+    /// file when it is a variant (a jet file of outputs and limits alone is not).
+    fn supervisor_plant(&self) -> Result<Option<(PathBuf, crate::plant::PlantModel)>> {
+        if let Some(path) = &self.supervisor_plant {
+            let model = crate::plant::PlantModel::load(path)
+                .with_context(|| format!("--supervisor-plant {}", path.display()))?;
+            return Ok(Some((path.clone(), model)));
+        }
+        Ok(self.jet_file.as_ref().and_then(|path| {
+            crate::plant::PlantModel::load(path)
+                .ok()
+                .filter(|model| !model.is_default())
+                .map(|model| (path.clone(), model))
+        }))
+    }
 }
 
 fn identify(a: IdentifyArgs) -> Result<()> {
@@ -588,6 +607,16 @@ fn identify(a: IdentifyArgs) -> Result<()> {
         None => crate::jet::JetSpec::paper(),
     };
     crate::note!("identifying jet {}: {}", a.node.jet, spec.describe());
+    let supervisor_plant = a.supervisor_plant()?;
+    match &supervisor_plant {
+        Some((path, _)) => crate::note!(
+            "the supervisor predicts Ts with the plant variant {}",
+            path.display()
+        ),
+        None => crate::note!(
+            "the supervisor extrapolates Ts over two samples (no plant variant of this jet given)"
+        ),
+    }
     let settings = IdentifySettings {
         jet: a.node.jet.clone(),
         samples: a.samples,
@@ -602,14 +631,7 @@ fn identify(a: IdentifyArgs) -> Result<()> {
         },
         outputs: spec.outputs.clone(),
         limits: spec.limits,
-        supervisor_model: a
-            .supervisor_plant
-            .as_deref()
-            .map(|path| {
-                crate::plant::PlantModel::load(path)
-                    .with_context(|| format!("--supervisor-plant {}", path.display()))
-            })
-            .transpose()?,
+        supervisor_model: supervisor_plant.as_ref().map(|(_, model)| *model),
     };
     anyhow::ensure!(a.samples > 0, "--samples must be at least 1");
     let wait = std::time::Duration::try_from_secs_f64(a.wait_for_plant)
@@ -625,7 +647,7 @@ fn identify(a: IdentifyArgs) -> Result<()> {
             "settings": settings,
             "started_unix_s": crate::node::unix_now_ns() / 1_000_000_000,
             "input_distribution": "gen-data's: uniform levels in the jet's input bounds (settings.limits) held for uniform holds, then the safety supervisor",
-            "supervisor_plant": a.supervisor_plant.as_ref().map(|p| p.display().to_string()),
+            "supervisor_plant": supervisor_plant.as_ref().map(|(p, _)| p.display().to_string()),
         }),
     };
     crate::node::runtime()?.block_on(async {

@@ -578,3 +578,48 @@ fn the_identify_command_refuses_a_bad_supervisor_plant() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Without `--supervisor-plant`, a `--jet-file` that is a plant variant (the calibrated 2020
+/// jet) is the supervisor's model, and a jet file of outputs and limits alone leaves the
+/// two-sample estimate; each run says which before it looks for the jet.
+#[test]
+fn a_jet_file_that_is_a_plant_variant_is_the_supervisors_model() {
+    let dir = temp_dir("identify-supervisor-default");
+    let out = dir.join("rec.jsonl");
+    let jet_only = dir.join("jet.toml");
+    std::fs::write(
+        &jet_only,
+        "outputs = [\"ts_c\"]\n[limits]\npower_w = [1.5, 5.0]\n",
+    )
+    .unwrap();
+    let variant =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/plants/calibrated/mesbah-2020.toml");
+    for (file, expected) in [
+        (
+            variant.clone(),
+            format!("with the plant variant {}", variant.display()),
+        ),
+        (
+            jet_only.clone(),
+            "extrapolates Ts over two samples".to_owned(),
+        ),
+    ] {
+        let run = std::process::Command::new(env!("CARGO_BIN_EXE_appj"))
+            .args(["identify", "--samples", "10", "--wait-for-plant", "0.2"])
+            .arg("--jet-file")
+            .arg(&file)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&run.stderr);
+        assert!(err.contains(&expected), "{err}");
+        // No jet is alive here: refused before anything is sent or recorded.
+        assert!(
+            !run.status.success() && err.contains("no plant node or bridge is alive"),
+            "{err}"
+        );
+        assert!(!out.exists());
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
