@@ -1056,7 +1056,7 @@ fn oracle(a: ExperimentArgs) -> Result<()> {
     let specs = experiment_specs(&a, a.noise)?;
     let (_, metrics) = run_specs(&specs, &kinds, &config, &a.sources())?;
     let mut table = String::from(
-        "| run | oracle RMSE °C | worst violation °C | iterations | KKT decrease °C² | controller | RMSE °C | gap °C | gap | Ts max °C | Tg max °C | power above the saturation |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| run | oracle RMSE °C | worst violation °C | iterations | KKT decrease °C² | controller | RMSE °C | gap °C | gap | Ts max °C | Tg max °C | power above the saturation | bounds kept |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     let mut solved: Vec<(OracleProblem, crate::experiment::oracle::OracleSolution)> = Vec::new();
     let mut rows = Vec::new();
@@ -1094,8 +1094,10 @@ fn oracle(a: ExperimentArgs) -> Result<()> {
                 .map_or("– (no saturation)".to_owned(), |s| {
                     format!("{:.0} %", 100.0 * s)
                 });
+            // Issue #30's rule: a run that breaks a bound beats nobody.
+            let kept = if m.breaks_a_bound { "no" } else { "yes" };
             table += &format!(
-                "| {} | {:.4} | {:.3} | {} | {:.1e} | {} | {:.4} | {gap:+.4} | {relative} | {:.2} | {tg_max} | {saturated} |\n",
+                "| {} | {:.4} | {:.3} | {} | {:.1e} | {} | {:.4} | {gap:+.4} | {relative} | {:.2} | {tg_max} | {saturated} | {kept} |\n",
                 spec.variant,
                 sol.rmse_c,
                 sol.worst_violation_c,
@@ -1120,6 +1122,7 @@ fn oracle(a: ExperimentArgs) -> Result<()> {
                     "saturated_share": m.saturated_share,
                     "violations": m.violations,
                     "measured_ts_over_run": m.measured_ts_over_run,
+                    "breaks_a_bound": m.breaks_a_bound,
                 }))
                 .collect::<Vec<_>>(),
         }));

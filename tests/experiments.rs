@@ -412,7 +412,9 @@ fn the_oracle_command_anchors_a_controller_and_refuses_the_dose() {
         .lines()
         .find(|l| l.starts_with("| noise-free |"))
         .unwrap();
-    assert!(mpc_row.trim_end().ends_with("% |"), "{mpc_row}");
+    assert!(mpc_row.contains(" % | "), "{mpc_row}");
+    // Its start above 42.5 °C is one sample: not a broken bound by issue #30's rule.
+    assert!(mpc_row.trim_end().ends_with("| yes |"), "{mpc_row}");
     let rows: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("oracle.json")).unwrap()).unwrap();
     assert_eq!(rows[0]["oracle"], rows[1]["oracle"]);

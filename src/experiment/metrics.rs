@@ -54,6 +54,10 @@ pub struct RunMetrics {
     /// The longest run of consecutive samples with the *measured* Ts above its bound (what
     /// the controller saw and had to correct).
     pub measured_ts_over_run: usize,
+    /// Whether the run broke a bound by issue #30's rule, under which it beats nobody: the
+    /// true Tg above its upper bound where the jet measures Tg, or the measured Ts above its
+    /// upper bound for more than two consecutive samples.
+    pub breaks_a_bound: bool,
     /// Fallback inputs used.
     pub fallbacks: u64,
     /// Final dose, CEM43 min (dose experiment).
@@ -153,6 +157,7 @@ pub fn metrics(trace: &RunTrace) -> RunMetrics {
         violations,
         worst_violation_c: worst,
         measured_ts_over_run: over_longest,
+        breaks_a_bound: over_longest > 2 || (measures_tg && tg_max > bounds.tg_c.max),
         fallbacks: trace.fallbacks,
         cem_final,
         cem_overshoot,
@@ -216,6 +221,7 @@ mod tests {
         assert!((m.worst_violation_c - 1.0).abs() < 1e-12);
         assert_eq!(m.ts_max_c, 43.5);
         assert_eq!(m.measured_ts_over_run, 1);
+        assert!(!m.breaks_a_bound, "one sample over the Ts bound is allowed");
         assert_eq!(m.step_ms_max, 4.0);
         assert_eq!(quantile(&[5.0, 1.0, 3.0, 2.0, 4.0], 0.99), 5.0);
         assert_eq!(quantile(&[5.0, 1.0, 3.0, 2.0, 4.0], 0.5), 3.0);
@@ -252,6 +258,7 @@ mod tests {
             fallbacks: 0,
         });
         assert_eq!((both.violations, both.tg_max_c), (4, 120.0));
+        assert!(both.breaks_a_bound);
         assert_eq!(both.saturated_share, Some(0.5));
         spec.outputs = crate::signals::OutputSet::ts_only();
         let ts_only = metrics(&RunTrace {
@@ -262,5 +269,6 @@ mod tests {
         });
         assert_eq!((ts_only.violations, ts_only.worst_violation_c), (0, 0.0));
         assert!(ts_only.tg_max_c.is_nan());
+        assert!(!ts_only.breaks_a_bound);
     }
 }
