@@ -193,7 +193,11 @@ pub struct StepJoiner {
     pending: BTreeMap<u64, StepRow>,
     /// Answers that overtook their measurement (they travel on other keys), by its run and
     /// `seq`.
-    early: BTreeMap<(RunId, u64), (Option<Setpoint>, Option<ControllerStats>)>,
+    early: BTreeMap<(RunId, u64), Answers>,
+    /// Whether the current run has a lab board (a board record of it has come): its rows
+    /// then wait for their board record too, until the next measurement but one releases
+    /// them.
+    boarded: bool,
     /// Rows of the current run below this sequence number have been released: answers to them
     /// are late.
     released_below: u64,
@@ -203,6 +207,15 @@ pub struct StepJoiner {
     run_start: (u64, f64),
     /// Model time of the last row, s.
     last_t_s: f64,
+}
+
+/// What answers one measurement: the controller's setpoint and statistics, and a lab board's
+/// record of the same sample.
+#[derive(Debug, Default)]
+struct Answers {
+    setpoint: Option<Setpoint>,
+    stats: Option<ControllerStats>,
+    board: Option<BoardTelemetry>,
 }
 
 impl StepJoiner {
@@ -222,9 +235,10 @@ impl StepJoiner {
             self.run_start = (seq, t_start);
             self.released_below = 0;
             self.early.retain(|&(run, _), _| run == m.run_id);
+            self.boarded = self.early.values().any(|a| a.board.is_some());
         }
         out.extend(self.release_before(seq.saturating_sub(1)));
-        let (setpoint, stats) = self.early.remove(&(m.run_id, seq)).unwrap_or_default();
+        let early = self.early.remove(&(m.run_id, seq)).unwrap_or_default();
         let (seq0, t_start) = self.run_start;
         let t_s = t_start + seq.saturating_sub(seq0) as f64 * SAMPLE_TIME_S;
         self.last_t_s = self.last_t_s.max(t_s);
@@ -232,9 +246,9 @@ impl StepJoiner {
             t_s,
             t_wall_s: m.t_valid_ns.saturating_sub(t0) as f64 * 1e-9,
             measurement: m,
-            setpoint,
-            stats,
-            board: None,
+            setpoint: early.setpoint,
+            stats: early.stats,
+            board: early.board,
         };
         self.pending.insert(seq, row);
         out.extend(self.take_if_complete(seq));
@@ -243,13 +257,24 @@ impl StepJoiner {
 
     /// Adds a setpoint; returns the row it completes (with any older rows), oldest first.
     pub fn setpoint(&mut self, s: Setpoint) -> Vec<StepRow> {
-        self.answer(s.run_id, s.answers_seq, |setpoint, _| *setpoint = Some(s))
+        self.answer(s.run_id, s.answers_seq, |setpoint, _, _| {
+            *setpoint = Some(s)
+        })
     }
 
     /// Adds a statistics record; returns the row it completes (with any older rows), oldest
     /// first.
     pub fn stats(&mut self, s: ControllerStats) -> Vec<StepRow> {
-        self.answer(s.run_id, s.seq, |_, stats| *stats = Some(s))
+        self.answer(s.run_id, s.seq, |_, stats, _| *stats = Some(s))
+    }
+
+    /// Adds a lab board's record of a sample; returns the row it completes (with any older
+    /// rows), oldest first. From the first of a run on, that run's rows wait for theirs.
+    pub fn board(&mut self, b: BoardTelemetry) -> Vec<StepRow> {
+        if self.run_id == Some(b.run_id) {
+            self.boarded = true;
+        }
+        self.answer(b.run_id, b.seq, |_, _, board| *board = Some(b))
     }
 
     /// Files an answer to measurement `seq` of run `run_id` with its row, or with the early
@@ -258,18 +283,22 @@ impl StepJoiner {
         &mut self,
         run_id: RunId,
         seq: u64,
-        file: impl FnOnce(&mut Option<Setpoint>, &mut Option<ControllerStats>),
+        file: impl FnOnce(
+            &mut Option<Setpoint>,
+            &mut Option<ControllerStats>,
+            &mut Option<BoardTelemetry>,
+        ),
     ) -> Vec<StepRow> {
         let current = self.run_id == Some(run_id);
         if let Some(row) = self.pending.get_mut(&seq).filter(|_| current) {
-            file(&mut row.setpoint, &mut row.stats);
+            file(&mut row.setpoint, &mut row.stats, &mut row.board);
         } else if !current || seq >= self.released_below {
             // Early: its measurement (perhaps the first of a new run) has not arrived yet.
             if self.early.len() >= EARLY_ANSWERS_KEPT && !self.early.contains_key(&(run_id, seq)) {
                 self.early.pop_first();
             }
-            let (setpoint, stats) = self.early.entry((run_id, seq)).or_default();
-            file(setpoint, stats);
+            let early = self.early.entry((run_id, seq)).or_default();
+            file(&mut early.setpoint, &mut early.stats, &mut early.board);
             return Vec::new();
         } else {
             return Vec::new();
@@ -294,10 +323,9 @@ impl StepJoiner {
     }
 
     fn take_if_complete(&mut self, seq: u64) -> Vec<StepRow> {
-        let complete = self
-            .pending
-            .get(&seq)
-            .is_some_and(|row| row.setpoint.is_some() && row.stats.is_some());
+        let complete = self.pending.get(&seq).is_some_and(|row| {
+            row.setpoint.is_some() && row.stats.is_some() && (row.board.is_some() || !self.boarded)
+        });
         if !complete {
             return Vec::new();
         }
@@ -377,25 +405,14 @@ pub async fn run_monitor(
         .await
         .map_err(zerr)?;
     let mut counts = MonitorCounts::default();
-    // The board's records in order of arrival, until their row is written; the oldest go
-    // first when more wait than a few periods' worth (their measurements never came).
-    let mut board_records: std::collections::VecDeque<BoardTelemetry> = Default::default();
     let mut seen = OutputsSeen::default();
     let mut joiner = StepJoiner::default();
     let mut measured = 0u64;
-    let write = |rows: Vec<StepRow>,
-                 counts: &mut MonitorCounts,
-                 sinks: &mut MonitorSinks,
-                 boards: &mut std::collections::VecDeque<BoardTelemetry>| {
-        for mut row in rows {
+    let write = |rows: Vec<StepRow>, counts: &mut MonitorCounts, sinks: &mut MonitorSinks| {
+        for row in rows {
             if count.is_some_and(|n| counts.rows >= n) {
                 break;
             }
-            let m = &row.measurement;
-            row.board = boards
-                .iter()
-                .position(|b| (b.run_id, b.seq) == (m.run_id, m.seq))
-                .and_then(|i| boards.remove(i));
             sinks.row(&row)?;
             counts.rows += 1;
         }
@@ -419,24 +436,21 @@ pub async fn run_monitor(
                 let decoded = decode::<Setpoint>(&sample.payload().to_bytes());
                 if let Some(s) = counts.decoded(decoded, "setpoint") {
                     counts.setpoints += 1;
-                    write(joiner.setpoint(s), &mut counts, &mut sinks, &mut board_records)?;
+                    write(joiner.setpoint(s), &mut counts, &mut sinks)?;
                 }
             }
             Ok(sample) = stats.recv_async() => {
                 let decoded = ControllerStats::from_json(&sample.payload().to_bytes());
                 if let Some(s) = counts.decoded(decoded, "statistics record") {
                     counts.stats += 1;
-                    write(joiner.stats(s), &mut counts, &mut sinks, &mut board_records)?;
+                    write(joiner.stats(s), &mut counts, &mut sinks)?;
                 }
             }
             Ok(sample) = boards.recv_async() => {
                 let decoded = BoardTelemetry::from_json(&sample.payload().to_bytes());
                 if let Some(b) = counts.decoded(decoded, "board record") {
                     counts.board += 1;
-                    if board_records.len() == EARLY_ANSWERS_KEPT {
-                        board_records.pop_front();
-                    }
-                    board_records.push_back(b);
+                    write(joiner.board(b), &mut counts, &mut sinks)?;
                 }
             }
             Ok(sample) = measurements.recv_async() => {
@@ -455,7 +469,7 @@ pub async fn run_monitor(
                         }
                         counts.mixed_outputs += 1;
                     }
-                    write(joiner.measurement(m), &mut counts, &mut sinks, &mut board_records)?;
+                    write(joiner.measurement(m), &mut counts, &mut sinks)?;
                     if count.is_some_and(|n| measured >= n) {
                         grace_end = Some(tokio::time::Instant::now() + LAST_ROW_GRACE);
                     }
@@ -463,7 +477,7 @@ pub async fn run_monitor(
             }
         }
     }
-    write(joiner.drain(), &mut counts, &mut sinks, &mut board_records)?;
+    write(joiner.drain(), &mut counts, &mut sinks)?;
     Ok(counts)
 }
 
@@ -513,6 +527,71 @@ mod tests {
             step_p99_us: 1,
             step_max_us: 1,
         }
+    }
+
+    fn board(seq: u64) -> BoardTelemetry {
+        BoardTelemetry {
+            version: appj_msgs::BOARD_SCHEMA_VERSION,
+            jet: "j".into(),
+            run_id: RUN,
+            seq,
+            board_ms: Some(10.0),
+            embedded_power_w: Some(2.58),
+            power_setpoint_w: Some(2.6),
+            flow_slm: Some(2.0),
+            duty_pct: Some(100.0),
+            frequency_khz: Some(20.0),
+            applied_voltage: Some(5.2),
+            intensity_1: 260,
+            intensity_2: 234,
+            embedded_voltage: None,
+            embedded_current: None,
+            embedded_temperature_c: None,
+        }
+    }
+
+    /// A lab board's record joins its row whenever it comes: before the measurement, or
+    /// after the setpoint and the statistics (the row waits for it once the run has shown a
+    /// board, until the next measurement but one releases it). A jet without a board does
+    /// not wait.
+    #[test]
+    fn a_board_record_joins_its_row_early_or_late() {
+        let mut j = StepJoiner::default();
+        assert!(j.board(board(0)).is_empty(), "early: kept");
+        j.measurement(m(0));
+        j.setpoint(sp(0));
+        let row = j
+            .stats(st(0))
+            .pop()
+            .expect("complete with its early board record");
+        assert_eq!(row.board.map(|b| b.seq), Some(0));
+        j.measurement(m(1));
+        j.setpoint(sp(1));
+        assert!(
+            j.stats(st(1)).is_empty(),
+            "a boarded run waits for the board record"
+        );
+        let late = j
+            .board(board(1))
+            .pop()
+            .expect("the late board record completes it");
+        assert_eq!(
+            (late.measurement.seq, late.board.map(|b| b.seq)),
+            (1, Some(1))
+        );
+        // A board record that never comes holds its row only until the one after next.
+        j.measurement(m(2));
+        j.setpoint(sp(2));
+        assert!(j.stats(st(2)).is_empty());
+        j.measurement(m(3));
+        let released = j.measurement(m(4));
+        assert_eq!(released.len(), 1);
+        assert!(released[0].board.is_none() && released[0].stats.is_some());
+        // Without a board, a row is complete with its setpoint and statistics.
+        let mut plain = StepJoiner::default();
+        plain.measurement(m(0));
+        plain.setpoint(sp(0));
+        assert_eq!(plain.stats(st(0)).len(), 1);
     }
 
     #[test]
@@ -616,24 +695,7 @@ mod tests {
         );
         // A lab board's record fills the last three columns.
         let mut boarded = full.clone();
-        boarded.board = Some(BoardTelemetry {
-            version: appj_msgs::BOARD_SCHEMA_VERSION,
-            jet: "j".into(),
-            run_id: RUN,
-            seq: 0,
-            board_ms: Some(10.0),
-            embedded_power_w: Some(2.58),
-            power_setpoint_w: Some(2.6),
-            flow_slm: Some(2.0),
-            duty_pct: Some(100.0),
-            frequency_khz: Some(20.0),
-            applied_voltage: Some(5.2),
-            intensity_1: 260,
-            intensity_2: 234,
-            embedded_voltage: None,
-            embedded_current: None,
-            embedded_temperature_c: None,
-        });
+        boarded.board = Some(board(0));
         assert!(
             boarded.csv_line().ends_with(",converged,2.58,260,234"),
             "{}",
