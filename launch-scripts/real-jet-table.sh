@@ -26,7 +26,8 @@
 # The calibrated jets (configs/plants/calibrated/) measure Ts only, were fitted at 4 mm and are
 # identified and tracked there, each with a reference inside its own reachable range; the
 # paper's variants (Ts and Tg) are identified over a random distance and tracked on the
-# scenario's profile. Release binaries; about 5 minutes a plant and network size on two cores.
+# scenario's profile. Release binaries; about 30 minutes for all of it on two cores (23 for
+# c1 and c3, 6 for the two refits, 2026-12-18).
 set -euo pipefail
 samples=2000
 plants="mesbah-2019-glass,mesbah-2020,mesbah-2022,older-rig,thick-glass"
@@ -40,7 +41,7 @@ while [ $# -gt 0 ]; do
     --networks) networks="$2"; shift 2 ;;
     --out) out="$2"; shift 2 ;;
     --debug) profile=debug; shift ;;
-    -h|--help) sed -n '2,29p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,30p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "real-jet-table.sh: unknown option $1 (try --help)" >&2; exit 2 ;;
   esac
 done

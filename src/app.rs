@@ -1084,11 +1084,7 @@ fn oracle(a: ExperimentArgs) -> Result<()> {
             } else {
                 "–".to_owned()
             };
-            let tg_max = if m.tg_max_c.is_nan() {
-                "– (not measured)".to_owned()
-            } else {
-                format!("{:.1}", m.tg_max_c)
-            };
+            let tg_max = crate::experiment::report::tg_max_cell(m);
             let saturated = m
                 .saturated_share
                 .map_or("– (no saturation)".to_owned(), |s| {

@@ -98,11 +98,7 @@ pub fn markdown_table(metrics: &[RunMetrics]) -> String {
         } else {
             format!("{:.3}", m.rmse_c)
         };
-        let tg_max = if m.tg_max_c.is_nan() {
-            "– (not measured)".to_owned()
-        } else {
-            format!("{:.1}", m.tg_max_c)
-        };
+        let tg_max = tg_max_cell(m);
         let ise = if m.ise.is_nan() {
             "–".to_owned()
         } else {
@@ -122,6 +118,16 @@ pub fn markdown_table(metrics: &[RunMetrics]) -> String {
         ));
     }
     s
+}
+
+/// A run's Tg max as a table cell, °C: a dash where the jet does not measure Tg (its
+/// simulated Tg means nothing there).
+pub fn tg_max_cell(m: &RunMetrics) -> String {
+    if m.tg_max_c.is_nan() {
+        "– (not measured)".to_owned()
+    } else {
+        format!("{:.1}", m.tg_max_c)
+    }
 }
 
 /// The rows of a trace as drawn.
