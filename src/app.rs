@@ -185,10 +185,37 @@ enum Command {
         #[arg(long)]
         json: bool,
         /// The predictor classes, comma-separated: arx3-sat, subspace-lti, calibrated-plant
-        /// (`appj calibrate` on the training part, about 30 s per file), hyperdnn-c3 and dnn-c3
-        /// (trained from scratch, about 15 s each per file), or all.
+        /// (`appj calibrate` on the training part, about 30 s per file; corrected by its last
+        /// error), calibrated-plant-ekf (the same, its state estimated by a Kalman filter),
+        /// hyperdnn-c3 and dnn-c3 (trained from scratch, about 15 s each per file), or all.
         #[arg(long, value_delimiter = ',', default_values_t = crate::predict_bench::DEFAULT_CLASSES.map(String::from))]
         classes: Vec<String>,
+    },
+    /// The horizons a jet's controller needs, from open-loop recordings of its steps: the
+    /// median step response of Ts (the fraction of each step's change after 1, 2, 5, 10, 20
+    /// and 40 samples), its dead time, and the T_ini and N of the rule in `src/horizons.rs`
+    /// for a model trained on --training-samples, to pass to `appj train --t-ini --horizon`
+    /// (markdown; JSON with --json).
+    Horizons {
+        /// The recordings (lab CSV files, or the project's time series).
+        #[arg(long = "data", required = true, num_args = 1..)]
+        files: Vec<PathBuf>,
+        /// Each step's change is measured over this long a hold after it, s (the holds of
+        /// the recording must be at least as long).
+        #[arg(long, default_value_t = 28.0)]
+        window_s: f64,
+        /// The controller's sample time, s: the horizons are counted in its samples, so a
+        /// recording of another period is refused (resample it with --resample).
+        #[arg(long, default_value_t = 0.5)]
+        period: f64,
+        /// The samples the model will be trained on (the README's identification records
+        /// 2,000): the rule lengthens a slow jet's horizons only from 25,000, where longer
+        /// horizons measured better.
+        #[arg(long, default_value_t = 2000)]
+        training_samples: usize,
+        /// Also print the responses and the horizons as JSON.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -234,6 +261,44 @@ fn predict_bench(files: &[PathBuf], held_out: f64, json: bool, classes: &[String
         crate::outln!("{}", serde_json::to_string_pretty(&scores)?)?;
     } else {
         crate::out!("{}", pb::markdown(&scores))?;
+    }
+    Ok(())
+}
+
+fn horizons(
+    files: &[PathBuf],
+    window_s: f64,
+    period: f64,
+    training_samples: usize,
+    json: bool,
+) -> Result<()> {
+    use crate::horizons::{recommend, table, Row, StepResponse};
+    let mut rows = Vec::new();
+    for f in files {
+        let ts = crate::data::TimeSeries::load(f)?;
+        ts.meta
+            .require_sample_time(period, "the controller (--period)")
+            .with_context(|| format!("{}", f.display()))?;
+        let dt = ts.meta.sample_time_s;
+        if !(window_s.is_finite() && window_s >= dt) {
+            anyhow::bail!("--window-s {window_s} must be at least the sample time, {dt} s");
+        }
+        let window = (window_s / dt).round() as usize;
+        let response =
+            StepResponse::measure(&ts, window).with_context(|| format!("{}", f.display()))?;
+        let name = f.file_name().map_or_else(
+            || f.display().to_string(),
+            |n| n.to_string_lossy().into_owned(),
+        );
+        rows.push(Row {
+            recording: name,
+            horizons: recommend(&response, training_samples),
+            response,
+        });
+    }
+    crate::out!("{}", table(&rows))?;
+    if json {
+        crate::outln!("{}", serde_json::to_string_pretty(&rows)?)?;
     }
     Ok(())
 }
@@ -1560,6 +1625,13 @@ fn run(cli: Cli) -> Result<()> {
             json,
             classes,
         } => predict_bench(&files, held_out, json, &classes)?,
+        Command::Horizons {
+            files,
+            window_s,
+            period,
+            training_samples,
+            json,
+        } => horizons(&files, window_s, period, training_samples, json)?,
         Command::Dashboard(a) => dashboard(a)?,
         Command::Plot(a) => plot(a)?,
         Command::Calibrate(a) => calibrate(a)?,

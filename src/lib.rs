@@ -36,6 +36,7 @@ pub mod control;
 pub mod data;
 pub mod experiment;
 pub mod fuzz;
+pub mod horizons;
 pub mod identify;
 pub mod jet;
 pub mod limits;

@@ -368,3 +368,69 @@ fn the_shipped_calibrated_variants_free_run_their_recordings_as_their_headers_sa
         );
     }
 }
+
+#[test]
+fn horizons_measures_the_real_jets_step_response_as_its_readme_does() {
+    let Some(dir) = recordings() else { return };
+    let f2022 = dir.join("appj_mesbah_2022-09-22_ol.csv");
+    let f2020 = dir.join("appj_mesbah_2020-12-07_grid.csv");
+    let out = appj(&[
+        "horizons",
+        "--distance-mm",
+        "4",
+        "--json",
+        "--data",
+        f2022.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let json = &stdout[stdout.find("\n[").expect("the JSON after the table")..];
+    let rows: Vec<serde_json::Value> = serde_json::from_str(json).unwrap();
+    let fractions = rows[0]["response"]["fractions"].as_array().unwrap();
+    // shared/real-appj/README.md, measured there independently over the file's 43 steps of
+    // more than 1 °C: 22 % of the change after two samples, 55 % after ten (5 s), 74 % after
+    // twenty, 93 % after forty.
+    for (samples, readme) in [(2, 0.22), (10, 0.55), (20, 0.74), (40, 0.93)] {
+        let f = fractions[samples - 1].as_f64().unwrap();
+        assert!((f - readme).abs() < 0.015, "{samples} samples: {f}");
+    }
+    assert!(
+        (40..=43).contains(&rows[0]["response"]["steps"].as_u64().unwrap()),
+        "{}",
+        rows[0]
+    );
+    // From the README's 2,000 identified samples the paper's horizons; from 25,000 the
+    // longer ones, covering 70 % of the response.
+    assert_eq!(rows[0]["horizons"]["t_ini"], 5, "{}", rows[0]);
+    assert_eq!(rows[0]["horizons"]["n"], 10, "{}", rows[0]);
+    assert_eq!(rows[0]["horizons"]["samples_to_covered"], 18, "{}", rows[0]);
+    let out = appj(&[
+        "horizons",
+        "--distance-mm",
+        "4",
+        "--training-samples",
+        "25000",
+        "--data",
+        f2022.to_str().unwrap(),
+    ]);
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(table.contains("| 18 | 9 | 18 |"), "{table}");
+    // The 2020 file is sampled every second: its horizons would be counted in the wrong
+    // samples.
+    let out = appj(&[
+        "horizons",
+        "--distance-mm",
+        "4",
+        "--data",
+        f2020.to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("--resample 0.5"),
+        "{stderr}"
+    );
+}

@@ -13,6 +13,7 @@
 
 mod distance;
 mod dose;
+mod filter;
 pub mod integrator;
 pub mod model;
 mod noise;
@@ -20,6 +21,7 @@ mod variant;
 
 pub use distance::{DistanceProfile, ProfileError};
 pub use dose::{cem_increment_min, ThermalDose};
+pub use filter::{FilterNoise, PlantFilter};
 pub use noise::MeasurementNoise;
 pub use variant::{plant_files_in, PlantFileError, PlantModel, SHIPPED_PLANTS_DIR};
 

@@ -23,10 +23,11 @@ pub use arx::ArxPredictor;
 pub use lti::LtiPredictor;
 #[cfg(feature = "train")]
 pub use neural::NeuralRecordingPredictor;
-pub use plant::CalibratedPlantPredictor;
+pub use plant::{CalibratedPlantPredictor, Correction};
 
 use crate::data::TimeSeries;
 use crate::nn::metrics::fit_rate_percent;
+use crate::plant::FilterNoise;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::ops::Range;
@@ -163,7 +164,19 @@ pub fn all_classes() -> Vec<PredictorClass> {
         },
         PredictorClass {
             name: "calibrated-plant",
-            fit: |ts| Ok(Box::new(CalibratedPlantPredictor::fit(ts)?)),
+            fit: |ts| {
+                Ok(Box::new(CalibratedPlantPredictor::fit(
+                    ts,
+                    Correction::Bias,
+                )?))
+            },
+        },
+        PredictorClass {
+            name: "calibrated-plant-ekf",
+            fit: |ts| {
+                let filter = Correction::Filter(FilterNoise::default());
+                Ok(Box::new(CalibratedPlantPredictor::fit(ts, filter)?))
+            },
         },
     ];
     out.extend(neural_classes());
