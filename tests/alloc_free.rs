@@ -37,20 +37,23 @@ fn quietest(mut f: impl FnMut()) -> usize {
 #[test]
 fn hot_paths_do_not_allocate() {
     network_hot_path();
-    control_step();
+    control_step(false);
+    // The output layer's online adaptation learns a pair a step, allocation-free too.
+    control_step(true);
     controller_node_step();
 }
 
 /// Steps of NPV-DeePC through reference changes (several SQP iterations, extrapolations) after
-/// warm-up steps that allocate the plan.
-fn control_step() {
+/// warm-up steps that allocate the plan; with `adapt`, the output layer adapting online.
+fn control_step(adapt: bool) {
     use appj::control::factory::{build, ControllerKind, ControllerSources};
     use appj::control::{
         ControlConfig, Objective, ObjectiveKind, PastWindow, StepRequest, StepStatus,
     };
     use appj::plant::Inputs;
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-    let config = ControlConfig::load(&root.join("configs/control.toml")).unwrap();
+    let mut config = ControlConfig::load(&root.join("configs/control.toml")).unwrap();
+    config.neural.adaptation.enabled = adapt;
     let sources = ControllerSources::shipped(root);
     let mut controller = build(
         ControllerKind::Npv,

@@ -91,6 +91,8 @@ pub struct NeuralSettings {
     pub lambda_g: f64,
     /// λ_s on ‖M g̃‖², the slack of the kernel constraint, 1/°C².
     pub lambda_s: f64,
+    /// Online adaptation of the output layer (`[neural.adaptation]`).
+    pub adaptation: AdaptationSettings,
 }
 
 impl Default for NeuralSettings {
@@ -98,6 +100,34 @@ impl Default for NeuralSettings {
         Self {
             lambda_g: 1.0e3,
             lambda_s: 1.0e3,
+            adaptation: AdaptationSettings::default(),
+        }
+    }
+}
+
+/// Online adaptation of the network's output layer `θ` by recursive least squares on what
+/// the loop measures, guarded by the trained `θ`'s errors (`crate::control::adapt`). Off by
+/// default: it is for a model of another day's jet, and measured there (docs/real-jet.md,
+/// "Another day's model, adapted online").
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AdaptationSettings {
+    /// Whether the output layer adapts.
+    pub enabled: bool,
+    /// The forgetting factor per sample, (0, 1]: a pair's weight halves after
+    /// ln 2 / (1 − λ) samples (69 at 0.99); the guard's error means forget at the same rate.
+    pub forgetting: f64,
+    /// How many pairs the trained `θ` is worth as the estimate's prior (> 0): the larger, the
+    /// slower the adapted `θ` leaves it.
+    pub prior_samples: f64,
+}
+
+impl Default for AdaptationSettings {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            forgetting: 0.99,
+            prior_samples: 100.0,
         }
     }
 }
@@ -128,7 +158,9 @@ impl Default for DeepcSettings {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SqpSettings {
-    /// Iteration cap.
+    /// Iteration cap. 15: the steps that reach it (on slow jets, where the line search
+    /// shortens most steps) track as well stopped at 15 as at 20 on every jet measured, and
+    /// the cap sets the step time's tail (docs/real-jet.md, "The iteration cap").
     pub max_iterations: u32,
     /// Time cap of one control step, ms.
     pub max_time_ms: f64,
@@ -165,7 +197,7 @@ pub struct SqpSettings {
 impl Default for SqpSettings {
     fn default() -> Self {
         Self {
-            max_iterations: 20,
+            max_iterations: 15,
             max_time_ms: 100.0,
             tol_step: 1e-3,
             second_order_correction: false,
@@ -303,6 +335,19 @@ impl ControlConfig {
         if !(0.0..=1.0).contains(&g) {
             return Err(ControlError::BadConfig(format!(
                 "disturbance.gain must be in [0, 1], got {g}"
+            )));
+        }
+        let a = &self.neural.adaptation;
+        if !(a.forgetting > 0.0 && a.forgetting <= 1.0) {
+            return Err(ControlError::BadConfig(format!(
+                "neural.adaptation.forgetting must be in (0, 1], got {}",
+                a.forgetting
+            )));
+        }
+        if !(a.prior_samples.is_finite() && a.prior_samples > 0.0) {
+            return Err(ControlError::BadConfig(format!(
+                "neural.adaptation.prior_samples must be finite and > 0, got {}",
+                a.prior_samples
             )));
         }
         if self.sqp.max_iterations == 0 {

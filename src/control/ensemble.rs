@@ -117,6 +117,12 @@ impl Predictor for EnsemblePredictor {
     fn extra_map(&self) -> DMatrix<f64> {
         self.map.clone()
     }
+
+    fn reset(&mut self) {
+        for m in &mut self.members {
+            m.reset();
+        }
+    }
 }
 
 #[cfg(test)]

@@ -17,6 +17,7 @@
 // would hide the formulas.
 #![allow(clippy::needless_range_loop)]
 
+pub mod adapt;
 pub mod config;
 pub mod deepc;
 pub mod ensemble;

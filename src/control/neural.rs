@@ -11,6 +11,7 @@
 //! trained for N = 10) holds the last planned input over the remaining steps and uses the first
 //! N predicted outputs.
 
+use super::adapt::OutputAdaptation;
 use super::config::NeuralSettings;
 use super::sqp::Predictor;
 use super::{ControlError, PastWindow, NU};
@@ -35,6 +36,8 @@ pub struct NeuralPredictor {
     jac_model: DMatrix<f64>,
     cost: DMatrix<f64>,
     map: DMatrix<f64>,
+    /// The output layer's online adaptation, if configured.
+    adaptation: Option<OutputAdaptation>,
 }
 
 impl NeuralPredictor {
@@ -67,7 +70,12 @@ impl NeuralPredictor {
         for r in 0..ny * n {
             map[(r, r)] = 1.0 / scalers.output(r % ny).gain();
         }
+        let adaptation = settings
+            .adaptation
+            .enabled
+            .then(|| OutputAdaptation::new(&net, h.t_ini, h.n, settings.adaptation));
         Ok(Self {
+            adaptation,
             outputs: arch.outputs.clone(),
             hyper: arch.has_hyper(),
             t_ini,
@@ -87,6 +95,11 @@ impl NeuralPredictor {
     /// The network.
     pub fn network(&self) -> &Network {
         &self.net
+    }
+
+    /// The output layer's online adaptation, if configured.
+    pub fn adaptation(&self) -> Option<&OutputAdaptation> {
+        self.adaptation.as_ref()
     }
 }
 
@@ -108,6 +121,9 @@ impl Predictor for NeuralPredictor {
     fn set_context(&mut self, past: &PastWindow, distance_mm: f64) -> Result<(), ControlError> {
         past.validate(self.t_ini)?;
         past.require_outputs(&self.outputs, "the network")?;
+        if let Some(a) = self.adaptation.as_mut() {
+            a.observe(past, &mut self.net);
+        }
         let ny = self.outputs.len();
         let s = self.net.scalers();
         let us = s.inputs();
@@ -170,5 +186,11 @@ impl Predictor for NeuralPredictor {
 
     fn extra_map(&self) -> DMatrix<f64> {
         self.map.clone()
+    }
+
+    fn reset(&mut self) {
+        if let Some(a) = self.adaptation.as_mut() {
+            a.reset(&mut self.net);
+        }
     }
 }

@@ -121,6 +121,12 @@ impl Network {
         &self.theta
     }
 
+    /// The output matrix, to change in place (its shape is the architecture's): what the
+    /// controller's online adaptation of the output layer writes.
+    pub fn theta_mut(&mut self) -> &mut DMatrix<f64> {
+        &mut self.theta
+    }
+
     /// Evaluates the hypernetwork once for the context `p` (scaled past distances,
     /// `T_ini` values, oldest first) and fixes the generated layer `W_l(p), b_l(p)`. A no-op for
     /// a plain DNN. Call it once per control step, before [`Self::evaluate`].
