@@ -202,15 +202,9 @@ fn role(i: usize, slow_modes: bool) -> Role {
 
 #[cfg(test)]
 mod tests {
+    use super::super::tests::u;
     use super::*;
     use crate::plant::PlantModel;
-
-    fn u(p: f64, q: f64) -> Inputs {
-        Inputs {
-            power_w: p,
-            flow_slm: q,
-        }
-    }
 
     /// A plant with slow modes, a dead time and a lag, as the calibrated jets have.
     fn slow_jet() -> PlantModel {

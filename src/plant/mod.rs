@@ -535,7 +535,8 @@ impl Plant {
 mod tests {
     use super::*;
 
-    fn u(p: f64, q: f64) -> Inputs {
+    /// Inputs of `p` W and `q` slm.
+    pub(super) fn u(p: f64, q: f64) -> Inputs {
         Inputs {
             power_w: p,
             flow_slm: q,
