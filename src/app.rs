@@ -147,7 +147,9 @@ enum Command {
     /// supervisor and record what it does (JSON lines, appended sample by sample; `appj train
     /// --data` reads it).
     Identify(IdentifyArgs),
-    /// Time one control step of each controller over closed-loop runs and print a table.
+    /// Time one control step of each controller over closed-loop runs and print a table: the
+    /// shipped models on the paper's jet, or with `--plant`, `--model`, `--data`, `--reference`
+    /// and `--distance` any jet and models, as `appj experiment` takes them.
     Bench(BenchStepArgs),
     /// How many jets one controller process on one core sustains at a period: for each fleet
     /// size, one `controller-node` for all its jets pinned to one CPU, the plants played here
@@ -460,6 +462,8 @@ struct BenchStepArgs {
     /// Controller configuration (TOML; default `configs/control.toml`).
     #[arg(long, default_value = "configs/control.toml")]
     config: PathBuf,
+    #[command(flatten)]
+    run: RunArgs,
 }
 
 #[derive(Args)]
@@ -479,6 +483,14 @@ struct ExperimentArgs {
     /// defaults).
     #[arg(long)]
     config: Option<PathBuf>,
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+/// The jet a closed-loop run simulates, what it tracks there, and the models and data its
+/// controllers are built from (the experiments, the oracle and the step benchmark alike).
+#[derive(Args)]
+struct RunArgs {
     /// Directory holding `models/` (default: the current directory).
     #[arg(long, default_value = ".")]
     root: PathBuf,
@@ -506,7 +518,7 @@ struct ExperimentArgs {
     plant: PlantArg,
 }
 
-impl ExperimentArgs {
+impl RunArgs {
     /// The shipped models under `--root`, each replaced by its option if given.
     fn sources(&self) -> crate::control::factory::ControllerSources {
         let mut sources = crate::control::factory::ControllerSources::shipped(&self.root);
@@ -1042,7 +1054,7 @@ fn plot(a: PlotArgs) -> Result<()> {
 /// `ROOT/configs/control.toml`, else the defaults.
 fn experiment_config(a: &ExperimentArgs) -> Result<crate::control::ControlConfig> {
     use crate::control::ControlConfig;
-    let default_config = a.root.join("configs/control.toml");
+    let default_config = a.run.root.join("configs/control.toml");
     Ok(match &a.config {
         Some(path) => ControlConfig::load(path)?,
         None if default_config.exists() => ControlConfig::load(&default_config)?,
@@ -1053,14 +1065,23 @@ fn experiment_config(a: &ExperimentArgs) -> Result<crate::control::ControlConfig
 /// The runs of an experiment: the scenario's, on `--plant` within its jet file's bounds
 /// (Table I for a plant file without `[limits]`), with `--reference` if given.
 fn experiment_specs(a: &ExperimentArgs, noise: bool) -> Result<Vec<crate::experiment::RunSpec>> {
+    run_specs_of(&a.run, a.scenario, noise)
+}
+
+/// The runs of `scenario` on `a`'s jet, reference and distance.
+fn run_specs_of(
+    a: &RunArgs,
+    scenario: crate::experiment::ScenarioKind,
+    noise: bool,
+) -> Result<Vec<crate::experiment::RunSpec>> {
     let plant = a.plant.model()?;
     let jet = a.plant.jet()?;
     anyhow::ensure!(
-        a.reference.is_none() || a.scenario != crate::experiment::ScenarioKind::Dose,
+        a.reference.is_none() || scenario != crate::experiment::ScenarioKind::Dose,
         "--reference: the dose experiment tracks a dose, not a Ts reference"
     );
     anyhow::ensure!(
-        a.distance.is_none() || a.scenario == crate::experiment::ScenarioKind::Tracking,
+        a.distance.is_none() || scenario == crate::experiment::ScenarioKind::Tracking,
         "--distance: only `tracking` takes another distance profile (`distance-sweep` is one run per distance, `dose` has its own)"
     );
     if let Some(reference) = &a.reference {
@@ -1068,7 +1089,7 @@ fn experiment_specs(a: &ExperimentArgs, noise: bool) -> Result<Vec<crate::experi
             .check_within(jet.limits.outputs.ts_c)
             .map_err(|e| anyhow::anyhow!("--reference: {e}"))?;
     }
-    let mut specs = crate::experiment::RunSpec::for_scenario(a.scenario, noise, 7);
+    let mut specs = crate::experiment::RunSpec::for_scenario(scenario, noise, 7);
     for spec in &mut specs {
         spec.plant = plant;
         spec.limits = jet.limits;
@@ -1092,7 +1113,7 @@ fn experiment(a: ExperimentArgs) -> Result<()> {
         .as_str()
         .unwrap_or("experiment")
         .to_owned();
-    let sources = a.sources();
+    let sources = a.run.sources();
     let out = a
         .out
         .clone()
@@ -1119,7 +1140,7 @@ fn oracle(a: ExperimentArgs) -> Result<()> {
     // A noisy run is measured against the oracle of its noise-free twin: no controller sees
     // the true Ts, and the oracle is the best over the true one.
     let specs = experiment_specs(&a, a.noise)?;
-    let (_, metrics) = run_specs(&specs, &kinds, &config, &a.sources())?;
+    let (_, metrics) = run_specs(&specs, &kinds, &config, &a.run.sources())?;
     let mut table = String::from(
         "| run | oracle RMSE °C | worst violation °C | iterations | KKT decrease °C² | controller | RMSE °C | gap °C | gap | Ts max °C | Tg max °C | power above the saturation | bounds kept |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
@@ -1700,16 +1721,13 @@ fn run(cli: Cli) -> Result<()> {
             anyhow::ensure!(failed.is_empty(), "{} decoders failed", failed.len());
         }
         Command::Bench(a) => {
-            use crate::control::factory::{ControllerKind, ControllerSources};
+            use crate::control::factory::ControllerKind;
             use crate::experiment::suite::bench_steps;
             let kinds = ControllerKind::parse_list(&a.controller).map_err(anyhow::Error::msg)?;
             let config = crate::control::ControlConfig::load(&a.config)?;
-            let rows = bench_steps(
-                &kinds,
-                a.runs,
-                &config,
-                &ControllerSources::shipped(".".as_ref()),
-            )?;
+            let tracking =
+                run_specs_of(&a.run, crate::experiment::ScenarioKind::Tracking, false)?.remove(0);
+            let rows = bench_steps(&kinds, a.runs, &config, &a.run.sources(), &tracking)?;
             crate::outln!("| controller | mode | run | steps | mean ms | p50 ms | p90 ms | p99 ms | max ms | SQP iterations | most iterations | not converged | RMSE °C |")?;
             crate::outln!("|---|---|---|---|---|---|---|---|---|---|---|---|---|")?;
             for r in &rows {

@@ -131,8 +131,15 @@ fn npv_deepc_keeps_tg_under_its_bound_at_reference_steps() {
 #[test]
 fn the_bench_times_the_converged_sqp_and_the_real_time_iteration() {
     let (config, sources) = shipped();
-    let rows =
-        appj::experiment::suite::bench_steps(&[ControllerKind::Npv], 1, &config, &sources).unwrap();
+    let tracking = RunSpec::for_scenario(ScenarioKind::Tracking, false, 7).remove(0);
+    let rows = appj::experiment::suite::bench_steps(
+        &[ControllerKind::Npv],
+        1,
+        &config,
+        &sources,
+        &tracking,
+    )
+    .unwrap();
     let keys: Vec<_> = rows.iter().map(|r| (r.mode, r.run)).collect();
     assert_eq!(
         keys,
@@ -164,6 +171,43 @@ fn the_bench_times_the_converged_sqp_and_the_real_time_iteration() {
         "converged {:.3} °C, rti {:.3} °C",
         converged.rmse_c,
         rti.rmse_c
+    );
+}
+
+/// The benchmark times the run it is given: a jet and reference of the caller's, where the
+/// step references are not that jet's (another reference, or one outside its Ts bounds), is
+/// timed on its own run alone.
+#[test]
+fn the_bench_times_the_run_given_and_the_step_references_only_where_they_fit() {
+    let (config, sources) = shipped();
+    let mut tracking = RunSpec::for_scenario(ScenarioKind::Tracking, false, 7).remove(0);
+    tracking.reference = "0:38,60:39".parse().unwrap();
+    let rows = appj::experiment::suite::bench_steps(
+        &[ControllerKind::Deepc],
+        1,
+        &config,
+        &sources,
+        &tracking,
+    )
+    .unwrap();
+    let keys: Vec<_> = rows.iter().map(|r| (r.mode, r.run)).collect();
+    assert_eq!(keys, [("converged", "tracking")]);
+    // The scenario's own run has its step references timed too, and another RMSE.
+    let scenario = RunSpec::for_scenario(ScenarioKind::Tracking, false, 7).remove(0);
+    let rows_scenario = appj::experiment::suite::bench_steps(
+        &[ControllerKind::Deepc],
+        1,
+        &config,
+        &sources,
+        &scenario,
+    )
+    .unwrap();
+    assert_eq!(rows_scenario.len(), 2);
+    assert!(
+        (rows[0].rmse_c - rows_scenario[0].rmse_c).abs() > 1e-3,
+        "{:?} {:?}",
+        rows[0],
+        rows_scenario[0]
     );
 }
 

@@ -155,7 +155,8 @@ pub struct StepTimes {
 }
 
 /// Times every control step of `runs` noise-free runs per controller and per run kind (the
-/// `tracking` scenario, and the same with [`BENCH_STEP_REFERENCE`]), after one warm-up run
+/// `tracking` run given, and the same with [`BENCH_STEP_REFERENCE`] where that reference lies
+/// within the run's Ts bounds and the run tracks the scenario's own), after one warm-up run
 /// that is not counted. The neural controllers are timed twice: with the configuration's SQP
 /// (`converged`) and with the real-time iteration (`rti`, `sqp.real_time_iteration`: one QP
 /// per sample, its step in full), whose tracking error the table shows beside it.
@@ -164,14 +165,26 @@ pub fn bench_steps(
     runs: usize,
     config: &ControlConfig,
     sources: &ControllerSources,
+    tracking: &super::RunSpec,
 ) -> anyhow::Result<Vec<StepTimes>> {
-    let train = training_data(&sources.data)?;
-    let tracking = super::RunSpec::for_scenario(super::ScenarioKind::Tracking, false, 7).remove(0);
-    let steps = super::RunSpec {
-        variant: "steps".into(),
-        reference: BENCH_STEP_REFERENCE.parse().map_err(anyhow::Error::msg)?,
-        ..tracking.clone()
+    // The controllers plan within the jet's bounds, the run's own (as `run_specs`).
+    let config = &ControlConfig {
+        limits: tracking.limits,
+        ..config.clone()
     };
+    let train = training_data(&sources.data)?;
+    let scenario = super::RunSpec::for_scenario(super::ScenarioKind::Tracking, false, 7).remove(0);
+    let step_reference: crate::scenario::Reference =
+        BENCH_STEP_REFERENCE.parse().map_err(anyhow::Error::msg)?;
+    let steps = (tracking.reference == scenario.reference
+        && step_reference
+            .check_within(tracking.limits.outputs.ts_c)
+            .is_ok())
+    .then(|| super::RunSpec {
+        variant: "steps".into(),
+        reference: step_reference,
+        ..tracking.clone()
+    });
     let mut table = Vec::new();
     for &kind in kinds {
         let iterating = matches!(kind, ControllerKind::Npv | ControllerKind::Neural);
@@ -190,7 +203,9 @@ pub fn bench_steps(
         for &(mode, config) in modes {
             let mut controller =
                 build(kind, ObjectiveKind::Tracking, config, sources, Some(&train))?;
-            for (run, spec) in [("tracking", &tracking), ("steps", &steps)] {
+            let runs_of =
+                std::iter::once(("tracking", tracking)).chain(steps.as_ref().map(|s| ("steps", s)));
+            for (run, spec) in runs_of {
                 table.push(time_runs(controller.as_mut(), spec, runs, kind, mode, run)?);
             }
         }
