@@ -1003,7 +1003,7 @@ fn calibrate(a: CalibrateArgs) -> Result<()> {
         if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
-        std::fs::write(out, cal::variant_toml(&c, &header))
+        std::fs::write(out, cal::variant_toml(&c, &header, &ts))
             .with_context(|| format!("writing {}", out.display()))?;
         crate::note!("wrote {}", out.display());
     }

@@ -85,6 +85,12 @@ fn calibrate_writes_a_variant_and_refuses_bad_recordings() {
     assert!(stdout.contains("dead time 1 sample(s)"), "{stdout}");
     let model = PlantModel::load(&out).unwrap();
     assert_eq!(model.dead_time_s, 0.5);
+    // The recording has no Tg: the variant is a Ts-only jet, within the inputs it held.
+    let jet = appj::jet::JetSpec::load(&out).unwrap();
+    assert_eq!(jet.outputs, appj::signals::OutputSet::ts_only());
+    let rec = recording(420);
+    let held = rec.u.iter().map(|u| u[0]).fold(f64::NEG_INFINITY, f64::max);
+    assert_eq!(jet.limits.inputs.power_w.max, held);
     let text = std::fs::read_to_string(&out).unwrap();
     assert!(
         text.starts_with("# Calibrated by `appj calibrate --data"),

@@ -671,8 +671,9 @@ pub fn calibrate(
 }
 
 /// The plant file of a calibration: a comment header on its source and fit (`header` lines,
-/// then the figures), then every key that differs from the built-in model.
-pub fn variant_toml(cal: &Calibration, header: &[String]) -> String {
+/// then the figures), every key that differs from the built-in model, then the jet's own keys
+/// from `recording` ([`jet_keys`]).
+pub fn variant_toml(cal: &Calibration, header: &[String], recording: &TimeSeries) -> String {
     let mut out = String::new();
     for line in header {
         out.push_str(&format!("# {line}\n"));
@@ -708,6 +709,57 @@ pub fn variant_toml(cal: &Calibration, header: &[String]) -> String {
             out.push_str(line);
             out.push('\n');
         }
+    }
+    out.push_str(&jet_keys(recording));
+    out
+}
+
+/// The jet keys (`crate::jet`) a variant calibrated to `ts` needs: the outputs the recording
+/// measures (so a jet without a Tg sensor reports none, rather than the model's meaningless
+/// simulated Tg), and input bounds of the range the recording held with the jet on (the
+/// constants are fitted there and nowhere else). The Ts bound is the lab's to set: the
+/// recording's range is named in a comment and Table I's bound kept.
+pub fn jet_keys(ts: &TimeSeries) -> String {
+    let outputs: Vec<String> = ts
+        .meta
+        .outputs
+        .signals()
+        .iter()
+        .map(|s| format!("\"{}\"", s.name()))
+        .collect();
+    let on: Vec<&[f64; 2]> =
+        ts.u.iter()
+            .filter(|u| u[0] > JET_OFF_BELOW && u[1] > JET_OFF_BELOW)
+            .collect();
+    let range = |i: usize| {
+        on.iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), u| {
+                (lo.min(u[i]), hi.max(u[i]))
+            })
+    };
+    let ts_c = ts.ts_c();
+    let (ts_lo, ts_hi) = ts_c
+        .iter()
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
+            (lo.min(v), hi.max(v))
+        });
+    let mut out = String::from(
+        "\n# The jet's own keys (src/jet.rs), from the recording: the outputs it measures, and \
+         the\n# inputs it held with the jet on (the constants are not fitted beyond them).\n",
+    );
+    out.push_str(&format!("outputs = [{}]\n", outputs.join(", ")));
+    let ((p_lo, p_hi), (q_lo, q_hi)) = (range(0), range(1));
+    if p_lo < p_hi && q_lo < q_hi {
+        out.push_str("\n[limits]\n");
+        out.push_str(&format!("power_w = [{p_lo:?}, {p_hi:?}]\n"));
+        out.push_str(&format!("flow_slm = [{q_lo:?}, {q_hi:?}]\n"));
+    }
+    if ts_lo.is_finite() {
+        out.push_str(&format!(
+            "# The recording's Ts spans {ts_lo:.1}-{ts_hi:.1} °C; Table I's Ts bound holds unless \
+             a `ts_c = [min, max]`\n# here gives the lab's own.\n"
+        ));
     }
     out
 }

@@ -88,13 +88,33 @@ fn calibration_recovers_the_variant_it_was_simulated_from() {
         "{:?}",
         cal.held_out_restarted
     );
-    // The variant file says what it is and reads back as the calibrated model.
-    let text = variant_toml(&cal, &["test".into()]);
+    // The variant file says what it is and reads back as the calibrated model, and as a jet
+    // that measures what the recording measured (Ts only: no Tg invented) within the inputs
+    // it held.
+    let text = variant_toml(&cal, &["test".into()], &ts);
     let back = PlantModel::from_toml(&text, "calibrated").unwrap();
     assert_eq!(back, cal.model);
     assert!(
         text.contains("Held-out") && text.starts_with("# test\n"),
         "{text}"
+    );
+    let jet = crate::jet::JetSpec::from_toml(&text, "calibrated").unwrap();
+    assert_eq!(jet.outputs, ts.meta.outputs);
+    assert_eq!(jet.outputs, crate::signals::OutputSet::ts_only());
+    let held = |i: usize| {
+        let on = ts.u.iter().map(|u| u[i]).filter(|&v| v > JET_OFF_BELOW);
+        on.clone().fold(f64::INFINITY, f64::min)..=on.fold(f64::NEG_INFINITY, f64::max)
+    };
+    assert_eq!(
+        (jet.limits.inputs.power_w.min, jet.limits.inputs.power_w.max),
+        (*held(0).start(), *held(0).end())
+    );
+    assert_eq!(
+        (
+            jet.limits.inputs.flow_slm.min,
+            jet.limits.inputs.flow_slm.max
+        ),
+        (*held(1).start(), *held(1).end())
     );
 }
 
