@@ -68,22 +68,13 @@ step() {
   fi
 }
 
-# name → plant file, the reference to track, the distance to identify at and to track at.
+# name → plant file. The calibrated jets' files hold the reference and the distance their
+# experiments track (`tracking_reference`, `tracking_distance`: src/scenario.rs).
 plant_file() {
   case "$1" in
     mesbah-*) echo "configs/plants/calibrated/$1.toml" ;;
     older-rig|thick-glass) echo "configs/plants/$1.toml" ;;
     *) echo "real-jet-table.sh: unknown plant $1 (see --help)" >&2; exit 2 ;;
-  esac
-}
-reference_of() {
-  case "$1" in
-    # The 2019 jet on glass is bounded at 42.5 °C: the shared reference fits it.
-    mesbah-2019-glass|older-rig|thick-glass) echo "" ;;
-    # From the start's steady state (46.7 °C) within 40.5–77 °C.
-    mesbah-2020) echo "0:46,25:50,55:44" ;;
-    # From the start's steady state (54.7 °C) within about 41–55 °C (saturation near 2.9 W).
-    mesbah-2022) echo "0:52,25:48,55:50" ;;
   esac
 }
 
@@ -100,11 +91,10 @@ for name in "${names[@]}"; do
     identified=0
   fi
   case "$name" in
-    mesbah-*) identify_distance=4; track_args=(--distance 4) ;;
-    *) identify_distance=random:1; track_args=() ;;
+    mesbah-*) identify_distance=4 ;;
+    *) identify_distance=random:1 ;;
   esac
-  reference="$(reference_of "$name")"
-  [ -n "$reference" ] && track_args+=(--reference "$reference")
+  reference="$(sed -n 's/^tracking_reference = "\(.*\)"/\1/p' "$file")"
   port=$(( port + 1 ))
   if [ "$identified" = 0 ]; then
     echo "real-jet-table.sh: $name: identifying $samples samples..." >&2
@@ -142,7 +132,7 @@ for name in "${names[@]}"; do
         --out "$dir/dnn-$size"
     fi
     echo "real-jet-table.sh: $name: every controller against the oracle ($size)..." >&2
-    if ! "$bin/appj" oracle tracking --noise --plant "$file" "${track_args[@]}" --controller all \
+    if ! "$bin/appj" oracle tracking --noise --plant "$file" --controller all \
       --model "$dir/npv-$size" --dnn-model "$dir/dnn-$size" --data "$dir/identified.jsonl" \
       --out "$dir/oracle-$size" > "$dir/table-$size.md" 2> "$dir/oracle-$size.log"; then
       echo "real-jet-table.sh: $name: the oracle and the controllers ($size) failed; the last lines of $dir/oracle-$size.log:" >&2

@@ -506,12 +506,14 @@ struct RunArgs {
     #[arg(long, value_name = "FILE")]
     data: Option<PathBuf>,
     /// Track this Ts reference instead of the scenario's (`tracking` and `distance-sweep`):
-    /// a constant °C or steps `start_s:ts_c,…` such as `0:38,25:40.5,55:37`.
+    /// a constant °C or steps `start_s:ts_c,…` such as `0:38,25:40.5,55:37` [default for
+    /// `tracking`: the plant file's `tracking_reference`, if it has one].
     #[arg(long, value_name = "REF")]
     reference: Option<crate::scenario::Reference>,
     /// Hold this distance profile instead of the scenario's (`tracking`): a constant in mm
     /// (`4`) or steps `start_s:d_mm,…`. A calibrated variant was fitted at the one distance
-    /// of its recording (4 mm), and a model identified there has seen no other.
+    /// of its recording (4 mm), and a model identified there has seen no other [default: the
+    /// plant file's `tracking_distance`, if it has one].
     #[arg(long, value_name = "PROFILE")]
     distance: Option<crate::plant::DistanceProfile>,
     #[command(flatten)]
@@ -1076,6 +1078,15 @@ fn run_specs_of(
 ) -> Result<Vec<crate::experiment::RunSpec>> {
     let plant = a.plant.model()?;
     let jet = a.plant.jet()?;
+    // The plant file's own tracking run, where the command line does not give one.
+    let own = match &a.plant.plant {
+        Some(path) if scenario == crate::experiment::ScenarioKind::Tracking => {
+            crate::scenario::PlantScenario::load(path).map_err(anyhow::Error::msg)?
+        }
+        _ => crate::scenario::PlantScenario::default(),
+    };
+    let reference = a.reference.clone().or(own.reference);
+    let distance = a.distance.clone().or(own.distance);
     anyhow::ensure!(
         a.reference.is_none() || scenario != crate::experiment::ScenarioKind::Dose,
         "--reference: the dose experiment tracks a dose, not a Ts reference"
@@ -1084,20 +1095,20 @@ fn run_specs_of(
         a.distance.is_none() || scenario == crate::experiment::ScenarioKind::Tracking,
         "--distance: only `tracking` takes another distance profile (`distance-sweep` is one run per distance, `dose` has its own)"
     );
-    if let Some(reference) = &a.reference {
+    if let Some(reference) = &reference {
         reference
             .check_within(jet.limits.outputs.ts_c)
-            .map_err(|e| anyhow::anyhow!("--reference: {e}"))?;
+            .map_err(|e| anyhow::anyhow!("the reference: {e}"))?;
     }
     let mut specs = crate::experiment::RunSpec::for_scenario(scenario, noise, 7);
     for spec in &mut specs {
         spec.plant = plant;
         spec.limits = jet.limits;
         spec.outputs = jet.outputs.clone();
-        if let Some(reference) = &a.reference {
+        if let Some(reference) = &reference {
             spec.reference = reference.clone();
         }
-        if let Some(distance) = &a.distance {
+        if let Some(distance) = &distance {
             spec.distance = distance.clone();
         }
     }

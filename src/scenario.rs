@@ -168,6 +168,65 @@ impl std::str::FromStr for Reference {
     }
 }
 
+/// The keys of a plant file that say how its experiments run on it, not its physics: a jet
+/// whose reachable Ts lies away from the shared scenario's (the calibrated jets run at
+/// 41–57 °C), or that was fitted at one distance, tracks its own reference there.
+///
+/// ```toml
+/// tracking_reference = "0:52,25:48,55:50"   # as --reference takes it
+/// tracking_distance = "4"                   # as --distance takes it, mm
+/// ```
+pub const SCENARIO_KEYS: [&str; 2] = ["tracking_reference", "tracking_distance"];
+
+/// The `tracking` run of a plant file ([`SCENARIO_KEYS`]): the reference and the distance
+/// profile its experiments take unless told otherwise; `None` for a key the file leaves out.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct PlantScenario {
+    /// The Ts reference.
+    pub reference: Option<Reference>,
+    /// The distance profile.
+    pub distance: Option<crate::plant::DistanceProfile>,
+}
+
+impl PlantScenario {
+    /// Reads the scenario keys of a plant file (TOML text; `origin` names it in errors): a
+    /// value that does not parse is refused with the key's name.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, String> {
+        let table: toml::Table = toml::from_str(text).map_err(|e| format!("{origin}: {e}"))?;
+        let text_of = |key: &str| -> Result<Option<String>, String> {
+            match table.get(key) {
+                None => Ok(None),
+                Some(toml::Value::String(v)) => Ok(Some(v.clone())),
+                Some(other) => Err(format!(
+                    "{origin}: {key} must be a string such as \"0:52,25:48\", not {other}"
+                )),
+            }
+        };
+        let reference = text_of("tracking_reference")?
+            .map(|v| {
+                v.parse()
+                    .map_err(|e| format!("{origin}: tracking_reference: {e}"))
+            })
+            .transpose()?;
+        let distance = text_of("tracking_distance")?
+            .map(|v| {
+                v.parse()
+                    .map_err(|e| format!("{origin}: tracking_distance: {e}"))
+            })
+            .transpose()?;
+        Ok(Self {
+            reference,
+            distance,
+        })
+    }
+
+    /// Reads the scenario keys of a plant file.
+    pub fn load(path: &std::path::Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        Self::from_toml(&text, &path.display().to_string())
+    }
+}
+
 /// What a Ts reference can be before the jet is known, °C: what a Ts sensor can report.
 fn plausible_ts_c() -> crate::limits::Interval {
     let (min, max) = crate::signals::OutputSignal::Ts.plausible_range();
@@ -214,5 +273,38 @@ mod tests {
             (dose.at(3.5), dose.at(4.0), dose.at(12.0), dose.at(30.0)),
             (4.0, 6.0, 3.0, 4.0)
         );
+    }
+
+    /// A calibrated jet's file names its own tracking run; the shared jets' do not; a value
+    /// that does not parse is refused with its key.
+    #[test]
+    fn a_plant_file_names_its_own_tracking_run() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let own =
+            PlantScenario::load(&root.join("configs/plants/calibrated/mesbah-2022.toml")).unwrap();
+        assert_eq!(
+            own.reference,
+            Some(Reference::Steps(vec![
+                (0.0, 52.0),
+                (25.0, 48.0),
+                (55.0, 50.0)
+            ]))
+        );
+        assert_eq!(own.distance, Some("4".parse().unwrap()));
+        let shared = PlantScenario::load(&root.join("configs/plants/warm-lab.toml")).unwrap();
+        assert_eq!(shared, PlantScenario::default());
+        for (text, key) in [
+            ("tracking_reference = \"0:52,10\"\n", "tracking_reference"),
+            ("tracking_reference = 52.0\n", "tracking_reference"),
+            ("tracking_distance = \"-1\"\n", "tracking_distance"),
+        ] {
+            let err = PlantScenario::from_toml(text, "jet.toml").unwrap_err();
+            assert!(
+                err.contains(key) && err.contains("jet.toml"),
+                "{text}: {err}"
+            );
+        }
+        // The plant's own reader leaves the keys to this one.
+        crate::plant::PlantModel::from_toml("tracking_reference = \"40\"\n", "jet.toml").unwrap();
     }
 }

@@ -172,7 +172,9 @@ impl PlantModel {
         };
         // The jet's own keys (its outputs and limits) are `JetSpec`'s to read.
         let mut all: toml::Table = toml::from_str(text).map_err(syntax)?;
-        all.retain(|k, _| !crate::jet::JET_KEYS.contains(&k));
+        all.retain(|k, _| {
+            !crate::jet::JET_KEYS.contains(&k) && !crate::scenario::SCENARIO_KEYS.contains(&k)
+        });
         let table: PlantTable = all.try_into().map_err(syntax)?;
         let model = Self::from_table(&table);
         model
