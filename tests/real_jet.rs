@@ -258,6 +258,44 @@ fn a_ts_only_model_is_trained_evaluated_and_controls() {
         results[0]["rmse_c"].as_f64().is_some_and(f64::is_finite),
         "{results}"
     );
+    // On a calibrated variant without --reference or --distance, the run its file names
+    // (`tracking_reference`, `tracking_distance`): 52, 48, 50 °C at 4 mm.
+    let calibrated = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("configs/plants/calibrated/mesbah-2022.toml");
+    let out = appj(&[
+        "experiment",
+        "tracking",
+        "--controller",
+        "npv",
+        "--plant",
+        calibrated.to_str().unwrap(),
+        "--model",
+        model.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let trace = std::fs::read_to_string(run.join("traces/tracking-noise-free-npv.csv")).unwrap();
+    let header: Vec<&str> = trace.lines().next().unwrap().split(',').collect();
+    let column = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (t, d, r) = (column("t_s"), column("distance_mm"), column("ts_ref_c"));
+    for line in trace.lines().skip(1) {
+        let cells: Vec<f64> = line
+            .split(',')
+            .map(|c| c.parse().unwrap_or(f64::NAN))
+            .collect();
+        assert_eq!(cells[d], 4.0, "{line}");
+        let want = match cells[t] {
+            x if x < 25.0 => 52.0,
+            x if x < 55.0 => 48.0,
+            _ => 50.0,
+        };
+        assert_eq!(cells[r], want, "{line}");
+    }
     std::fs::remove_dir_all(dir).unwrap();
 }
 

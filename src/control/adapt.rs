@@ -17,7 +17,7 @@
 //! started from by more than its errors show, and the bounds stay the QP's, whatever `θ`.
 
 use super::config::AdaptationSettings;
-use super::{Inputs, PastWindow, NU};
+use super::{PastWindow, NU};
 use crate::nn::Network;
 use nalgebra::{DMatrix, DVector};
 
@@ -40,8 +40,9 @@ pub struct OutputAdaptation {
     adapted_ms: f64,
     /// Pairs learned since the start.
     learned: u64,
-    /// The last `T_ini + N` samples without a gap, oldest first.
-    u: Vec<Inputs>,
+    /// The last `T_ini + N` samples without a gap, oldest first: inputs `[P W, q slm, …]`,
+    /// outputs `n_y` per sample, distances.
+    u: Vec<f64>,
     y: Vec<f64>,
     d: Vec<f64>,
     // Work buffers.
@@ -73,7 +74,7 @@ impl OutputAdaptation {
             trained_ms: 0.0,
             adapted_ms: 0.0,
             learned: 0,
-            u: Vec::with_capacity(cap + 1),
+            u: Vec::with_capacity((cap + 1) * NU),
             y: Vec::with_capacity((cap + 1) * h.ny),
             d: Vec::with_capacity(cap + 1),
             x: DVector::zeros(m),
@@ -125,7 +126,7 @@ impl OutputAdaptation {
     /// The network's context is left at that window's: set the step's context after this.
     pub fn observe(&mut self, past: &PastWindow, net: &mut Network) {
         self.take(past);
-        if self.u.len() == self.t_ini + self.n {
+        if self.d.len() == self.t_ini + self.n {
             self.learn(net);
         }
         let theta = if self.in_use() {
@@ -139,28 +140,31 @@ impl OutputAdaptation {
     /// Appends the newest sample of `past` if the window follows the samples kept (its
     /// older entries are theirs), or starts again from the window.
     fn take(&mut self, past: &PastWindow) {
-        let t = past.u.len();
-        let ny = self.ny;
-        let kept = self.u.len();
+        let (t, ny) = (past.d.len(), self.ny);
+        let kept = self.d.len();
+        let older = t.saturating_sub(1);
         let follows = t >= 1
-            && kept >= t - 1
-            && past.u[..t - 1] == self.u[kept - (t - 1)..]
-            && past.y[..(t - 1) * ny] == self.y[(kept - (t - 1)) * ny..]
-            && past.d[..t - 1] == self.d[kept - (t - 1)..];
-        if follows && kept > 0 {
-            self.u.push(past.u[t - 1]);
-            self.y.extend_from_slice(&past.y[(t - 1) * ny..]);
-            self.d.push(past.d[t - 1]);
-        } else {
+            && kept >= older
+            && kept > 0
+            && past.u[..older]
+                .iter()
+                .zip(self.u[NU * (kept - older)..].chunks(NU))
+                .all(|(a, b)| [a.power_w, a.flow_slm] == b[..])
+            && past.y[..older * ny] == self.y[(kept - older) * ny..]
+            && past.d[..older] == self.d[kept - older..];
+        if !follows {
             self.clear_samples();
-            self.u.extend_from_slice(&past.u);
-            self.y.extend_from_slice(&past.y);
-            self.d.extend_from_slice(&past.d);
         }
+        let new = if follows { older } else { 0 };
+        for u in &past.u[new..] {
+            self.u.extend_from_slice(&[u.power_w, u.flow_slm]);
+        }
+        self.y.extend_from_slice(&past.y[new * ny..]);
+        self.d.extend_from_slice(&past.d[new..]);
         let cap = self.t_ini + self.n;
-        if self.u.len() > cap {
-            let drop = self.u.len() - cap;
-            self.u.drain(..drop);
+        if self.d.len() > cap {
+            let drop = self.d.len() - cap;
+            self.u.drain(..drop * NU);
             self.y.drain(..drop * ny);
             self.d.drain(..drop);
         }
@@ -168,27 +172,18 @@ impl OutputAdaptation {
 
     /// One recursive-least-squares step on the window of the samples kept (`T_ini + N`).
     fn learn(&mut self, net: &mut Network) {
-        let (t, n, ny) = (self.t_ini, self.n, self.ny);
-        {
-            let s = net.scalers();
-            let us = s.inputs();
-            for (i, u) in self.u.iter().enumerate() {
-                // The past inputs, then (after the past outputs) the future ones.
-                let at = if i < t {
-                    NU * i
-                } else {
-                    (NU + ny) * t + NU * (i - t)
-                };
-                self.u_nn[at] = us[0].scale(u.power_w);
-                self.u_nn[at + 1] = us[1].scale(u.flow_slm);
-            }
-            for k in 0..t * ny {
-                self.u_nn[NU * t + k] = s.output(k % ny).scale(self.y[k]);
-            }
-            for r in 0..ny * n {
-                self.target[r] = s.output(r % ny).scale(self.y[t * ny + r]);
-            }
-        }
+        let (t, ny) = (self.t_ini, self.ny);
+        let s = net.scalers();
+        s.scale_u_nn_into(
+            &self.u[..NU * t],
+            &self.y[..t * ny],
+            &self.u[NU * t..],
+            &mut self.u_nn,
+        );
+        self.target
+            .as_mut_slice()
+            .copy_from_slice(&self.y[t * ny..]);
+        s.scale_outputs_in_place(self.target.as_mut_slice());
         if net.architecture().has_hyper() {
             // The context: the distances ending with the one over the first future interval.
             self.d_buf.copy_from_slice(&self.d[1..=t]);
@@ -222,6 +217,7 @@ mod tests {
     use crate::data::{generate, GenerateSettings, HankelData};
     use crate::nn::ensemble::load_members;
     use crate::nn::Model;
+    use crate::plant::Inputs;
 
     fn shipped_member() -> Model {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/npv-c3");

@@ -61,7 +61,6 @@ pub struct PlantFilter {
     /// Covariance of (state vector, bias), in the state vector's units and °C.
     cov: DMatrix<f64>,
     noise: FilterNoise,
-    slow_modes: bool,
 }
 
 impl PlantFilter {
@@ -83,7 +82,6 @@ impl PlantFilter {
             bias_c: 0.0,
             cov,
             noise,
-            slow_modes,
         }
     }
 
@@ -129,7 +127,7 @@ impl PlantFilter {
         f[(m, n)] = 1.0;
         let mut cov = &f * &self.cov * f.transpose();
         for r in 0..m {
-            cov[(r, r)] += match role(r, self.slow_modes) {
+            cov[(r, r)] += match role(r, self.plant.model.bulk.is_on()) {
                 Role::Fast => self.noise.fast_k.powi(2),
                 Role::Slow => self.noise.slow_k.powi(2),
                 Role::Known => 0.0,
