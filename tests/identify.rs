@@ -542,8 +542,10 @@ async fn a_ts_only_jet_is_identified_trained_and_controlled_through_its_topics()
     eprintln!(
         "Ts-only jet: mean |Ts - {reference}| over the last 80 samples {mean_error:.3} °C; {counters:?}"
     );
+    // Measured 0.002 °C in each run; a limit cycle (the undertrained model of
+    // `train_ts_only`'s history) would be 0.3 °C and more.
     assert!(
-        mean_error < 1.0,
+        mean_error < 0.1,
         "Ts {mean_error} °C off the reference: {tail:?}"
     );
     std::fs::remove_dir_all(&dir).unwrap();

@@ -649,7 +649,9 @@ async fn the_serial_bridge_carries_identification_training_and_control() {
         "serial e2e: mean |Ts - {reference}| over the last 80 samples {mean_error:.3} °C; \
          {ccounters:?}; bridge {counters:?}"
     );
-    assert!(mean_error < 0.3, "Ts {mean_error} °C off: {tail:?}");
+    // Measured 0.005–0.015 °C over eight runs; a limit cycle (the undertrained model of
+    // `train_ts_only`'s history) would be 0.3 °C and more.
+    assert!(mean_error < 0.1, "Ts {mean_error} °C off: {tail:?}");
     let corrupted = counters.serial.bad_crc + counters.serial.malformed;
     assert!(
         corrupted > 0,

@@ -172,15 +172,18 @@ pub fn tempdir(name: &str) -> std::path::PathBuf {
 }
 
 #[cfg(feature = "train")]
-/// A small HyperDNN (C1, 60 epochs, from scratch) of the outputs of `ts` saved in `dir`: what
+/// A small HyperDNN (C1, 300 epochs, from scratch) of the outputs of `ts` saved in `dir`: what
 /// the end-to-end tests train on a recording of a jet that measures Ts only (the shipped
-/// models read past Tg and cannot be refitted to it).
+/// models read past Tg and cannot be refitted to it). At 60 epochs the model of a 500-sample
+/// recording of the calibrated 2020 jet was so far from trained that one run in five held
+/// 46 °C in a limit cycle of ±0.6 °C (mean error 0.31–0.72 °C); at 300, five runs in five
+/// held it within 0.015 °C, for 4 s more.
 pub fn train_ts_only(ts: &appj::data::TimeSeries, dir: &std::path::Path) -> std::path::PathBuf {
     use appj::pipeline::{train_model, TrainRequest};
     let request = TrainRequest {
         arch: appj::nn::Preset::C1.architecture(appj::data::Horizons::default(), true),
         settings: appj::train::TrainSettings {
-            epochs: 60,
+            epochs: 300,
             ..appj::train::TrainSettings::default()
         },
         split: appj::data::Split::default(),
