@@ -16,7 +16,8 @@
 # --networks comma-separated network sizes of `appj train --config` trained from scratch, or
 #            `refit`: the shipped models' output layers refitted (`--init-from --refit`, the
 #            README's procedure for a jet that measures Ts and Tg; the shipped models read Tg,
-#            so a Ts-only jet skips it) (default c1,c3,refit)
+#            so a Ts-only jet skips it); NAME-skip (c1-skip, refit-skip) adds the output
+#            layer's linear path (`appj train --linear-skip`) (default c1,c3,refit)
 # --out      directory for each plant's recording, models, logs and table (default
 #            runs/real-jet-table-<timestamp>); the tables together in DIR/table.md (a second
 #            run into the same DIR keeps its recordings and appends its tables)
@@ -114,22 +115,27 @@ for name in "${names[@]}"; do
   IFS=',' read -r -a sizes <<< "$networks"
   for size in "${sizes[@]}"; do
     echo "real-jet-table.sh: $name: training $size..." >&2
-    if [ "$size" = refit ]; then
+    # NAME-skip: NAME with the output layer's linear path beside the network (--linear-skip).
+    kind="${size%-skip}"
+    skip=()
+    [ "$kind" != "$size" ] && skip=(--linear-skip)
+    if [ "$kind" = refit ]; then
       case "$name" in
         mesbah-*) echo "real-jet-table.sh: $name: no refit (the shipped models read Tg, this jet measures Ts only)" >&2; continue ;;
       esac
       step "$name: the HyperDNN's refit" "$dir/train-npv-$size.log" \
-        "$bin/appj" train --config c3 --init-from models/npv-c3 --refit \
+        "$bin/appj" train --config c3 --init-from models/npv-c3 --refit "${skip[@]}" \
         --data "$dir/identified.jsonl" --out "$dir/npv-$size"
       step "$name: the DNN's refit" "$dir/train-dnn-$size.log" \
         "$bin/appj" train --config c3 --no-hyper --init-from models/neural-dnn --refit \
-        --data "$dir/identified.jsonl" --out "$dir/dnn-$size"
+        "${skip[@]}" --data "$dir/identified.jsonl" --out "$dir/dnn-$size"
     else
       step "$name: training the $size HyperDNN" "$dir/train-npv-$size.log" \
-        "$bin/appj" train --config "$size" --data "$dir/identified.jsonl" --out "$dir/npv-$size"
+        "$bin/appj" train --config "$kind" "${skip[@]}" --data "$dir/identified.jsonl" \
+        --out "$dir/npv-$size"
       step "$name: training the $size DNN" "$dir/train-dnn-$size.log" \
-        "$bin/appj" train --config "$size" --no-hyper --data "$dir/identified.jsonl" \
-        --out "$dir/dnn-$size"
+        "$bin/appj" train --config "$kind" --no-hyper "${skip[@]}" \
+        --data "$dir/identified.jsonl" --out "$dir/dnn-$size"
     fi
     echo "real-jet-table.sh: $name: every controller against the oracle ($size)..." >&2
     if ! "$bin/appj" oracle tracking --noise --plant "$file" --controller all \

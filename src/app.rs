@@ -1398,6 +1398,13 @@ struct TrainArgs {
     /// is the robust choice (docs/results.md, "A jet the models never saw").
     #[arg(long, requires = "init_from")]
     refit: bool,
+    /// Give the least-squares output layer a linear path from the input window beside the
+    /// network's features (`θ` over `[φ_HL; u_NN; 1]`; the network is trained as without):
+    /// on a slow jet's 2,000 samples the features alone predict a closed loop's smooth moves
+    /// worse than a linear model (docs/real-jet.md, "A linear path beside the network").
+    /// With --init-from --refit it adds the path to a trained model without training it.
+    #[arg(long)]
+    linear_skip: bool,
     /// Train an ensemble of this many networks, which the controller averages: member j
     /// (1-based) from seed SEED + 1000 (j − 1), in OUT/member-j, listed in OUT/ensemble.json.
     /// With --init-from an ensemble, each of its members is fine-tuned or refitted.
@@ -1537,13 +1544,16 @@ fn train_command(a: TrainArgs) -> Result<()> {
         settings.epochs = 0;
     }
     let req = TrainRequest {
-        arch: a.config.architecture(
-            Horizons {
-                t_ini: a.t_ini,
-                n: a.horizon,
-            },
-            !a.no_hyper,
-        ),
+        arch: crate::nn::Architecture {
+            linear_skip: a.linear_skip,
+            ..a.config.architecture(
+                Horizons {
+                    t_ini: a.t_ini,
+                    n: a.horizon,
+                },
+                !a.no_hyper,
+            )
+        },
         settings,
         split: Split::default(),
         init_from: a.init_from.clone(),

@@ -223,9 +223,12 @@ fn network_hot_path() {
         tg_c: Some(s(30.0, 200.0)),
         d_mm: s(2.0, 7.0),
     };
-    for hyper in [true, false] {
+    for (hyper, linear_skip) in [(true, false), (false, false), (true, true)] {
         for preset in [Preset::C1, Preset::C3, Preset::C5] {
-            let arch = preset.architecture(h, hyper);
+            let arch = appj::nn::Architecture {
+                linear_skip,
+                ..preset.architecture(h, hyper)
+            };
             let h = arch.dims();
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
             let w = Weights::init(&arch, &mut rng);
@@ -252,7 +255,7 @@ fn network_hot_path() {
             });
             assert_eq!(
                 n, 0,
-                "{preset:?} hyper={hyper}: {n} allocations in the hot path"
+                "{preset:?} hyper={hyper} skip={linear_skip}: {n} allocations in the hot path"
             );
             assert!(y.iter().all(|v| v.is_finite()));
         }

@@ -251,13 +251,38 @@ pub(super) fn assert_jacobian_matches_central_differences(
     }
 }
 
+/// `model` with a linear skip: its θ_LS given skip columns of ±0.05 per scaled input (so that
+/// the path acts) and `M` zero rows for them.
+fn with_skip(mut model: crate::nn::Model) -> crate::nn::Model {
+    let n_in = model.meta.architecture.dims().input_dim();
+    model.meta.architecture.linear_skip = true;
+    for (r, row) in model.meta.theta_ls.iter_mut().enumerate() {
+        let bias = row.pop().unwrap();
+        row.extend((0..n_in).map(|c| if (r + c) % 2 == 0 { 0.05 } else { -0.05 }));
+        row.push(bias);
+    }
+    let ones = model.meta.m.pop().unwrap();
+    let width = ones.len();
+    model.meta.m.extend((0..n_in).map(|_| vec![0.0; width]));
+    model.meta.m.push(ones);
+    let w = &mut model.weights.output.w;
+    *w = w.clone().resize_horizontally(w.ncols() + n_in, 0.0);
+    model.validate().unwrap();
+    model
+}
+
 /// The adapter's physical Jacobian — including the held tail when the controller's horizon is
-/// shorter than the network's — against central differences of its own prediction.
+/// shorter than the network's, and a linear skip's path — against central differences of its
+/// own prediction.
 #[test]
 fn neural_adapter_jacobian_matches_finite_differences() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/npv-c3/member-1");
-    let model = crate::nn::Model::load(&dir).unwrap();
-    for n in [10, 5] {
+    let plain = crate::nn::Model::load(&dir).unwrap();
+    for (model, n) in [
+        (plain.clone(), 10),
+        (plain.clone(), 5),
+        (with_skip(plain), 10),
+    ] {
         let mut p = NeuralPredictor::new(&model, 5, n, &NeuralSettings::default()).unwrap();
         p.set_context(&window_at_5mm(), 5.0).unwrap();
         let u: Vec<f64> = (0..2 * n)

@@ -25,6 +25,15 @@ pub struct Architecture {
     pub main_hidden: Vec<usize>,
     /// Neurons of each hidden layer of the hypernetwork, or `None` for a plain DNN.
     pub hyper_hidden: Option<Vec<usize>>,
+    /// Whether the lifted vector the output layer acts on is `[φ_HL; u_NN]` instead of
+    /// `φ_HL`: a linear path from the (scaled) window to the prediction beside the network's
+    /// features, in training (the network learns what the linear part misses) and in the
+    /// least-squares refinement alike.
+    /// On 2,000 samples of a slow jet the network's features alone predict the smooth moves
+    /// of a closed loop worse than a linear predictor does (docs/real-jet.md, "A linear path
+    /// beside the network"). Absent (false) in every model written before it existed.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub linear_skip: bool,
 }
 
 /// `main [64, 32], hypernetwork [32], T_ini 5, N 10` (or `no hypernetwork`), for messages.
@@ -38,6 +47,9 @@ impl std::fmt::Display for Architecture {
         write!(f, ", T_ini {}, N {}", self.horizons.t_ini, self.horizons.n)?;
         if self.outputs != OutputSet::ts_tg() {
             write!(f, ", outputs {}", self.outputs)?;
+        }
+        if self.linear_skip {
+            write!(f, ", linear skip")?;
         }
         Ok(())
     }
@@ -78,6 +90,7 @@ impl Preset {
             outputs: OutputSet::ts_tg(),
             main_hidden: main.to_vec(),
             hyper_hidden: hyper.then(|| hyp.to_vec()),
+            linear_skip: false,
         }
     }
 
@@ -110,6 +123,17 @@ impl Architecture {
             .main_hidden
             .last()
             .expect("validated: at least one hidden layer")
+    }
+
+    /// Length of the lifted vector the output matrix `θ` acts on (before its constant 1):
+    /// `n_l`, plus the input window's `(n_u + n_y) T_ini + n_u N` with [`Self::linear_skip`].
+    pub fn n_lifted(&self) -> usize {
+        self.n_l()
+            + if self.linear_skip {
+                self.dims().input_dim()
+            } else {
+                0
+            }
     }
 
     /// Number of hidden layers with fixed learned weights (`m` of the paper).
@@ -180,7 +204,7 @@ impl Architecture {
             }
             push(format!("hyper.{}", h.len()), self.hyper_output_dim(), inp);
         }
-        push("output".into(), self.dims().output_dim(), self.n_l());
+        push("output".into(), self.dims().output_dim(), self.n_lifted());
         v
     }
 

@@ -153,21 +153,22 @@ pub fn matrix_to_rows(m: &DMatrix<f64>) -> Vec<Vec<f64>> {
 }
 
 impl Model {
-    /// `θ_o^LS`, `n_y N × (n_l + 1)`, scaled units.
+    /// `θ_o^LS`, `n_y N × (n_lifted + 1)`, scaled units.
     pub fn theta_ls(&self) -> DMatrix<f64> {
         let a = &self.meta.architecture;
         rows_to_matrix(
             "theta_ls",
             &self.meta.theta_ls,
-            (a.dims().output_dim(), a.n_l() + 1),
+            (a.dims().output_dim(), a.n_lifted() + 1),
         )
         .expect("validated on load")
     }
 
-    /// `M = col(Φ_HL, 1ᵀ) Y_f^†`, `(n_l + 1) × n_y N`, scaled units.
+    /// `M = col(Φ, 1ᵀ) Y_f^†` (`Φ` the lifted vectors), `(n_lifted + 1) × n_y N`, scaled
+    /// units.
     pub fn m(&self) -> DMatrix<f64> {
         let a = &self.meta.architecture;
-        rows_to_matrix("m", &self.meta.m, (a.n_l() + 1, a.dims().output_dim()))
+        rows_to_matrix("m", &self.meta.m, (a.n_lifted() + 1, a.dims().output_dim()))
             .expect("validated on load")
     }
 
@@ -193,9 +194,9 @@ impl Model {
         rows_to_matrix(
             "theta_ls",
             &self.meta.theta_ls,
-            (a.dims().output_dim(), a.n_l() + 1),
+            (a.dims().output_dim(), a.n_lifted() + 1),
         )?;
-        rows_to_matrix("m", &self.meta.m, (a.n_l() + 1, a.dims().output_dim()))?;
+        rows_to_matrix("m", &self.meta.m, (a.n_lifted() + 1, a.dims().output_dim()))?;
         let shapes = a.tensor_shapes();
         let layers: Vec<&Dense> = self.weights.layers().collect();
         if layers.len() * 2 != shapes.len() {
@@ -383,7 +384,7 @@ mod tests {
         let weights = Weights::init(&arch, &mut rng);
         let s = |min, max| SignalScaler { min, max };
         let theta = weights.trained_theta();
-        let m = DMatrix::from_fn(arch.n_l() + 1, 20, |r, c| (r * 20 + c) as f64 * 0.01);
+        let m = DMatrix::from_fn(arch.n_lifted() + 1, 20, |r, c| (r * 20 + c) as f64 * 0.01);
         Model {
             meta: ModelMeta {
                 format_version: FORMAT_VERSION,

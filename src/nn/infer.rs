@@ -1,5 +1,5 @@
 //! Allocation-free inference in nalgebra (f64): the neural features `φ_HL`, the prediction
-//! `ŷ = θ [φ; 1]` and their Jacobians with respect to the inputs, for the controller's SQP.
+//! `ŷ = θ [φ; 1]` (`φ = φ_HL`, or `[φ_HL; u_NN]` with a linear skip) and their Jacobians with respect to the inputs, for the controller's SQP.
 //!
 //! Everything here works in **scaled units** (min-max to `[−3, 3]`, see
 //! [`crate::data::Scalers`]): `u_NN`, `p`, `φ`, `ŷ` and the Jacobians `∂φ/∂u`, `∂ŷ/∂u` (scaled
@@ -27,7 +27,7 @@ pub enum JacobianWrt {
 pub struct Network {
     arch: Architecture,
     weights: Weights,
-    /// `θ = [W b]`, `n_y N × (n_l + 1)`.
+    /// `θ = [W b]`, `n_y N × (n_lifted + 1)`.
     theta: DMatrix<f64>,
     scalers: Scalers,
     // workspace
@@ -36,6 +36,8 @@ pub struct Network {
     w_gen: DMatrix<f64>,
     b_gen: DVector<f64>,
     z: Vec<DVector<f64>>,
+    /// The lifted vector `θ` acts on: `φ_HL`, then `u_NN` with a linear skip.
+    lifted: DVector<f64>,
     y_hat: DVector<f64>,
     jac: Vec<DMatrix<f64>>,
     dy: DMatrix<f64>,
@@ -71,7 +73,11 @@ impl Network {
         scalers: Scalers,
     ) -> Self {
         let h = arch.dims();
-        assert_eq!(theta.shape(), (h.output_dim(), arch.n_l() + 1), "θ shape");
+        assert_eq!(
+            theta.shape(),
+            (h.output_dim(), arch.n_lifted() + 1),
+            "θ shape"
+        );
         let hyper_z = arch
             .hyper_hidden
             .iter()
@@ -94,6 +100,7 @@ impl Network {
             b_gen: DVector::zeros(arch.n_l()),
             hyper_z,
             z,
+            lifted: DVector::zeros(arch.n_lifted()),
             y_hat: DVector::zeros(h.output_dim()),
             dy: DMatrix::zeros(h.output_dim(), h.input_dim()),
             jac,
@@ -116,7 +123,7 @@ impl Network {
         &self.scalers
     }
 
-    /// The output matrix `θ`, `n_y N × (n_l + 1)`.
+    /// The output matrix `θ`, `n_y N × (n_lifted + 1)`.
     pub fn theta(&self) -> &DMatrix<f64> {
         &self.theta
     }
@@ -190,9 +197,16 @@ impl Network {
             }
         }
         let n_l = self.arch.n_l();
-        self.y_hat.copy_from(&self.theta.column(n_l));
+        self.lifted
+            .rows_mut(0, n_l)
+            .copy_from(&self.z[n_hidden - 1]);
+        if self.arch.linear_skip {
+            self.lifted.rows_mut(n_l, u_nn.len()).copy_from_slice(u_nn);
+        }
+        let n = self.lifted.len();
+        self.y_hat.copy_from(&self.theta.column(n));
         self.y_hat
-            .gemv(1.0, &self.theta.columns(0, n_l), &self.z[n_hidden - 1], 1.0);
+            .gemv(1.0, &self.theta.columns(0, n), &self.lifted, 1.0);
     }
 
     /// Computes `φ_HL(u_NN, p)` and `ŷ = θ [φ; 1]` for one column `u_NN` (scaled), with the
@@ -237,11 +251,17 @@ impl Network {
             self.theta.columns(0, n_l),
             self.jac[n_hidden - 1].columns(0, nc),
         );
+        if self.arch.linear_skip {
+            // The skip's part of the lifted vector is u_NN itself: its Jacobian selects.
+            let mut dy = self.dy.columns_mut(0, nc);
+            dy += self.theta.columns(n_l + c0, nc);
+        }
     }
 
-    /// The neural features `φ_HL` of the last evaluation, `n_l`.
+    /// The lifted vector of the last evaluation, `n_lifted`: the neural features `φ_HL`,
+    /// followed by `u_NN` with a linear skip.
     pub fn phi(&self) -> &DVector<f64> {
-        &self.z[self.z.len() - 1]
+        &self.lifted
     }
 
     /// The prediction `ŷ` of the last evaluation, scaled, `n_y N` stacked `[Ts, Tg, …]`.
@@ -249,7 +269,8 @@ impl Network {
         &self.y_hat
     }
 
-    /// `∂φ/∂u` of the last [`Self::evaluate_with_jacobian`], `n_l × columns` (scaled units).
+    /// `∂φ_HL/∂u` of the last [`Self::evaluate_with_jacobian`], `n_l × columns` (scaled
+    /// units): the network's features only (a linear skip's part is the identity).
     pub fn phi_jacobian(&self) -> nalgebra::DMatrixView<'_, f64> {
         self.jac[self.jac.len() - 1].columns(0, self.jac_cols)
     }
@@ -292,11 +313,11 @@ impl Network {
     }
 
     /// Evaluates every column of a Hankel set (each with its own context), returning
-    /// `(Φ_HL: n_l × K, Φ_NN: n_y N × K)` in scaled units. Allocates the two results (offline
+    /// `(Φ: n_lifted × K, Φ_NN: n_y N × K)` in scaled units (`Φ` the lifted vectors). Allocates the two results (offline
     /// use).
     pub fn predict_batch(&mut self, data: &HankelData) -> (DMatrix<f64>, DMatrix<f64>) {
         let k = data.len();
-        let mut phi = DMatrix::zeros(self.arch.n_l(), k);
+        let mut phi = DMatrix::zeros(self.arch.n_lifted(), k);
         let mut y = DMatrix::zeros(self.arch.dims().output_dim(), k);
         for j in 0..k {
             self.set_context(data.p.column(j).as_slice());
@@ -360,7 +381,7 @@ mod tests {
         if let Some(out) = w.hyper.last_mut() {
             out.w *= 10.0;
         }
-        let theta = DMatrix::from_fn(arch.dims().output_dim(), arch.n_l() + 1, |_, _| {
+        let theta = DMatrix::from_fn(arch.dims().output_dim(), arch.n_lifted() + 1, |_, _| {
             rng.random_range(-1.0..1.0)
         });
         let mut s = scalers();
@@ -389,7 +410,10 @@ mod tests {
             arch_of(Preset::C4, true, two.clone()),
             arch_of(Preset::C3, false, two),
             arch_of(Preset::C3, true, one.clone()),
-            arch_of(Preset::C3, false, one),
+            arch_of(Preset::C3, false, one.clone()),
+            with_skip(arch_of(Preset::C1, true, one.clone())),
+            with_skip(arch_of(Preset::C3, false, one)),
+            with_skip(arch_of(Preset::C3, true, OutputSet::ts_tg())),
         ];
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         for arch in &archs {
@@ -411,25 +435,67 @@ mod tests {
                     let (fp, yp) = (pred.phi().clone(), pred.y_hat().clone());
                     xp[c0 + c] -= 2.0 * eps;
                     pred.evaluate(&xp);
-                    let dphi = (fp - pred.phi()) / (2.0 * eps);
+                    // φ_HL's rows: a linear skip's part of the lifted vector is u_NN.
+                    let dphi = ((fp - pred.phi()) / (2.0 * eps))
+                        .rows(0, arch.n_l())
+                        .into_owned();
                     let dy = (yp - pred.y_hat()) / (2.0 * eps);
                     err = err.max((dphi - jphi.column(c)).abs().max());
                     err = err.max((dy - jy.column(c)).abs().max());
                 }
                 assert!(
                     err < 1e-6,
-                    "{:?} {wrt:?}: max error {err}",
-                    arch.main_hidden
+                    "{:?} (skip {}) {wrt:?}: max error {err}",
+                    arch.main_hidden,
+                    arch.linear_skip
                 );
             }
+        }
+    }
+
+    fn with_skip(arch: Architecture) -> Architecture {
+        Architecture {
+            linear_skip: true,
+            ..arch
         }
     }
 
     #[test]
     fn physical_jacobian_matches_finite_differences_in_physical_units() {
         for outputs in [OutputSet::ts_tg(), OutputSet::ts_only()] {
-            physical_jacobian_check(&arch_of(Preset::C3, true, outputs));
+            physical_jacobian_check(&arch_of(Preset::C3, true, outputs.clone()));
+            physical_jacobian_check(&with_skip(arch_of(Preset::C1, true, outputs)));
         }
+    }
+
+    /// A linear skip adds `θ_z u_NN` to the network's `θ_φ φ_HL + b`: with the network's
+    /// columns of `θ` zeroed the prediction is that affine map of the window, whatever the
+    /// network, and the lifted vector ends with the window.
+    #[test]
+    fn a_linear_skip_adds_an_affine_map_of_the_window() {
+        let arch = with_skip(arch_of(Preset::C1, true, OutputSet::ts_only()));
+        let h = arch.dims();
+        assert_eq!(arch.n_lifted(), arch.n_l() + h.input_dim());
+        let mut pred = random_network(&arch, 8);
+        let mut rng = ChaCha8Rng::seed_from_u64(14);
+        let (x, p) = random_column(h, &mut rng);
+        pred.set_context(&p);
+        pred.evaluate(&x);
+        let full = pred.y_hat().clone();
+        let n_l = arch.n_l();
+        assert_eq!(pred.phi().rows(n_l, h.input_dim()).as_slice(), &x[..]);
+        let theta = pred.theta().clone();
+        pred.theta_mut().columns_mut(0, n_l).fill(0.0);
+        pred.evaluate(&x);
+        for r in 0..h.output_dim() {
+            let affine: f64 = theta[(r, arch.n_lifted())]
+                + (0..h.input_dim())
+                    .map(|c| theta[(r, n_l + c)] * x[c])
+                    .sum::<f64>();
+            assert!((pred.y_hat()[r] - affine).abs() < 1e-12, "row {r}");
+        }
+        // The network's part is really there in the full prediction.
+        assert!((&full - pred.y_hat()).abs().max() > 1e-3);
     }
 
     fn physical_jacobian_check(arch: &Architecture) {

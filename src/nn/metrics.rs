@@ -101,7 +101,9 @@ fn mean(xs: &[f64]) -> f64 {
 pub fn evaluate(model: &Model, dataset: &Dataset) -> Metrics {
     let mut pred = model.network();
     let (phi, _) = pred.predict_batch(&dataset.train);
-    let sv = lifted::normalized_singular_values(&phi);
+    // κ is the network's own (what training regularises), without a linear skip's rows.
+    let n_l = model.meta.architecture.n_l();
+    let sv = lifted::normalized_singular_values(&phi.rows(0, n_l).into_owned());
     let (smax, smin) = (sv[0], sv[sv.len() - 1]);
     let (mse, mse_scaled, bfr) = prediction_metrics(model, &dataset.test);
     let (val_mse, _, val_bfr) = prediction_metrics(model, &dataset.val);

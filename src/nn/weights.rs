@@ -67,7 +67,12 @@ impl Weights {
             }
             hyper.push(out);
         }
-        let output = Dense::glorot(arch.dims().output_dim(), arch.n_l(), rng);
+        let mut output = Dense::glorot(arch.dims().output_dim(), arch.n_lifted(), rng);
+        // A linear skip starts at zero: training starts from the network alone.
+        output
+            .w
+            .columns_mut(arch.n_l(), arch.n_lifted() - arch.n_l())
+            .fill(0.0);
         Self {
             fixed,
             hyper,
@@ -91,7 +96,7 @@ impl Weights {
             .chain(std::iter::once(&mut self.output))
     }
 
-    /// The trained output layer as one matrix `[W_o b_o]`, `n_y N × (n_l + 1)`.
+    /// The trained output layer as one matrix `[W_o b_o]`, `n_y N × (n_lifted + 1)`.
     pub fn trained_theta(&self) -> DMatrix<f64> {
         let (r, c) = self.output.w.shape();
         let mut t = DMatrix::zeros(r, c + 1);

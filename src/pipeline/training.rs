@@ -21,7 +21,8 @@ pub struct TrainRequest {
     /// Chronological split.
     pub split: Split,
     /// A trained model to start from (fine-tuning), with its output layer replaced by its
-    /// least-squares `θ_o^LS`; `None` starts from random weights.
+    /// least-squares `θ_o^LS` (and a linear skip added at zero if `arch` has one and the
+    /// model not); `None` starts from random weights.
     pub init_from: Option<PathBuf>,
 }
 
@@ -37,7 +38,17 @@ struct Start {
 
 fn start_from(dir: &Path, arch: &Architecture) -> Result<Start, PipelineError> {
     let model = Model::load(dir)?;
-    if &model.meta.architecture != arch {
+    // A model without a linear skip starts one with it (the skip from zero); not the other
+    // way, which would drop what the skip has learnt.
+    let from = &model.meta.architecture;
+    let adds_skip = arch.linear_skip && !from.linear_skip;
+    let same = from == arch
+        || adds_skip
+            && Architecture {
+                linear_skip: true,
+                ..from.clone()
+            } == *arch;
+    if !same {
         return Err(PipelineError::Init(format!(
             "{} has the architecture {}, not the requested {}",
             dir.display(),
@@ -48,9 +59,20 @@ fn start_from(dir: &Path, arch: &Architecture) -> Result<Start, PipelineError> {
     let metrics = model.meta.metrics.clone();
     let theta = model.theta_ls();
     let mut weights = model.weights;
-    let n_l = weights.output.w.ncols();
-    weights.output.w.copy_from(&theta.columns(0, n_l));
-    weights.output.b.copy_from(&theta.column(n_l));
+    if adds_skip {
+        weights.output.w = weights
+            .output
+            .w
+            .clone()
+            .resize_horizontally(arch.n_lifted(), 0.0);
+    }
+    let n = theta.ncols() - 1;
+    weights
+        .output
+        .w
+        .columns_mut(0, n)
+        .copy_from(&theta.columns(0, n));
+    weights.output.b.copy_from(&theta.column(n));
     Ok(Start {
         weights,
         scalers: model.meta.scalers,
@@ -451,6 +473,102 @@ mod tests {
             "{err}"
         );
         std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    /// `appj train --linear-skip`: the refit of a model without a skip keeps its network and
+    /// fits `θ` over `[φ_HL; u_NN; 1]` (the normal equations agree), which fits the training
+    /// part no worse than the features alone; the flag survives the model file, a model
+    /// without it writes no such key, and training with it from scratch or fine-tuning from a
+    /// skip model runs.
+    #[test]
+    fn a_linear_skip_is_fitted_beside_the_network_by_least_squares() {
+        use nalgebra::DMatrix;
+        let (_, ts, req) = tiny_training(3);
+        let stop = AtomicBool::new(false);
+        let root = std::env::temp_dir().join(format!("appj-skip-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let plain_dir = root.join("plain");
+        let (plain, _) = train_model(&ts, &req, &stop, &mut |_| {}).unwrap();
+        plain.save(&plain_dir).unwrap();
+        let json = std::fs::read_to_string(plain_dir.join("model.json")).unwrap();
+        assert!(!json.contains("linear_skip"), "a plain model names no skip");
+        let skip_arch = Architecture {
+            linear_skip: true,
+            ..req.arch.clone()
+        };
+        let refit = TrainRequest {
+            arch: skip_arch.clone(),
+            settings: TrainSettings {
+                epochs: 0,
+                ..req.settings.clone()
+            },
+            init_from: Some(plain_dir.clone()),
+            ..req.clone()
+        };
+        let (skip, _) = train_model(&ts, &refit, &stop, &mut |_| {}).unwrap();
+        assert!(skip.meta.architecture.linear_skip);
+        assert!(
+            skip.weights.fixed == plain.weights.fixed && skip.weights.hyper == plain.weights.hyper
+        );
+        let data = Dataset::with_scalers(
+            &ts,
+            Horizons::default(),
+            Split::default(),
+            plain.meta.scalers,
+        )
+        .unwrap();
+        // Φ built here from the plain network's features and the windows themselves.
+        let (phi_hl, _) = plain.network().predict_batch(&data.train);
+        let (n_l, k) = phi_hl.shape();
+        let n_in = data.train.u_nn.nrows();
+        let mut x = DMatrix::from_element(n_l + n_in + 1, k, 1.0);
+        x.rows_mut(0, n_l).copy_from(&phi_hl);
+        x.rows_mut(n_l, n_in).copy_from(&data.train.u_nn);
+        let normal = (&x * x.transpose()).cholesky().unwrap();
+        let theta = normal.solve(&(&x * data.train.y_f.transpose())).transpose();
+        let theta_ls = skip.theta_ls();
+        assert_eq!(theta_ls.shape(), (theta.nrows(), n_l + n_in + 1));
+        assert!(
+            (&theta - &theta_ls).abs().max() < 1e-6 * (1.0 + theta_ls.abs().max()),
+            "θ_LS with the skip differs from the normal equations' solution"
+        );
+        let train_mse = |m: &Model| {
+            let (_, y) = m.network().predict_batch(&data.train);
+            (y - &data.train.y_f).map(|e| e * e).mean()
+        };
+        assert!(train_mse(&skip) <= train_mse(&plain) + 1e-12);
+        let skip_dir = root.join("skip");
+        skip.save(&skip_dir).unwrap();
+        let loaded = Model::load(&skip_dir).unwrap();
+        assert_eq!(loaded.meta.architecture, skip_arch);
+        assert_eq!(loaded.theta_ls(), theta_ls);
+        let fine_tune = TrainRequest {
+            settings: TrainSettings {
+                epochs: 1,
+                ..req.settings.clone()
+            },
+            init_from: Some(skip_dir),
+            ..refit.clone()
+        };
+        let (tuned, s) = train_model(&ts, &fine_tune, &stop, &mut |_| {}).unwrap();
+        assert_eq!(s.epochs_run, 1);
+        assert!(tuned.meta.architecture.linear_skip);
+        let dropped = TrainRequest {
+            arch: req.arch.clone(),
+            ..fine_tune.clone()
+        };
+        let err = train_model(&ts, &dropped, &stop, &mut |_| {}).unwrap_err();
+        assert!(
+            matches!(err, PipelineError::Init(ref m) if m.contains("linear skip")),
+            "{err}"
+        );
+        let scratch = TrainRequest {
+            arch: skip_arch,
+            ..req.clone()
+        };
+        let (fresh, _) = train_model(&ts, &scratch, &stop, &mut |_| {}).unwrap();
+        assert_eq!(fresh.theta_ls().ncols(), n_l + n_in + 1);
+        std::fs::remove_dir_all(&root).unwrap();
     }
 
     /// `appj train --members 2`: two members from two seeds, listed after both are written;

@@ -104,7 +104,8 @@ impl CandleNet {
     }
 
     /// Forward pass for a batch: `x: B × input_dim`, `p: B × context_dim` (scaled). Returns
-    /// `(Φ_HL: B × n_l, Φ_NN: B × n_y N)`; `p` is ignored without a hypernetwork.
+    /// `(Φ_HL: B × n_l, Φ_NN: B × n_y N)`, the output layer acting on `[Φ_HL, x]` with a
+    /// linear skip; `p` is ignored without a hypernetwork.
     pub fn forward(&self, x: &Tensor, p: &Tensor) -> Result<(Tensor, Tensor)> {
         let mut z = x.clone();
         for l in &self.fixed {
@@ -129,7 +130,11 @@ impl CandleNet {
                 .add(&b_gen)?
                 .tanh()?;
         }
-        let y = self.output.forward(&z)?;
+        let y = if self.arch.linear_skip {
+            self.output.forward(&Tensor::cat(&[&z, x], 1)?)?
+        } else {
+            self.output.forward(&z)?
+        };
         Ok((z, y))
     }
 }

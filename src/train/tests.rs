@@ -2,7 +2,7 @@
 
 use super::*;
 use crate::data::{generate, GenerateSettings, Horizons, Split, TimeSeries};
-use crate::nn::Preset;
+use crate::nn::{Architecture, Preset};
 use rand::Rng;
 
 fn tiny_series(samples: usize) -> TimeSeries {
@@ -29,9 +29,22 @@ fn candle_forward_equals_nalgebra_inference() {
         Preset::C3.architecture(h, true),
         Preset::C5.architecture(h, true),
         Preset::C3.architecture(h, false),
+        Architecture {
+            linear_skip: true,
+            ..Preset::C1.architecture(h, true)
+        },
     ] {
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         let mut w = Weights::init(&arch, &mut rng);
+        // A skip starts at zero; give it weights so that its path is compared too.
+        if arch.linear_skip {
+            let n_l = arch.n_l();
+            let n = arch.n_lifted() - n_l;
+            w.output
+                .w
+                .columns_mut(n_l, n)
+                .apply(|x| *x = rng.random_range(-0.3..0.3));
+        }
         if let Some(out) = w.hyper.last_mut() {
             out.w *= 10.0;
         }
@@ -47,12 +60,13 @@ fn candle_forward_equals_nalgebra_inference() {
         let (phi_n, y_n) = pred.predict_batch(&data.train);
         let phi_c = to_rows_f64(&phi_c).unwrap().transpose();
         let y_c = to_rows_f64(&y_c).unwrap().transpose();
-        let e_phi = (phi_c - phi_n).abs().max();
+        let e_phi = (phi_c - phi_n.rows(0, arch.n_l())).abs().max();
         let e_y = (y_c - y_n).abs().max();
         assert!(
             e_phi < 1e-5 && e_y < 1e-5,
-            "{:?}: φ {e_phi:e}, ŷ {e_y:e}",
-            arch.main_hidden
+            "{:?} (skip {}): φ {e_phi:e}, ŷ {e_y:e}",
+            arch.main_hidden,
+            arch.linear_skip
         );
         // And the weights survive the trip into candle and back.
         assert_eq!(net.to_weights().unwrap(), w);
