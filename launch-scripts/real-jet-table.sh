@@ -7,7 +7,7 @@
 # the same recording).
 #
 #   launch-scripts/real-jet-table.sh [--samples N] [--plants LIST] [--networks LIST] [--out DIR]
-#                                    [--debug]
+#                                    [--config FILE] [--debug]
 #
 # --samples  samples to identify per plant (default 2000: about 17 minutes of jet time, played
 #            at 0.02 s a sample; at least 600, DeePC's 300 from the training part)
@@ -21,6 +21,8 @@
 # --out      directory for each plant's recording, models, logs and table (default
 #            runs/real-jet-table-<timestamp>); the tables together in DIR/table.md (a second
 #            run into the same DIR keeps its recordings and appends its tables)
+# --config   the controllers' configuration (default configs/control.toml), such as
+#            configs/control-lab-jet.toml; its name tags the tables (table-NETWORK-NAME.md)
 # --debug    the dev build instead of the release binaries (CI's shortened run: no release
 #            build of its own)
 #
@@ -34,6 +36,7 @@ samples=2000
 plants="mesbah-2019-glass,mesbah-2020,mesbah-2022,older-rig,thick-glass"
 networks="c1,c3,refit"
 out=""
+config=""
 profile=release
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -41,11 +44,20 @@ while [ $# -gt 0 ]; do
     --plants) plants="$2"; shift 2 ;;
     --networks) networks="$2"; shift 2 ;;
     --out) out="$2"; shift 2 ;;
+    --config) config="$(realpath -m "$2")"; shift 2 ;;
     --debug) profile=debug; shift ;;
-    -h|--help) sed -n '2,30p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,33p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "real-jet-table.sh: unknown option $1 (try --help)" >&2; exit 2 ;;
   esac
 done
+config_args=()
+tag=""
+if [ -n "$config" ]; then
+  [ -f "$config" ] || { echo "real-jet-table.sh: no configuration $config" >&2; exit 2; }
+  config_args=(--config "$config")
+  tag="-$(basename "$config" .toml)"
+fi
+
 root="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$root"
 out="${out:-runs/real-jet-table-$(date -u +%Y%m%dT%H%M%SZ)}"
@@ -138,19 +150,19 @@ for name in "${names[@]}"; do
         --data "$dir/identified.jsonl" --out "$dir/dnn-$size"
     fi
     echo "real-jet-table.sh: $name: every controller against the oracle ($size)..." >&2
-    if ! "$bin/appj" oracle tracking --noise --plant "$file" --controller all \
+    if ! "$bin/appj" oracle tracking --noise --plant "$file" --controller all "${config_args[@]}" \
       --model "$dir/npv-$size" --dnn-model "$dir/dnn-$size" --data "$dir/identified.jsonl" \
-      --out "$dir/oracle-$size" > "$dir/table-$size.md" 2> "$dir/oracle-$size.log"; then
-      echo "real-jet-table.sh: $name: the oracle and the controllers ($size) failed; the last lines of $dir/oracle-$size.log:" >&2
-      tail -n 5 "$dir/oracle-$size.log" >&2
+      --out "$dir/oracle-$size$tag" > "$dir/table-$size$tag.md" 2> "$dir/oracle-$size$tag.log"; then
+      echo "real-jet-table.sh: $name: the oracle and the controllers ($size) failed; the last lines of $dir/oracle-$size$tag.log:" >&2
+      tail -n 5 "$dir/oracle-$size$tag.log" >&2
       exit 1
     fi
     {
-      echo "### $name (\`$file\`${reference:+, reference $reference}), networks $size"
+      echo "### $name (\`$file\`${reference:+, reference $reference}), networks $size${config:+, configuration $config}"
       echo
       echo "identification: $(grep -m1 '^recorded' "$dir/identify.log" || true)"
       echo
-      cat "$dir/table-$size.md"
+      cat "$dir/table-$size$tag.md"
       echo
     } >> "$out/table.md"
   done

@@ -387,6 +387,21 @@ mod tests {
     }
 
     #[test]
+    fn the_lab_jet_file_changes_only_the_input_move_weights() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/control-lab-jet.toml");
+        let lab = ControlConfig::load(&path).unwrap();
+        assert_eq!((lab.weights.r_power, lab.weights.r_flow), (0.5, 0.5));
+        let defaults = ControlConfig::default();
+        assert_eq!(
+            ControlConfig {
+                weights: defaults.weights.clone(),
+                ..lab
+            },
+            defaults
+        );
+    }
+
+    #[test]
     fn bad_files_are_refused_with_the_field_named() {
         let dir = std::env::temp_dir().join(format!("appj-config-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
