@@ -1398,11 +1398,12 @@ struct TrainArgs {
     /// is the robust choice (docs/results.md, "A jet the models never saw").
     #[arg(long, requires = "init_from")]
     refit: bool,
-    /// Give the least-squares output layer a linear path from the input window beside the
-    /// network's features (`θ` over `[φ_HL; u_NN; 1]`; the network is trained as without):
-    /// on a slow jet's 2,000 samples the features alone predict a closed loop's smooth moves
-    /// worse than a linear model (docs/real-jet.md, "A linear path beside the network").
-    /// With --init-from --refit it adds the path to a trained model without training it.
+    /// Give the output layer a linear path from the input window beside the network's
+    /// features (`θ` over `[φ_HL; u_NN; 1]`), trained with the network from zero and refitted
+    /// with it; with --init-from --refit it adds the path to a trained model without training
+    /// it. From 2,000 samples of the lab's Ts-only jets it tracked best (with
+    /// configs/control-lab-jet.toml); on jets with Tg it broke the Tg bound (docs/real-jet.md,
+    /// "A linear path beside the network").
     #[arg(long)]
     linear_skip: bool,
     /// Train an ensemble of this many networks, which the controller averages: member j

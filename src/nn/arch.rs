@@ -28,10 +28,10 @@ pub struct Architecture {
     /// Whether the lifted vector the output layer acts on is `[φ_HL; u_NN]` instead of
     /// `φ_HL`: a linear path from the (scaled) window to the prediction beside the network's
     /// features, in training (the network learns what the linear part misses) and in the
-    /// least-squares refinement alike.
-    /// On 2,000 samples of a slow jet the network's features alone predict the smooth moves
-    /// of a closed loop worse than a linear predictor does (docs/real-jet.md, "A linear path
-    /// beside the network"). Absent (false) in every model written before it existed.
+    /// least-squares refinement alike. From 2,000 samples of the lab's Ts-only jets the
+    /// networks with it track better and steadier seed to seed; on jets with Tg they break
+    /// its bound (docs/real-jet.md, "A linear path beside the network"). Absent (false) in
+    /// every model written before it existed.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub linear_skip: bool,
 }

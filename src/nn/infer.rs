@@ -1,5 +1,6 @@
 //! Allocation-free inference in nalgebra (f64): the neural features `φ_HL`, the prediction
-//! `ŷ = θ [φ; 1]` (`φ = φ_HL`, or `[φ_HL; u_NN]` with a linear skip) and their Jacobians with respect to the inputs, for the controller's SQP.
+//! `ŷ = θ [φ; 1]` (`φ = φ_HL`, or `[φ_HL; u_NN]` with a linear skip) and their Jacobians
+//! with respect to the inputs, for the controller's SQP.
 //!
 //! Everything here works in **scaled units** (min-max to `[−3, 3]`, see
 //! [`crate::data::Scalers`]): `u_NN`, `p`, `φ`, `ŷ` and the Jacobians `∂φ/∂u`, `∂ŷ/∂u` (scaled
@@ -313,8 +314,8 @@ impl Network {
     }
 
     /// Evaluates every column of a Hankel set (each with its own context), returning
-    /// `(Φ: n_lifted × K, Φ_NN: n_y N × K)` in scaled units (`Φ` the lifted vectors). Allocates the two results (offline
-    /// use).
+    /// `(Φ: n_lifted × K, Φ_NN: n_y N × K)` in scaled units (`Φ` the lifted vectors).
+    /// Allocates the two results (offline use).
     pub fn predict_batch(&mut self, data: &HankelData) -> (DMatrix<f64>, DMatrix<f64>) {
         let k = data.len();
         let mut phi = DMatrix::zeros(self.arch.n_lifted(), k);
