@@ -89,12 +89,17 @@ impl JetSpec {
         }
     }
 
-    /// Reads the jet keys of a TOML file (see the module documentation).
+    /// Reads the jet keys of a TOML file (see the module documentation); a plant file's
+    /// `base` is resolved ([`crate::plant::read_plant_file`]).
     pub fn load(path: &Path) -> Result<Self, JetFileError> {
+        use crate::plant::PlantFileError;
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|error| JetFileError::Io {
-            path: origin.clone(),
-            error,
+        let text = crate::plant::read_plant_file(path).map_err(|e| match e {
+            PlantFileError::Io { path, error } => JetFileError::Io { path, error },
+            other => JetFileError::Invalid {
+                path: origin.clone(),
+                reason: other.to_string(),
+            },
         })?;
         Self::from_toml(&text, &origin)
     }

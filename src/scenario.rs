@@ -220,9 +220,9 @@ impl PlantScenario {
         })
     }
 
-    /// Reads the scenario keys of a plant file.
+    /// Reads the scenario keys of a plant file, its `base` resolved.
     pub fn load(path: &std::path::Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let text = crate::plant::read_plant_file(path).map_err(|e| e.to_string())?;
         Self::from_toml(&text, &path.display().to_string())
     }
 }

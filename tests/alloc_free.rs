@@ -37,15 +37,18 @@ fn quietest(mut f: impl FnMut()) -> usize {
 #[test]
 fn hot_paths_do_not_allocate() {
     network_hot_path();
-    control_step(false);
+    control_step(false, 1.0);
     // The output layer's online adaptation learns a pair a step, allocation-free too.
-    control_step(true);
+    control_step(true, 1.0);
+    // And so does the filter of the past window.
+    control_step(false, 0.5);
     controller_node_step();
 }
 
 /// Steps of NPV-DeePC through reference changes (several SQP iterations, extrapolations) after
-/// warm-up steps that allocate the plan; with `adapt`, the output layer adapting online.
-fn control_step(adapt: bool) {
+/// warm-up steps that allocate the plan; with `adapt`, the output layer adapting online; with
+/// `measurement_weight` below 1, the past window filtered.
+fn control_step(adapt: bool, measurement_weight: f64) {
     use appj::control::factory::{build, ControllerKind, ControllerSources};
     use appj::control::{
         ControlConfig, Objective, ObjectiveKind, PastWindow, StepRequest, StepStatus,
@@ -54,6 +57,7 @@ fn control_step(adapt: bool) {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut config = ControlConfig::load(&root.join("configs/control.toml")).unwrap();
     config.neural.adaptation.enabled = adapt;
+    config.disturbance.measurement_weight = measurement_weight;
     let sources = ControllerSources::shipped(root);
     let mut controller = build(
         ControllerKind::Npv,

@@ -231,6 +231,15 @@ pub struct DisturbanceSettings {
     /// the neural controllers' estimate is a part of this project's NPV-DeePC, not of the
     /// baseline (docs/results.md compares both).
     pub deepc: bool,
+    /// How much of each new measurement enters the past window the predictor reads, in
+    /// (0, 1] (dimensionless; 1, the default: the measurements as they are). Below 1 the
+    /// window holds `ŷ + b + α (y − ŷ − b)` for each sample since the last start or gap, with
+    /// `ŷ` the one-step prediction of that sample and `b` the estimate before it: an observer
+    /// of the predictor's own output that filters the measurement noise a network fed with
+    /// raw outputs amplifies (docs/real-jet.md, "Measurement noise and the past window"). The
+    /// disturbance estimate still reads the raw measurement. Without the estimate (`gain` 0,
+    /// DeePC unless `deepc`, MPC with its own Kalman filter) the window is the measurements.
+    pub measurement_weight: f64,
 }
 
 impl Default for DisturbanceSettings {
@@ -239,6 +248,7 @@ impl Default for DisturbanceSettings {
             gain: 0.075,
             error_backoff: 2.0,
             deepc: false,
+            measurement_weight: 1.0,
         }
     }
 }
@@ -337,6 +347,12 @@ impl ControlConfig {
                 "disturbance.gain must be in [0, 1], got {g}"
             )));
         }
+        let alpha = self.disturbance.measurement_weight;
+        if !(alpha > 0.0 && alpha <= 1.0) {
+            return Err(ControlError::BadConfig(format!(
+                "disturbance.measurement_weight must be in (0, 1], got {alpha}"
+            )));
+        }
         let a = &self.neural.adaptation;
         if !(a.forgetting > 0.0 && a.forgetting <= 1.0) {
             return Err(ControlError::BadConfig(format!(
@@ -387,17 +403,35 @@ mod tests {
     }
 
     #[test]
-    fn the_lab_jet_file_changes_only_the_input_move_weights() {
+    fn the_lab_jet_file_changes_only_the_move_weights_the_window_filter_and_the_cap() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/control-lab-jet.toml");
         let lab = ControlConfig::load(&path).unwrap();
-        assert_eq!((lab.weights.r_power, lab.weights.r_flow), (0.5, 0.5));
+        assert_eq!((lab.weights.r_power, lab.weights.r_flow), (2.0, 2.0));
+        assert_eq!(lab.disturbance.measurement_weight, 0.5);
+        assert_eq!(lab.sqp.max_iterations, 10);
         let defaults = ControlConfig::default();
         assert_eq!(
             ControlConfig {
                 weights: defaults.weights.clone(),
-                ..lab
+                disturbance: defaults.disturbance.clone(),
+                sqp: defaults.sqp.clone(),
+                ..lab.clone()
             },
             defaults
+        );
+        assert_eq!(
+            SqpSettings {
+                max_iterations: 15,
+                ..lab.sqp
+            },
+            defaults.sqp
+        );
+        assert_eq!(
+            DisturbanceSettings {
+                measurement_weight: 1.0,
+                ..lab.disturbance
+            },
+            defaults.disturbance
         );
     }
 
@@ -409,6 +443,14 @@ mod tests {
             ("[weights]\nq_ts = -1.0\n", "weights.q_ts"),
             ("[weights]\nbogus = 1.0\n", "bogus"),
             ("[horizons]\nn = 0\n", "horizons"),
+            (
+                "[disturbance]\nmeasurement_weight = 0.0\n",
+                "disturbance.measurement_weight",
+            ),
+            (
+                "[disturbance]\nmeasurement_weight = 1.5\n",
+                "disturbance.measurement_weight",
+            ),
             ("not toml at all [", "control"),
         ];
         for (i, (text, want)) in cases.iter().enumerate() {

@@ -605,6 +605,86 @@ fn disturbance_estimate_is_the_one_step_error_and_shifts_the_prediction() {
     }
 }
 
+/// With `measurement_weight` α the predictor reads the newest sample as `ŷ + b + α (y − ŷ − b)`
+/// (the one-step expectation, the estimate before the step, the raw measurement), while the
+/// estimate itself follows the raw measurement; after a gap it reads the measurements again.
+/// Checked against the toy predictor given that window by hand.
+#[test]
+fn a_measurement_weight_filters_the_newest_sample_of_the_window() {
+    let n = 4;
+    let (alpha, gain) = (0.25, 0.5);
+    let mut cfg = config(n);
+    cfg.disturbance.gain = gain;
+    cfg.disturbance.measurement_weight = alpha;
+    let toy = Toy::new(n, true);
+    let mut ctl = SqpController::new("toy", toy.clone(), &cfg, ObjectiveKind::Tracking).unwrap();
+    let req = request(n, |_| 34.0);
+    let first = ctl.step(&req).unwrap();
+    let mut model = toy;
+    // The first estimate: the model's error at the held input's steady state.
+    model.set_context(&req.past, req.distance_mm).unwrap();
+    let mut held = vec![0.0; 2 * n];
+    let u_held: Vec<f64> = [4.0, 3.0].repeat(n);
+    model.predict(&u_held, &mut held, None);
+    let b0 = [33.0 - held[0], 50.0 - held[1]];
+    let mut y = vec![0.0; 2 * n];
+    model.predict(ctl.plan().unwrap(), &mut y, None);
+    let expected = [y[0], y[1]];
+    let measured = [expected[0] + 0.7, expected[1] - 0.3];
+    let mut next = req.clone();
+    next.past.u.remove(0);
+    next.past.u.push(first.input);
+    next.past.y.drain(..2);
+    next.past.y.extend(measured);
+    next.last_input = first.input;
+    next.continues = true;
+    ctl.step(&next).unwrap();
+
+    let mut seen = next.clone();
+    let at = seen.past.y.len() - 2;
+    for i in 0..2 {
+        let prior = expected[i] + b0[i];
+        seen.past.y[at + i] = prior + alpha * (measured[i] - prior);
+    }
+    let bias: Vec<f64> = (0..2)
+        .map(|i| b0[i] + gain * (measured[i] - expected[i] - b0[i]))
+        .collect();
+    let check = |ctl: &SqpController<Toy>, window: &PastWindow, bias: &[f64]| {
+        let mut model = Toy::new(n, true);
+        model.set_context(window, 4.0).unwrap();
+        let mut y = vec![0.0; 2 * n];
+        model.predict(ctl.plan().unwrap(), &mut y, None);
+        let w = ctl.extra();
+        for (i, p) in ctl.predicted_outputs().iter().enumerate() {
+            for r in 0..2 {
+                let want = y[2 * i + r] + w[2 * i + r] + bias[r];
+                assert!(
+                    (p[r] - want).abs() < 1e-9,
+                    "output {r} at {i}: {} against {want}",
+                    p[r]
+                );
+            }
+        }
+    };
+    check(&ctl, &seen.past, &bias);
+    // The filter moved the context: the raw window would have predicted otherwise.
+    let mut raw = Toy::new(n, true);
+    raw.set_context(&next.past, 4.0).unwrap();
+    assert!((raw.base - seen.past.y.iter().step_by(2).sum::<f64>() / 5.0).abs() > 1e-3);
+
+    // A gap: the window as measured again, the estimate restarted from the held input.
+    let mut after_gap = next.clone();
+    after_gap.continues = false;
+    ctl.step(&after_gap).unwrap();
+    let mut model = Toy::new(n, true);
+    model.set_context(&after_gap.past, 4.0).unwrap();
+    let u_last: Vec<f64> = [after_gap.last_input.power_w, after_gap.last_input.flow_slm].repeat(n);
+    model.predict(&u_last, &mut held, None);
+    let newest = &after_gap.past.y[at..];
+    let restarted = [newest[0] - held[0], newest[1] - held[1]];
+    check(&ctl, &after_gap.past, &restarted);
+}
+
 /// A small tracking QP (horizon 2, no extra variables) and its data, for the solver-reuse
 /// tests: a step of the reference with a linear prediction `y = f0 + J u`.
 fn small_qp() -> (super::qp::PredictiveQp, Vec<f64>, DMatrix<f64>, Vec<f64>) {

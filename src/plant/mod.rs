@@ -23,7 +23,10 @@ pub use distance::{DistanceProfile, ProfileError};
 pub use dose::{cem_increment_min, ThermalDose};
 pub use filter::{FilterNoise, PlantFilter};
 pub use noise::MeasurementNoise;
-pub use variant::{plant_files_in, PlantFileError, PlantModel, SHIPPED_PLANTS_DIR};
+pub use variant::{
+    plant_files_in, read_plant_file, PlantFileError, PlantModel, WarmupDrift, BASE_KEY,
+    SHIPPED_PLANTS_DIR,
+};
 
 use integrator::{IntegrationStats, Tolerances};
 use model::{Coefficients, SlowCoefficients};
@@ -185,6 +188,8 @@ pub struct Plant {
     /// With a dead time: the commands sent over the last `dead_time_s` and not yet delivered,
     /// oldest first, each with how long it is held, s. They cover exactly the dead time.
     pending: VecDeque<(Inputs, f64)>,
+    /// Time since the plant was made, s: how far a warm-up drift has gone.
+    elapsed_s: f64,
     last_stats: IntegrationStats,
     steps: StepControl,
 }
@@ -245,10 +250,12 @@ impl Plant {
     }
 
     /// A plant of `model` resting at the steady state of `u` at distance `d_mm` (with a dead
-    /// time, `u` has also been commanded over the dead time before now).
+    /// time, `u` has also been commanded over the dead time before now). With a warm-up drift
+    /// it is just switched on: at the steady state of the jet as it is then, from which the
+    /// drift moves it.
     pub fn new(model: &PlantModel, u: Inputs, d_mm: f64) -> Result<Self, PlantError> {
         validate(u, d_mm)?;
-        let (state_k, slow_k) = model.equilibrium(u, d_mm);
+        let (state_k, slow_k) = model.warmed_for(0.0).equilibrium(u, d_mm);
         Ok(Self::with_state(model, u, state_k, slow_k))
     }
 
@@ -269,9 +276,10 @@ impl Plant {
         if !ts_c.is_finite() {
             return Err(PlantError::InvalidStart(ts_c));
         }
-        let (x, slow) = model.equilibrium(u, d_mm);
+        let at_switch_on = model.warmed_for(0.0);
+        let (x, slow) = at_switch_on.equilibrium(u, d_mm);
         let t_inf = model.constants.T_inf;
-        let wanted = ts_c - model.ts_offset_c + model::KELVIN_OFFSET;
+        let wanted = ts_c - at_switch_on.ts_offset_c + model::KELVIN_OFFSET;
         let rise = x[1] - t_inf;
         let (state_k, slow_k) = if rise.abs() > 1e-9 {
             let scale = (wanted - t_inf) / rise;
@@ -298,6 +306,7 @@ impl Plant {
             slow_k,
             delivered: model.power_saturation.apply(u),
             pending,
+            elapsed_s: 0.0,
             last_stats: IntegrationStats::default(),
             steps: StepControl::Adaptive,
         }
@@ -386,9 +395,12 @@ impl Plant {
         stats
     }
 
-    /// Integrates the model over `h` seconds with the delivered input `u` held.
+    /// Integrates the model over `h` seconds with the delivered input `u` held. A warm-up
+    /// drift is held at its value at the middle of the `h` seconds (a sample at most, against
+    /// a drift of minutes).
     fn integrate(&mut self, u: Inputs, d_mm: f64, h: f64) -> IntegrationStats {
-        let m = &self.model;
+        let m = &self.model.warmed_for(self.elapsed_s + 0.5 * h);
+        self.elapsed_s += h;
         if m.bulk.is_on() {
             let c = m.slow_coefficients(u, d_mm);
             let ([t1, ts], [tb, th]) = (self.state_k, self.slow_k);
@@ -450,9 +462,15 @@ impl Plant {
         self.delivered
     }
 
-    /// The true (noise-free) outputs now (with the model's Ts offset).
+    /// The true (noise-free) outputs now (with the model's Ts offset, and what is left of a
+    /// warm-up's).
     pub fn outputs(&self) -> Outputs {
-        self.model.report(self.state_k)
+        self.model.warmed_for(self.elapsed_s).report(self.state_k)
+    }
+
+    /// Time since the plant was made (switched on), s.
+    pub fn elapsed_s(&self) -> f64 {
+        self.elapsed_s
     }
 
     /// The bulk's temperature now, °C (the ambient without the bulk mode).

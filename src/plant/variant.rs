@@ -7,7 +7,13 @@
 //!
 //! A file names any subset of the keys of [`PlantModel`]'s table (the symbols of
 //! `shared/docs/plant-model.md`); the others keep the built-in values. An unknown key, a value
-//! that is not a number, and a non-physical value are refused with the key's name.
+//! that is not a number, and a non-physical value are refused with the key's name. A file may
+//! build on another with `base = "other.toml"` and name only what differs ([`read_plant_file`]).
+//!
+//! A variant may also drift while it warms up after switch-on ([`WarmupDrift`]): the plant
+//! counts its time from when it is made and folds the drift into its constants as it goes
+//! ([`PlantModel::warmed_for`]); everything else about a model (its steady states, its
+//! calibration) is the warm jet's.
 
 use super::model::{Constants, PowerSaturation, SlowMode};
 use serde::{Deserialize, Serialize};
@@ -25,6 +31,80 @@ pub fn plant_files_in(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
         .collect();
     files.sort();
     Ok(files)
+}
+
+/// The key of a plant file that names the file it builds on (see [`read_plant_file`]).
+pub const BASE_KEY: &str = "base";
+
+/// How many files a chain of `base` keys may hold: deeper is a file that names itself.
+const MAX_BASE_CHAIN: usize = 8;
+
+/// The text of the plant file at `path` with its `base` resolved, for every reader of a plant
+/// file (the constants, the jet's keys, the scenario's). A file with `base = "other.toml"` (a
+/// path relative to the file's own directory) holds every key of that file with its own on top,
+/// a table such as `[limits]` merged key by key: a variant of a variant (a shipped jet before
+/// its warm-up) names only what differs. A file without `base` is returned as it is, so that
+/// errors point at its own lines.
+pub fn read_plant_file(path: &Path) -> Result<String, PlantFileError> {
+    let text = read_text(path)?;
+    let table = parse_table(&text, path)?;
+    if !table.contains_key(BASE_KEY) {
+        return Ok(text);
+    }
+    let merged = resolved_table(path, table, 0)?;
+    Ok(toml::to_string(&merged).expect("a TOML table serialises"))
+}
+
+fn read_text(path: &Path) -> Result<String, PlantFileError> {
+    std::fs::read_to_string(path).map_err(|error| PlantFileError::Io {
+        path: path.display().to_string(),
+        error,
+    })
+}
+
+fn parse_table(text: &str, path: &Path) -> Result<toml::Table, PlantFileError> {
+    toml::from_str(text).map_err(|e: toml::de::Error| PlantFileError::Syntax {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })
+}
+
+/// `table` (the file at `path`, `depth` bases below the first) over the files its `base`
+/// chain names.
+fn resolved_table(
+    path: &Path,
+    mut table: toml::Table,
+    depth: usize,
+) -> Result<toml::Table, PlantFileError> {
+    let syntax = |reason: String| PlantFileError::Syntax {
+        path: path.display().to_string(),
+        reason,
+    };
+    let Some(base) = table.remove(BASE_KEY) else {
+        return Ok(table);
+    };
+    let toml::Value::String(base) = base else {
+        return Err(syntax(format!(
+            "{BASE_KEY} must be the path of a plant file, such as \"../mesbah-2022.toml\", not {base}"
+        )));
+    };
+    if depth + 1 >= MAX_BASE_CHAIN {
+        return Err(syntax(format!(
+            "{BASE_KEY} = {base:?}: a chain of more than {MAX_BASE_CHAIN} files (does one name itself?)"
+        )));
+    }
+    let base_path = path.parent().unwrap_or(Path::new(".")).join(&base);
+    let base_table = parse_table(&read_text(&base_path)?, &base_path)?;
+    let mut merged = resolved_table(&base_path, base_table, depth + 1)?;
+    for (key, value) in table {
+        match (merged.get_mut(&key), value) {
+            (Some(toml::Value::Table(under)), toml::Value::Table(over)) => under.extend(over),
+            (_, value) => {
+                merged.insert(key, value);
+            }
+        }
+    }
+    Ok(merged)
 }
 
 /// The constants of one jet and its actuators. Serialised as the flat table of a plant file.
@@ -53,6 +133,54 @@ pub struct PlantModel {
     /// day's difference the constants do not explain. It changes the measurement, not the
     /// state: the plant's heat balance is that of Ts without it.
     pub ts_offset_c: f64,
+    /// How the jet drifts after it is switched on, before it is warm (off by default; keys
+    /// `warmup_tau_s`, `warmup_ts_offset_c`, `warmup_slow_gain`).
+    pub warmup: WarmupDrift,
+}
+
+/// A warm-up drift: a jet switched on after a rest reports Ts with an extra offset and its slow
+/// modes (bulk and holder) have another gain, both relaxing to the warm jet's as `e^(−t/τ)`,
+/// `t` the time since the plant was made (switched on). The lab runs its jet 15 minutes at
+/// nominal settings before it records because it drifts until then; this is that drift as two
+/// numbers and a time constant, so that a controller can be tried through it (the recordings
+/// start after the warm-up and show none: docs/real-jet.md, "A warm-up drift").
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WarmupDrift {
+    /// Time constant of the drift, s (0: no drift).
+    pub tau_s: f64,
+    /// The extra offset of the reported Ts at switch-on, °C.
+    pub ts_offset_c: f64,
+    /// The factor on both slow modes' gains (`bulk_k_per_w`, `holder_k_per_w`) at switch-on
+    /// (dimensionless; 1: the warm jet's).
+    pub slow_gain: f64,
+}
+
+impl Default for WarmupDrift {
+    /// No drift.
+    fn default() -> Self {
+        Self {
+            tau_s: 0.0,
+            ts_offset_c: 0.0,
+            slow_gain: 1.0,
+        }
+    }
+}
+
+impl WarmupDrift {
+    /// Whether the jet drifts at all.
+    pub fn is_on(&self) -> bool {
+        self.tau_s > 0.0
+    }
+
+    /// The share of the switch-on difference left `elapsed_s` seconds after switch-on, in
+    /// [0, 1] (0 without a drift).
+    pub fn remaining(&self, elapsed_s: f64) -> f64 {
+        if self.is_on() {
+            (-elapsed_s.max(0.0) / self.tau_s).exp()
+        } else {
+            0.0
+        }
+    }
 }
 
 /// Why a plant file was refused.
@@ -120,6 +248,9 @@ struct PlantTable {
     power_sat_slope_w_per_slm: f64,
     power_sat_width_w: f64,
     ts_offset_c: f64,
+    warmup_tau_s: f64,
+    warmup_ts_offset_c: f64,
+    warmup_slow_gain: f64,
 }
 
 impl Default for PlantTable {
@@ -154,14 +285,10 @@ const DISTANCE_SPAN_MM: (f64, f64) = (2.0, 7.0);
 const FLOW_SPAN_SLM: f64 = 10.0;
 
 impl PlantModel {
-    /// Reads a plant file (see the module documentation).
+    /// Reads a plant file (see the module documentation), its `base` resolved
+    /// ([`read_plant_file`]).
     pub fn load(path: &Path) -> Result<Self, PlantFileError> {
-        let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|error| PlantFileError::Io {
-            path: origin.clone(),
-            error,
-        })?;
-        Self::from_toml(&text, &origin)
+        Self::from_toml(&read_plant_file(path)?, &path.display().to_string())
     }
 
     /// Reads the TOML text of a plant file; `origin` names it in errors.
@@ -172,6 +299,14 @@ impl PlantModel {
         };
         // The jet's own keys (its outputs and limits) are `JetSpec`'s to read.
         let mut all: toml::Table = toml::from_str(text).map_err(syntax)?;
+        if all.contains_key(BASE_KEY) {
+            return Err(PlantFileError::Syntax {
+                path: origin.to_owned(),
+                reason: format!(
+                    "{BASE_KEY} names a file relative to this one: read it with PlantModel::load"
+                ),
+            });
+        }
         all.retain(|k, _| {
             !crate::jet::JET_KEYS.contains(&k) && !crate::scenario::SCENARIO_KEYS.contains(&k)
         });
@@ -228,6 +363,9 @@ impl PlantModel {
             power_sat_slope_w_per_slm: self.power_saturation.slope_w_per_slm,
             power_sat_width_w: self.power_saturation.width_w,
             ts_offset_c: self.ts_offset_c,
+            warmup_tau_s: self.warmup.tau_s,
+            warmup_ts_offset_c: self.warmup.ts_offset_c,
+            warmup_slow_gain: self.warmup.slow_gain,
         }
     }
 
@@ -268,7 +406,30 @@ impl PlantModel {
                 width_w: t.power_sat_width_w,
             },
             ts_offset_c: t.ts_offset_c,
+            warmup: WarmupDrift {
+                tau_s: t.warmup_tau_s,
+                ts_offset_c: t.warmup_ts_offset_c,
+                slow_gain: t.warmup_slow_gain,
+            },
         }
+    }
+
+    /// The jet as it is `elapsed_s` seconds after switch-on: this model with what is left of
+    /// the warm-up drift folded into its Ts offset and its slow gains, and no drift of its own.
+    /// Without a drift, this model.
+    pub fn warmed_for(&self, elapsed_s: f64) -> Self {
+        let w = self.warmup;
+        if !w.is_on() {
+            return *self;
+        }
+        let left = w.remaining(elapsed_s);
+        let gain = 1.0 + (w.slow_gain - 1.0) * left;
+        let mut now = *self;
+        now.bulk.k_per_w *= gain;
+        now.holder.k_per_w *= gain;
+        now.ts_offset_c += w.ts_offset_c * left;
+        now.warmup = WarmupDrift::default();
+        now
     }
 
     /// Checks every value against its physical range; the error is (key, value, rule).
@@ -374,6 +535,38 @@ impl PlantModel {
         if !(self.ts_offset_c.is_finite() && self.ts_offset_c.abs() <= 50.0) {
             return Err(("ts_offset_c", self.ts_offset_c, "must be in [-50, 50] °C"));
         }
+        let w = &self.warmup;
+        if !(w.tau_s.is_finite() && (0.0..=36_000.0).contains(&w.tau_s)) {
+            return Err((
+                "warmup_tau_s",
+                w.tau_s,
+                "must be in [0, 36000] s (0: no warm-up drift)",
+            ));
+        }
+        if !(w.ts_offset_c.is_finite() && w.ts_offset_c.abs() <= 50.0) {
+            return Err((
+                "warmup_ts_offset_c",
+                w.ts_offset_c,
+                "must be in [-50, 50] °C",
+            ));
+        }
+        if !(w.slow_gain.is_finite() && w.slow_gain > 0.0 && w.slow_gain <= 10.0) {
+            return Err(("warmup_slow_gain", w.slow_gain, "must be in (0, 10]"));
+        }
+        if !w.is_on() && (w.ts_offset_c != 0.0 || w.slow_gain != 1.0) {
+            return Err((
+                "warmup_tau_s",
+                w.tau_s,
+                "a warm-up offset or slow gain needs its time constant (warmup_tau_s > 0)",
+            ));
+        }
+        if w.slow_gain != 1.0 && !self.bulk.is_on() {
+            return Err((
+                "warmup_slow_gain",
+                w.slow_gain,
+                "a warm-up slow gain needs the bulk mode (bulk_tau_s > 0)",
+            ));
+        }
         Ok(())
     }
 }
@@ -441,6 +634,18 @@ mod tests {
                 "power_sat_slope_w_per_slm",
             ),
             ("ts_offset_c = inf\n", "ts_offset_c"),
+            ("warmup_tau_s = -60.0\n", "warmup_tau_s"),
+            (
+                "warmup_tau_s = 60.0\nwarmup_ts_offset_c = nan\n",
+                "warmup_ts_offset_c",
+            ),
+            (
+                "bulk_tau_s = 9.0\nwarmup_tau_s = 60.0\nwarmup_slow_gain = 0.0\n",
+                "warmup_slow_gain",
+            ),
+            ("warmup_ts_offset_c = -2.0\n", "warmup_tau_s"),
+            ("warmup_tau_s = 60.0\nwarmup_slow_gain = 0.8\n", "bulk mode"),
+            ("base = \"other.toml\"\n", "PlantModel::load"),
             ("cp = \"hot\"\n", "cp"),
             ("cp = nan\n", "cp"),
             ("not toml [", "plant"),
@@ -452,6 +657,142 @@ mod tests {
             assert!(err.contains(key), "{text:?}: {err}");
         }
         assert!(PlantModel::load(Path::new("no/such/plant.toml")).is_err());
+    }
+
+    /// A jet with a drift in its offset only: the state is the warm jet's, so the reported Ts
+    /// is the undrifted plant's plus the closed form `offset·e^(−t/τ)` at every sample; with a
+    /// slow gain too, it starts at the steady state of the jet at switch-on and ends, after
+    /// ten time constants at the same input, at the warm jet's.
+    #[test]
+    fn a_warm_up_drift_relaxes_to_the_warm_jet() {
+        let warm = PlantModel::load(&shipped("calibrated/mesbah-2022.toml")).unwrap();
+        let u = Inputs {
+            power_w: 2.5,
+            flow_slm: 4.0,
+        };
+        let mut offset_only = warm;
+        offset_only.warmup = WarmupDrift {
+            tau_s: 30.0,
+            ts_offset_c: -2.0,
+            slow_gain: 1.0,
+        };
+        let (mut drifting, mut steady) = (
+            Plant::new(&offset_only, u, 4.0).unwrap(),
+            Plant::new(&warm, u, 4.0).unwrap(),
+        );
+        let step = Inputs {
+            power_w: 3.5,
+            flow_slm: 5.0,
+        };
+        for k in 1..=120 {
+            let a = drifting.advance(step, 4.0, SAMPLE_TIME_S).unwrap();
+            let b = steady.advance(step, 4.0, SAMPLE_TIME_S).unwrap();
+            let t = k as f64 * SAMPLE_TIME_S;
+            let expected = -2.0 * (-t / 30.0).exp();
+            assert!(
+                ((a.ts_c - b.ts_c) - expected).abs() < 1e-9,
+                "t {t}: {a:?} {b:?}"
+            );
+            assert_eq!(a.tg_c, b.tg_c);
+            assert_eq!(drifting.elapsed_s(), t);
+        }
+
+        let mut cold = offset_only;
+        cold.warmup.slow_gain = 0.7;
+        let at_switch_on = cold.warmed_for(0.0);
+        assert_eq!(at_switch_on.warmup, WarmupDrift::default());
+        assert_eq!(at_switch_on.bulk.k_per_w, 0.7 * warm.bulk.k_per_w);
+        assert_eq!(at_switch_on.holder.k_per_w, 0.7 * warm.holder.k_per_w);
+        assert_eq!(at_switch_on.ts_offset_c, warm.ts_offset_c - 2.0);
+        let mut plant = Plant::new(&cold, u, 4.0).unwrap();
+        let start = at_switch_on.steady_state(u, 4.0).unwrap().ts_c;
+        assert!((plant.outputs().ts_c - start).abs() < 1e-9);
+        let warm_ts = warm.steady_state(u, 4.0).unwrap().ts_c;
+        assert!(
+            warm_ts - start > 2.5,
+            "a colder start: {start} against {warm_ts}"
+        );
+        // Ten drift constants and more than ten of the holder's (197 s).
+        for _ in 0..(2_400.0 / SAMPLE_TIME_S) as usize {
+            plant.advance(u, 4.0, SAMPLE_TIME_S).unwrap();
+        }
+        let end = plant.outputs().ts_c;
+        assert!((end - warm_ts).abs() < 0.01, "{end} against {warm_ts}");
+    }
+
+    /// `base` merges a file over another, a table key by key, for the constants and the jet's
+    /// keys alike; a chain that loops, a base that is missing and a base that is not a path
+    /// are refused by name.
+    #[test]
+    fn a_plant_file_builds_on_its_base() {
+        let dir = std::env::temp_dir().join(format!("appj-plant-base-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("sub")).unwrap();
+        let write = |name: &str, text: &str| std::fs::write(dir.join(name), text).unwrap();
+        write(
+            "base.toml",
+            "k_s = 1.2\nMw = 0.0003\noutputs = [\"ts_c\"]\n[limits]\npower_w = [1.5, 5.0]\n",
+        );
+        write(
+            "sub/child.toml",
+            "base = \"../base.toml\"\nMw = 0.0004\n[limits]\nts_c = [25.0, 60.0]\n",
+        );
+        let child = dir.join("sub/child.toml");
+        let model = PlantModel::load(&child).unwrap();
+        assert_eq!(model.constants.k_s, 1.2);
+        assert_eq!(model.constants.Mw, 0.0004);
+        let jet = crate::jet::JetSpec::load(&child).unwrap();
+        assert_eq!(jet.outputs, crate::signals::OutputSet::ts_only());
+        assert_eq!(jet.limits.inputs.power_w.max, 5.0);
+        assert_eq!(jet.limits.outputs.ts_c.max, 60.0);
+        // A file without a base reads as it is.
+        let text = std::fs::read_to_string(dir.join("base.toml")).unwrap();
+        assert_eq!(read_plant_file(&dir.join("base.toml")).unwrap(), text);
+
+        write("a.toml", "base = \"b.toml\"\n");
+        write("b.toml", "base = \"a.toml\"\n");
+        let err = PlantModel::load(&dir.join("a.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("chain"), "{err}");
+        write("lost.toml", "base = \"nowhere.toml\"\n");
+        let err = PlantModel::load(&dir.join("lost.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("nowhere.toml"), "{err}");
+        write("number.toml", "base = 3\n");
+        let err = crate::jet::JetSpec::load(&dir.join("number.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("base must be the path"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// The jets before their warm-up are their calibrated bases with a drift: the same
+    /// constants, outputs, limits and tracking distance (the reference may be the cold jet's).
+    #[test]
+    fn the_shipped_warm_up_jets_are_their_bases_with_a_drift() {
+        let dir = shipped("calibrated/warm-up");
+        let files = plant_files_in(&dir).unwrap();
+        assert!(files.len() >= 2, "{files:?}");
+        for f in files {
+            let base = shipped("calibrated").join(f.file_name().unwrap());
+            let (cold, warm) = (
+                PlantModel::load(&f).unwrap(),
+                PlantModel::load(&base).unwrap(),
+            );
+            assert!(cold.warmup.is_on(), "{f:?}");
+            assert_eq!(
+                PlantModel {
+                    warmup: WarmupDrift::default(),
+                    ..cold
+                },
+                warm
+            );
+            let spec = |p: &Path| crate::jet::JetSpec::load(p).unwrap();
+            assert_eq!(spec(&f), spec(&base));
+            let scenario = |p: &Path| crate::scenario::PlantScenario::load(p).unwrap();
+            assert_eq!(scenario(&f).distance, scenario(&base).distance);
+        }
     }
 
     #[test]

@@ -68,6 +68,12 @@ pub struct SqpController<P: Predictor> {
     /// Exponentially weighted mean square of the Ts one-step error the disturbance estimate did
     /// not explain, °C², for the error back-off.
     innovation_ms: f64,
+    /// The filtered outputs of the newest samples since a start or a gap, oldest first (`n_y`
+    /// each, at most `T_ini` samples; `[disturbance] measurement_weight`), °C.
+    smoothed: Vec<f64>,
+    /// The past window the predictor reads when the measurements are filtered: the request's
+    /// with the newest outputs replaced by `smoothed`.
+    window: PastWindow,
     fallbacks: u64,
     // Work buffers, allocated once.
     u: Vec<f64>,
@@ -177,6 +183,8 @@ impl<P: Predictor> SqpController<P> {
             },
             plan: None,
             innovation_ms: 0.0,
+            smoothed: Vec::with_capacity(ny * config.horizons.t_ini),
+            window: PastWindow::with_capacity(config.horizons.t_ini, ny),
             expected: vec![0.0; ny],
             has_expected: false,
             fallbacks: 0,
@@ -409,6 +417,7 @@ impl<P: Predictor> Controller for SqpController<P> {
         self.plan = None;
         self.model.bias.fill(0.0);
         self.innovation_ms = 0.0;
+        self.smoothed.clear();
         self.has_expected = false;
         self.predictor.reset();
     }
@@ -416,8 +425,13 @@ impl<P: Predictor> Controller for SqpController<P> {
     fn step(&mut self, request: &StepRequest) -> Result<StepOutcome, ControlError> {
         let started = Instant::now();
         self.check_request(request)?;
-        self.predictor
-            .set_context(&request.past, request.distance_mm)?;
+        if self.smooth_window(request) {
+            self.predictor
+                .set_context(&self.window, request.distance_mm)?;
+        } else {
+            self.predictor
+                .set_context(&request.past, request.distance_mm)?;
+        }
         self.estimate_disturbance(request);
         let deadline = started + Duration::from_secs_f64(self.config.sqp.max_time_ms / 1000.0);
         let u_last = [request.last_input.power_w, request.last_input.flow_slm];

@@ -121,6 +121,46 @@ impl<P: Predictor> SqpController<P> {
         Ok(())
     }
 
+    /// Filters the newest measurement into the past window the predictor reads
+    /// (`[disturbance] measurement_weight` α below 1): `ŷ + b + α (y − ŷ − b)`, from what the
+    /// last step expected of this sample and the estimate before it. Returns whether the
+    /// predictor is to read `self.window` (false: the request's window as measured, with the
+    /// filter off, without the estimate, or at a start or after a gap, where the filter starts
+    /// again). Runs before the estimate is updated, which reads the raw measurement.
+    pub(super) fn smooth_window(&mut self, request: &StepRequest) -> bool {
+        let alpha = self.config.disturbance.measurement_weight;
+        let estimating = self.config.disturbance.gain > 0.0 && !self.predictor.is_offset_free();
+        if alpha >= 1.0 || !estimating {
+            return false;
+        }
+        let past = &request.past;
+        let (Some(measured), true) = (past.last_outputs(), request.continues && self.has_expected)
+        else {
+            self.smoothed.clear();
+            return false;
+        };
+        let ny = self.expected.len();
+        let t_ini = self.config.horizons.t_ini;
+        if self.smoothed.len() >= ny * t_ini {
+            self.smoothed.drain(..ny);
+        }
+        for i in 0..ny {
+            let prior = self.expected[i] + self.model.bias[i];
+            self.smoothed.push(prior + alpha * (measured[i] - prior));
+        }
+        let w = &mut self.window;
+        w.u.clear();
+        w.u.extend_from_slice(&past.u);
+        w.d.clear();
+        w.d.extend_from_slice(&past.d);
+        w.y.clear();
+        w.y.extend_from_slice(&past.y);
+        let kept = self.smoothed.len().min(w.y.len());
+        let start = w.y.len() - kept;
+        w.y[start..].copy_from_slice(&self.smoothed[self.smoothed.len() - kept..]);
+        true
+    }
+
     /// Updates the output-disturbance estimate from the newest measurement against what the
     /// last step expected of it (offset-free prediction, `[disturbance]`), and the Ts bound the
     /// QP plans with from the error the estimate did not explain (the error back-off).
