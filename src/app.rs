@@ -189,7 +189,9 @@ enum Command {
         /// The predictor classes, comma-separated: arx3-sat, subspace-lti, calibrated-plant
         /// (`appj calibrate` on the training part, about 30 s per file; corrected by its last
         /// error), calibrated-plant-ekf (the same, its state estimated by a Kalman filter),
-        /// hyperdnn-c3 and dnn-c3 (trained from scratch, about 15 s each per file), or all.
+        /// hyperdnn-c3 and dnn-c3 (trained from scratch, about 15 s each per file),
+        /// hyperdnn-c1-skip and dnn-c1-skip (C1 with the linear path, `train --linear-skip`), or
+        /// all.
         #[arg(long, value_delimiter = ',', default_values_t = crate::predict_bench::DEFAULT_CLASSES.map(String::from))]
         classes: Vec<String>,
     },

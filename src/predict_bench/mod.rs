@@ -22,7 +22,7 @@ mod plant;
 pub use arx::ArxPredictor;
 pub use lti::LtiPredictor;
 #[cfg(feature = "train")]
-pub use neural::NeuralRecordingPredictor;
+pub use neural::{NetworkRecipe, NeuralRecordingPredictor};
 pub use plant::{CalibratedPlantPredictor, Correction};
 
 use crate::data::TimeSeries;
@@ -211,20 +211,29 @@ pub fn classes(names: &[String]) -> Result<Vec<PredictorClass>, PredictBenchErro
 
 #[cfg(feature = "train")]
 fn neural_classes() -> Vec<PredictorClass> {
+    fn fit(
+        ts: &TimeSeries,
+        recipe: NetworkRecipe,
+    ) -> Result<Box<dyn RecordingPredictor>, PredictBenchError> {
+        let s = crate::train::TrainSettings::default();
+        Ok(Box::new(NeuralRecordingPredictor::fit(ts, recipe, &s)?))
+    }
     vec![
         PredictorClass {
-            name: "hyperdnn-c3",
-            fit: |ts| {
-                let s = crate::train::TrainSettings::default();
-                Ok(Box::new(NeuralRecordingPredictor::fit(ts, true, &s)?))
-            },
+            name: NetworkRecipe::HYPERDNN_C3.name,
+            fit: |ts| fit(ts, NetworkRecipe::HYPERDNN_C3),
         },
         PredictorClass {
-            name: "dnn-c3",
-            fit: |ts| {
-                let s = crate::train::TrainSettings::default();
-                Ok(Box::new(NeuralRecordingPredictor::fit(ts, false, &s)?))
-            },
+            name: NetworkRecipe::DNN_C3.name,
+            fit: |ts| fit(ts, NetworkRecipe::DNN_C3),
+        },
+        PredictorClass {
+            name: NetworkRecipe::HYPERDNN_C1_SKIP.name,
+            fit: |ts| fit(ts, NetworkRecipe::HYPERDNN_C1_SKIP),
+        },
+        PredictorClass {
+            name: NetworkRecipe::DNN_C1_SKIP.name,
+            fit: |ts| fit(ts, NetworkRecipe::DNN_C1_SKIP),
         },
     ]
 }

@@ -19,6 +19,53 @@ use std::sync::atomic::AtomicBool;
 /// The gain of the loop's output-disturbance filter (`configs/control.toml`, `[disturbance]`).
 pub const DISTURBANCE_GAIN: f64 = 0.075;
 
+/// Which network a neural class trains: its size, whether it is the HyperDNN (or the plain
+/// DNN of Neural DeePC), and whether its output layer has the linear path beside the features
+/// (`appj train --linear-skip`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct NetworkRecipe {
+    /// The class's name in tables.
+    pub name: &'static str,
+    /// The network size.
+    pub preset: Preset,
+    /// The HyperDNN (true) or the plain DNN.
+    pub hyper: bool,
+    /// The output layer's linear path from the input window.
+    pub linear_skip: bool,
+}
+
+impl NetworkRecipe {
+    /// The paper's C3 HyperDNN.
+    pub const HYPERDNN_C3: Self = Self {
+        name: "hyperdnn-c3",
+        preset: Preset::C3,
+        hyper: true,
+        linear_skip: false,
+    };
+    /// The paper's C3 plain DNN.
+    pub const DNN_C3: Self = Self {
+        name: "dnn-c3",
+        preset: Preset::C3,
+        hyper: false,
+        linear_skip: false,
+    };
+    /// The C1 HyperDNN with the linear path, what the lab's jets are controlled with
+    /// (docs/real-jet.md).
+    pub const HYPERDNN_C1_SKIP: Self = Self {
+        name: "hyperdnn-c1-skip",
+        preset: Preset::C1,
+        hyper: true,
+        linear_skip: true,
+    };
+    /// The C1 plain DNN with the linear path.
+    pub const DNN_C1_SKIP: Self = Self {
+        name: "dnn-c1-skip",
+        preset: Preset::C1,
+        hyper: false,
+        linear_skip: true,
+    };
+}
+
 /// A network trained on a recording.
 pub struct NeuralRecordingPredictor {
     name: &'static str,
@@ -26,17 +73,19 @@ pub struct NeuralRecordingPredictor {
 }
 
 impl NeuralRecordingPredictor {
-    /// Trains a C3 network (with `hyper`, the HyperDNN; without, the plain DNN) on `ts` with
-    /// the project's training settings; its own validation part (the last 20 % of `ts`, 5 %
-    /// kept as the test part its metrics need) stops training early.
+    /// Trains the network of `recipe` on `ts` with the project's training settings; its own
+    /// validation part (the last 20 % of `ts`, 5 % kept as the test part its metrics need)
+    /// stops training early.
     pub fn fit(
         ts: &TimeSeries,
-        hyper: bool,
+        recipe: NetworkRecipe,
         settings: &TrainSettings,
     ) -> Result<Self, PredictBenchError> {
-        let name = if hyper { "hyperdnn-c3" } else { "dnn-c3" };
+        let name = recipe.name;
+        let mut arch = recipe.preset.architecture(Default::default(), recipe.hyper);
+        arch.linear_skip = recipe.linear_skip;
         let req = TrainRequest {
-            arch: Preset::C3.architecture(Default::default(), hyper),
+            arch,
             settings: settings.clone(),
             split: Split {
                 train: 0.75,
@@ -135,6 +184,7 @@ mod tests {
     use super::super::{score, split};
     use super::*;
 
+    /// The C3 HyperDNN and the C1 DNN with the linear path, each as its recipe says.
     #[test]
     fn a_ts_only_network_learns_a_known_jet() {
         let ts = two_mode_series(1600, 0.02);
@@ -143,12 +193,22 @@ mod tests {
             epochs: 40,
             ..TrainSettings::default()
         };
-        let nn = NeuralRecordingPredictor::fit(&train, true, &settings).unwrap();
-        assert_eq!(nn.model.meta.architecture.outputs.len(), 1);
-        let (rmse, bfr, n) = score(&nn, &test).unwrap();
-        assert_eq!(n, test.len() - WARM_UP - 20 + 1);
-        // Ts spans about 8 °C here; a network that learned nothing would be off by degrees.
-        assert!(rmse["1"] < 0.5 && rmse["10"] < 1.5, "{rmse:?}");
-        assert!(bfr > 0.0, "{bfr}");
+        for recipe in [NetworkRecipe::HYPERDNN_C3, NetworkRecipe::DNN_C1_SKIP] {
+            let nn = NeuralRecordingPredictor::fit(&train, recipe, &settings).unwrap();
+            let arch = &nn.model.meta.architecture;
+            assert_eq!(arch.outputs.len(), 1);
+            assert_eq!(arch.linear_skip, recipe.linear_skip);
+            assert_eq!(arch.hyper_hidden.is_some(), recipe.hyper);
+            assert_eq!(nn.name(), recipe.name);
+            let (rmse, bfr, n) = score(&nn, &test).unwrap();
+            assert_eq!(n, test.len() - WARM_UP - 20 + 1);
+            // Ts spans about 8 °C here; a network that learned nothing would be off by degrees.
+            assert!(
+                rmse["1"] < 0.5 && rmse["10"] < 1.5,
+                "{}: {rmse:?}",
+                recipe.name
+            );
+            assert!(bfr > 0.0, "{}: {bfr}", recipe.name);
+        }
     }
 }
