@@ -567,6 +567,19 @@ fn shipped_tolerances_stop_within_tol_step_of_the_solution() {
     }
 }
 
+/// The request after `req` (Ts and Tg) when `applied` was applied and `measured` came in: the
+/// window's oldest pair drops out, the new pair comes in, and the window continues.
+fn next_request(req: &StepRequest, applied: Inputs, measured: [f64; 2]) -> StepRequest {
+    let mut next = req.clone();
+    next.past.u.remove(0);
+    next.past.u.push(applied);
+    next.past.y.drain(..2);
+    next.past.y.extend(measured);
+    next.last_input = applied;
+    next.continues = true;
+    next
+}
+
 /// With a disturbance gain of 1 the estimate is the last one-step prediction error, and it
 /// shifts every predicted output by that amount.
 #[test]
@@ -583,15 +596,8 @@ fn disturbance_estimate_is_the_one_step_error_and_shifts_the_prediction() {
     model.set_context(&req.past, req.distance_mm).unwrap();
     let mut y = vec![0.0; 2 * n];
     model.predict(ctl.plan().unwrap(), &mut y, None);
-    // The next window: the oldest pair drops out, the applied input and a measurement 0.7 °C
-    // above the expectation come in.
-    let mut next = req.clone();
-    next.past.u.remove(0);
-    next.past.u.push(first.input);
-    next.past.y.drain(..2);
-    next.past.y.extend([y[0] + 0.7, y[1] - 0.3]);
-    next.last_input = first.input;
-    next.continues = true;
+    // A measurement 0.7 °C above the expectation (Tg 0.3 below) comes in.
+    let next = next_request(&req, first.input, [y[0] + 0.7, y[1] - 0.3]);
     ctl.step(&next).unwrap();
     model.set_context(&next.past, next.distance_mm).unwrap();
     model.predict(ctl.plan().unwrap(), &mut y, None);
@@ -631,13 +637,7 @@ fn a_measurement_weight_filters_the_newest_sample_of_the_window() {
     model.predict(ctl.plan().unwrap(), &mut y, None);
     let expected = [y[0], y[1]];
     let measured = [expected[0] + 0.7, expected[1] - 0.3];
-    let mut next = req.clone();
-    next.past.u.remove(0);
-    next.past.u.push(first.input);
-    next.past.y.drain(..2);
-    next.past.y.extend(measured);
-    next.last_input = first.input;
-    next.continues = true;
+    let next = next_request(&req, first.input, measured);
     ctl.step(&next).unwrap();
 
     let mut seen = next.clone();
