@@ -588,8 +588,10 @@ mod tests {
     }
 
     /// On a jet with everything the plant can have (slow modes, a dead time of 1.4 samples,
-    /// a saturating power, an actuator lag), along a varied input sequence, the Jacobian the
-    /// oracle chains from one-sample linearisations is the whole run's forward differences.
+    /// a saturating power, an actuator lag, a warm-up drift fast enough to halve its slow gain's
+    /// deficit within the run), along a varied input sequence, the Jacobian the oracle chains
+    /// from one-sample linearisations is the whole run's forward differences: each sample is
+    /// linearised at the jet as it is then.
     #[test]
     fn the_chained_jacobian_is_the_whole_runs_forward_differences() {
         let mut text = std::fs::read_to_string(concat!(
@@ -599,10 +601,12 @@ mod tests {
         .unwrap();
         text = text.replace(
             "dead_time_s = 0.5",
-            "dead_time_s = 0.7\nactuator_lag_s = 0.3",
+            "dead_time_s = 0.7\nactuator_lag_s = 0.3\nwarmup_tau_s = 6.0\n\
+             warmup_ts_offset_c = -2.0\nwarmup_slow_gain = 0.5",
         );
         let plant = PlantModel::from_toml(&text, "test").unwrap();
         assert!(plant.dead_time_s == 0.7 && plant.actuator_lag_s == 0.3);
+        assert!(plant.warmup.is_on());
         let problem = OracleProblem {
             plant,
             distance: DistanceProfile::Constant(4.0),

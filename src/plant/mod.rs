@@ -24,8 +24,7 @@ pub use dose::{cem_increment_min, ThermalDose};
 pub use filter::{FilterNoise, PlantFilter};
 pub use noise::MeasurementNoise;
 pub use variant::{
-    plant_files_in, read_plant_file, PlantFileError, PlantModel, WarmupDrift, BASE_KEY,
-    SHIPPED_PLANTS_DIR,
+    plant_files_in, read_plant_file, PlantFileError, PlantModel, WarmupDrift, SHIPPED_PLANTS_DIR,
 };
 
 use integrator::{IntegrationStats, Tolerances};
